@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 
@@ -128,3 +129,35 @@ class SimEvent:
     time_s: float
     kind: str  # e.g. "collision", "mode", "armed", "failsafe", "battery"
     detail: dict = field(default_factory=dict)
+
+
+class AutopilotPort(Protocol):
+    """What the simulated autopilot offers its MAVLink face (and the in-process SimLink).
+
+    ``now_s`` is simulation time. Commands answer at once, as PX4 does with its
+    COMMAND_ACK; their effect plays out over the following control steps.
+    """
+
+    def telemetry(self) -> Telemetry: ...
+
+    def arm(self, now_s: float) -> CommandReply: ...
+
+    def disarm(self, now_s: float, force: bool = False) -> CommandReply: ...
+
+    def takeoff(self, now_s: float, altitude_m: float | None = None) -> CommandReply: ...
+
+    def land(self, now_s: float) -> CommandReply: ...
+
+    def return_to_launch(self, now_s: float) -> CommandReply: ...
+
+    def set_mode(self, now_s: float, mode: FlightMode) -> CommandReply: ...
+
+    def offboard_setpoint(self, now_s: float, setpoint: OffboardSetpoint) -> None: ...
+
+    def get_param(self, name: str) -> float | None: ...
+
+    def set_param(self, name: str, value: float) -> bool: ...
+
+    def param_names(self) -> list[str]: ...
+
+    def pop_events(self) -> list[SimEvent]: ...
