@@ -14,7 +14,7 @@ Yaw is about NED's down axis, from north toward east, in radians.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -247,7 +247,7 @@ class PinholeCamera:
     K: np.ndarray
     width_px: int
     height_px: int
-    distortion: np.ndarray = np.zeros(5)
+    distortion: np.ndarray = field(default_factory=lambda: np.zeros(5))
 
     def __post_init__(self):
         object.__setattr__(self, "K", np.asarray(self.K, dtype=float).reshape(3, 3))
