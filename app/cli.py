@@ -1,0 +1,182 @@
+"""The ``mavinspect`` command line.
+
+Every command turns bad input into one clear line on stderr and exit code 2
+(or 1 when a run fails), never a traceback: ``ConfigError`` names the file and
+key, ``ValueError`` the value, ``OSError`` the resource (e.g. a port in use).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+from config import ConfigError
+
+
+class UsageError(ValueError):
+    """A command-line value is wrong; the message names the option."""
+
+
+def parse_floats(text: str, count: int, option: str) -> tuple[float, ...]:
+    """Parse ``"1,2.5,-3"`` into floats, naming ``option`` when it is not ``count`` numbers."""
+    parts = [p.strip() for p in text.split(",")]
+    try:
+        values = tuple(float(p) for p in parts)
+    except ValueError:
+        raise UsageError(f"{option}: expected {count} comma-separated numbers, got {text!r}") from None
+    if len(values) != count or not all(v == v and abs(v) != float("inf") for v in values):
+        raise UsageError(f"{option}: expected {count} comma-separated finite numbers, got {text!r}")
+    return values
+
+
+def _sim_config(args):
+    from config import load_sim_config
+
+    return load_sim_config(getattr(args, "config", None))
+
+
+# --- command handlers (imports are lazy so `mavinspect --help` is instant) -------------------
+
+
+def cmd_sim_snapshot(args) -> int:
+    from sitl.snapshot import write_snapshot
+
+    pose = parse_floats(args.pose, 4, "--pose")
+    out = write_snapshot(args.car, pose, Path(args.out), overlay=args.overlay, sim_cfg=_sim_config(args))
+    print(f"wrote {out}")
+    return 0
+
+
+def cmd_sim_serve(args) -> int:
+    from sitl.serve import serve
+
+    start = parse_floats(args.start, 3, "--start")
+    return serve(args.car, start, seed=args.seed, sim_cfg=_sim_config(args), args=args)
+
+
+def cmd_sim_follow(args) -> int:
+    from sitl.follow import follow_main
+
+    car_at = parse_floats(args.car_at, 3, "--car-at")
+    return follow_main(args.mavlink, args.car, car_at, sim_cfg=_sim_config(args), args=args)
+
+
+def cmd_sim_bench(args) -> int:
+    from sitl.bench import bench_main
+
+    return bench_main(args.car, seconds=args.seconds, seed=args.seed, sim_cfg=_sim_config(args))
+
+
+def cmd_sim_mission(args) -> int:
+    raise UsageError("the inspection mission (`mavinspect sim` with no subcommand) is not built yet; "
+                     "available now: `mavinspect sim snapshot|serve|follow|bench`")
+
+
+def cmd_dataset_synth(args) -> int:
+    from sitl.dataset import synth_main
+
+    return synth_main(args)
+
+
+# --- parser --------------------------------------------------------------------------------
+
+
+def _add_common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", metavar="FILE", help="simulator YAML (default: config/sim.yaml)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="mavinspect", description=__doc__.splitlines()[0])
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    sim = sub.add_parser("sim", help="the built-in simulator (and, with no subcommand, the mission)")
+    sim.set_defaults(func=cmd_sim_mission)
+    sim.add_argument("--car", default="sedan", help="shipped car name or car YAML path")
+    sim.add_argument("--seed", type=int, default=0)
+    simsub = sim.add_subparsers(dest="sim_command", metavar="SUBCOMMAND")
+
+    p = simsub.add_parser("snapshot", help="write what the drone's camera sees at a pose")
+    p.add_argument("--car", default="sedan", help="shipped car name or car YAML path")
+    p.add_argument("--pose", required=True, metavar="N,E,D,YAW_DEG",
+                   help="drone pose, local NED metres with the car at the origin, yaw in degrees")
+    p.add_argument("--out", required=True, metavar="FILE.png")
+    p.add_argument("--overlay", action="store_true", help="blend part labels and keypoints")
+    _add_common(p)
+    p.set_defaults(func=cmd_sim_snapshot)
+
+    p = simsub.add_parser("serve", help="run the simulator in real time behind MAVLink + video")
+    p.add_argument("--car", default="sedan", help="shipped car name or car YAML path")
+    p.add_argument("--start", default="-8,0,0", metavar="N,E,YAW_DEG",
+                   help="drone start on the ground, local NED metres, yaw in degrees")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--mavlink-port", type=int, default=None,
+                   help="UDP port the offboard API client listens on (default 14540)")
+    p.add_argument("--gcs-port", type=int, default=None, help="ground-station UDP port (default 14550)")
+    p.add_argument("--video-port", type=int, default=None, help="MJPEG HTTP port (default 8554)")
+    p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    p.add_argument("--events", metavar="FILE.jsonl", help="append simulator events (truth) here")
+    _add_common(p)
+    p.set_defaults(func=cmd_sim_serve)
+
+    p = simsub.add_parser("follow", help="render the car scene from another autopilot's reported pose")
+    p.add_argument("--mavlink", required=True, metavar="URL",
+                   help="pymavlink URL to listen on, e.g. udpin:0.0.0.0:14550")
+    p.add_argument("--car", default="sedan", help="shipped car name or car YAML path")
+    p.add_argument("--car-at", default="8,0,0", metavar="N,E,YAW_DEG",
+                   help="where the car stands in that autopilot's local NED frame")
+    p.add_argument("--video-port", type=int, default=None)
+    p.add_argument("--duration", type=float, default=None)
+    _add_common(p)
+    p.set_defaults(func=cmd_sim_follow)
+
+    p = simsub.add_parser("bench", help="print the real-time factor of physics + rendering")
+    p.add_argument("--car", default="sedan")
+    p.add_argument("--seconds", type=float, default=10.0, help="simulated seconds to run")
+    p.add_argument("--seed", type=int, default=0)
+    _add_common(p)
+    p.set_defaults(func=cmd_sim_bench)
+
+    ds = sub.add_parser("dataset", help="training data")
+    dssub = ds.add_subparsers(dest="dataset_command", metavar="SUBCOMMAND", required=True)
+    p = dssub.add_parser("synth", help="render a synthetic training set")
+    p.add_argument("--out", required=True, metavar="DIR")
+    p.add_argument("--count", type=int, default=1000)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--cars", nargs="*", metavar="CAR", help="use these cars (names or YAML paths)")
+    p.add_argument("--exclude", nargs="*", metavar="CAR", default=[], help="leave these cars out")
+    p.add_argument("--width", type=int, default=None, help="image width (default: camera config)")
+    p.add_argument("--height", type=int, default=None)
+    p.add_argument("--no-grid", action="store_true", help="random views only")
+    _add_common(p)
+    p.set_defaults(func=cmd_dataset_synth)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except (ConfigError, UsageError) as exc:
+        print(f"mavinspect: error: {exc}", file=sys.stderr)
+        return 2
+    except (ValueError, OSError) as exc:
+        if args.verbose:
+            raise
+        print(f"mavinspect: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("mavinspect: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
