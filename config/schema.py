@@ -74,6 +74,15 @@ class DroneConfig:
     yaw_p: float = bounded(2.8, lo=0.0)  # MC_YAW_P
     rate_p: float = bounded(0.15, lo=0.0)  # MC_ROLLRATE_P (scaled by inertia in the sim)
     rate_d: float = bounded(0.003, lo=0.0)  # MC_ROLLRATE_D
+    rate_i: float = bounded(0.2, lo=0.0)  # MC_ROLLRATE_I / MC_PITCHRATE_I
+    yaw_rate_p: float = bounded(0.4, lo=0.0)  # MC_YAWRATE_P
+    yaw_rate_i: float = bounded(0.1, lo=0.0)  # MC_YAWRATE_I
+    # MC_YAW_WEIGHT: how much of the yaw error the attitude controller corrects against tilt.
+    yaw_weight: float = bounded(0.4, lo=0.01, hi=1.0)
+    max_rate_rp_deg_s: float = bounded(220.0, lo=10.0, hi=2000.0)  # MC_ROLLRATE_MAX
+    max_accel_z_m_s2: float = bounded(4.0, lo=0.1, hi=30.0)  # MPC_ACC_UP_MAX / MPC_ACC_DOWN_MAX
+    # Rotor drag torque per newton of rotor thrust (yaw authority), metres.
+    yaw_moment_per_thrust_m: float = bounded(0.05, lo=0.001, hi=1.0)
 
 
 @dataclass(frozen=True)
@@ -96,6 +105,11 @@ class BatteryConfig:
     # Flight time from full to empty at hover.
     hover_endurance_s: float = bounded(900.0, lo=10.0)
     capacity_mah: float = bounded(5000.0, lo=1.0)
+    # Pack internal resistance (voltage sag under load) and the current drawn with motors off.
+    internal_resistance_ohm: float = bounded(0.02, lo=0.0, hi=5.0)
+    avionics_current_a: float = bounded(0.5, lo=0.0, hi=100.0)
+    # Charge at power-on, percent (tests and failsafe drills start below full).
+    initial_pct: float = bounded(100.0, lo=0.0, hi=100.0)
 
     def __post_init__(self):
         if self.empty_cell_v >= self.full_cell_v:
@@ -115,6 +129,10 @@ class AutopilotConfig:
     return_alt_m: float = bounded(5.0, lo=1.0, hi=200.0)  # RTL_RETURN_ALT
     low_battery_pct: float = bounded(15.0, lo=0.0, hi=100.0)  # BAT_LOW_THR * 100
     critical_battery_pct: float = bounded(7.0, lo=0.0, hi=100.0)  # BAT_CRIT_THR * 100
+    disarm_after_land_s: float = bounded(2.0, lo=0.0, hi=60.0)  # COM_DISARM_LAND
+    disarm_preflight_s: float = bounded(10.0, lo=0.0, hi=600.0)  # COM_DISARM_PRFLT
+    # Offboard may be entered only if a setpoint arrived this recently (PX4: ~0.5 s).
+    offboard_fresh_s: float = bounded(0.5, lo=0.05, hi=10.0)
 
 
 @dataclass(frozen=True)

@@ -33,6 +33,13 @@ drone:
   yaw_p: 2.8
   rate_p: 0.15
   rate_d: 0.003
+  rate_i: 0.2
+  yaw_rate_p: 0.4
+  yaw_rate_i: 0.1
+  yaw_weight: 0.4
+  max_rate_rp_deg_s: 220.0
+  max_accel_z_m_s2: 4.0
+  yaw_moment_per_thrust_m: 0.05
 camera:
   width_px: 640
   height_px: 480
@@ -67,6 +74,9 @@ battery:
   empty_cell_v: 3.5
   hover_endurance_s: 900.0
   capacity_mah: 5000.0
+  internal_resistance_ohm: 0.02
+  avionics_current_a: 0.5
+  initial_pct: 100.0
 autopilot:
   takeoff_alt_m: 2.5
   offboard_loss_timeout_s: 1.0
@@ -76,6 +86,9 @@ autopilot:
   return_alt_m: 5.0
   low_battery_pct: 15.0
   critical_battery_pct: 7.0
+  disarm_after_land_s: 2.0
+  disarm_preflight_s: 10.0
+  offboard_fresh_s: 0.5
 mavlink:
   host: 127.0.0.1
   offboard_port: 14540
