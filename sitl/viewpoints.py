@@ -147,8 +147,8 @@ def plan_views(count: int, rng: np.random.Generator, grid: ViewGrid = ViewGrid()
     With the grid on: ``GRID_FRACTION`` grid views, ``OBLIQUE_FRACTION``
     oblique, the rest close-ups. Grid views take whole passes over the grid
     (each pass in its own random order) and, for the remainder, an evenly
-    spaced subsample of it (a stride of ``size / n`` with a random offset, so
-    every azimuth, height and distance appears about equally often).
+    subsample of it in which every azimuth, height and distance appears about
+    equally often (:func:`grid_subsample`).
     """
     if count < 1:
         raise ValueError(f"count must be at least 1, got {count}")
@@ -165,13 +165,37 @@ def plan_views(count: int, rng: np.random.Generator, grid: ViewGrid = ViewGrid()
 
 
 def grid_subsample(n: int, rng: np.random.Generator, grid: ViewGrid = ViewGrid()) -> np.ndarray:
-    """``n`` flat grid indices: whole grids, then an even, randomly offset stride over it."""
+    """``n`` flat grid indices: whole passes over the grid, then an even subsample of it."""
     passes, rest = divmod(n, grid.size)
     out = [rng.permutation(grid.size) for _ in range(passes)]
     if rest:
-        offset = rng.uniform(0.0, 1.0)
-        out.append(np.floor((np.arange(rest) + offset) * grid.size / rest).astype(int))
+        out.append(_balanced_subsample(rest, rng, grid))
     return np.concatenate(out) if out else np.zeros(0, dtype=int)
+
+
+def _balanced_subsample(n: int, rng: np.random.Generator, grid: ViewGrid) -> np.ndarray:
+    """``n < grid.size`` distinct grid points, even in yaw, height and distance.
+
+    Azimuths follow an even stride with a random offset (each appears
+    ``n / 32`` times, +-1); for each, the free (height, distance) pair whose
+    height and distance have been used least so far is taken, ties broken at
+    random. A plain stride over the flat index would alias (e.g. 96 of 576
+    points would all share 3 of the 6 heights).
+    """
+    nh, nd = len(grid.heights_m), len(grid.distances_half_lengths)
+    yaws = np.floor((np.arange(n) + rng.uniform()) * grid.yaw_count / n).astype(int) % grid.yaw_count
+    used = np.zeros((grid.yaw_count, nh, nd), dtype=bool)
+    count_h, count_d = np.zeros(nh), np.zeros(nd)
+    out = np.empty(n, dtype=int)
+    for k, iy in enumerate(yaws):
+        score = count_h[:, None] + count_d[None, :] + rng.uniform(0.0, 0.5, (nh, nd))
+        score[used[iy]] = np.inf
+        ih, idist = np.unravel_index(int(np.argmin(score)), score.shape)
+        used[iy, ih, idist] = True
+        count_h[ih] += 1
+        count_d[idist] += 1
+        out[k] = (iy * nh + ih) * nd + idist
+    return out
 
 
 # --- sampling a view for a given car --------------------------------------------------------
