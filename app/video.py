@@ -1,0 +1,566 @@
+"""Video sources: async iterators of timestamped RGB frames.
+
+Every source is used the same way::
+
+    async with OpenCvVideoSource("http://127.0.0.1:8554/video") as source:
+        async for frame in source:          # Frame(image RGB uint8, stamp_s, index)
+            ...
+
+Implementations:
+- :class:`OpenCvVideoSource`: anything ``cv2.VideoCapture`` opens with FFmpeg
+  (MJPEG over HTTP, RTSP, ``udp://...`` MPEG-TS, a file) or a device index,
+  read on a background thread so the asyncio loop never blocks.
+- :class:`MjpegVideoSource`: the simulator's MJPEG stream read natively, so
+  each frame keeps its capture stamp (the ``X-Timestamp`` part header).
+- :class:`ArrayVideoSource`: frames in memory (lockstep runs, tests).
+- :class:`RecordedVideoSource`: a run's video file with its ``.frames.jsonl``
+  sidecar of stamps, as :class:`VideoRecorder` writes them.
+
+Real time (``realtime=True``): the newest frame wins; frames the consumer was
+too slow for are dropped and counted (``frames_dropped``). Otherwise every
+frame is delivered in order and the reader waits for the consumer.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import http.client
+import json
+import os
+import threading
+import time
+import urllib.parse
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, AsyncIterator, Callable, Iterable, Protocol, runtime_checkable
+
+import cv2
+import numpy as np
+
+# FFmpeg demuxer options that cut buffering on live streams (OpenCV reads this variable at open).
+LOW_DELAY_FFMPEG_OPTIONS = "fflags;nobuffer|flags;low_delay"
+_ENV_LOCK = threading.Lock()
+
+
+@dataclass(frozen=True, eq=False)
+class Frame:
+    """One video frame: ``image`` (H, W, 3) uint8 **RGB**.
+
+    ``stamp_s`` is the capture time on the source's clock when the source
+    carries it (the simulator's stream, a recording, a file's timeline),
+    otherwise the receive time on ``time.monotonic()``. ``index`` counts the
+    source's frames, so gaps show frames dropped upstream or here.
+    """
+
+    image: np.ndarray
+    stamp_s: float
+    index: int
+
+
+class VideoSourceError(RuntimeError):
+    """A video source cannot be opened or read; the message names its URL or path."""
+
+    def __init__(self, url: Any, message: str):
+        self.url = url
+        super().__init__(f"video source {url!s}: {message}")
+
+
+@runtime_checkable
+class VideoSource(Protocol):
+    """An async iterator of :class:`Frame` with ``async close()``; usable in ``async with``."""
+
+    def __aiter__(self) -> AsyncIterator[Frame]: ...
+
+    async def __anext__(self) -> Frame: ...
+
+    async def close(self) -> None: ...
+
+    async def __aenter__(self) -> "VideoSource": ...
+
+    async def __aexit__(self, *exc) -> None: ...
+
+
+def check_rgb(image: Any, where: str) -> np.ndarray:
+    """The image as an (H, W, 3) uint8 array, or a ValueError naming ``where``."""
+    arr = np.asarray(image)
+    if arr.ndim != 3 or arr.shape[2] != 3 or arr.dtype != np.uint8:
+        raise ValueError(f"{where}: expected an (H, W, 3) uint8 RGB image, got {arr.shape} {arr.dtype}")
+    return arr
+
+
+class _SourceBase:
+    """``async with`` / ``async for`` plumbing shared by every source."""
+
+    async def open(self) -> None:
+        pass
+
+    async def close(self) -> None:
+        pass
+
+    async def __aenter__(self):
+        await self.open()
+        return self
+
+    async def __aexit__(self, *exc) -> None:
+        await self.close()
+
+    def __aiter__(self):
+        return self
+
+
+# --- frames from a reader thread --------------------------------------------------------------
+
+
+class _Mailbox:
+    """Frames from a reader thread to the asyncio loop.
+
+    Real time: one slot, a newer frame replaces an unread one (a drop).
+    Otherwise: a FIFO of ``capacity`` frames; the reader thread waits when full.
+    """
+
+    def __init__(self, loop: asyncio.AbstractEventLoop, realtime: bool, capacity: int = 4):
+        self._loop = loop
+        self._realtime = realtime
+        self._capacity = 1 if realtime else capacity
+        self._items: collections.deque = collections.deque()
+        self._cond = threading.Condition()
+        self._event = asyncio.Event()
+        self._end: BaseException | None = None
+        self._ended = False
+        self.dropped = 0
+
+    def put(self, frame: Frame) -> bool:
+        """From the reader thread; False when the consumer has gone."""
+        with self._cond:
+            if self._realtime:
+                self.dropped += len(self._items)
+                self._items.clear()
+            else:
+                self._cond.wait_for(lambda: self._ended or len(self._items) < self._capacity)
+            if self._ended:
+                return False
+            self._items.append(frame)
+        self._wake()
+        return True
+
+    def finish(self, error: BaseException | None = None) -> None:
+        """From either side: no more frames (after those queued); ``error`` is raised at the end."""
+        with self._cond:
+            if not self._ended:
+                self._ended, self._end = True, error
+            self._cond.notify_all()
+        self._wake()
+
+    async def get(self) -> Frame:
+        while True:
+            with self._cond:
+                if self._items:
+                    self._cond.notify_all()
+                    return self._items.popleft()
+                if self._ended:
+                    if self._end is not None:
+                        raise self._end
+                    raise StopAsyncIteration
+                self._event.clear()
+            await self._event.wait()
+
+    def _wake(self) -> None:
+        try:
+            self._loop.call_soon_threadsafe(self._event.set)
+        except RuntimeError:  # the loop is closed: nobody is waiting any more
+            pass
+
+
+class _ThreadedSource(_SourceBase):
+    """A source whose frames come from ``_run(opened)`` on a daemon thread."""
+
+    name = "video"
+
+    def __init__(self, url: Any, realtime: bool, open_timeout_s: float):
+        self.url = url
+        self.realtime = realtime
+        self.open_timeout_s = float(open_timeout_s)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._mailbox: _Mailbox | None = None
+        self._opened: asyncio.Future | None = None
+        self.frames_read = 0
+
+    @property
+    def frames_dropped(self) -> int:
+        return self._mailbox.dropped if self._mailbox else 0
+
+    async def open(self) -> None:
+        if self._thread is not None:
+            return
+        loop = asyncio.get_running_loop()
+        self._mailbox = _Mailbox(loop, self.realtime)
+        self._opened = loop.create_future()
+        self._thread = threading.Thread(target=self._main, args=(loop,), daemon=True,
+                                        name=f"{self.name}:{self.url}")
+        self._thread.start()
+        try:
+            await asyncio.wait_for(asyncio.shield(self._opened), self.open_timeout_s)
+        except asyncio.TimeoutError:
+            await self.close()
+            raise VideoSourceError(self.url, f"not opened within {self.open_timeout_s:g} s") from None
+        except VideoSourceError:
+            await self.close()
+            raise
+
+    async def __anext__(self) -> Frame:
+        if self._thread is None:
+            await self.open()
+        return await self._mailbox.get()
+
+    async def close(self) -> None:
+        """Stop the reader and join its thread (it ends within the read timeout). Idempotent."""
+        self._stop.set()
+        if self._mailbox is not None:
+            self._mailbox.finish()
+        if self._thread is not None:
+            await asyncio.to_thread(self._thread.join)
+
+    def _main(self, loop: asyncio.AbstractEventLoop) -> None:
+        def opened(error: BaseException | None = None) -> None:
+            def resolve():
+                if not self._opened.done():
+                    self._opened.set_exception(error) if error else self._opened.set_result(True)
+            try:
+                loop.call_soon_threadsafe(resolve)
+            except RuntimeError:
+                pass
+        try:
+            self._run(opened)
+        except VideoSourceError as exc:
+            opened(exc)
+            self._mailbox.finish(exc)
+        except Exception as exc:  # noqa: BLE001 (the reader thread must report, not die silently)
+            err = VideoSourceError(self.url, f"read failed: {exc!r}")
+            opened(err)
+            self._mailbox.finish(err)
+        else:
+            self._mailbox.finish()
+
+    def _emit(self, image_rgb: np.ndarray, stamp_s: float) -> bool:
+        frame = Frame(image_rgb, float(stamp_s), self.frames_read)
+        self.frames_read += 1
+        return self._mailbox.put(frame)
+
+    def _run(self, opened: Callable[..., None]) -> None:
+        raise NotImplementedError
+
+
+# --- OpenCV / FFmpeg ------------------------------------------------------------------------
+
+
+class OpenCvVideoSource(_ThreadedSource):
+    """Any ``cv2.VideoCapture`` URL (FFmpeg backend) or a device index, read on a thread.
+
+    ``realtime`` defaults to True for streams and devices and to False for a
+    file on disk (a file is read as fast as the consumer takes it, every frame,
+    stamped on its own timeline). Stream frames are stamped at receipt on
+    ``clock`` minus ``latency_s`` (the camera-to-receipt delay, when known).
+    ``low_delay`` sets FFmpeg's ``nobuffer``/``low_delay`` flags unless the
+    user set ``OPENCV_FFMPEG_CAPTURE_OPTIONS`` already.
+    """
+
+    name = "opencv"
+
+    def __init__(self, url: str | int, *, realtime: bool | None = None, open_timeout_s: float = 5.0,
+                 read_timeout_s: float = 5.0, low_delay: bool = True, buffer_size: int = 1,
+                 latency_s: float = 0.0, clock: Callable[[], float] = time.monotonic):
+        self._device = _as_device_index(url)
+        self._is_file = self._device is None and Path(str(url)).is_file()
+        super().__init__(url, (not self._is_file) if realtime is None else realtime, open_timeout_s)
+        self.read_timeout_s = float(read_timeout_s)
+        self.low_delay = low_delay
+        self.buffer_size = int(buffer_size)
+        self.latency_s = float(latency_s)
+        self._clock = clock
+
+    def _capture(self) -> cv2.VideoCapture:
+        if self._device is not None:
+            return cv2.VideoCapture(self._device)
+        params = [cv2.CAP_PROP_OPEN_TIMEOUT_MSEC, int(self.open_timeout_s * 1000),
+                  cv2.CAP_PROP_READ_TIMEOUT_MSEC, int(self.read_timeout_s * 1000)]
+        if not self.low_delay or "OPENCV_FFMPEG_CAPTURE_OPTIONS" in os.environ:
+            return cv2.VideoCapture(str(self.url), cv2.CAP_FFMPEG, params)
+        with _ENV_LOCK:  # the variable is process-wide: set it only around this open
+            os.environ["OPENCV_FFMPEG_CAPTURE_OPTIONS"] = LOW_DELAY_FFMPEG_OPTIONS
+            try:
+                return cv2.VideoCapture(str(self.url), cv2.CAP_FFMPEG, params)
+            finally:
+                del os.environ["OPENCV_FFMPEG_CAPTURE_OPTIONS"]
+
+    def _run(self, opened) -> None:
+        cap = self._capture()
+        try:
+            if not cap.isOpened():
+                raise VideoSourceError(self.url, "cv2.VideoCapture cannot open it")
+            if self.buffer_size > 0:
+                cap.set(cv2.CAP_PROP_BUFFERSIZE, self.buffer_size)  # honoured by some backends only
+            opened()
+            while not self._stop.is_set():
+                ok, bgr = cap.read()
+                if not ok or bgr is None:
+                    return  # end of stream
+                if bgr.ndim == 2:
+                    bgr = cv2.cvtColor(bgr, cv2.COLOR_GRAY2BGR)
+                stamp_s = (cap.get(cv2.CAP_PROP_POS_MSEC) / 1000.0 if self._is_file
+                           else self._clock() - self.latency_s)
+                if not self._emit(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), stamp_s):
+                    return
+        finally:
+            cap.release()
+
+
+def _as_device_index(url: str | int) -> int | None:
+    if isinstance(url, int) and not isinstance(url, bool):
+        return url
+    return int(url) if isinstance(url, str) and url.isdigit() else None
+
+
+# --- the simulator's MJPEG stream, with its capture stamps -----------------------------------
+
+
+class MjpegVideoSource(_ThreadedSource):
+    """An MJPEG-over-HTTP stream read natively, keeping each part's ``X-Timestamp``.
+
+    Parts without the header are stamped at receipt on ``clock``. Works with
+    any ``multipart/x-mixed-replace`` JPEG stream (IP cameras, mjpg-streamer).
+    """
+
+    name = "mjpeg"
+
+    def __init__(self, url: str, *, realtime: bool = True, open_timeout_s: float = 5.0,
+                 read_timeout_s: float = 5.0, clock: Callable[[], float] = time.monotonic):
+        super().__init__(url, realtime, open_timeout_s)
+        parts = urllib.parse.urlsplit(url)
+        if parts.scheme != "http" or not parts.hostname:
+            raise VideoSourceError(url, "expected an http://host:port/path URL")
+        self._parts = parts
+        self.read_timeout_s = float(read_timeout_s)
+        self._clock = clock
+
+    def _run(self, opened) -> None:
+        p = self._parts
+        # One socket timeout for connect and reads; open() enforces open_timeout_s on its own.
+        conn = http.client.HTTPConnection(p.hostname, p.port or 80, timeout=self.read_timeout_s)
+        try:
+            try:
+                conn.request("GET", (p.path or "/") + (f"?{p.query}" if p.query else ""))
+                resp = conn.getresponse()
+            except OSError as exc:
+                raise VideoSourceError(self.url, f"cannot connect: {exc}") from None
+            ctype = resp.getheader("Content-Type", "")
+            if resp.status != 200 or "multipart" not in ctype:
+                raise VideoSourceError(self.url, f"HTTP {resp.status}, Content-Type {ctype!r}: "
+                                                 "not an MJPEG stream")
+            opened()
+            while not self._stop.is_set():
+                part = _read_part(resp)
+                if part is None:
+                    return  # the server closed the stream
+                headers, body = part
+                bgr = cv2.imdecode(np.frombuffer(body, np.uint8), cv2.IMREAD_COLOR)
+                if bgr is None:
+                    raise VideoSourceError(self.url, f"frame {self.frames_read} is not a JPEG")
+                stamp = headers.get("x-timestamp")
+                stamp_s = float(stamp) if stamp is not None else self._clock()
+                if not self._emit(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), stamp_s):
+                    return
+        finally:
+            conn.close()
+
+
+def _read_part(resp) -> tuple[dict[str, str], bytes] | None:
+    """Next ``(headers, body)`` of a multipart stream; None at its end. Needs Content-Length."""
+    line = resp.readline()
+    while line in (b"\r\n", b"\n"):
+        line = resp.readline()
+    if not line:
+        return None
+    if not line.startswith(b"--"):
+        raise ValueError(f"expected a multipart boundary, got {line[:40]!r}")
+    headers: dict[str, str] = {}
+    while (line := resp.readline()) not in (b"\r\n", b"\n", b""):
+        key, _, value = line.decode("latin-1").partition(":")
+        headers[key.strip().lower()] = value.strip()
+    if "content-length" not in headers:
+        if not line:
+            return None  # the stream ended inside the part's headers
+        raise ValueError("multipart part without Content-Length")
+    body = resp.read(int(headers["content-length"]))
+    return (headers, body) if len(body) == int(headers["content-length"]) else None
+
+
+# --- in memory ---------------------------------------------------------------------------------
+
+
+class ArrayVideoSource(_SourceBase):
+    """Frames from a list or generator: each item a :class:`Frame`, an RGB array, or
+    ``(rgb, stamp_s)``. Arrays without a stamp get ``index / rate_hz``. Lockstep: every
+    frame in order, nothing dropped."""
+
+    def __init__(self, frames: Iterable[Any], rate_hz: float = 30.0):
+        if rate_hz <= 0:
+            raise ValueError(f"ArrayVideoSource: rate_hz must be > 0, got {rate_hz!r}")
+        self._it = iter(frames)
+        self.rate_hz = float(rate_hz)
+        self._n = 0
+        self._closed = False
+        self.frames_dropped = 0
+
+    async def __anext__(self) -> Frame:
+        if self._closed:
+            raise StopAsyncIteration
+        try:
+            item = next(self._it)
+        except StopIteration:
+            raise StopAsyncIteration from None
+        frame = self._as_frame(item)
+        self._n += 1
+        return frame
+
+    def _as_frame(self, item: Any) -> Frame:
+        where = f"ArrayVideoSource: frame {self._n}"
+        if isinstance(item, Frame):
+            return Frame(check_rgb(item.image, where), item.stamp_s, item.index)
+        if isinstance(item, tuple) and len(item) == 2:
+            return Frame(check_rgb(item[0], where), float(item[1]), self._n)
+        return Frame(check_rgb(item, where), self._n / self.rate_hz, self._n)
+
+    async def close(self) -> None:
+        self._closed = True
+        close = getattr(self._it, "close", None)  # a generator's finally runs now
+        if close is not None:
+            close()
+
+
+# --- recorded runs -----------------------------------------------------------------------------
+
+
+def sidecar_path(video_path: str | Path) -> Path:
+    """``run/video.mp4`` -> ``run/video.frames.jsonl`` (one ``{"index", "stamp_s"}`` per frame)."""
+    p = Path(video_path)
+    return p.with_name(p.stem + ".frames.jsonl")
+
+
+_FOURCC = {".avi": "MJPG", ".mp4": "mp4v", ".mkv": "MJPG"}
+
+
+class VideoRecorder:
+    """Record frames to a video file (``.avi`` MJPEG, ``.mp4`` MPEG-4, ``.mkv``) plus its
+    :func:`sidecar_path` of stamps, flushed per frame so a cut run keeps its stamps."""
+
+    def __init__(self, path: str | Path, fps: float, size: tuple[int, int]):
+        self.path = Path(path)
+        if self.path.suffix.lower() not in _FOURCC:
+            raise ValueError(f"VideoRecorder: {self.path}: unsupported extension "
+                             f"(use one of {', '.join(sorted(_FOURCC))})")
+        if fps <= 0:
+            raise ValueError(f"VideoRecorder: {self.path}: fps must be > 0, got {fps!r}")
+        self.size = (int(size[0]), int(size[1]))  # (width_px, height_px), as OpenCV
+        fourcc = cv2.VideoWriter_fourcc(*_FOURCC[self.path.suffix.lower()])
+        self._writer = cv2.VideoWriter(str(self.path), fourcc, float(fps), self.size)
+        if not self._writer.isOpened():
+            raise VideoSourceError(self.path, "cv2.VideoWriter cannot open it for writing")
+        self._sidecar = open(sidecar_path(self.path), "w")
+        self._last: Frame | None = None
+        self.frames_written = 0
+
+    def write(self, frame: Frame) -> None:
+        w, h = self.size
+        img = check_rgb(frame.image, f"VideoRecorder: {self.path}: frame {frame.index}")
+        if img.shape[:2] != (h, w):
+            raise ValueError(f"VideoRecorder: {self.path}: frame {frame.index} is "
+                             f"{img.shape[1]}x{img.shape[0]}, the recording is {w}x{h}")
+        if self._last is not None and (frame.index <= self._last.index or frame.stamp_s < self._last.stamp_s):
+            raise ValueError(f"VideoRecorder: {self.path}: frame {frame.index} (stamp {frame.stamp_s}) "
+                             f"does not follow frame {self._last.index} (stamp {self._last.stamp_s})")
+        self._writer.write(cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+        self._sidecar.write(json.dumps({"index": int(frame.index), "stamp_s": float(frame.stamp_s)}) + "\n")
+        self._sidecar.flush()
+        self._last = frame
+        self.frames_written += 1
+
+    def close(self) -> None:
+        if self._writer is not None:
+            self._writer.release()
+            self._writer = None
+            self._sidecar.close()
+
+    def __enter__(self) -> "VideoRecorder":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class NoVideoRecorder:
+    """The null recorder: same calls, records nothing."""
+
+    frames_written = 0
+
+    def write(self, frame: Frame) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+class RecordedVideoSource(_SourceBase):
+    """Replay a :class:`VideoRecorder` file: every frame in order, stamps and indices from
+    the sidecar. Decoding runs in a worker thread, off the asyncio loop."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self._cap: cv2.VideoCapture | None = None
+        self._stamps: list[tuple[int, float]] = []
+        self._n = 0
+        self.frames_dropped = 0
+
+    async def open(self) -> None:
+        if self._cap is not None:
+            return
+        if not self.path.is_file():
+            raise VideoSourceError(self.path, "no such video file")
+        self._stamps = _read_sidecar(sidecar_path(self.path))
+        self._cap = cv2.VideoCapture(str(self.path), cv2.CAP_FFMPEG)
+        if not self._cap.isOpened():
+            raise VideoSourceError(self.path, "cv2.VideoCapture cannot open it")
+
+    async def __anext__(self) -> Frame:
+        await self.open()
+        ok, bgr = await asyncio.to_thread(self._cap.read)
+        if not ok or bgr is None:
+            raise StopAsyncIteration
+        if self._n >= len(self._stamps):
+            raise VideoSourceError(self.path, f"frame {self._n} has no line in "
+                                              f"{sidecar_path(self.path).name}")
+        index, stamp_s = self._stamps[self._n]
+        self._n += 1
+        return Frame(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), stamp_s, index)
+
+    async def close(self) -> None:
+        if self._cap is not None:
+            self._cap.release()
+        self._n = len(self._stamps)
+        self._stamps = []
+
+
+def _read_sidecar(path: Path) -> list[tuple[int, float]]:
+    if not path.is_file():
+        raise VideoSourceError(path, "sidecar of frame stamps not found")
+    out = []
+    for n, line in enumerate(path.read_text().splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            rec = json.loads(line)
+            out.append((int(rec["index"]), float(rec["stamp_s"])))
+        except (ValueError, KeyError, TypeError) as exc:
+            raise VideoSourceError(path, f"line {n}: expected {{\"index\", \"stamp_s\"}}: {exc}") from None
+    return out

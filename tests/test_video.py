@@ -1,0 +1,314 @@
+"""The MJPEG server (sitl/video_server.py) and the app's video sources (app/video.py).
+
+One contract test runs against every VideoSource implementation; the others
+check the server's behaviour (binding, many clients, slow clients) and the
+recorder's sidecar.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import socket
+import threading
+
+import cv2
+import numpy as np
+import pytest
+
+from app.video import (ArrayVideoSource, Frame, MjpegVideoSource, NoVideoRecorder, OpenCvVideoSource,
+                       RecordedVideoSource, VideoRecorder, VideoSource, VideoSourceError, sidecar_path)
+from sitl.video_server import (MjpegServer, PortInUseError, draw_counter, measure_stream_latency,
+                               read_counter)
+
+W, H = 160, 120
+RED_RGB = (220, 30, 30)
+
+
+def red_image(n: int, rng: np.random.Generator) -> np.ndarray:
+    """A red image with a little noise (so JPEG has texture) and the counter ``n`` on top."""
+    img = np.empty((H, W, 3), np.uint8)
+    img[:] = RED_RGB
+    img[40:] = np.clip(img[40:].astype(int) + rng.integers(-8, 9, img[40:].shape), 0, 255)
+    return draw_counter(img, n, block_px=8)
+
+
+def frames_list(n: int, seed: int = 0) -> list[Frame]:
+    rng = np.random.default_rng(seed)
+    return [Frame(red_image(i, rng), 0.1 + i / 30.0, i) for i in range(n)]
+
+
+class LivePublisher:
+    """Publishes ``count`` frames at ``rate_hz`` from a thread, then stops the server."""
+
+    def __init__(self, server: MjpegServer, count: int, rate_hz: float = 30.0, wait_client_s: float = 5.0):
+        self.server, self.count, self.period_s = server, count, 1.0 / rate_hz
+        self.wait_client_s = wait_client_s
+        self.thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self):
+        stop = threading.Event()
+        for _ in range(int(self.wait_client_s / 0.01)):  # the stream starts when someone watches
+            if self.server.client_stats():
+                break
+            stop.wait(0.01)
+        for f in frames_list(self.count):
+            self.server.publish(f.image, f.stamp_s)
+            stop.wait(self.period_s)
+        self.server.stop()
+
+
+def _recorded(tmp_path, ext):
+    path = tmp_path / f"video.{ext}"
+    with VideoRecorder(path, fps=30.0, size=(W, H)) as rec:
+        for f in frames_list(12):
+            rec.write(f)
+    return RecordedVideoSource(path), None
+
+
+def _opencv_file(tmp_path):
+    path = tmp_path / "video.avi"
+    with VideoRecorder(path, fps=30.0, size=(W, H)) as rec:
+        for f in frames_list(12):
+            rec.write(f)
+    return OpenCvVideoSource(str(path)), None
+
+
+def _live(source_cls):
+    def make(tmp_path):
+        server = MjpegServer(port=0).start()
+        pub = LivePublisher(server, count=20)
+        pub.thread.start()
+        return source_cls(server.url), pub
+    return make
+
+
+SOURCES = {
+    "array": lambda tmp_path: (ArrayVideoSource(frames_list(12)), None),
+    "array-generator": lambda tmp_path: (ArrayVideoSource(f.image for f in frames_list(12)), None),
+    "recorded-avi": lambda tmp_path: _recorded(tmp_path, "avi"),
+    "recorded-mp4": lambda tmp_path: _recorded(tmp_path, "mp4"),
+    "opencv-file": _opencv_file,
+    "opencv-mjpeg-stream": _live(OpenCvVideoSource),
+    "native-mjpeg-stream": _live(MjpegVideoSource),
+}
+
+
+@pytest.mark.parametrize("kind", sorted(SOURCES))
+def test_video_source_contract(kind, tmp_path):
+    """Every source: RGB frames, increasing index, non-decreasing stamps, ends, closes cleanly."""
+    source, publisher = SOURCES[kind](tmp_path)
+    assert isinstance(source, VideoSource)
+
+    async def consume():
+        got = []
+        async with source:
+            async for frame in source:
+                got.append(frame)
+        await source.close()  # idempotent
+        return got
+
+    got = asyncio.run(asyncio.wait_for(consume(), timeout=20))
+    if publisher is not None:
+        publisher.thread.join(5)
+    assert len(got) >= 3
+    for f in got:
+        assert f.image.dtype == np.uint8 and f.image.shape == (H, W, 3)
+        r, g, b = f.image[80:, :].reshape(-1, 3).mean(0)
+        assert r > 180 and g < 70 and b < 70, "frames must be RGB, not BGR"
+    indices = [f.index for f in got]
+    stamps = [f.stamp_s for f in got]
+    assert all(b > a for a, b in zip(indices, indices[1:]))
+    assert all(b >= a for a, b in zip(stamps, stamps[1:]))
+    counters = [read_counter(f.image, block_px=8) for f in got]
+    assert None not in counters and counters == sorted(set(counters))
+
+
+@pytest.mark.parametrize("kind", ["array", "recorded-avi", "opencv-mjpeg-stream"])
+def test_video_source_close_stops_iteration(kind, tmp_path):
+    source, publisher = SOURCES[kind](tmp_path)
+
+    async def run():
+        async with source:
+            first = await source.__anext__()
+        with pytest.raises(StopAsyncIteration):
+            await source.__anext__()
+        return first
+
+    assert asyncio.run(asyncio.wait_for(run(), timeout=20)).image.shape == (H, W, 3)
+    if publisher is not None:
+        publisher.thread.join(5)
+
+
+def test_recorded_keeps_stamps_and_indices(tmp_path):
+    path = tmp_path / "run.avi"
+    src = [Frame(f.image, 100.0 + 0.05 * i * i, 3 * i) for i, f in enumerate(frames_list(6))]
+    with VideoRecorder(path, fps=20.0, size=(W, H)) as rec:
+        for f in src:
+            rec.write(f)
+
+    async def read():
+        async with RecordedVideoSource(path) as s:
+            return [(f.index, f.stamp_s) async for f in s]
+
+    assert asyncio.run(read()) == [(f.index, f.stamp_s) for f in src]
+
+
+def test_recorder_flushes_sidecar_per_frame_and_checks_input(tmp_path):
+    path = tmp_path / "cut.avi"
+    rec = VideoRecorder(path, fps=30.0, size=(W, H))
+    frames = frames_list(3)
+    rec.write(frames[0])
+    rec.write(frames[1])
+    lines = sidecar_path(path).read_text().splitlines()  # before close: a cut run keeps its stamps
+    assert [json.loads(x)["index"] for x in lines] == [0, 1]
+    with pytest.raises(ValueError, match="does not follow"):
+        rec.write(frames[0])
+    with pytest.raises(ValueError, match="80x60, the recording is 160x120"):
+        rec.write(Frame(np.zeros((60, 80, 3), np.uint8), 9.0, 9))
+    rec.close()
+    rec.close()
+    with pytest.raises(ValueError, match="unsupported extension"):
+        VideoRecorder(tmp_path / "x.gif", 30.0, (W, H))
+    NoVideoRecorder().write(frames[2])
+
+
+def test_recorded_source_errors_name_the_file(tmp_path):
+    async def open_(path):
+        async with RecordedVideoSource(path):
+            pass
+
+    with pytest.raises(VideoSourceError, match="no such video file"):
+        asyncio.run(open_(tmp_path / "missing.avi"))
+    path = tmp_path / "v.avi"
+    with VideoRecorder(path, fps=30.0, size=(W, H)) as rec:
+        rec.write(frames_list(1)[0])
+    sidecar_path(path).write_text('{"index": 0}\n')
+    with pytest.raises(VideoSourceError, match=r"v\.frames\.jsonl.*line 1"):
+        asyncio.run(open_(path))
+
+
+def test_array_source_rejects_bad_frames():
+    async def read(source):
+        return [f async for f in source]
+
+    with pytest.raises(ValueError, match="frame 1: expected an \\(H, W, 3\\) uint8"):
+        asyncio.run(read(ArrayVideoSource([np.zeros((4, 4, 3), np.uint8), np.zeros((4, 4), np.uint8)])))
+
+
+@pytest.mark.parametrize("cls", [OpenCvVideoSource, MjpegVideoSource])
+def test_unreachable_stream_raises_naming_url(cls):
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    url = f"http://127.0.0.1:{port}/video"
+
+    async def open_():
+        async with cls(url, open_timeout_s=3.0):
+            pass
+
+    with pytest.raises(VideoSourceError, match=f"127.0.0.1:{port}"):
+        asyncio.run(open_())
+
+
+def test_native_source_reads_capture_stamps():
+    with MjpegServer(port=0) as server:
+        async def read():
+            async with MjpegVideoSource(server.url) as s:
+                for i in range(50):  # publish until the client has connected and read 3
+                    server.publish(frames_list(1)[0].image, stamp_s=1000.0 + i)
+                    try:
+                        return await asyncio.wait_for(s.__anext__(), 0.1)
+                    except asyncio.TimeoutError:
+                        continue
+        frame = asyncio.run(read())
+    assert frame is not None and 1000.0 <= frame.stamp_s < 1050.0 and frame.stamp_s.is_integer()
+
+
+# --- the server -------------------------------------------------------------------------------
+
+
+def test_server_binds_reports_url_and_port_in_use():
+    with MjpegServer(port=0) as a:
+        assert a.port > 0 and a.url == f"http://127.0.0.1:{a.port}/video"
+        with pytest.raises(PortInUseError, match=f"127.0.0.1:{a.port}"):
+            MjpegServer(port=a.port).start()
+        with pytest.raises(ValueError, match="RGB"):
+            a.publish(np.zeros((10, 10), np.uint8), 0.0)
+    a.stop()  # idempotent
+
+
+def _http_get(port: int, path: str) -> socket.socket:
+    s = socket.create_connection(("127.0.0.1", port), timeout=5)
+    s.sendall(f"GET {path} HTTP/1.0\r\n\r\n".encode())
+    return s
+
+
+def _read_until(s: socket.socket, marker: bytes, buf: bytes = b"", limit: int = 1 << 22) -> bytes:
+    while marker not in buf and len(buf) < limit:
+        chunk = s.recv(65536)
+        if not chunk:
+            break
+        buf += chunk
+    return buf
+
+
+def test_server_serves_multipart_with_stamp_header_and_404():
+    with MjpegServer(port=0) as server:
+        with _http_get(server.port, "/nothing") as s:
+            assert b" 404 " in _read_until(s, b"\r\n")
+        with _http_get(server.port, "/") as s:
+            head = _read_until(s, b"\r\n\r\n")
+            assert b"multipart/x-mixed-replace; boundary=" in head
+            server.publish(frames_list(1)[0].image, stamp_s=12.5)
+            part = _read_until(s, b"X-Frame-Index: 0\r\n", buf=head)
+            assert b"Content-Type: image/jpeg\r\n" in part and b"X-Timestamp: 12.500000\r\n" in part
+    assert server.client_stats()[-1].frames_sent == 1
+
+
+def test_slow_client_drops_frames_without_blocking_publisher_or_others():
+    rng = np.random.default_rng(3)
+    big = rng.integers(0, 256, size=(480, 640, 3), dtype=np.uint8)  # ~250 kB JPEGs fill buffers
+    with MjpegServer(port=0, jpeg_quality=95) as server:
+        slow = _http_get(server.port, "/video")
+        slow.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+        fast_counters: list[int] = []
+
+        async def fast_reader(n):
+            async with MjpegVideoSource(server.url) as s:
+                async for f in s:
+                    fast_counters.append(read_counter(f.image))
+                    if len(fast_counters) >= n:
+                        return
+
+        def publish_all():
+            while len(server.client_stats()) < 2:
+                threading.Event().wait(0.01)
+            for i in range(150):
+                server.publish(draw_counter(big.copy(), i), i / 30.0)
+                threading.Event().wait(0.005)
+
+        pub = threading.Thread(target=publish_all, daemon=True)
+        pub.start()
+        asyncio.run(asyncio.wait_for(fast_reader(20), timeout=30))
+        pub.join(30)
+        assert not pub.is_alive(), "publish() blocked on a client that reads nothing"
+        slow_stats = server.client_stats()[0]
+        assert slow_stats.frames_dropped > 0 and slow_stats.frames_sent < 150
+        assert fast_counters == sorted(set(fast_counters))
+        slow.close()
+
+
+def test_counter_pattern_round_trips_through_jpeg():
+    rng = np.random.default_rng(5)
+    for value in (0, 1, 0xBEEF, 2 ** 16 - 1):
+        img = draw_counter(rng.integers(0, 256, (480, 640, 3), dtype=np.uint8), value)
+        ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 60])
+        assert read_counter(cv2.imdecode(buf, cv2.IMREAD_COLOR)) == value
+    assert read_counter(rng.integers(0, 256, (480, 640, 3), dtype=np.uint8)) is None
+
+
+def test_measure_stream_latency_gets_frames_in_order():
+    result = measure_stream_latency(seconds=1.0, width_px=320, height_px=240)
+    assert result["frames_received"] >= 5 and result["in_order"]
+    assert 0.0 < result["median_ms"] <= result["p90_ms"] <= result["max_ms"]
