@@ -1,0 +1,319 @@
+"""Procedural cars: a typed shape spec (YAML), a random generator, and the geometry.
+
+The car frame is FRD-like: origin on the ground under the car's centre, x forward
+(toward the headlights), y to the car's right, z down; everything above the ground
+has negative z. Lengths along x, widths along y, heights are metres above ground.
+
+Profile (side view, x to the right, the front on the right)::
+
+              B'________roof________B
+             / rear            wind- \\
+            /  window          shield \\
+      _____A'                          A________
+     | trunk        cabin                 hood  |   <- belt_height_m
+     |______________________________________________|   <- ground_clearance_m
+         (wheel)                    (wheel)
+
+``A`` is ``hood_length_m`` behind the front, ``A'`` is ``trunk_length_m`` ahead of
+the rear; the windshield and rear window rise over ``windshield_run_m`` and
+``rear_window_run_m`` (0 = vertical). A pickup's trunk is its open bed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from config import CONFIG_DIR, ConfigError, bounded, load_file
+
+from .car_parts import Category, ConvexHull3, Part, build_parts, car_category
+
+Style = Literal["sedan", "hatchback", "suv", "van", "pickup"]
+STYLES: tuple[str, ...] = ("sedan", "hatchback", "suv", "van", "pickup")
+RGB = tuple[float, float, float]
+TEMPLATE_CAR = "template"
+CARS_DIR = CONFIG_DIR / "cars"
+
+
+def _rgb(default: RGB):
+    return bounded(default, lo=0.0, hi=1.0)
+
+
+@dataclass(frozen=True)
+class CarSpec:
+    """Shape parameters (metres) and colours (RGB in 0..1) of one procedural car."""
+
+    style: Style = "sedan"
+    length_m: float = bounded(4.7, lo=2.5, hi=7.5)
+    width_m: float = bounded(1.82, lo=1.3, hi=2.6)
+    height_m: float = bounded(1.45, lo=0.9, hi=3.2)  # roof top above the ground
+    belt_height_m: float = bounded(0.92, lo=0.4, hi=2.0)  # top of the lower body (hood, sills)
+    ground_clearance_m: float = bounded(0.15, lo=0.03, hi=0.7)
+    hood_length_m: float = bounded(1.1, lo=0.0, hi=3.5)  # front face -> windshield base
+    trunk_length_m: float = bounded(0.9, lo=0.0, hi=3.5)  # rear face -> rear-window base (pickup: bed)
+    windshield_run_m: float = bounded(0.75, lo=0.0, hi=2.0)  # horizontal run of the windshield
+    rear_window_run_m: float = bounded(0.6, lo=0.0, hi=2.0)
+    cabin_width_m: float = bounded(1.6, lo=0.8, hi=2.6)
+    pillar_m: float = bounded(0.07, lo=0.02, hi=0.3)  # frame around each window
+    bumper_depth_m: float = bounded(0.06, lo=0.0, hi=0.3)
+    wheel_radius_m: float = bounded(0.33, lo=0.15, hi=0.7)
+    wheel_width_m: float = bounded(0.22, lo=0.08, hi=0.5)
+    track_m: float = bounded(1.62, lo=0.8, hi=2.6)  # between the wheels' mid-planes
+    wheelbase_m: float = bounded(2.78, lo=1.2, hi=5.0)
+    axle_offset_m: float = bounded(0.05, lo=-1.5, hi=1.5)  # wheelbase centre ahead of car centre
+    headlight_width_m: float = bounded(0.3, lo=0.05, hi=0.8)
+    headlight_height_m: float = bounded(0.11, lo=0.03, hi=0.4)
+    headlight_inset_m: float = bounded(0.25, lo=0.03, hi=1.2)  # body side -> light centre
+    headlight_z_m: float = bounded(0.74, lo=0.1, hi=1.8)  # light centre above ground
+    taillight_width_m: float = bounded(0.28, lo=0.05, hi=0.8)
+    taillight_height_m: float = bounded(0.12, lo=0.03, hi=0.4)
+    taillight_inset_m: float = bounded(0.2, lo=0.03, hi=1.2)
+    taillight_z_m: float = bounded(0.8, lo=0.1, hi=2.0)
+    mirror_width_m: float = bounded(0.17, lo=0.04, hi=0.4)  # lateral
+    mirror_height_m: float = bounded(0.11, lo=0.03, hi=0.3)
+    mirror_depth_m: float = bounded(0.07, lo=0.02, hi=0.2)  # along x
+    mirror_stalk_m: float = bounded(0.05, lo=0.0, hi=0.3)  # body side -> housing
+    mirror_setback_m: float = bounded(0.22, lo=0.0, hi=1.5)  # behind the windshield base
+    body_rgb: RGB = _rgb((0.62, 0.05, 0.06))
+    window_rgb: RGB = _rgb((0.08, 0.12, 0.16))
+    wheel_rgb: RGB = _rgb((0.06, 0.06, 0.06))
+    headlight_rgb: RGB = _rgb((0.95, 0.95, 0.85))
+    taillight_rgb: RGB = _rgb((0.8, 0.05, 0.05))
+    mirror_rgb: RGB = _rgb((0.62, 0.05, 0.06))
+
+    def __post_init__(self):
+        for problem in _sanity_problems(self):
+            raise ValueError(problem)
+
+    # --- derived geometry, shared by build_car and the checks ---
+    @property
+    def cabin_height_m(self) -> float:
+        return self.height_m - self.belt_height_m
+
+    @property
+    def roof_length_m(self) -> float:
+        return (self.length_m - self.hood_length_m - self.trunk_length_m
+                - self.windshield_run_m - self.rear_window_run_m)
+
+    @property
+    def axle_x_m(self) -> tuple[float, float]:
+        """(front, rear) axle positions along x."""
+        h = self.wheelbase_m / 2
+        return self.axle_offset_m + h, self.axle_offset_m - h
+
+    @property
+    def wheel_outer_y_m(self) -> float:
+        return self.track_m / 2 + self.wheel_width_m / 2
+
+
+def _sanity_problems(s: CarSpec) -> list[str]:
+    """Cross-field checks, each message naming the fields involved."""
+    p = []
+    half_l, half_w = s.length_m / 2, s.width_m / 2
+    if s.belt_height_m - s.ground_clearance_m < 0.2:
+        p.append(f"belt_height_m ({s.belt_height_m}) must be >= ground_clearance_m + 0.2")
+    if s.cabin_height_m < 0.25:
+        p.append(f"height_m ({s.height_m}) must be >= belt_height_m + 0.25 (the cabin)")
+    if s.cabin_width_m > s.width_m:
+        p.append(f"cabin_width_m ({s.cabin_width_m}) must be <= width_m ({s.width_m})")
+    if s.roof_length_m < 0.3:
+        p.append(f"roof too short ({s.roof_length_m:.2f} m): length_m - hood_length_m - trunk_length_m"
+                 " - windshield_run_m - rear_window_run_m must be >= 0.3 (the cabin inside the body)")
+    if s.style == "pickup" and s.trunk_length_m < 0.8:
+        p.append(f"trunk_length_m ({s.trunk_length_m}) is a pickup's bed and must be >= 0.8")
+    if not half_w < s.wheel_outer_y_m <= half_w + 0.08:
+        p.append(f"track_m/2 + wheel_width_m/2 ({s.wheel_outer_y_m:.3f}) must be in "
+                 f"(width_m/2, width_m/2 + 0.08] (wheels flush with the body side)")
+    if s.track_m / 2 - s.wheel_width_m / 2 < 0.2:
+        p.append("track_m too narrow for wheel_width_m")
+    if 2 * s.wheel_radius_m >= s.belt_height_m:
+        p.append(f"wheel_radius_m ({s.wheel_radius_m}) must be < belt_height_m / 2")
+    if s.wheel_radius_m <= s.ground_clearance_m + 0.05:
+        p.append(f"wheel_radius_m ({s.wheel_radius_m}) must be > ground_clearance_m + 0.05")
+    front, rear = s.axle_x_m
+    if front + s.wheel_radius_m > half_l - 0.05 or rear - s.wheel_radius_m < -half_l + 0.05:
+        p.append("wheelbase_m and axle_offset_m put a wheel outside length_m")
+    for name in ("headlight", "taillight"):
+        w, h = getattr(s, f"{name}_width_m"), getattr(s, f"{name}_height_m")
+        inset, z = getattr(s, f"{name}_inset_m"), getattr(s, f"{name}_z_m")
+        if inset - w / 2 < 0.01 or inset + w / 2 > half_w - 0.02:
+            p.append(f"{name}_inset_m ({inset}) with {name}_width_m ({w}) puts the light off the body")
+        if z - h / 2 < s.ground_clearance_m + 0.03 or z + h / 2 > s.belt_height_m:
+            p.append(f"{name}_z_m ({z}) with {name}_height_m ({h}) must lie between "
+                     "ground_clearance_m + 0.03 and belt_height_m")
+    if s.belt_height_m + 0.04 + s.mirror_height_m > s.height_m - 0.05:
+        p.append("mirror_height_m too tall for the cabin")
+    if s.mirror_setback_m + s.mirror_depth_m / 2 > s.length_m - s.hood_length_m - s.trunk_length_m:
+        p.append("mirror_setback_m puts the mirror behind the cabin")
+    return p
+
+
+# --- loading -------------------------------------------------------------------------------
+
+
+def shipped_car_names() -> list[str]:
+    """Names of the cars in ``config/cars/`` (file stems), sorted."""
+    return sorted(p.stem for p in CARS_DIR.glob("*.yaml"))
+
+
+def evaluation_car_names() -> list[str]:
+    """The shipped cars other than the template (the evaluation set)."""
+    return [n for n in shipped_car_names() if n != TEMPLATE_CAR]
+
+
+def load_car(name_or_path: str | Path) -> CarSpec:
+    """A shipped car by name (``config/cars/NAME.yaml``) or a YAML file by path."""
+    text = str(name_or_path)
+    looks_like_path = isinstance(name_or_path, Path) or "/" in text or text.endswith((".yaml", ".yml"))
+    if looks_like_path:
+        return load_file(CarSpec, Path(text))
+    path = CARS_DIR / f"{text}.yaml"
+    if not path.is_file():
+        raise ConfigError(str(CARS_DIR), text,
+                          f"unknown car (shipped: {', '.join(shipped_car_names())})")
+    return load_file(CarSpec, path)
+
+
+# --- the model -----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class CarModel:
+    """The geometry of one car in its own frame (see the module docstring).
+
+    ``keypoint_tolerance_m`` is how far in front of a keypoint its own part's
+    surface may lie and the keypoint still count as visible (0.03 m for points on
+    a face; a mirror's keypoint is the housing centre).
+    """
+
+    spec: CarSpec
+    parts: tuple[Part, ...]
+    keypoints_car_m: dict[str, np.ndarray]
+    keypoint_tolerance_m: dict[str, float]
+    hull: ConvexHull3
+    category: Category
+
+    @property
+    def hull_points_car_m(self) -> np.ndarray:
+        return self.hull.vertices_m
+
+    def distance_to_hull_m(self, p_car) -> float | np.ndarray:
+        """Signed distance (m) from point(s) in the car frame to the convex hull; < 0 inside."""
+        return self.hull.signed_distance_m(p_car)
+
+    def keypoint_array_car_m(self) -> np.ndarray:
+        """(14, 3) keypoints in the category's order."""
+        return np.stack([self.keypoints_car_m[n] for n in self.category.keypoint_names])
+
+    def parts_of(self, instance: str) -> list[Part]:
+        return [p for p in self.parts if p.instance == instance]
+
+
+def build_car(spec: CarSpec) -> CarModel:
+    """Parts, keypoints and hull of ``spec`` in the car frame."""
+    category = car_category()
+    parts, keypoints, tolerance = build_parts(spec)
+    missing = set(category.instance_names[1:]) - {p.instance for p in parts}
+    if missing or set(keypoints) != set(category.keypoint_names):
+        raise AssertionError(f"car builder missed instances {missing} or keypoints")
+    hull = ConvexHull3(np.concatenate([p.surface_points_car_m() for p in parts]))
+    ordered = {n: keypoints[n] for n in category.keypoint_names}
+    return CarModel(spec, tuple(parts), ordered, tolerance, hull, category)
+
+
+# --- random cars ---------------------------------------------------------------------------
+
+# Per style: uniform ranges (lo, hi) of the main proportions, metres.
+_STYLE_RANGES: dict[str, dict[str, tuple[float, float]]] = {
+    "sedan": dict(length=(4.2, 5.0), width=(1.72, 1.9), height=(1.38, 1.52), belt=(0.84, 0.98),
+                  clearance=(0.12, 0.18), hood=(0.95, 1.25), trunk=(0.75, 1.05), ws=(0.6, 0.9),
+                  rear=(0.45, 0.75), radius=(0.3, 0.34), cabin_inset=(0.12, 0.3), roof=(0.8, 1.2),
+                  front_oh=(0.4, 0.6), rear_oh=(0.45, 0.75)),
+    "hatchback": dict(length=(3.6, 4.3), width=(1.65, 1.8), height=(1.42, 1.56), belt=(0.84, 0.96),
+                      clearance=(0.12, 0.17), hood=(0.8, 1.0), trunk=(0.0, 0.12), ws=(0.55, 0.8),
+                      rear=(0.2, 0.4), radius=(0.28, 0.32), cabin_inset=(0.1, 0.25), roof=(0.9, 1.3),
+                      front_oh=(0.35, 0.5), rear_oh=(0.3, 0.45)),
+    "suv": dict(length=(4.4, 4.95), width=(1.82, 1.98), height=(1.66, 1.86), belt=(1.05, 1.2),
+                clearance=(0.2, 0.26), hood=(0.95, 1.2), trunk=(0.0, 0.1), ws=(0.45, 0.65),
+                rear=(0.08, 0.2), radius=(0.35, 0.4), cabin_inset=(0.05, 0.15), roof=(1.2, 1.9),
+                front_oh=(0.4, 0.55), rear_oh=(0.4, 0.6)),
+    "van": dict(length=(4.8, 5.6), width=(1.9, 2.05), height=(1.95, 2.4), belt=(1.0, 1.15),
+                clearance=(0.16, 0.22), hood=(0.45, 0.8), trunk=(0.0, 0.0), ws=(0.35, 0.6),
+                rear=(0.0, 0.05), radius=(0.32, 0.36), cabin_inset=(0.04, 0.12), roof=(2.0, 3.5),
+                front_oh=(0.35, 0.5), rear_oh=(0.35, 0.6)),
+    "pickup": dict(length=(5.0, 5.8), width=(1.85, 2.0), height=(1.75, 1.95), belt=(1.15, 1.3),
+                   clearance=(0.22, 0.3), hood=(1.2, 1.5), trunk=(1.6, 2.1), ws=(0.45, 0.65),
+                   rear=(0.03, 0.08), radius=(0.36, 0.42), cabin_inset=(0.08, 0.2), roof=(0.6, 1.0),
+                   front_oh=(0.45, 0.6), rear_oh=(0.7, 1.0)),
+}
+
+
+def random_car(rng: np.random.Generator, style: str | None = None) -> CarSpec:
+    """A random valid car; ``style`` None draws one of :data:`STYLES` too.
+
+    Proportions come from per-style ranges; hood, trunk and window runs shrink
+    together when the roof would be shorter than the style's minimum. Mirrors
+    take the body colour half the time (the hard case of the paper).
+    """
+    style = str(rng.choice(STYLES)) if style is None else style
+    if style not in _STYLE_RANGES:
+        raise ValueError(f"style must be one of {', '.join(STYLES)}, got {style!r}")
+    u = {k: float(rng.uniform(lo, hi)) for k, (lo, hi) in _STYLE_RANGES[style].items()}
+    length, width, r = u["length"], u["width"], u["radius"]
+    runs = np.array([u["hood"], u["trunk"], u["ws"], u["rear"]])
+    if length - runs.sum() < u["roof"]:
+        runs *= (length - u["roof"]) / runs.sum()
+    wheel_w = float(rng.uniform(0.17, 0.2)) + 0.15 * (r - 0.28)
+    track = width - wheel_w + 2 * float(rng.uniform(0.005, 0.03))
+    front_oh, rear_oh = r + u["front_oh"], r + u["rear_oh"]
+    head_w, tail_w = float(rng.uniform(0.18, 0.36)), float(rng.uniform(0.14, 0.34))
+    head_h, tail_h = float(rng.uniform(0.07, 0.15)), float(rng.uniform(0.07, 0.18))
+    body = _random_body_rgb(rng)
+    return CarSpec(
+        style=style, length_m=length, width_m=width, height_m=u["height"],
+        belt_height_m=u["belt"], ground_clearance_m=u["clearance"],
+        hood_length_m=float(runs[0]), trunk_length_m=float(runs[1]),
+        windshield_run_m=float(runs[2]), rear_window_run_m=float(runs[3]),
+        cabin_width_m=width - u["cabin_inset"], pillar_m=float(rng.uniform(0.05, 0.09)),
+        bumper_depth_m=float(rng.uniform(0.0, 0.1)),
+        wheel_radius_m=r, wheel_width_m=wheel_w, track_m=track,
+        wheelbase_m=length - front_oh - rear_oh, axle_offset_m=(rear_oh - front_oh) / 2,
+        headlight_width_m=head_w, headlight_height_m=head_h,
+        headlight_inset_m=head_w / 2 + float(rng.uniform(0.04, 0.14)),
+        headlight_z_m=u["belt"] - head_h / 2 - float(rng.uniform(0.03, 0.12)),
+        taillight_width_m=tail_w, taillight_height_m=tail_h,
+        taillight_inset_m=tail_w / 2 + float(rng.uniform(0.03, 0.12)),
+        taillight_z_m=u["belt"] - tail_h / 2 - float(rng.uniform(0.02, 0.15)),
+        mirror_width_m=float(rng.uniform(0.12, 0.21)), mirror_height_m=float(rng.uniform(0.08, 0.13)),
+        mirror_depth_m=float(rng.uniform(0.05, 0.09)), mirror_stalk_m=float(rng.uniform(0.02, 0.08)),
+        mirror_setback_m=float(runs[2]) * float(rng.uniform(0.15, 0.35)) + 0.05,
+        body_rgb=body, window_rgb=_uniform_rgb(rng, (0.03, 0.03, 0.05), (0.2, 0.25, 0.3)),
+        wheel_rgb=_uniform_rgb(rng, (0.03,) * 3, (0.13,) * 3, grey=True),
+        headlight_rgb=_uniform_rgb(rng, (0.85, 0.85, 0.7), (1.0, 1.0, 1.0)),
+        taillight_rgb=_uniform_rgb(rng, (0.6, 0.0, 0.0), (0.95, 0.15, 0.12)),
+        mirror_rgb=body if rng.random() < 0.5 else _uniform_rgb(rng, (0.03,) * 3, (0.3,) * 3, grey=True),
+    )
+
+
+def _uniform_rgb(rng, lo, hi, grey: bool = False) -> RGB:
+    if grey:
+        g = float(rng.uniform(lo[0], hi[0]))
+        return (g, g, g)
+    return tuple(float(rng.uniform(a, b)) for a, b in zip(lo, hi))
+
+
+def _random_body_rgb(rng) -> RGB:
+    """Car paints: greys and whites often, saturated colours otherwise."""
+    if rng.random() < 0.4:
+        g = float(rng.uniform(0.1, 0.95))
+        return (g, g, g)
+    rgb = rng.uniform(0.0, 1.0, 3)
+    rgb[rng.integers(3)] = rng.uniform(0.5, 1.0)
+    return tuple(float(c) for c in np.clip(rgb, 0.0, 1.0))
+
+
+__all__ = ["CarModel", "CarSpec", "STYLES", "TEMPLATE_CAR", "build_car", "evaluation_car_names",
+           "load_car", "random_car", "shipped_car_names"]

@@ -1,0 +1,413 @@
+"""The car category (classes, instances, keypoints), car parts as geoms, and hull maths.
+
+``config/categories/car.yaml`` is the data; :func:`load_category` reads it into a
+frozen :class:`Category` with name -> id lookups. A :class:`Part` is one MuJoCo
+geom in the car frame (FRD-like: x forward, y right, z down, origin on the ground
+under the car's centre). :class:`ConvexHull3` gives the signed distance from a
+point to the convex hull of the car's parts (negative inside).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+from scipy.spatial import ConvexHull
+
+from config import config_path, load_file
+from control.geometry import rot_x
+
+GeomType = Literal["box", "cylinder", "ellipsoid", "capsule"]
+
+
+# --- category ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class InstanceSpec:
+    """A per-pixel label of the renders; ``class_name`` is its semantic class."""
+
+    name: str
+    class_name: str
+
+
+@dataclass(frozen=True)
+class KeypointSpec:
+    """A keypoint, and the instance whose mask it lies on."""
+
+    name: str
+    instance: str
+
+
+@dataclass(frozen=True)
+class Category:
+    """Classes, instances and keypoints of an object category; ids are list positions."""
+
+    classes: tuple[str, ...]
+    instances: tuple[InstanceSpec, ...]
+    keypoints: tuple[KeypointSpec, ...]
+
+    def __post_init__(self):
+        for label, names in (("classes", self.classes), ("instances", self.instance_names),
+                             ("keypoints", self.keypoint_names)):
+            dup = sorted({n for n in names if names.count(n) > 1})
+            if dup:
+                raise ValueError(f"{label}: duplicate names {dup}")
+        for inst in self.instances:
+            if inst.class_name not in self.classes:
+                raise ValueError(f"instances: {inst.name}: unknown class_name {inst.class_name!r}")
+        for kp in self.keypoints:
+            if kp.instance not in self.instance_names:
+                raise ValueError(f"keypoints: {kp.name}: unknown instance {kp.instance!r}")
+        if not self.classes or self.classes[0] != "background" or self.instances[0].name != "background":
+            raise ValueError("classes and instances must start with 'background' (id 0)")
+
+    @property
+    def instance_names(self) -> tuple[str, ...]:
+        return tuple(i.name for i in self.instances)
+
+    @property
+    def keypoint_names(self) -> tuple[str, ...]:
+        return tuple(k.name for k in self.keypoints)
+
+    def class_id(self, name: str) -> int:
+        return _index(self.classes, name, "class")
+
+    def instance_id(self, name: str) -> int:
+        return _index(self.instance_names, name, "instance")
+
+    def keypoint_id(self, name: str) -> int:
+        return _index(self.keypoint_names, name, "keypoint")
+
+    def class_of_instance(self, instance: str | int) -> int:
+        """Semantic class id of an instance (given by name or id)."""
+        i = instance if isinstance(instance, int) else self.instance_id(instance)
+        return self.class_id(self.instances[i].class_name)
+
+    def instance_to_class_lut(self) -> np.ndarray:
+        """uint8 lookup table: ``class_labels = lut[instance_labels]``."""
+        return np.array([self.class_of_instance(i) for i in range(len(self.instances))], np.uint8)
+
+    def keypoint_instance_ids(self) -> np.ndarray:
+        """(K,) the instance id each keypoint lies on."""
+        return np.array([self.instance_id(k.instance) for k in self.keypoints], dtype=int)
+
+
+def _index(names: tuple[str, ...], name: str, what: str) -> int:
+    try:
+        return names.index(name)
+    except ValueError:
+        raise KeyError(f"unknown {what} {name!r} (known: {', '.join(names)})") from None
+
+
+def load_category(path: str | Path | None = None) -> Category:
+    """The category from ``path`` (default: the shipped ``config/categories/car.yaml``)."""
+    if path is None:
+        return car_category()
+    return load_file(Category, path)
+
+
+@lru_cache(maxsize=1)
+def car_category() -> Category:
+    """The shipped car category (cached: it is immutable)."""
+    return load_file(Category, config_path("categories/car.yaml"))
+
+
+# --- parts ---------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class Part:
+    """One geom of the car, in the car frame.
+
+    ``size`` follows MuJoCo: box half-extents (3); cylinder/capsule (radius,
+    half-length) along the part's own z axis; ellipsoid semi-axes (3).
+    ``R_car_part`` is the rotation of the geom frame in the car frame.
+    """
+
+    name: str
+    instance: str
+    geom_type: GeomType
+    size: tuple[float, ...]
+    pos_car_m: np.ndarray
+    R_car_part: np.ndarray
+    rgba: tuple[float, float, float, float]
+
+    def __post_init__(self):
+        object.__setattr__(self, "pos_car_m", np.asarray(self.pos_car_m, dtype=float).reshape(3))
+        object.__setattr__(self, "R_car_part", np.asarray(self.R_car_part, dtype=float).reshape(3, 3))
+        if any(s <= 0 for s in self.size):
+            raise ValueError(f"part {self.name}: sizes must be positive, got {self.size}")
+
+    def surface_points_car_m(self, n_ring: int = 16) -> np.ndarray:
+        """Points on the part whose convex hull contains it (corners or rim samples)."""
+        s = self.size
+        if self.geom_type in ("box", "ellipsoid"):
+            signs = np.array([[i, j, k] for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)], float)
+            local = signs * np.asarray(s[:3])
+        else:
+            r, h = s[0], s[1]
+            a = np.linspace(0, 2 * np.pi, n_ring, endpoint=False)
+            ring = np.stack([r * np.cos(a), r * np.sin(a)], -1) / np.cos(np.pi / n_ring)
+            if self.geom_type == "capsule":
+                h = h + r
+            local = np.concatenate([np.c_[ring, np.full(n_ring, z)] for z in (-h, h)])
+        return local @ self.R_car_part.T + self.pos_car_m
+
+
+def box_part(name, instance, half_m, pos_m, rgb, R=None) -> Part:
+    return Part(name, instance, "box", tuple(float(h) for h in half_m), np.asarray(pos_m, float),
+                np.eye(3) if R is None else R, (*rgb, 1.0))
+
+
+# --- convex hull ---------------------------------------------------------------------------
+
+
+class ConvexHull3:
+    """Signed distance to the convex hull of a point set (negative inside).
+
+    Inside, the distance is the largest facet-plane offset (exact for a convex
+    set); outside, it is the distance to the nearest hull triangle.
+    """
+
+    def __init__(self, points_m: np.ndarray):
+        self.points_m = np.asarray(points_m, dtype=float)
+        hull = ConvexHull(self.points_m)
+        self.vertices_m = self.points_m[hull.vertices]
+        self._planes = hull.equations  # (F, 4): n . x + d <= 0 inside, |n| = 1
+        self._tris = self.points_m[hull.simplices]  # (F, 3, 3)
+
+    def signed_distance_m(self, p_m) -> np.ndarray | float:
+        p = np.asarray(p_m, dtype=float)
+        pts = np.atleast_2d(p)
+        plane = pts @ self._planes[:, :3].T + self._planes[:, 3]  # (N, F)
+        out = plane.max(axis=1)
+        outside = out > 0
+        if outside.any():
+            out[outside] = _min_dist_to_triangles(pts[outside], self._tris)
+        return float(out[0]) if p.ndim == 1 else out
+
+
+def _min_dist_to_triangles(p: np.ndarray, tris: np.ndarray) -> np.ndarray:
+    """Distance from each point (N, 3) to the nearest of the triangles (F, 3, 3)."""
+    a, b, c = (tris[None, :, i, :] for i in range(3))
+    q = closest_point_on_triangles(p[:, None, :], a, b, c)
+    return np.linalg.norm(q - p[:, None, :], axis=-1).min(axis=1)
+
+
+def closest_point_on_triangles(p, a, b, c) -> np.ndarray:
+    """Closest point on triangle abc to p, broadcast (Ericson, Real-Time Collision Detection 5.1.5)."""
+    ab, ac, ap = b - a, c - a, p - a
+    d1, d2 = _dot(ab, ap), _dot(ac, ap)
+    bp = p - b
+    d3, d4 = _dot(ab, bp), _dot(ac, bp)
+    cp = p - c
+    d5, d6 = _dot(ab, cp), _dot(ac, cp)
+    va, vb, vc = d3 * d6 - d5 * d4, d5 * d2 - d1 * d6, d1 * d4 - d3 * d2
+    denom = va + vb + vc
+    denom = np.where(np.abs(denom) < 1e-18, 1e-18, denom)
+    v, w = vb / denom, vc / denom
+    result = a + ab * v[..., None] + ac * w[..., None]  # interior
+    # Edge and vertex regions, in reverse priority so the first true case wins.
+    cases = [
+        ((va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0),
+         b + (c - b) * _safe_div(d4 - d3, (d4 - d3) + (d5 - d6))[..., None]),
+        ((vb <= 0) & (d2 >= 0) & (d6 <= 0), a + ac * _safe_div(d2, d2 - d6)[..., None]),
+        ((vc <= 0) & (d1 >= 0) & (d3 <= 0), a + ab * _safe_div(d1, d1 - d3)[..., None]),
+        ((d6 >= 0) & (d5 <= d6), np.broadcast_to(c, result.shape)),
+        ((d3 >= 0) & (d4 <= d3), np.broadcast_to(b, result.shape)),
+        ((d1 <= 0) & (d2 <= 0), np.broadcast_to(a, result.shape)),
+    ]
+    for mask, value in cases:
+        result = np.where(mask[..., None], value, result)
+    return result
+
+
+def _dot(u, v):
+    return np.einsum("...i,...i->...", u, v)
+
+
+def _safe_div(n, d):
+    return n / np.where(np.abs(d) < 1e-18, 1e-18, d)
+
+
+# --- the car's parts from its spec ---------------------------------------------------------
+
+WINDOW_T_M = 0.012  # thickness of window and light geoms
+FACE_TOL_M = 0.03  # visibility tolerance of a keypoint on a face
+
+
+def build_parts(s) -> tuple[list[Part], dict[str, np.ndarray], dict[str, float]]:
+    """Geoms, keypoints and keypoint tolerances of a :class:`sitl.car.CarSpec`.
+
+    Each keypoint is on its own part's surface, except a mirror's, which is the
+    housing's centre (tolerance: its largest half-extent plus 2 cm).
+    """
+    parts = _lower_body(s) + _wheels(s) + _lights(s)
+    cabin, kps = _cabin(s)
+    mirrors, mirror_kps, mirror_tol = _mirrors(s)
+    parts += cabin + mirrors
+    kps.update(_wheel_keypoints(s))
+    kps.update(_light_keypoints(s))
+    kps.update(mirror_kps)
+    tol = {name: FACE_TOL_M for name in kps}
+    tol.update(mirror_tol)
+    return parts, kps, tol
+
+
+def _span_box(name, instance, lo, hi, rgb) -> Part:
+    """An axis-aligned box between corners ``lo`` and ``hi`` (car frame)."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    return box_part(name, instance, np.abs(hi - lo) / 2, (lo + hi) / 2, rgb)
+
+
+def _lower_body(s) -> list[Part]:
+    hl, hw = s.length_m / 2, s.width_m / 2
+    zb, zc = -s.belt_height_m, -s.ground_clearance_m
+    rgb = s.body_rgb
+    if s.style == "pickup":
+        x_bed = -hl + s.trunk_length_m
+        wall = 0.06
+        z_floor = -(s.ground_clearance_m + 0.35 * (s.belt_height_m - s.ground_clearance_m))
+        parts = [
+            _span_box("body_front", "body", (x_bed, -hw, zb), (hl, hw, zc), rgb),
+            _span_box("bed_floor", "body", (-hl, -hw, z_floor), (x_bed, hw, zc), rgb),
+            _span_box("bed_wall_l", "body", (-hl, -hw, zb), (x_bed, -hw + wall, z_floor), rgb),
+            _span_box("bed_wall_r", "body", (-hl, hw - wall, zb), (x_bed, hw, z_floor), rgb),
+            _span_box("tailgate", "body", (-hl, -hw + wall, zb), (-hl + wall, hw - wall, z_floor), rgb),
+        ]
+    else:
+        parts = [_span_box("body_lower", "body", (-hl, -hw, zb), (hl, hw, zc), rgb)]
+    bumper_rgb = tuple(0.75 * c for c in rgb)
+    for end, sign, light in (("front", 1, "headlight"), ("rear", -1, "taillight")):
+        top = getattr(s, f"{light}_z_m") - getattr(s, f"{light}_height_m") / 2 - 0.03
+        bottom = s.ground_clearance_m + 0.03
+        if s.bumper_depth_m > 0 and top - bottom > 0.05:
+            x0, x1 = sign * (hl - 0.05), sign * (hl + s.bumper_depth_m)
+            parts.append(_span_box(f"bumper_{end}", "body", (min(x0, x1), -hw + 0.02, -top),
+                                   (max(x0, x1), hw - 0.02, -bottom), bumper_rgb))
+    return parts
+
+
+def _slab(a_xz, b_xz, out_sign: float, width_m: float, thick_m: float):
+    """A box whose outer face is the strip from a to b (x-z profile points), full width.
+
+    Returns (centre, R_car_part, half_sizes, unit vector b->a, outward normal).
+    """
+    a, b = np.array([a_xz[0], 0.0, a_xz[1]]), np.array([b_xz[0], 0.0, b_xz[1]])
+    length = float(np.linalg.norm(b - a))
+    d = (b - a) / length
+    n = np.cross(d, [0.0, 1.0, 0.0])
+    if n[0] * out_sign < 0:
+        d, n = -d, -n
+    R = np.column_stack([d, [0.0, 1.0, 0.0], n])
+    centre = (a + b) / 2 - n * thick_m / 2
+    return centre, R, (length / 2, width_m / 2, thick_m / 2), (a - b) / length, n, a, b
+
+
+def _cabin(s) -> tuple[list[Part], dict[str, np.ndarray]]:
+    hl, cw, h, pil = s.length_m / 2, s.cabin_width_m, s.cabin_height_m, s.pillar_m
+    x_fb, x_rb = hl - s.hood_length_m, -hl + s.trunk_length_m
+    zb, zr = -s.belt_height_m, -s.height_m
+    x_roof_f, x_roof_r = x_fb - s.windshield_run_m, x_rb + s.rear_window_run_m
+    parts = [_span_box("cabin_roof", "body", (x_roof_r, -cw / 2, zr), (x_roof_f, cw / 2, zb), s.body_rgb)]
+    kps = {}
+    for tag, a, b, out, run, kp in (
+            ("windshield", (x_fb, zb), (x_roof_f, zr), 1.0, s.windshield_run_m, "windshield"),
+            ("rear_window", (x_rb, zb), (x_roof_r, zr), -1.0, s.rear_window_run_m, "rearwindow")):
+        length = np.hypot(run, h)
+        thick = max(0.06, run * h / length + 0.03)
+        c, R, half, to_a, n, a3, b3 = _slab(a, b, out, cw, thick)
+        parts.append(Part(f"cabin_{tag}_frame", "body", "box", half, c, R, (*s.body_rgb, 1.0)))
+        win_half = (half[0] - pil, half[1] - pil, WINDOW_T_M / 2)
+        parts.append(Part(f"{tag}", "window", "box", win_half, (a3 + b3) / 2 + n * WINDOW_T_M / 2,
+                          R, (*s.window_rgb, 1.0)))
+        corner = b3 + to_a * (pil + 0.02) + n * WINDOW_T_M
+        for side, sign in (("l", -1.0), ("r", 1.0)):
+            kps[f"{kp}_u{side}"] = corner + np.array([0.0, sign * (cw / 2 - pil - 0.02), 0.0])
+    parts += _side_windows(s, x_fb, x_rb, zb, zr)
+    return parts, kps
+
+
+def _side_windows(s, x_fb, x_rb, zb, zr) -> list[Part]:
+    """Side windows: rectangles inside the cabin's side trapezoid, split by B/C pillars."""
+    h, pil, cw = s.cabin_height_m, s.pillar_m, s.cabin_width_m
+    top = h - pil
+    x_front = x_fb - s.windshield_run_m * top / h - pil
+    x_rear = x_rb + s.rear_window_run_m * top / h + pil
+    span = x_front - x_rear
+    if span < 0.2:
+        return []
+    n = max(1, int(round(span / 1.15)))
+    gap = 0.08 if n > 1 else 0.0
+    each = (span - gap * (n - 1)) / n
+    parts = []
+    for side, sign in (("l", -1.0), ("r", 1.0)):
+        for i in range(n):
+            x0 = x_rear + i * (each + gap)
+            y = sign * (cw / 2 + WINDOW_T_M / 2)
+            parts.append(box_part(f"side_window_{side}{i}", "window", (each / 2, WINDOW_T_M / 2, (top - pil) / 2),
+                                  (x0 + each / 2, y, zb - pil - (top - pil) / 2), s.window_rgb))
+    return parts
+
+
+WHEELS = (("lf", 0, -1.0), ("rf", 0, 1.0), ("lb", 1, -1.0), ("rb", 1, 1.0))
+
+
+def _wheels(s) -> list[Part]:
+    R = rot_x(np.pi / 2)  # cylinder axis (local z) along the car's y
+    return [Part(f"wheel_{tag}", f"wheel_{tag}", "cylinder", (s.wheel_radius_m, s.wheel_width_m / 2),
+                 (s.axle_x_m[axle], sign * s.track_m / 2, -s.wheel_radius_m), R, (*s.wheel_rgb, 1.0))
+            for tag, axle, sign in WHEELS]
+
+
+def _wheel_keypoints(s) -> dict[str, np.ndarray]:
+    return {f"wheel_{tag}": np.array([s.axle_x_m[axle], sign * s.wheel_outer_y_m, -s.wheel_radius_m])
+            for tag, axle, sign in WHEELS}
+
+
+def _light_geometry(s):
+    """(instance, centre, half sizes, keypoint) of the four lights."""
+    out = []
+    hl, hw = s.length_m / 2, s.width_m / 2
+    for light, xs in (("headlight", 1.0), ("taillight", -1.0)):
+        w, hgt = getattr(s, f"{light}_width_m"), getattr(s, f"{light}_height_m")
+        inset, z = getattr(s, f"{light}_inset_m"), getattr(s, f"{light}_z_m")
+        for side, ys in (("l", -1.0), ("r", 1.0)):
+            centre = np.array([xs * (hl + WINDOW_T_M / 2), ys * (hw - inset), -z])
+            kp = centre + np.array([xs * WINDOW_T_M / 2, 0.0, 0.0])
+            out.append((f"{light}_{side}", centre, (WINDOW_T_M, w / 2, hgt / 2), kp))
+    return out
+
+
+def _lights(s) -> list[Part]:
+    return [box_part(inst, inst, half, c, getattr(s, inst.split("_")[0] + "_rgb"))
+            for inst, c, half, _ in _light_geometry(s)]
+
+
+def _light_keypoints(s) -> dict[str, np.ndarray]:
+    return {inst: kp for inst, _, _, kp in _light_geometry(s)}
+
+
+def _mirrors(s):
+    """Mirror housings on stalks near the A-pillars; keypoint = housing centre."""
+    hl, hw, cw = s.length_m / 2, s.width_m / 2, s.cabin_width_m
+    x = hl - s.hood_length_m - s.mirror_setback_m
+    z = -(s.belt_height_m + 0.04 + s.mirror_height_m / 2)
+    half = (s.mirror_depth_m / 2, s.mirror_width_m / 2, s.mirror_height_m / 2)
+    parts, kps, tol = [], {}, {}
+    for side, sign in (("l", -1.0), ("r", 1.0)):
+        inst = f"mirror_{side}"
+        y_house = sign * (hw + s.mirror_stalk_m + s.mirror_width_m / 2)
+        y0, y1 = cw / 2 - 0.02, hw + s.mirror_stalk_m + 0.005
+        stalk_half = (min(0.025, half[0]), (y1 - y0) / 2, 0.015)
+        stalk_z = z + s.mirror_height_m / 4
+        parts.append(box_part(f"{inst}_stalk", inst, stalk_half, (x, sign * (y0 + y1) / 2, stalk_z),
+                              s.mirror_rgb))
+        parts.append(box_part(f"{inst}_housing", inst, half, (x, y_house, z), s.mirror_rgb))
+        kps[inst] = np.array([x, y_house, z])
+        tol[inst] = max(half) + 0.02
+    return parts, kps, tol
