@@ -1,0 +1,297 @@
+"""Camera-follow: our car scene rendered from another autopilot's reported pose.
+
+A real PX4 SITL (e.g. SIH, which has no camera) flies; this module listens to
+its MAVLink as a ground station does, takes LOCAL_POSITION_NED and ATTITUDE /
+ATTITUDE_QUATERNION, renders the car scene (the car standing at ``car_at`` in
+that autopilot's local NED frame) from the drone camera's pose, and serves the
+frames as MJPEG over HTTP at the camera rate. The app then flies the real
+autopilot with MAVSDK and sees the car through this stream, exactly as with
+the built-in simulator.
+
+Collisions come from the reported pose: the drone's collision sphere
+(``DroneConfig.radius_m``) against the car's convex hull
+(``CarModel.distance_to_hull_m``), checked on every position message, logged
+and reported as ``SimEvent("collision")`` when the sphere enters the hull.
+
+Frames are stamped with the autopilot's ``time_boot_ms`` of the pose they show,
+so a client can pair them with that autopilot's telemetry.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import signal
+import threading
+import time
+from dataclasses import dataclass, replace
+from typing import Callable
+
+import numpy as np
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from pymavlink import mavutil  # noqa: E402
+
+from config import CameraConfig, DroneConfig, SimConfig, VideoConfig, WorldConfig  # noqa: E402
+from control.geometry import PinholeCamera, Pose, T_world_cam, euler_to_R, quat_to_R  # noqa: E402
+
+from .car import build_car, load_car  # noqa: E402
+from .scene import build_scene  # noqa: E402
+from .types import SimEvent  # noqa: E402
+from .video_server import MjpegServer  # noqa: E402
+
+log = logging.getLogger(__name__)
+
+GCS_HEARTBEAT_PERIOD_S = 1.0
+# Telemetry asked of the autopilot (MAV_CMD_SET_MESSAGE_INTERVAL), as QGroundControl does.
+POSE_STREAM_HZ = 50.0
+POSE_MESSAGES = ("LOCAL_POSITION_NED", "ATTITUDE", "ATTITUDE_QUATERNION")
+# A pose older than this (receive time) is reported once as stale; frames keep the last pose.
+STALE_POSE_S = 1.0
+
+
+@dataclass(frozen=True)
+class ReportedPose:
+    """The autopilot's latest pose: body FRD in its local NED frame, at its boot time."""
+
+    time_s: float  # autopilot time_boot_ms / 1000 of the newer of position and attitude
+    T_world_body: Pose
+    received_s: float  # time.monotonic() at receipt
+
+
+@dataclass(frozen=True)
+class FollowResult:
+    frames_published: int
+    pose_messages: int
+    collisions: tuple[SimEvent, ...]
+    min_clearance_m: float  # sphere-to-hull, over every reported position (inf if none)
+
+
+def open_mavlink(url: str, source_system: int = 255, source_component: int = 190):
+    """A pymavlink connection speaking MAVLink 2 (as PX4 does) with ArduPilot's superset dialect.
+
+    pymavlink picks its wire version from the ``MAVLINK20`` variable when a
+    dialect is set, so it is set here (process-wide, as pymavlink's own tools do).
+    Ids 255/190 are a ground station's (QGroundControl uses 255/190 too).
+    """
+    os.environ.setdefault("MAVLINK20", "1")
+    return mavutil.mavlink_connection(url, source_system=source_system, source_component=source_component,
+                                      dialect="ardupilotmega")
+
+
+class PoseTracker:
+    """Folds MAVLink messages into the newest pose (pure: no I/O, no clock of its own)."""
+
+    def __init__(self):
+        self.position_m: np.ndarray | None = None
+        self.R_world_body = np.eye(3)
+        self.time_s = 0.0
+        self.messages = 0
+
+    def update(self, msg) -> bool:
+        """Take one message; True when it changed the position (a collision check is due)."""
+        kind = msg.get_type()
+        if kind == "LOCAL_POSITION_NED":
+            self.position_m = np.array([msg.x, msg.y, msg.z], dtype=float)
+        elif kind == "ATTITUDE":
+            self.R_world_body = euler_to_R(msg.roll, msg.pitch, msg.yaw)
+        elif kind == "ATTITUDE_QUATERNION":
+            self.R_world_body = quat_to_R((msg.q1, msg.q2, msg.q3, msg.q4))
+        else:
+            return False
+        self.messages += 1
+        self.time_s = max(self.time_s, msg.time_boot_ms / 1000.0)
+        return kind == "LOCAL_POSITION_NED"
+
+    def pose(self, received_s: float) -> ReportedPose | None:
+        if self.position_m is None:
+            return None
+        return ReportedPose(self.time_s, Pose(self.R_world_body, self.position_m), received_s)
+
+
+class CameraFollower:
+    """The follow loop's state: MAVLink listener, car scene, renderer, MJPEG server.
+
+    Construction opens the MAVLink connection and starts the video server (so
+    :attr:`video_url` is known); :meth:`run` renders on the calling thread (it
+    owns the GL context) until ``stop_event`` is set.
+    """
+
+    def __init__(self, mavlink_url: str, car: str, car_at: tuple[float, float, float],
+                 video: VideoConfig, camera: CameraConfig, world: WorldConfig | None = None,
+                 drone_radius_m: float = DroneConfig().radius_m,
+                 on_event: Callable[[SimEvent], None] | None = None):
+        north, east, yaw_deg = (float(v) for v in car_at)
+        self.camera_cfg = camera
+        self.camera = PinholeCamera.from_config(camera)
+        self.car = build_car(load_car(car))
+        self.scene = build_scene(self.car, (north, east, math.radians(yaw_deg)), world, self.camera)
+        self.T_car_world = self.scene.T_world_car.inverse()
+        self.drone_radius_m = float(drone_radius_m)
+        self.on_event = on_event or (lambda event: None)
+        self.tracker = PoseTracker()
+        self.collisions: list[SimEvent] = []
+        self.min_clearance_m = math.inf
+        self._inside = False
+        self._autopilot: tuple[int, int] | None = None  # (system, component) we follow
+        self._next_heartbeat_s = 0.0
+        try:
+            self.mav = open_mavlink(mavlink_url)
+        except Exception as exc:  # noqa: BLE001 (pymavlink raises many kinds)
+            raise OSError(f"follow: cannot open MAVLink {mavlink_url!r}: {exc}") from None
+        self.mavlink_url = mavlink_url
+        self.server = MjpegServer.from_config(video).start()
+
+    @property
+    def video_url(self) -> str:
+        return self.server.url
+
+    # --- MAVLink ---------------------------------------------------------------------------
+
+    def receive_until(self, deadline_s: float) -> None:
+        """Handle MAVLink messages until ``time.monotonic()`` reaches ``deadline_s``."""
+        while True:
+            left = deadline_s - time.monotonic()
+            if left <= 0:
+                return
+            msg = self.mav.recv_match(blocking=True, timeout=min(left, 0.05))
+            if msg is not None:
+                self._handle(msg)
+            self._heartbeat_if_due()
+
+    def _handle(self, msg) -> None:
+        kind = msg.get_type()
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        if kind == "HEARTBEAT" and self._autopilot is None and msg.type != mavutil.mavlink.MAV_TYPE_GCS \
+                and msg.autopilot != mavutil.mavlink.MAV_AUTOPILOT_INVALID:
+            self._autopilot = src
+            log.info("follow: autopilot %d/%d found on %s", *src, self.mavlink_url)
+            self._request_pose_streams()
+        if self._autopilot is not None and src != self._autopilot:
+            return
+        if self.tracker.update(msg):
+            self._check_collision()
+
+    def _request_pose_streams(self) -> None:
+        interval_us = int(1e6 / POSE_STREAM_HZ)
+        for name in POSE_MESSAGES:
+            msg_id = getattr(mavutil.mavlink, f"MAVLINK_MSG_ID_{name}")
+            self.mav.mav.command_long_send(self._autopilot[0], self._autopilot[1],
+                                           mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                           msg_id, interval_us, 0, 0, 0, 0, 0)
+
+    def _heartbeat_if_due(self) -> None:
+        now = time.monotonic()
+        if self._autopilot is None or now < self._next_heartbeat_s:
+            return  # udpin learns where to send from the first packet received
+        self.mav.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID,
+                                    0, 0, mavutil.mavlink.MAV_STATE_ACTIVE)
+        self._next_heartbeat_s = now + GCS_HEARTBEAT_PERIOD_S
+
+    # --- collisions --------------------------------------------------------------------------
+
+    def clearance_m(self, position_m: np.ndarray) -> float:
+        """Distance from the drone's sphere at ``position_m`` (NED) to the car's hull; < 0: touching."""
+        return float(self.car.distance_to_hull_m(self.T_car_world @ position_m)) - self.drone_radius_m
+
+    def _check_collision(self) -> None:
+        p = self.tracker.position_m
+        clearance = self.clearance_m(p)
+        self.min_clearance_m = min(self.min_clearance_m, clearance)
+        inside = clearance < 0.0
+        if inside and not self._inside:
+            event = SimEvent(self.tracker.time_s, "collision", {
+                "position_m": np.round(p, 3).tolist(), "penetration_m": round(-clearance, 3),
+                "source": "follow"})
+            self.collisions.append(event)
+            log.warning("follow: collision with the car at t=%.2f s, NED %s, %.2f m deep",
+                        event.time_s, event.detail["position_m"], -clearance)
+            self.on_event(event)
+        self._inside = inside
+
+    # --- the loop ----------------------------------------------------------------------------
+
+    def T_world_cam(self, pose: ReportedPose) -> Pose:
+        c = self.camera_cfg
+        return T_world_cam(pose.T_world_body, math.radians(c.tilt_deg), c.position_body_m,
+                           stabilised=(c.mount == "stabilised"))
+
+    def run(self, stop_event: threading.Event, duration_s: float | None = None) -> FollowResult:
+        """Render and publish at ``camera.rate_hz`` until ``stop_event`` (or ``duration_s``)."""
+        from .render import SceneRenderer  # the GL context belongs to this thread
+
+        period_s = 1.0 / self.camera_cfg.rate_hz
+        t_end = math.inf if duration_s is None else time.monotonic() + duration_s
+        last_rx_messages, last_rx_s, warned_stale = 0, time.monotonic(), False
+        with SceneRenderer(self.scene, self.camera) as renderer:
+            data = self.scene.make_data()
+            next_frame_s = time.monotonic()
+            while not stop_event.is_set() and time.monotonic() < t_end:
+                self.receive_until(next_frame_s)
+                next_frame_s = max(next_frame_s + period_s, time.monotonic())
+                now = time.monotonic()
+                if self.tracker.messages != last_rx_messages:
+                    last_rx_messages, last_rx_s, warned_stale = self.tracker.messages, now, False
+                elif now - last_rx_s > STALE_POSE_S and not warned_stale:
+                    log.warning("follow: no pose from %s for %.1f s", self.mavlink_url, now - last_rx_s)
+                    warned_stale = True
+                pose = self.tracker.pose(last_rx_s)
+                if pose is not None:
+                    rgb = renderer.render(data, self.T_world_cam(pose), what=("rgb",)).rgb
+                    self.server.publish(rgb, pose.time_s)
+        return FollowResult(self.server.frames_published, self.tracker.messages, tuple(self.collisions),
+                            self.min_clearance_m)
+
+    def close(self) -> None:
+        self.server.stop()
+        self.mav.close()
+
+
+def run_follow(mavlink_url: str, car: str, car_at: tuple[float, float, float], video: VideoConfig,
+               camera: CameraConfig, stop_event: threading.Event, *, world: WorldConfig | None = None,
+               drone_radius_m: float = DroneConfig().radius_m, duration_s: float | None = None,
+               on_event: Callable[[SimEvent], None] | None = None,
+               on_ready: Callable[[CameraFollower], None] | None = None) -> FollowResult:
+    """Camera-follow until ``stop_event`` is set: listen on ``mavlink_url`` (pymavlink URL,
+    e.g. ``udpin:0.0.0.0:14550``), serve the car scene at ``video`` (MJPEG over HTTP).
+
+    ``car_at`` is (north_m, east_m, yaw_deg) of the car in the autopilot's local
+    NED frame. ``on_ready(follower)`` runs once the server is up (its URL is known).
+    """
+    follower = CameraFollower(mavlink_url, car, car_at, video, camera, world, drone_radius_m, on_event)
+    try:
+        if on_ready is not None:
+            on_ready(follower)
+        return follower.run(stop_event, duration_s)
+    finally:
+        follower.close()
+
+
+def follow_main(mavlink_url: str, car: str, car_at, sim_cfg: SimConfig, args=None) -> int:
+    """Entry point of ``mavinspect sim follow``; ``car_at`` is (north_m, east_m, yaw_deg)."""
+    video = sim_cfg.video
+    if getattr(args, "video_port", None) is not None:
+        video = replace(video, port=args.video_port)
+    stop = threading.Event()
+
+    def _stop(signum, frame):
+        stop.set()
+
+    def _ready(f: CameraFollower) -> None:
+        print(f"mavinspect follow: listening for MAVLink on {mavlink_url}; car {car!r} at N {car_at[0]:g} "
+              f"E {car_at[1]:g} yaw {car_at[2]:g} deg")
+        print(f"  video (MJPEG over HTTP): {f.video_url}\n  Ctrl-C to stop", flush=True)
+
+    old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        result = run_follow(mavlink_url, car, car_at, video, sim_cfg.camera, stop, world=sim_cfg.world,
+                            drone_radius_m=sim_cfg.drone.radius_m,
+                            duration_s=getattr(args, "duration", None), on_ready=_ready)
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+    print(f"mavinspect follow: {result.frames_published} frames, {result.pose_messages} pose messages, "
+          f"{len(result.collisions)} collisions, min clearance {result.min_clearance_m:.2f} m", flush=True)
+    return 0

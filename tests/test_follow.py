@@ -1,0 +1,173 @@
+"""Camera-follow (sitl/follow.py) against a pymavlink "fake PX4".
+
+The fake sends what PX4 SITL sends a ground station (HEARTBEAT, LOCAL_POSITION_NED,
+ATTITUDE_QUATERNION or ATTITUDE) at 50 Hz; the test checks the follower finds it,
+serves frames rendered from the reported pose and stamped with its boot time,
+and turns a pose inside the car into one collision event.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import socket
+import threading
+import time
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from app.video import MjpegVideoSource
+from config import CameraConfig, VideoConfig
+from control.geometry import Pose, R_to_quat, euler_to_R
+from sitl.follow import PoseTracker, open_mavlink, run_follow
+
+CAMERA = CameraConfig(width_px=160, height_px=120, fx_px=100.0, fy_px=100.0, cx_px=80.0, cy_px=60.0,
+                      rate_hz=20.0, tilt_deg=10.0)
+CAR_AT = (8.0, 2.0, 30.0)  # north_m, east_m, yaw_deg in the autopilot's local frame
+START_NED = (0.0, 2.0, -1.5)
+START_YAW_RAD = 0.0  # looking north, at the car
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class FakePx4:
+    """Streams the pose in ``self.pose`` ((n, e, d), yaw_rad) like PX4's GCS link, from a thread."""
+
+    def __init__(self, port: int, use_quaternion: bool = True):
+        self.mav = open_mavlink(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
+        self.pose = (START_NED, START_YAW_RAD)
+        self.use_quaternion = use_quaternion
+        self.t0 = time.monotonic()
+        self.stop = threading.Event()
+        self.heard: list[str] = []
+        self.thread = threading.Thread(target=self._run, daemon=True)
+
+    def boot_ms(self) -> int:
+        return int((time.monotonic() - self.t0) * 1000)
+
+    def _run(self):
+        mav, n = self.mav.mav, 0
+        while not self.stop.is_set():
+            if n % 50 == 0:
+                mav.heartbeat_send(2, 12, 129, 6 << 16, 4)  # QUADROTOR, PX4, armed+custom, OFFBOARD
+            (north, east, down), yaw = self.pose
+            ms = self.boot_ms()
+            mav.local_position_ned_send(ms, north, east, down, 0.0, 0.0, 0.0)
+            if self.use_quaternion:
+                mav.attitude_quaternion_send(ms, *R_to_quat(euler_to_R(0.0, 0.0, yaw)), 0.0, 0.0, 0.0)
+            else:
+                mav.attitude_send(ms, 0.0, 0.0, yaw, 0.0, 0.0, 0.0)
+            while (msg := self.mav.recv_match(blocking=False)) is not None:
+                self.heard.append(msg.get_type())
+            n += 1
+            self.stop.wait(0.02)
+
+
+@pytest.fixture
+def follow_run(request):
+    """Start run_follow on a thread with a FakePx4 feeding it; yields (follower, fake, events)."""
+    use_quaternion = getattr(request, "param", True)
+    port = free_udp_port()
+    ready, stop, events = threading.Event(), threading.Event(), []
+    box = SimpleNamespace(follower=None, result=None, error=None)
+
+    def on_ready(f):
+        box.follower = f
+        ready.set()
+
+    def target():
+        try:
+            box.result = run_follow(f"udpin:127.0.0.1:{port}", "sedan", CAR_AT, VideoConfig(port=0), CAMERA,
+                                    stop, on_event=events.append, on_ready=on_ready)
+        except BaseException as exc:  # surfaced in the test thread
+            box.error = exc
+            ready.set()
+
+    th = threading.Thread(target=target, daemon=True)
+    th.start()
+    assert ready.wait(20) and box.error is None, box.error
+    fake = FakePx4(port, use_quaternion)
+    fake.thread.start()
+    yield box, fake, events
+    fake.stop.set()
+    fake.thread.join(5)
+    stop.set()
+    th.join(20)
+    assert not th.is_alive() and box.error is None, box.error
+
+
+def read_frames(url: str, n: int, timeout_s: float = 20.0):
+    async def go():
+        out = []
+        async with MjpegVideoSource(url) as src:
+            async for f in src:
+                out.append(f)
+                if len(out) >= n:
+                    return out
+    return asyncio.run(asyncio.wait_for(go(), timeout_s))
+
+
+def expected_render(follower, position_ned, yaw_rad) -> np.ndarray:
+    """What the camera should see from that pose, rendered here on a second GL context."""
+    from sitl.follow import ReportedPose
+    from sitl.render import SceneRenderer
+
+    pose = ReportedPose(0.0, Pose(euler_to_R(0.0, 0.0, yaw_rad), position_ned), 0.0)
+    with SceneRenderer(follower.scene, follower.camera) as r:
+        return r.render(follower.scene.make_data(), follower.T_world_cam(pose), what=("rgb",)).rgb
+
+
+@pytest.mark.parametrize("follow_run", [True, False], ids=["attitude-quaternion", "attitude-euler"],
+                         indirect=True)
+def test_follow_serves_frames_rendered_from_reported_pose(follow_run):
+    box, fake, _ = follow_run
+    frames = read_frames(box.follower.video_url, 8)
+    stamps = [f.stamp_s for f in frames]
+    assert all(b >= a for a, b in zip(stamps, stamps[1:])) and 0.0 <= stamps[0] <= fake.boot_ms() / 1000
+    want = expected_render(box.follower, START_NED, START_YAW_RAD).astype(float)
+    away = expected_render(box.follower, START_NED, math.pi).astype(float)
+    got = frames[-1].image.astype(float)
+    assert np.abs(got - want).mean() < 6.0  # JPEG's error only
+    assert np.abs(got - away).mean() > 4 * np.abs(got - want).mean()
+    assert "HEARTBEAT" in fake.heard and "COMMAND_LONG" in fake.heard  # a GCS heartbeat, stream requests
+
+
+def test_follow_pose_inside_car_raises_one_collision_event(follow_run):
+    box, fake, events = follow_run
+    read_frames(box.follower.video_url, 2)  # the follower has the pose
+    assert events == [] and box.follower.min_clearance_m > 3.0
+    car_centre = box.follower.scene.T_world_car.apply([0.0, 0.0, -0.8])
+    fake.pose = (tuple(car_centre), START_YAW_RAD)
+    deadline = time.monotonic() + 10
+    while not events and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(0.3)  # more messages from inside: still one event
+    assert len(events) == 1
+    ev = events[0]
+    assert ev.kind == "collision" and np.allclose(ev.detail["position_m"], car_centre, atol=1e-3)
+    assert ev.detail["penetration_m"] > 0.3
+    fake.pose = (START_NED, START_YAW_RAD)  # out, then in again: a second event
+    time.sleep(0.3)
+    fake.pose = (tuple(car_centre), START_YAW_RAD)
+    deadline = time.monotonic() + 10
+    while len(events) < 2 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert len(events) == 2 and box.follower.min_clearance_m < 0
+
+
+def test_pose_tracker_folds_messages():
+    t = PoseTracker()
+    msg = lambda kind, **kw: SimpleNamespace(get_type=lambda: kind, **kw)  # noqa: E731
+    assert t.pose(0.0) is None
+    assert not t.update(msg("ATTITUDE", time_boot_ms=1000, roll=0.0, pitch=0.0, yaw=0.5))
+    assert t.update(msg("LOCAL_POSITION_NED", time_boot_ms=1200, x=1.0, y=2.0, z=-3.0))
+    assert not t.update(msg("SYS_STATUS"))
+    p = t.pose(5.0)
+    assert p.time_s == 1.2 and np.allclose(p.T_world_body.t, [1, 2, -3])
+    assert math.isclose(p.T_world_body.yaw, 0.5) and t.messages == 2
