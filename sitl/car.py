@@ -80,6 +80,7 @@ class CarSpec:
     body_rgb: RGB = _rgb((0.62, 0.05, 0.06))
     window_rgb: RGB = _rgb((0.08, 0.12, 0.16))
     wheel_rgb: RGB = _rgb((0.06, 0.06, 0.06))
+    hub_rgb: RGB = _rgb((0.55, 0.55, 0.58))
     headlight_rgb: RGB = _rgb((0.95, 0.95, 0.85))
     taillight_rgb: RGB = _rgb((0.8, 0.05, 0.05))
     mirror_rgb: RGB = _rgb((0.62, 0.05, 0.06))
@@ -292,6 +293,7 @@ def random_car(rng: np.random.Generator, style: str | None = None) -> CarSpec:
         mirror_setback_m=float(runs[2]) * float(rng.uniform(0.15, 0.35)) + 0.05,
         body_rgb=body, window_rgb=_uniform_rgb(rng, (0.03, 0.03, 0.05), (0.2, 0.25, 0.3)),
         wheel_rgb=_uniform_rgb(rng, (0.03,) * 3, (0.13,) * 3, grey=True),
+        hub_rgb=_uniform_rgb(rng, (0.2,) * 3, (0.75,) * 3, grey=True),
         headlight_rgb=_uniform_rgb(rng, (0.85, 0.85, 0.7), (1.0, 1.0, 1.0)),
         taillight_rgb=_uniform_rgb(rng, (0.6, 0.0, 0.0), (0.95, 0.15, 0.12)),
         mirror_rgb=body if rng.random() < 0.5 else _uniform_rgb(rng, (0.03,) * 3, (0.3,) * 3, grey=True),

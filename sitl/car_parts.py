@@ -271,7 +271,9 @@ def _lower_body(s) -> list[Part]:
     if s.style == "pickup":
         x_bed = -hl + s.trunk_length_m
         wall = 0.06
-        z_floor = -(s.ground_clearance_m + 0.35 * (s.belt_height_m - s.ground_clearance_m))
+        floor = max(s.ground_clearance_m + 0.35 * (s.belt_height_m - s.ground_clearance_m),
+                    2 * s.wheel_radius_m + 0.03)  # above the wheels: no wheel wells in the bed
+        z_floor = -min(floor, s.belt_height_m - 0.1)
         parts = [
             _span_box("body_front", "body", (x_bed, -hw, zb), (hl, hw, zc), rgb),
             _span_box("bed_floor", "body", (-hl, -hw, z_floor), (x_bed, hw, zc), rgb),
@@ -357,15 +359,28 @@ def _side_windows(s, x_fb, x_rb, zb, zr) -> list[Part]:
 WHEELS = (("lf", 0, -1.0), ("rf", 0, 1.0), ("lb", 1, -1.0), ("rb", 1, 1.0))
 
 
+HUB_RADIUS = 0.55  # of the wheel radius
+HUB_PROUD_M = 0.006  # how far the hub stands out of the tyre's outer face
+
+
 def _wheels(s) -> list[Part]:
+    """A tyre and a hub per wheel (both the wheel's instance)."""
     R = rot_x(np.pi / 2)  # cylinder axis (local z) along the car's y
-    return [Part(f"wheel_{tag}", f"wheel_{tag}", "cylinder", (s.wheel_radius_m, s.wheel_width_m / 2),
-                 (s.axle_x_m[axle], sign * s.track_m / 2, -s.wheel_radius_m), R, (*s.wheel_rgb, 1.0))
-            for tag, axle, sign in WHEELS]
+    parts = []
+    for tag, axle, sign in WHEELS:
+        x, r = s.axle_x_m[axle], s.wheel_radius_m
+        parts.append(Part(f"wheel_{tag}", f"wheel_{tag}", "cylinder", (r, s.wheel_width_m / 2),
+                          (x, sign * s.track_m / 2, -r), R, (*s.wheel_rgb, 1.0)))
+        hub_y = sign * (s.wheel_outer_y_m + HUB_PROUD_M / 2 - 0.01)
+        parts.append(Part(f"hub_{tag}", f"wheel_{tag}", "cylinder", (HUB_RADIUS * r, 0.01 + HUB_PROUD_M / 2),
+                          (x, hub_y, -r), R, (*s.hub_rgb, 1.0)))
+    return parts
 
 
 def _wheel_keypoints(s) -> dict[str, np.ndarray]:
-    return {f"wheel_{tag}": np.array([s.axle_x_m[axle], sign * s.wheel_outer_y_m, -s.wheel_radius_m])
+    """Wheel centres on the outer face (the hub's)."""
+    y = s.wheel_outer_y_m + HUB_PROUD_M
+    return {f"wheel_{tag}": np.array([s.axle_x_m[axle], sign * y, -s.wheel_radius_m])
             for tag, axle, sign in WHEELS}
 
 

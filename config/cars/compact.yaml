@@ -33,6 +33,7 @@ mirror_setback_m: 0.221
 body_rgb: [0.2, 0.6, 0.25]
 window_rgb: [0.199, 0.048, 0.192]
 wheel_rgb: [0.065, 0.065, 0.065]
+hub_rgb: [0.62, 0.62, 0.62]
 headlight_rgb: [0.956, 0.982, 0.797]
 taillight_rgb: [0.715, 0.038, 0.102]
 mirror_rgb: [0.2, 0.6, 0.25]

@@ -33,6 +33,7 @@ mirror_setback_m: 0.213
 body_rgb: [0.9, 0.45, 0.05]
 window_rgb: [0.16, 0.151, 0.054]
 wheel_rgb: [0.115, 0.115, 0.115]
+hub_rgb: [0.62, 0.62, 0.62]
 headlight_rgb: [0.912, 0.964, 0.769]
 taillight_rgb: [0.613, 0.054, 0.097]
 mirror_rgb: [0.9, 0.45, 0.05]

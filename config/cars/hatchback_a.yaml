@@ -33,6 +33,7 @@ mirror_setback_m: 0.197
 body_rgb: [0.85, 0.8, 0.1]
 window_rgb: [0.101, 0.068, 0.086]
 wheel_rgb: [0.057, 0.057, 0.057]
+hub_rgb: [0.51, 0.51, 0.51]
 headlight_rgb: [0.994, 0.923, 0.838]
 taillight_rgb: [0.826, 0.057, 0.077]
 mirror_rgb: [0.08, 0.08, 0.08]

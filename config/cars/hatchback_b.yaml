@@ -33,6 +33,7 @@ mirror_setback_m: 0.222
 body_rgb: [0.92, 0.92, 0.9]
 window_rgb: [0.129, 0.176, 0.161]
 wheel_rgb: [0.05, 0.05, 0.05]
+hub_rgb: [0.41, 0.41, 0.41]
 headlight_rgb: [0.989, 0.929, 0.92]
 taillight_rgb: [0.766, 0.061, 0.046]
 mirror_rgb: [0.92, 0.92, 0.9]

@@ -33,6 +33,7 @@ mirror_setback_m: 0.202
 body_rgb: [0.55, 0.08, 0.05]
 window_rgb: [0.198, 0.244, 0.134]
 wheel_rgb: [0.044, 0.044, 0.044]
+hub_rgb: [0.32, 0.32, 0.32]
 headlight_rgb: [0.897, 0.87, 0.822]
 taillight_rgb: [0.877, 0.084, 0.07]
 mirror_rgb: [0.08, 0.08, 0.08]

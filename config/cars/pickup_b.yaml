@@ -33,6 +33,7 @@ mirror_setback_m: 0.21
 body_rgb: [0.3, 0.35, 0.2]
 window_rgb: [0.162, 0.211, 0.107]
 wheel_rgb: [0.099, 0.099, 0.099]
+hub_rgb: [0.45, 0.45, 0.45]
 headlight_rgb: [0.92, 0.996, 0.835]
 taillight_rgb: [0.906, 0.081, 0.069]
 mirror_rgb: [0.3, 0.35, 0.2]

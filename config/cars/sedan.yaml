@@ -33,6 +33,7 @@ mirror_setback_m: 0.228
 body_rgb: [0.1, 0.22, 0.55]
 window_rgb: [0.064, 0.228, 0.104]
 wheel_rgb: [0.033, 0.033, 0.033]
+hub_rgb: [0.46, 0.46, 0.46]
 headlight_rgb: [0.88, 0.902, 0.841]
 taillight_rgb: [0.917, 0.105, 0.041]
 mirror_rgb: [0.1, 0.22, 0.55]

@@ -33,6 +33,7 @@ mirror_setback_m: 0.234
 body_rgb: [0.78, 0.78, 0.8]
 window_rgb: [0.176, 0.139, 0.108]
 wheel_rgb: [0.046, 0.046, 0.046]
+hub_rgb: [0.32, 0.32, 0.32]
 headlight_rgb: [0.925, 0.962, 0.835]
 taillight_rgb: [0.838, 0.019, 0.117]
 mirror_rgb: [0.08, 0.08, 0.08]

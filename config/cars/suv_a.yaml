@@ -33,6 +33,7 @@ mirror_setback_m: 0.175
 body_rgb: [0.12, 0.12, 0.13]
 window_rgb: [0.13, 0.062, 0.243]
 wheel_rgb: [0.091, 0.091, 0.091]
+hub_rgb: [0.32, 0.32, 0.32]
 headlight_rgb: [0.992, 0.983, 0.76]
 taillight_rgb: [0.933, 0.026, 0.074]
 mirror_rgb: [0.12, 0.12, 0.13]

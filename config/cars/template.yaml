@@ -34,6 +34,7 @@ mirror_setback_m: 0.22
 body_rgb: [0.62, 0.05, 0.06]
 window_rgb: [0.08, 0.12, 0.16]
 wheel_rgb: [0.06, 0.06, 0.06]
+hub_rgb: [0.56, 0.56, 0.56]
 headlight_rgb: [0.95, 0.95, 0.85]
 taillight_rgb: [0.8, 0.05, 0.05]
 mirror_rgb: [0.62, 0.05, 0.06]

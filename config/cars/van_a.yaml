@@ -33,6 +33,7 @@ mirror_setback_m: 0.138
 body_rgb: [0.95, 0.95, 0.95]
 window_rgb: [0.154, 0.247, 0.188]
 wheel_rgb: [0.095, 0.095, 0.095]
+hub_rgb: [0.39, 0.39, 0.39]
 headlight_rgb: [0.903, 0.978, 0.884]
 taillight_rgb: [0.875, 0.011, 0.074]
 mirror_rgb: [0.95, 0.95, 0.95]

@@ -33,6 +33,7 @@ mirror_setback_m: 0.162
 body_rgb: [0.15, 0.45, 0.7]
 window_rgb: [0.183, 0.187, 0.15]
 wheel_rgb: [0.076, 0.076, 0.076]
+hub_rgb: [0.47, 0.47, 0.47]
 headlight_rgb: [0.864, 0.924, 0.769]
 taillight_rgb: [0.633, 0.014, 0.026]
 mirror_rgb: [0.08, 0.08, 0.08]
