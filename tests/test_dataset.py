@@ -138,3 +138,179 @@ def test_plan_without_grid_is_random_views_only_and_plans_are_seeded():
     assert plan_views(50, np.random.default_rng(4)) == plan_views(50, np.random.default_rng(4))
     with pytest.raises(ValueError, match="count must be at least 1"):
         plan_views(0, np.random.default_rng(0))
+
+
+# --- the rendered set --------------------------------------------------------------------------
+
+import json  # noqa: E402
+
+import cv2  # noqa: E402
+
+from app.cli import main as cli_main  # noqa: E402
+from sitl.car import build_car, evaluation_car_names, load_car  # noqa: E402
+from sitl.car_parts import car_category  # noqa: E402
+from sitl.dataset import DatasetWriter, Progress, read_info, read_samples, synthesize  # noqa: E402
+
+SIZE = (160, 120)
+
+
+def files_of(root):
+    return sorted(p.relative_to(root).as_posix() for p in root.rglob("*") if p.is_file())
+
+
+@pytest.fixture(scope="module")
+def small_set(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ds") / "set"
+    result = synthesize(out, 30, seed=3, size=SIZE, progress=False, views_per_car=8)
+    return out, result
+
+
+def test_files_and_samples_agree(small_set):
+    out, result = small_set
+    info, samples = read_info(out), read_samples(out)
+    cat = car_category()
+    assert info["complete"] is True and info["count"] == info["written"] == result["images"] == len(samples) == 30
+    assert info["image"]["width_px"], info["image"]["height_px"] == SIZE
+    assert info["category"]["keypoints"][0] == {"name": "wheel_lf", "instance": "wheel_lf"}
+    assert [s["index"] for s in samples] == list(range(30))
+    names = set(files_of(out))
+    listed = {s["image"] for s in samples} | {s["labels"] for s in samples} | {s["car"]["file"] for s in samples}
+    assert names == listed | {"dataset.json", "samples.jsonl"}
+    assert {s["view"]["kind"] for s in samples} == {"grid", "oblique", "closeup"}
+    for s in samples:
+        rgb = cv2.imread(str(out / s["image"]), cv2.IMREAD_UNCHANGED)
+        labels = cv2.imread(str(out / s["labels"]), cv2.IMREAD_UNCHANGED)
+        assert rgb.shape == (SIZE[1], SIZE[0], 3) and labels.shape == (SIZE[1], SIZE[0]) and labels.dtype == np.uint8
+        counts = np.bincount(labels.ravel(), minlength=len(cat.instances))
+        assert s["visible_parts"] == {cat.instances[i].name: int(counts[i]) for i in range(1, len(counts)) if counts[i]}
+        ys, xs = np.nonzero(labels)
+        assert s["bbox_px"] == [xs.min(), ys.min(), xs.max() + 1, ys.max() + 1]
+        assert len(s["keypoints"]["uv_px"]) == len(s["keypoints"]["visible"]) == 14
+        T = np.array(s["T_world_cam"])
+        assert np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-5) and T[2, 3] < -0.15  # above ground
+    for f in {s["car"]["file"] for s in samples}:
+        load_car(out / f)  # every car spec reads back
+
+
+def test_visible_keypoints_lie_on_their_instance_in_the_label_image(small_set):
+    """Every visible keypoint whose part spans >= 3 px (so it is rasterised) lies on that part's pixels.
+
+    Part-centre keypoints (wheels, lights, mirrors) must hit their part within a pixel; the window
+    keypoints are glass corners behind a pillar, so within 3 px, with the car itself within a pixel.
+    """
+    out, _ = small_set
+    cat = car_category()
+    kp_instance = cat.keypoint_instance_ids()
+    fx = read_info(out)["camera"]["K"][0][0]
+    exact = checked = skipped = 0
+    for s in read_samples(out):
+        labels = cv2.imread(str(out / s["labels"]), cv2.IMREAD_UNCHANGED)
+        car = build_car(load_car(out / s["car"]["file"]))
+        T_cam_world = np.linalg.inv(np.array(s["T_world_cam"]))
+        T_world_car = np.array(s["T_world_car"])
+        for k, (uv, vis) in enumerate(zip(s["keypoints"]["uv_px"], s["keypoints"]["visible"])):
+            if not vis:
+                continue
+            p_cam = (T_cam_world @ T_world_car @ np.r_[car.keypoint_array_car_m()[k], 1.0])[:3]
+            part_m = 2 * min(max(p.size) for p in car.parts_of(cat.instances[kp_instance[k]].name))
+            if fx * part_m / p_cam[2] < 3.0:
+                skipped += 1
+                continue
+            u, v = int(round(uv[0])), int(round(uv[1]))
+            r = 3 if cat.keypoints[k].instance == "window" else 1
+            assert kp_instance[k] in labels[max(v - r, 0):v + r + 1, max(u - r, 0):u + r + 1], \
+                (s["index"], cat.keypoint_names[k])
+            assert labels[max(v - 1, 0):v + 2, max(u - 1, 0):u + 2].any()
+            checked += 1
+            exact += labels[v, u] == kp_instance[k]
+    assert checked > 50 and skipped < checked and exact >= 0.7 * checked
+
+
+def test_same_seed_gives_identical_files_and_another_seed_does_not(small_set, tmp_path):
+    out, _ = small_set
+    again = tmp_path / "again"
+    synthesize(again, 30, seed=3, size=SIZE, progress=False, views_per_car=8)
+    assert files_of(again) == files_of(out)
+    assert all((again / f).read_bytes() == (out / f).read_bytes() for f in files_of(out))
+    other = tmp_path / "other"
+    synthesize(other, 4, seed=4, size=SIZE, progress=False, views_per_car=8)
+    assert (other / "images/000000.jpg").read_bytes() != (out / "images/000000.jpg").read_bytes()
+
+
+def test_default_cars_are_random_or_the_template_never_the_evaluation_cars(tmp_path):
+    synthesize(tmp_path / "a", 10, seed=0, size=SIZE, progress=False, views_per_car=1)
+    names = [s["car"]["name"] for s in read_samples(tmp_path / "a")]
+    assert not set(names) & set(evaluation_car_names())
+    assert names[9] == "template" and all(n.startswith("random_") for n in names[:9])
+    assert len({s["car"]["file"] for s in read_samples(tmp_path / "a")}) == 10  # a new car per block
+    synthesize(tmp_path / "b", 10, seed=0, size=SIZE, progress=False, views_per_car=1, exclude=["template"])
+    assert "template" not in {s["car"]["name"] for s in read_samples(tmp_path / "b")}
+
+
+def test_cars_and_exclude_are_honoured(tmp_path):
+    own = tmp_path / "my_car.yaml"
+    own.write_text("style: suv\nlength_m: 4.6\n")
+    synthesize(tmp_path / "s", 6, seed=1, size=SIZE, progress=False, views_per_car=1,
+               cars=["sedan", "coupe", str(own)], exclude=["coupe"])
+    samples = read_samples(tmp_path / "s")
+    assert [s["car"]["name"] for s in samples] == ["sedan", "my_car"] * 3
+    assert load_car(tmp_path / "s" / "cars/sedan.yaml") == load_car("sedan")
+    assert load_car(tmp_path / "s" / "cars/my_car.yaml") == load_car(own)
+    with pytest.raises(ValueError, match="leaves none"):
+        synthesize(tmp_path / "t", 2, seed=1, size=SIZE, progress=False, cars=["sedan"], exclude=["sedan"])
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--count", "0"], "--count must be an integer in 1..999999, got 0"),
+    (["--count", "1000000"], "--count must be an integer in 1..999999"),
+    (["--count", "2", "--cars", "no_such_car"], "no_such_car: unknown car"),
+    (["--count", "2", "--exclude", "no_such_car"], "no_such_car: unknown car"),
+    (["--count", "2", "--width", "8"], "--width must be an integer in 16..4096, got 8"),
+])
+def test_bad_options_give_one_clear_line(tmp_path, capsys, argv, message):
+    rc = cli_main(["dataset", "synth", "--out", str(tmp_path / "x"), *argv])
+    err = capsys.readouterr().err
+    assert rc == 2 and message in err and "Traceback" not in err
+    assert not (tmp_path / "x" / "samples.jsonl").exists()
+
+
+def test_cli_writes_a_set_with_the_aspect_kept_and_refuses_a_non_empty_folder(tmp_path, capsys):
+    out = tmp_path / "cli"
+    assert cli_main(["dataset", "synth", "--out", str(out), "--count", "3", "--width", "160", "--seed", "2"]) == 0
+    captured = capsys.readouterr()
+    assert json.loads(captured.out.strip().splitlines()[-1])["images"] == 3 and "images/s" in captured.err
+    info = read_info(out)
+    assert (info["image"]["width_px"], info["image"]["height_px"]) == (160, 120)
+    assert info["camera"]["K"][0][0] == pytest.approx(80.0)  # fx scaled with the width
+    assert info["command"] == "mavinspect dataset synth --count 3 --seed 2 --width 160 --height 120"
+    assert cli_main(["dataset", "synth", "--out", str(out), "--count", "3"]) == 2
+    assert "not an empty folder" in capsys.readouterr().err
+
+
+def test_a_crash_leaves_a_valid_prefix_marked_incomplete(tmp_path, monkeypatch):
+    real = DatasetWriter.add_sample
+
+    def failing(self, index, *a, **kw):
+        if index == 5:
+            raise RuntimeError("disk on fire")
+        return real(self, index, *a, **kw)
+
+    monkeypatch.setattr(DatasetWriter, "add_sample", failing)
+    with pytest.raises(RuntimeError, match="disk on fire"):
+        synthesize(tmp_path / "c", 12, seed=0, size=SIZE, progress=False)
+    info, samples = read_info(tmp_path / "c"), read_samples(tmp_path / "c")
+    assert info["complete"] is False and info["written"] == 5 and len(samples) == 5
+    with open(tmp_path / "c" / "samples.jsonl", "a") as f:
+        f.write('{"index": 5, "ima')  # a line cut short
+    assert len(read_samples(tmp_path / "c")) == 5
+
+
+def test_progress_bar_without_a_terminal_prints_every_tenth():
+    import io
+
+    stream = io.StringIO()
+    bar = Progress(20, stream=stream)
+    for _ in range(20):
+        bar.update()
+    lines = stream.getvalue().splitlines()
+    assert len(lines) == 11 and lines[-1].startswith("synth 100%") and "20/20" in lines[-1]
