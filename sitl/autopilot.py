@@ -42,7 +42,7 @@ AIRBORNE_HEIGHT_M = 0.3  # above the touchdown point: in the air
 TAKEOFF_ACCEPT_M = 0.15
 RTL_ALT_ACCEPT_M = 0.3
 RTL_HOME_ACCEPT_M = 0.5
-BRAKE_DECEL_M_S2 = 3.0  # HOLD entered while moving: hold the braking point
+BRAKE_DECEL_M_S2 = 2.0  # HOLD entered while moving: brake at this rate, hold where it stops
 ARMABLE = (FlightMode.POSCTL, FlightMode.HOLD, FlightMode.TAKEOFF, FlightMode.OFFBOARD)
 SUPPORTED = ARMABLE + (FlightMode.LAND, FlightMode.RETURN)
 OBL_ACTIONS = {3.0: "return", 4.0: "land", 5.0: "hold"}  # COM_OBL_RC_ACT values
@@ -88,7 +88,9 @@ class Autopilot:
         self._sp_time_s = -math.inf
         self._sp_position_m: np.ndarray | None = None  # offboard position setpoint, local NED
         self._hold: tuple[np.ndarray, float] = (np.zeros(3), 0.0)  # (position, yaw) held
+        self._brake: tuple[np.ndarray, float] = (np.zeros(3), 0.0)  # (velocity, time) at HOLD entry
         self._takeoff: tuple[np.ndarray, float] = (np.zeros(3), 0.0)
+        self._takeoff_alt_m: float | None = None
         self._rtl_phase, self._rtl_z = "climb", 0.0
         self._ground_z: float | None = None
         self._still_since: float | None = None
@@ -96,6 +98,7 @@ class Autopilot:
         self._armed_at_s = 0.0
         self._flown = False
         self._battery_level = "ok"
+        self.battery_pct = 100.0  # the latest reading, set by update() and by the vehicle
 
     # --- params --------------------------------------------------------------------------
 
@@ -148,9 +151,8 @@ class Autopilot:
         e = self.est
         if e is None:
             return
-        v = e.velocity_m_s
-        brake = v * (np.abs(v) / (2.0 * BRAKE_DECEL_M_S2))
-        self._hold = (e.position_m + brake, e.yaw_rad)
+        self._hold = (e.position_m.copy(), e.yaw_rad)
+        self._brake = (e.velocity_m_s.copy(), self.now_s)
 
     # --- commands (COMMAND_LONG answers) -------------------------------------------------
 
@@ -163,8 +165,8 @@ class Autopilot:
         if self.mode not in ARMABLE:
             return CommandReply(_R.DENIED, f"Arming denied: not possible in {self.mode.name}; "
                                            "switch to Hold or Position first")
-        if self._battery_level != "ok":
-            return CommandReply(_R.DENIED, "Arming denied: battery low")
+        if self.battery_pct <= 100 * self.p("BAT_LOW_THR"):
+            return CommandReply(_R.DENIED, f"Arming denied: battery low ({self.battery_pct:.0f} %)")
         if self.mode == FlightMode.OFFBOARD and not self._offboard_fresh():
             return CommandReply(_R.DENIED, "Arming denied: no offboard setpoints")
         self.armed, self._armed_at_s, self._flown = True, now_s, False
@@ -172,7 +174,7 @@ class Autopilot:
         self._landed_at_s = None
         self._event("armed", armed=True)
         if self.mode == FlightMode.TAKEOFF:
-            self._start_takeoff(None)
+            self._start_takeoff(self._takeoff_alt_m)
         elif self.mode in (FlightMode.HOLD, FlightMode.POSCTL):
             self._enter_hold()
         return CommandReply(_R.ACCEPTED)
@@ -195,6 +197,7 @@ class Autopilot:
         if self.est is None:
             return CommandReply(_R.TEMPORARILY_REJECTED, "Takeoff denied: no position estimate yet")
         self._switch(FlightMode.TAKEOFF, "command")
+        self._takeoff_alt_m = altitude_m  # kept for arming in TAKEOFF
         if self.armed:
             self._start_takeoff(altitude_m)
         return CommandReply(_R.ACCEPTED)
@@ -227,6 +230,7 @@ class Autopilot:
 
     def set_mode(self, now_s: float, mode: FlightMode) -> CommandReply:
         self.now_s = now_s
+        self._takeoff_alt_m = None
         if mode == self.mode:
             return CommandReply(_R.ACCEPTED)
         if mode not in SUPPORTED:
@@ -261,7 +265,7 @@ class Autopilot:
     def update(self, now_s: float, est: OdometryEstimate, thrust_n: float,
                battery_pct: float) -> ControlTarget | None:
         """Advance to ``now_s``; the cascade's target, or None when disarmed (motors off)."""
-        self.now_s, self.est = now_s, est
+        self.now_s, self.est, self.battery_pct = now_s, est, battery_pct
         if self._ground_z is None:
             self._ground_z = float(est.position_m[2])
         self._detect_land(thrust_n / self.hover_thrust_n)
@@ -342,8 +346,19 @@ class Autopilot:
         return lim
 
     def _target_hold(self, est: OdometryEstimate) -> ControlTarget:
+        """Brake along a constant-deceleration path from the entry point, then hold its end."""
         pos, yaw = self._hold
-        return ControlTarget(position_m=tuple(pos), yaw_rad=yaw, **self._limits())
+        v0, t0 = self._brake
+        speed = float(np.linalg.norm(v0))
+        vff, aff = np.zeros(3), np.zeros(3)
+        if speed > 1e-3:
+            t_stop = speed / BRAKE_DECEL_M_S2
+            tau = min(self.now_s - t0, t_stop)
+            pos = pos + v0 * tau - 0.5 * (v0 / t_stop) * tau ** 2
+            vff = v0 * (1.0 - tau / t_stop)
+            aff = -v0 / t_stop if tau < t_stop else aff
+        return ControlTarget(position_m=tuple(pos), velocity_m_s=tuple(vff), acceleration_m_s2=tuple(aff),
+                             yaw_rad=yaw, **self._limits())
 
     _target_posctl = _target_hold
 
@@ -351,7 +366,7 @@ class Autopilot:
         target, yaw = self._takeoff
         if not self.on_ground and abs(est.position_m[2] - target[2]) < TAKEOFF_ACCEPT_M:
             self._switch(FlightMode.HOLD, "takeoff complete")
-            self._hold = (target.copy(), yaw)
+            self._hold, self._brake = (target.copy(), yaw), (np.zeros(3), self.now_s)
             return self._target_hold(est)
         return ControlTarget(position_m=tuple(target), yaw_rad=yaw,
                              **self._limits(max_speed_up_m_s=self.p("MPC_TKO_SPEED")))

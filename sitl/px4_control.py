@@ -44,6 +44,7 @@ class ControlTarget:
 
     position_m: tuple[float, float, float] | None = None
     velocity_m_s: tuple[float, float, float] | None = None
+    acceleration_m_s2: tuple[float, float, float] | None = None  # feed-forward (a trajectory's)
     yaw_rad: float | None = None
     yaw_rate_rad_s: float | None = None
     max_speed_xy_m_s: float | None = None
@@ -174,13 +175,14 @@ class CascadeController:
         self.vel_sp = np.concatenate([xy, z])
         return self.vel_sp
 
-    def thrust_setpoint(self, dt_s: float, state: VehicleState, vel_sp: np.ndarray):
-        """Velocity PID -> acceleration -> (body z axis, collective thrust), with anti-windup."""
+    def thrust_setpoint(self, dt_s: float, state: VehicleState, vel_sp: np.ndarray, acc_ff=None):
+        """Velocity PID (+ acceleration feed-forward) -> (body z axis, collective thrust), anti-windup."""
         c = self.cfg
         err = vel_sp - state.velocity_m_s
         kp = np.array([c.vel_xy_p, c.vel_xy_p, c.vel_z_p])
         ki = np.array([c.vel_xy_i, c.vel_xy_i, c.vel_z_i])
-        acc = kp * err + self.vel_int
+        ff = _nan3(acc_ff)
+        acc = kp * err + self.vel_int + np.where(np.isfinite(ff), ff, 0.0)
         body_z, tilted = thrust_direction(acc, math.radians(c.max_tilt_deg))
         collective = c.mass_kg * (G_M_S2 - acc[2]) / body_z[2]
         lo, hi = THRUST_MIN_FRACTION * self.thrust_max_n, self.thrust_max_n
@@ -243,7 +245,7 @@ class CascadeController:
             self.last_thrust_sp_n = float(cmd.sum())
             return self.motors_to_wrench(dt_s, cmd)
         vel_sp = self.velocity_setpoint(dt_s, state, target)
-        body_z, collective = self.thrust_setpoint(dt_s, state, vel_sp)
+        body_z, collective = self.thrust_setpoint(dt_s, state, vel_sp, target.acceleration_m_s2)
         yaw_now = yaw_of(state.R_world_body)
         yaw_sp = yaw_now if target.yaw_rad is None else float(target.yaw_rad)
         yaw_max = math.radians(self.cfg.max_yaw_rate_deg_s)

@@ -53,6 +53,7 @@ class SimVehicle:
         if self.odometry.last is None or now_s > self.odometry.last.time_s:
             self.autopilot.est = self.odometry.update(now_s, self.body.state())
         self.autopilot.now_s = max(self.autopilot.now_s, now_s)
+        self.autopilot.battery_pct = self.battery.remaining_pct
         return self.odometry.last
 
     def control_step(self, now_s: float) -> None:
