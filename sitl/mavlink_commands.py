@@ -70,21 +70,20 @@ class _Seen:
 
 
 class DuplicateFilter:
-    """Remembers, per sender and command number, the last request and its answer.
+    """Remembers, per sender, its last accepted vehicle command and the answer.
 
-    A request equal to the remembered one, within ``window_s`` of it and with a
-    confirmation not lower than it, is a re-send: it gets the cached answer.
+    A request equal to that one, within ``window_s`` of it and with a
+    confirmation not lower than it, is a re-send: it gets the cached answer and
+    is not run again. A refused command is not remembered (a retry after fixing
+    the cause must run), and any other command replaces the remembered one.
     """
 
     def __init__(self, window_s: float = DUPLICATE_WINDOW_S):
         self.window_s = window_s
         self._seen: dict[tuple, _Seen] = {}
 
-    def _key(self, sender, cmd: CommandIn) -> tuple:
-        return (sender, cmd.source, cmd.command)
-
     def cached(self, sender, cmd: CommandIn, now_s: float) -> CommandReply | None:
-        seen = self._seen.get(self._key(sender, cmd))
+        seen = self._seen.get((sender, cmd.source))
         if seen is None or not cmd.same_request(seen.cmd):
             return None
         if not 0.0 <= now_s - seen.time_s <= self.window_s or cmd.confirmation < seen.cmd.confirmation:
@@ -92,7 +91,10 @@ class DuplicateFilter:
         return seen.reply
 
     def remember(self, sender, cmd: CommandIn, now_s: float, reply: CommandReply) -> None:
-        self._seen[self._key(sender, cmd)] = _Seen(cmd, now_s, reply)
+        if reply.result in (CommandResult.ACCEPTED, CommandResult.IN_PROGRESS):
+            self._seen[(sender, cmd.source)] = _Seen(cmd, now_s, reply)
+        else:
+            self._seen.pop((sender, cmd.source), None)
 
 
 def mode_from_custom(main: int, sub: int) -> FlightMode | None:

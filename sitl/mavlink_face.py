@@ -230,6 +230,7 @@ class MavlinkFace:
         self._on_command(link, addr, CommandIn.from_int(msg), now_s)
 
     def _on_command(self, link: _Link, addr, cmd: CommandIn, now_s: float) -> None:
+        cached = None
         if cmd.command in _MESSAGE_COMMANDS:  # idempotent: answer every copy in full
             reply, extra = self._message_command(link, cmd, now_s)
         else:
@@ -238,11 +239,12 @@ class MavlinkFace:
             extra = []
             if cached is None:
                 self._dupes.remember(addr, cmd, now_s, reply)
-                self._tell_rejection(reply)
         ack = link.mav.command_ack_encode(cmd.command, int(reply.result), 0, 0, *cmd.source)
         link.send(ack, [addr])
         for m in extra:
             link.send(m, [addr])
+        if cached is None:
+            self._tell_rejection(reply)  # after the ack, as the answer matters more
         self._announce_state(now_s)
 
     def _vehicle_command(self, cmd: CommandIn, now_s: float) -> CommandReply:
@@ -274,9 +276,9 @@ class MavlinkFace:
         """Legacy SET_MODE; PX4 turns it into DO_SET_MODE and acks that command."""
         cm = int(msg.custom_mode)
         reply = set_mode(self.port, now_s, int(msg.base_mode), (cm >> 16) & 0xFF, (cm >> 24) & 0xFF)
-        self._tell_rejection(reply)
         link.send(link.mav.command_ack_encode(mavlink.MAV_CMD_DO_SET_MODE, int(reply.result), 0, 0,
                                               msg.get_srcSystem(), msg.get_srcComponent()), [addr])
+        self._tell_rejection(reply)
         self._announce_state(now_s)
 
     def _on_setpoint(self, link, addr, msg, now_s):
@@ -321,9 +323,10 @@ class MavlinkFace:
         if self.port.get_param(name) is None:
             self._statustext(mavlink.MAV_SEVERITY_WARNING, f"unknown parameter {name}")
             return
-        if not (math.isfinite(msg.param_value) and self.port.set_param(name, float(msg.param_value))):
-            self._statustext(mavlink.MAV_SEVERITY_WARNING, f"parameter {name}: {msg.param_value} rejected")
+        ok = math.isfinite(msg.param_value) and self.port.set_param(name, float(msg.param_value))
         link.send(self._param_value(link, name), [addr])  # the value now held, changed or not
+        if not ok:
+            self._statustext(mavlink.MAV_SEVERITY_WARNING, f"parameter {name}: {msg.param_value:g} rejected")
 
     def _on_timesync(self, link, addr, msg, now_s):
         if msg.tc1 == 0:  # a request: answer with our clock (ns of simulation time)

@@ -159,15 +159,14 @@ class FakeAutopilot:
             self._set_armed(now_s, False)  # PX4's land detector, without COM_DISARM_LAND's delay
 
     def _command(self, now_s: float) -> tuple[np.ndarray, float]:
+        if self.mode == FlightMode.OFFBOARD and not self._setpoints_fresh(now_s):
+            self._events.append(SimEvent(now_s, "failsafe", {"reason": "offboard setpoints lost, holding"}))
+            self.hold_m = self.position_m.copy()
+            self._set_mode(now_s, FlightMode.HOLD)
         if not self.armed:
             return np.zeros(3), 0.0
         if self.mode == FlightMode.OFFBOARD:
-            if not self._setpoints_fresh(now_s):
-                self._events.append(SimEvent(now_s, "failsafe", {"reason": "offboard setpoints lost, holding"}))
-                self.hold_m = self.position_m.copy()
-                self._set_mode(now_s, FlightMode.HOLD)
-            else:
-                return self._offboard_command()
+            return self._offboard_command()
         if self.mode == FlightMode.TAKEOFF:
             if abs(self.position_m[2] - self.target_down_m) < 0.05:
                 self._set_mode(now_s, FlightMode.HOLD)  # PX4 loiters after its takeoff
@@ -227,6 +226,7 @@ class RealtimeLoop:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="mavlink-face", daemon=True)
         self.error: BaseException | None = None
+        self.events: list = []  # what the face handed on from the port (the owner's log)
         self.t0 = time.monotonic()
 
     def now_s(self) -> float:
@@ -240,6 +240,7 @@ class RealtimeLoop:
                 self.step(now)
                 self.face.poll(now)
                 self.face.send_due(now)
+                self.events.extend(self.face.pop_events())
                 next_s += self.period_s
                 while self.face.wait(max(0.0, next_s - self.now_s())):
                     self.face.poll(self.now_s())  # setpoints reach the port without waiting a period

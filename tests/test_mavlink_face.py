@@ -1,0 +1,401 @@
+"""The MAVLink face seen from a pymavlink ground station, plus its pure decoders and encoders.
+
+The rig: a ``mavutil`` connection bound on a free port (the face's gcs_port),
+the face with local ports 0, and a real-time loop thread driving a kinematic
+fake autopilot (simulation time = wall time).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import socket
+import time
+
+import numpy as np
+import pytest
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink
+
+from config.schema import MavlinkConfig
+from control.geometry import R_to_euler, R_to_quat, euler_to_R
+from sitl import mavlink_streams as streams
+from sitl.mavlink_commands import CommandIn, DuplicateFilter, decode_setpoint, takeoff_height_m
+from sitl.mavlink_face import MavlinkFace, PortInUseError
+from sitl.types import CommandReply, CommandResult, FlightMode, SetpointFrame
+
+from fake_autopilot import FakeAutopilot, RealtimeLoop
+
+HOME_AMSL_M = streams.HOME_ALT_AMSL_M
+BODY_VELOCITY_YAW_RATE_MASK = 1479  # what MAVSDK's set_velocity_body sends
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Gcs:
+    """A pymavlink ground station on ``udpin:127.0.0.1:port`` (it answers whoever sent last)."""
+
+    def __init__(self, device: str):
+        self.conn = mavutil.mavlink_connection(device, source_system=255, source_component=190, dialect="common")
+        self.mav = self.conn.mav
+
+    def recv(self, kind: str, timeout_s: float = 3.0, where=lambda m: True):
+        end = time.monotonic() + timeout_s
+        while (left := end - time.monotonic()) > 0:
+            msg = self.conn.recv_match(type=kind, blocking=True, timeout=left)
+            if msg is not None and where(msg):
+                return msg
+        return None
+
+    def command(self, cmd: int, *params: float, confirmation: int = 0) -> None:
+        p = list(params) + [0.0] * (7 - len(params))
+        self.mav.command_long_send(1, 1, cmd, confirmation, *p)
+
+    def ack(self, cmd: int, timeout_s: float = 2.0):
+        return self.recv("COMMAND_ACK", timeout_s, lambda m: m.command == cmd)
+
+    def heartbeat_with(self, mode: FlightMode, timeout_s: float = 3.0):
+        return self.recv("HEARTBEAT", timeout_s, lambda m: m.custom_mode == mode.custom_mode)
+
+    def body_velocity(self, forward_m_s: float, yaw_rate_rad_s: float = 0.0) -> None:
+        self.mav.set_position_target_local_ned_send(0, 1, 1, mavlink.MAV_FRAME_BODY_NED,
+                                                    BODY_VELOCITY_YAW_RATE_MASK, 0, 0, 0, forward_m_s, 0, 0,
+                                                    0, 0, 0, 0, yaw_rate_rad_s)
+
+    def close(self) -> None:
+        self.conn.close()
+
+
+@pytest.fixture
+def rig():
+    saved = os.environ.get("MAVLINK20")
+    os.environ["MAVLINK20"] = "1"  # mavutil speaks MAVLink 2 with dialect "common"
+    gcs_port = free_udp_port()
+    gcs = Gcs(f"udpin:127.0.0.1:{gcs_port}")
+    cfg = MavlinkConfig(offboard_port=free_udp_port(), gcs_port=gcs_port, offboard_local_port=0, gcs_local_port=0)
+    ap = FakeAutopilot()
+    face = MavlinkFace(ap, cfg)
+    loop = RealtimeLoop(face, ap.step)
+    try:
+        with loop:
+            assert gcs.conn.wait_heartbeat(timeout=3.0) is not None
+            yield ap, face, gcs, loop
+    finally:
+        face.close()
+        gcs.close()
+        if saved is None:
+            os.environ.pop("MAVLINK20", None)
+
+
+def arm(gcs: Gcs) -> None:
+    gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    assert gcs.ack(mavlink.MAV_CMD_COMPONENT_ARM_DISARM).result == mavlink.MAV_RESULT_ACCEPTED
+
+
+# --- over the network -------------------------------------------------------------------------------
+
+
+def test_heartbeat_is_a_px4_quadrotor_at_1_hz(rig):
+    ap, face, gcs, loop = rig
+    beats = []
+    end = time.monotonic() + 3.3
+    while time.monotonic() < end:
+        hb = gcs.recv("HEARTBEAT", end - time.monotonic())
+        if hb is not None:
+            beats.append((time.monotonic(), hb))
+    assert 3 <= len(beats) <= 4
+    gaps = np.diff([t for t, _ in beats])
+    assert np.all(np.abs(gaps - 1.0) < 0.2), gaps
+    for _, hb in beats:
+        assert (hb.type, hb.autopilot) == (mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4)
+        assert hb.base_mode == mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED  # disarmed
+        assert hb.custom_mode == FlightMode.HOLD.custom_mode
+        assert hb.system_status == mavlink.MAV_STATE_STANDBY
+        assert hb.get_srcSystem() == 1 and hb.get_srcComponent() == 1
+
+
+def test_mode_changes_show_in_an_extra_heartbeat(rig):
+    ap, face, gcs, loop = rig
+    gcs.command(mavlink.MAV_CMD_DO_SET_MODE, 129, 3, 0)  # MAVSDK's form: base 129, POSCTL 3/0
+    assert gcs.ack(mavlink.MAV_CMD_DO_SET_MODE).result == mavlink.MAV_RESULT_ACCEPTED
+    t0 = time.monotonic()
+    assert gcs.heartbeat_with(FlightMode.POSCTL, 2.0) is not None
+    assert time.monotonic() - t0 < 0.3  # not the next 1 Hz beat
+    gcs.mav.set_mode_send(1, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, FlightMode.HOLD.custom_mode)
+    assert gcs.ack(mavlink.MAV_CMD_DO_SET_MODE).result == mavlink.MAV_RESULT_ACCEPTED
+    assert gcs.heartbeat_with(FlightMode.HOLD, 0.5) is not None
+    arm(gcs)
+    hb = gcs.recv("HEARTBEAT", 0.5, lambda m: m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+    assert hb is not None and hb.system_status == mavlink.MAV_STATE_ACTIVE
+    assert ap.mode == FlightMode.HOLD and ap.armed
+
+
+@pytest.mark.parametrize("cmd", [mavlink.MAV_CMD_DO_SET_SERVO, mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 31000])
+def test_unsupported_commands_are_acked_unsupported(rig, cmd):
+    ap, face, gcs, loop = rig
+    gcs.command(cmd, 1, 2, 3)
+    assert gcs.ack(cmd).result == mavlink.MAV_RESULT_UNSUPPORTED
+    gcs.mav.command_int_send(1, 1, 0, cmd, 0, 0, 1, 2, 3, 4, 0, 0, 0)
+    assert gcs.ack(cmd).result == mavlink.MAV_RESULT_UNSUPPORTED
+
+
+def test_duplicate_command_is_acked_each_time_and_applied_once(rig):
+    ap, face, gcs, loop = rig
+    for _ in range(3):  # MAVSDK's re-sends keep the confirmation
+        gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, confirmation=0)
+    acks = [gcs.ack(mavlink.MAV_CMD_COMPONENT_ARM_DISARM) for _ in range(3)]
+    assert all(a is not None and a.result == mavlink.MAV_RESULT_ACCEPTED for a in acks)
+    assert [c for c, _ in ap.calls].count("arm") == 1
+    gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0)
+    gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)  # a new request after a different one
+    assert gcs.ack(mavlink.MAV_CMD_COMPONENT_ARM_DISARM) and gcs.ack(mavlink.MAV_CMD_COMPONENT_ARM_DISARM)
+    assert [c for c, _ in ap.calls] == ["arm", "disarm", "arm"]
+
+
+def test_offboard_needs_setpoints_and_falls_back_on_their_loss(rig):
+    ap, face, gcs, loop = rig
+    gcs.command(mavlink.MAV_CMD_DO_SET_MODE, 129, 6, 0)
+    assert gcs.ack(mavlink.MAV_CMD_DO_SET_MODE).result == mavlink.MAV_RESULT_DENIED
+    text = gcs.recv("STATUSTEXT", 1.0)
+    assert text is not None and "Offboard" in text.text and text.severity == mavlink.MAV_SEVERITY_CRITICAL
+    for _ in range(5):
+        gcs.body_velocity(0.5)
+        time.sleep(0.05)
+    gcs.command(mavlink.MAV_CMD_DO_SET_MODE, 129, 6, 0)
+    assert gcs.ack(mavlink.MAV_CMD_DO_SET_MODE).result == mavlink.MAV_RESULT_ACCEPTED
+    assert gcs.heartbeat_with(FlightMode.OFFBOARD, 0.5) is not None
+    sp = ap.setpoint
+    assert sp.frame == SetpointFrame.BODY_NED and sp.velocity_m_s == (0.5, 0.0, 0.0)
+    assert sp.yaw_rate_rad_s == 0.0 and sp.yaw_rad is None and sp.position_m is None
+    # setpoints stop: COM_OF_LOSS_T (1 s) later the port holds and the face tells why
+    text = gcs.recv("STATUSTEXT", 3.0, lambda m: m.text.startswith("Failsafe"))
+    assert text is not None and "setpoints lost" in text.text
+    assert gcs.heartbeat_with(FlightMode.HOLD, 1.0) is not None
+    time.sleep(0.05)
+    assert any(ev.kind == "failsafe" for ev in loop.events)  # handed on to the owner too
+
+
+def test_takeoff_altitude_nan_amsl_and_relative(rig):
+    ap, face, gcs, loop = rig
+    arm(gcs)
+    gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF, *[math.nan] * 7)  # MAVSDK: MIS_TAKEOFF_ALT
+    assert gcs.ack(mavlink.MAV_CMD_NAV_TAKEOFF).result == mavlink.MAV_RESULT_ACCEPTED
+    assert ap.target_down_m == -ap.params["MIS_TAKEOFF_ALT"]
+    gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, HOME_AMSL_M + 3.0)
+    assert gcs.ack(mavlink.MAV_CMD_NAV_TAKEOFF).result == mavlink.MAV_RESULT_ACCEPTED
+    assert ap.target_down_m == pytest.approx(-3.0)
+    gcs.mav.command_int_send(1, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mavlink.MAV_CMD_NAV_TAKEOFF,
+                             0, 0, 0, 0, 0, math.nan, 0, 0, 4.0)
+    assert gcs.ack(mavlink.MAV_CMD_NAV_TAKEOFF).result == mavlink.MAV_RESULT_ACCEPTED
+    assert ap.target_down_m == pytest.approx(-4.0)
+    assert gcs.heartbeat_with(FlightMode.TAKEOFF, 1.5) is not None
+    gcs.command(mavlink.MAV_CMD_NAV_LAND)
+    assert gcs.ack(mavlink.MAV_CMD_NAV_LAND).result == mavlink.MAV_RESULT_ACCEPTED
+    gcs.command(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH)
+    assert gcs.ack(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH).result == mavlink.MAV_RESULT_ACCEPTED
+    assert gcs.heartbeat_with(FlightMode.RETURN, 0.5) is not None
+
+
+def test_params_list_read_and_set(rig):
+    ap, face, gcs, loop = rig
+    gcs.mav.param_request_list_send(1, 1)
+    values = [gcs.recv("PARAM_VALUE", 1.0) for _ in ap.param_names()]
+    assert [v.param_id for v in values] == ap.param_names()
+    assert [v.param_index for v in values] == list(range(len(values)))
+    assert all(v.param_count == len(values) and v.param_type == mavlink.MAV_PARAM_TYPE_REAL32 for v in values)
+    gcs.mav.param_request_read_send(1, 1, b"", 1)
+    assert gcs.recv("PARAM_VALUE", 1.0).param_id == ap.param_names()[1]
+    gcs.mav.param_request_read_send(1, 1, b"COM_OF_LOSS_T", -1)
+    assert gcs.recv("PARAM_VALUE", 1.0).param_value == pytest.approx(1.0)
+    gcs.mav.param_set_send(1, 1, b"MIS_TAKEOFF_ALT", 4.5, mavlink.MAV_PARAM_TYPE_REAL32)
+    pv = gcs.recv("PARAM_VALUE", 1.0)
+    assert (pv.param_id, pv.param_value) == ("MIS_TAKEOFF_ALT", pytest.approx(4.5))
+    assert ap.params["MIS_TAKEOFF_ALT"] == pytest.approx(4.5)
+    gcs.mav.param_set_send(1, 1, b"MIS_TAKEOFF_ALT", -1.0, mavlink.MAV_PARAM_TYPE_REAL32)  # refused by the port
+    assert gcs.recv("PARAM_VALUE", 1.0).param_value == pytest.approx(4.5)
+    assert "rejected" in gcs.recv("STATUSTEXT", 1.0).text
+    gcs.mav.param_set_send(1, 1, b"NO_SUCH_PARAM", 1.0, mavlink.MAV_PARAM_TYPE_REAL32)
+    assert gcs.recv("STATUSTEXT", 1.0).text == "unknown parameter NO_SUCH_PARAM"
+
+
+def test_message_requests_and_intervals(rig):
+    ap, face, gcs, loop = rig
+    gcs.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+    assert gcs.ack(mavlink.MAV_CMD_REQUEST_MESSAGE).result == mavlink.MAV_RESULT_ACCEPTED
+    av = gcs.recv("AUTOPILOT_VERSION", 1.0)
+    assert av.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 and av.flight_sw_version >> 24 == 1
+    gcs.command(mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1)
+    assert gcs.ack(mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES).result == mavlink.MAV_RESULT_ACCEPTED
+    assert gcs.recv("AUTOPILOT_VERSION", 1.0) is not None
+    gcs.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_HOME_POSITION)
+    home = gcs.recv("HOME_POSITION", 1.0)
+    assert home.latitude == round(streams.HOME_LAT_DEG * 1e7) and home.altitude == round(HOME_AMSL_M * 1e3)
+    gcs.command(mavlink.MAV_CMD_REQUEST_MESSAGE, 9999)
+    assert gcs.ack(mavlink.MAV_CMD_REQUEST_MESSAGE).result == mavlink.MAV_RESULT_UNSUPPORTED
+    gcs.command(mavlink.MAV_CMD_REQUEST_PROTOCOL_VERSION, 1)
+    assert gcs.ack(mavlink.MAV_CMD_REQUEST_PROTOCOL_VERSION).result == mavlink.MAV_RESULT_ACCEPTED
+    pv = gcs.recv("UNKNOWN_300", 1.0)  # PROTOCOL_VERSION is not in pymavlink 2.4.50's dialects
+    assert pv is not None and int.from_bytes(pv.data[10:12], "little") == 200  # after the 10-byte header
+
+    def attitude_rate_hz(window_s: float = 1.0) -> float:
+        gcs.recv("ATTITUDE", 0.5)
+        n, end = 0, time.monotonic() + window_s
+        while gcs.recv("ATTITUDE", end - time.monotonic()) is not None:
+            n += 1
+        return n / window_s
+
+    gcs.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ATTITUDE, 200_000)
+    assert gcs.ack(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL).result == mavlink.MAV_RESULT_ACCEPTED
+    assert 4 <= attitude_rate_hz() <= 6
+    gcs.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ATTITUDE, -1)
+    assert gcs.ack(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL).result == mavlink.MAV_RESULT_ACCEPTED
+    assert attitude_rate_hz(0.5) == 0
+    gcs.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ATTITUDE, 0)  # PX4's default back
+    assert gcs.ack(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL) is not None
+    assert abs(attitude_rate_hz() - streams.GCS_RATES_HZ[mavlink.MAVLINK_MSG_ID_ATTITUDE]) <= 3
+
+
+def test_a_second_station_that_writes_is_answered(rig):
+    ap, face, gcs, loop = rig
+    other = Gcs(f"udpout:127.0.0.1:{face.local_ports.gcs}")
+    try:
+        other.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        hb = other.recv("HEARTBEAT", 2.5, lambda m: m.autopilot == mavlink.MAV_AUTOPILOT_PX4)
+        assert hb is not None
+        other.command(mavlink.MAV_CMD_DO_SET_SERVO, 1, 1500)
+        assert other.ack(mavlink.MAV_CMD_DO_SET_SERVO) is not None
+    finally:
+        other.close()
+    assert gcs.recv("HEARTBEAT", 1.5) is not None  # the default destination keeps its stream
+
+
+def test_port_in_use_is_a_clear_error():
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
+        taken.bind(("0.0.0.0", 0))
+        busy = taken.getsockname()[1]
+        cfg = MavlinkConfig(offboard_local_port=0, gcs_local_port=busy)
+        with pytest.raises(PortInUseError, match=f"{busy}.*gcs_local_port") as info:
+            MavlinkFace(FakeAutopilot(), cfg)
+        assert isinstance(info.value, OSError) and info.value.port == busy
+    with MavlinkFace(FakeAutopilot(), MavlinkConfig(offboard_local_port=0, gcs_local_port=busy)) as face:
+        assert face.local_ports.gcs == busy and face.local_ports.offboard not in (0, busy)
+
+
+# --- pure parts ---------------------------------------------------------------------------------------
+
+
+def _setpoint_msg(frame, mask, pos=(0, 0, 0), vel=(0, 0, 0), yaw=0.0, yaw_rate=0.0):
+    return mavlink.MAVLink_set_position_target_local_ned_message(0, 1, 1, frame, mask, *pos, *vel, 0, 0, 0,
+                                                                 yaw, yaw_rate)
+
+
+def _tel(yaw_rad=0.0, position_m=(0.0, 0.0, 0.0)):
+    ap = FakeAutopilot()
+    ap.yaw_rad, ap.position_m = yaw_rad, np.array(position_m, dtype=float)
+    return ap.telemetry()
+
+
+def test_setpoint_body_velocity_and_yaw_rate_as_mavsdk_sends_it():
+    sp = decode_setpoint(_setpoint_msg(8, BODY_VELOCITY_YAW_RATE_MASK, vel=(1.0, -0.5, 0.2), yaw=3.0,
+                                       yaw_rate=0.4), _tel())
+    assert sp.frame == SetpointFrame.BODY_NED and sp.velocity_m_s == pytest.approx((1.0, -0.5, 0.2))
+    assert sp.yaw_rate_rad_s == pytest.approx(0.4) and sp.yaw_rad is None and sp.position_m is None
+
+
+@pytest.mark.parametrize("frame, expected", [
+    (mavlink.MAV_FRAME_LOCAL_NED, (1.0, 2.0, -3.0)),
+    (mavlink.MAV_FRAME_LOCAL_OFFSET_NED, (11.0, 22.0, -4.0)),
+    (mavlink.MAV_FRAME_BODY_NED, (10.0 - 2.0, 20.0 + 1.0, -4.0)),  # heading east: forward is +east
+    (mavlink.MAV_FRAME_BODY_OFFSET_NED, (10.0 - 2.0, 20.0 + 1.0, -4.0)),
+])
+def test_setpoint_positions_resolve_to_local_ned(frame, expected):
+    mask = 0b110111111000  # position only
+    sp = decode_setpoint(_setpoint_msg(frame, mask, pos=(1.0, 2.0, -3.0)), _tel(math.pi / 2, (10.0, 20.0, -1.0)))
+    assert sp.frame == SetpointFrame.LOCAL_NED and sp.velocity_m_s is None
+    assert sp.position_m == pytest.approx(expected)
+
+
+def test_setpoint_partial_masks_and_bad_frames():
+    sp = decode_setpoint(_setpoint_msg(1, 0b101111000011, pos=(5, 6, -2), vel=(1, 2, 0), yaw=0.7), _tel())
+    assert math.isnan(sp.position_m[0]) and math.isnan(sp.position_m[1]) and sp.position_m[2] == -2.0
+    assert sp.velocity_m_s == (1.0, 2.0, 0.0) and sp.yaw_rad == pytest.approx(0.7) and sp.yaw_rate_rad_s is None
+    assert decode_setpoint(_setpoint_msg(1, 0b110111111111), _tel()) is None  # controls nothing
+    with pytest.raises(ValueError, match="coordinate_frame 0"):
+        decode_setpoint(_setpoint_msg(0, BODY_VELOCITY_YAW_RATE_MASK), _tel())
+    with pytest.raises(ValueError, match="infinite"):
+        decode_setpoint(_setpoint_msg(8, BODY_VELOCITY_YAW_RATE_MASK, vel=(math.inf, 0, 0)), _tel())
+
+
+@pytest.mark.parametrize("altitude, frame, expected", [
+    (math.nan, None, None),
+    (HOME_AMSL_M + 5.0, None, 5.0),
+    (HOME_AMSL_M + 5.0, mavlink.MAV_FRAME_GLOBAL_INT, 5.0),
+    (7.0, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 7.0),
+    (7.0, None, 7.0),  # below home: cannot be AMSL, read as a height above home
+    (0.0, None, None),
+])
+def test_takeoff_height(altitude, frame, expected):
+    assert takeoff_height_m(altitude, frame, HOME_AMSL_M) == expected
+
+
+def test_duplicate_filter_window_and_confirmation():
+    f, addr = DuplicateFilter(window_s=2.0), ("127.0.0.1", 1)
+    nan_takeoff = CommandIn(22, (math.nan,) * 7, 0, None, (255, 190))
+    reply = CommandReply(CommandResult.ACCEPTED)
+    f.remember(addr, nan_takeoff, 10.0, reply)
+    assert f.cached(addr, nan_takeoff, 11.0) is reply  # NaN params equal
+    assert f.cached(addr, nan_takeoff, 12.5) is None  # outside the window
+    assert f.cached(("127.0.0.1", 2), nan_takeoff, 11.0) is None  # another sender
+    f.remember(addr, CommandIn(22, (math.nan,) * 7, 3, None, (255, 190)), 20.0, reply)
+    assert f.cached(addr, nan_takeoff, 20.5) is None  # confirmation went back: a new request
+    land = CommandIn(21, (0.0,) * 7, 0, None, (255, 190))
+    f.remember(addr, land, 21.0, reply)
+    assert f.cached(addr, CommandIn(22, (math.nan,) * 7, 3, None, (255, 190)), 21.5) is None  # land came between
+    f.remember(addr, nan_takeoff, 22.0, CommandReply(CommandResult.DENIED, "no"))
+    assert f.cached(addr, nan_takeoff, 22.1) is None and f.cached(addr, land, 22.1) is None  # refusals run again
+
+
+def test_schedule_rates_without_bursts_and_interval_semantics():
+    sched = streams.StreamSchedule({30: 50.0, 0: 1.0})
+    times = np.arange(0.0, 2.0, 0.001)
+    counts = {30: 0, 0: 0}
+    for t in times:
+        for mid in sched.due(t):
+            counts[mid] += 1
+    assert counts == {30: 100, 0: 2}
+    assert sched.due(10.0) == [30, 0] and sched.due(10.001) == []  # a stall sends once, not a burst
+    sched.set_interval(31, 100_000)
+    sched.set_interval(30, -1)
+    sched.set_interval(0, 0)
+    assert sched.interval_s(31) == pytest.approx(0.1) and sched.interval_s(30) is None
+    assert sched.interval_s(0) == 1.0
+
+
+def _roundtrip(msg):
+    tx, rx = mavlink.MAVLink(None, 1, 1), mavlink.MAVLink(None, 255, 190)
+    return rx.parse_buffer(msg.pack(tx))[0]
+
+
+def test_telemetry_encoders_round_trip():
+    rng = np.random.default_rng(7)
+    mav = mavlink.MAVLink(None, 1, 1)
+    origin = streams.GeoOrigin()
+    for _ in range(20):
+        roll, pitch, yaw = rng.uniform(-0.6, 0.6), rng.uniform(-0.6, 0.6), rng.uniform(-math.pi, math.pi)
+        tel = _tel()
+        tel = type(tel)(**{**tel.__dict__, "attitude_quat_wxyz": R_to_quat(euler_to_R(roll, pitch, yaw)),
+                           "position_m": np.array([1000.0, -500.0, -12.0])})
+        att = _roundtrip(streams.encode(mavlink.MAVLINK_MSG_ID_ATTITUDE, mav, tel, 12.345, origin))
+        assert (att.roll, att.pitch, att.yaw) == pytest.approx((roll, pitch, yaw), abs=1e-5)
+        assert att.time_boot_ms == 12345
+    gp = _roundtrip(streams.encode(mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, mav, tel, 0.0, origin))
+    assert gp.lat / 1e7 - streams.HOME_LAT_DEG == pytest.approx(math.degrees(1000.0 / streams.EARTH_RADIUS_M), rel=1e-4)
+    assert gp.lon < streams.HOME_LON_DEG * 1e7 and gp.relative_alt == 12000 and gp.alt == 500000
+    assert gp.hdg == round(math.degrees(yaw) * 100) % 36000
+    est = _roundtrip(streams.encode(mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, mav, tel, 0.0, origin))
+    assert est.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
+    assert R_to_euler(euler_to_R(0.1, 0.2, 0.3)) == pytest.approx((0.1, 0.2, 0.3))
