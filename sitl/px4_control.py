@@ -53,6 +53,11 @@ class ControlTarget:
     idle: bool = False
 
 
+def _cross(a, b) -> np.ndarray:
+    """3-vector cross product (numpy's cross costs ~25 us per call on tiny arrays)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
 def _nan3(v) -> np.ndarray:
     return np.full(3, np.nan) if v is None else np.asarray(v, dtype=float)
 
@@ -84,9 +89,9 @@ def thrust_direction(acc_sp: np.ndarray, max_tilt_rad: float) -> tuple[np.ndarra
 def body_z_to_R(body_z: np.ndarray, yaw_rad: float) -> np.ndarray:
     """PX4 ``bodyzToAttitude``: the attitude with body z ``body_z`` and heading ``yaw_rad``."""
     y_c = np.array([-math.sin(yaw_rad), math.cos(yaw_rad), 0.0])
-    body_x = np.cross(y_c, body_z)
+    body_x = _cross(y_c, body_z)
     body_x /= np.linalg.norm(body_x)
-    body_y = np.cross(body_z, body_x)
+    body_y = _cross(body_z, body_x)
     return np.column_stack([body_x, body_y, body_z])
 
 
@@ -99,7 +104,7 @@ def attitude_rate_setpoint(R: np.ndarray, R_sp: np.ndarray, gains: np.ndarray,
     compensate, as ``setProportionalGain`` does. ``eq = 2 * imag(q_e)``.
     """
     e_z, e_z_d = R[:, 2], R_sp[:, 2]
-    axis = np.cross(e_z, e_z_d)
+    axis = _cross(e_z, e_z_d)
     s, c = float(np.linalg.norm(axis)), float(np.dot(e_z, e_z_d))
     if s < 1e-9:
         R_red = R if c > 0 else R_sp

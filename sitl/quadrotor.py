@@ -98,13 +98,17 @@ class QuadrotorBody:
         self._qpos = int(model.jnt_qposadr[joint_id])
         self._qvel = int(model.jnt_dofadr[joint_id])
         self.geom_ids = frozenset(int(g) for g in np.flatnonzero(model.geom_bodyid == self.body_id))
+        # Views into MjData's buffers (cheaper than fetching the arrays at every call).
+        self._q = data.qpos[self._qpos:self._qpos + 7]
+        self._v = data.qvel[self._qvel:self._qvel + 6]
+        self._xmat = data.xmat[self.body_id]
+        self._xfrc = data.xfrc_applied[self.body_id]
 
     # --- state -----------------------------------------------------------------------------
 
     def state(self) -> VehicleState:
         """True state: NED position/velocity, ``R_world_body`` (NED <- FRD), FRD body rates."""
-        q = self.data.qpos[self._qpos:self._qpos + 7]
-        v = self.data.qvel[self._qvel:self._qvel + 6]
+        q, v = self._q, self._v
         T_ned_frd = pose_enu_to_ned(Pose(quat_to_R(q[3:7]), q[0:3]))
         return VehicleState(position_m=T_ned_frd.t, velocity_m_s=R_NED_ENU @ v[0:3],
                             R_world_body=T_ned_frd.R, angular_velocity_body_rad_s=R_FLU_FRD.T @ v[3:6])
@@ -116,10 +120,10 @@ class QuadrotorBody:
         :meth:`place_on_ground`.
         """
         T_enu_flu = pose_ned_to_enu(Pose.from_yaw(yaw_rad, position_ned))
-        self.data.qpos[self._qpos:self._qpos + 3] = T_enu_flu.t
-        self.data.qpos[self._qpos + 3:self._qpos + 7] = R_to_quat(T_enu_flu.R)
-        self.data.qvel[self._qvel:self._qvel + 6] = 0.0
-        self.data.xfrc_applied[self.body_id] = 0.0
+        self._q[0:3] = T_enu_flu.t
+        self._q[3:7] = R_to_quat(T_enu_flu.R)
+        self._v[:] = 0.0
+        self._xfrc[:] = 0.0
         mujoco.mj_forward(self.model, self.data)
 
     def place_on_ground(self, north_m: float, east_m: float, yaw_rad: float,
@@ -136,12 +140,11 @@ class QuadrotorBody:
         which persists over the following ``mj_step`` calls; drag uses the
         velocity at the time of this call.
         """
-        R_enu_flu = self.data.xmat[self.body_id].reshape(3, 3)
-        v_enu = self.data.qvel[self._qvel:self._qvel + 3]
-        force_enu = R_enu_flu[:, 2] * float(thrust_n) - self.cfg.linear_drag_n_s_m * v_enu
+        R_enu_flu = self._xmat.reshape(3, 3)
+        force_enu = R_enu_flu[:, 2] * float(thrust_n) - self.cfg.linear_drag_n_s_m * self._v[0:3]
         torque_enu = R_enu_flu @ (R_FLU_FRD @ np.asarray(torque_body_frd_nm, dtype=float))
-        self.data.xfrc_applied[self.body_id, 0:3] = force_enu
-        self.data.xfrc_applied[self.body_id, 3:6] = torque_enu
+        self._xfrc[0:3] = force_enu
+        self._xfrc[3:6] = torque_enu
 
     # --- contacts --------------------------------------------------------------------------
 
