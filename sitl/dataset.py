@@ -35,12 +35,12 @@ import yaml  # noqa: E402
 from config import SimConfig, load_sim_config  # noqa: E402
 from control.geometry import PinholeCamera, Pose  # noqa: E402
 
-from .car import (TEMPLATE_CAR, CarModel, CarSpec, build_car, evaluation_car_names, load_car,  # noqa: E402
+from .car import (TEMPLATE_CAR, CarSpec, build_car, evaluation_car_names, load_car,  # noqa: E402
                   random_car, shipped_car_names)
 from .render import SceneRenderer, project_keypoints  # noqa: E402
 from .scene import Lighting, build_scene, random_lighting  # noqa: E402
 from .viewpoints import (CarExtent, RandomViewRanges, ViewGrid, ViewRequest, ViewSampler,  # noqa: E402
-                         plan_views)
+                         plan_views, view_proportions)
 
 FORMAT_VERSION = 1
 MAX_COUNT = 999_999  # six-digit file names
@@ -85,6 +85,9 @@ class CarPool:
             if not keep:
                 raise ValueError(f"--exclude {' '.join(exclude)} leaves none of --cars {' '.join(cars)}")
             self.given = [(_car_key(c), load_car(c)) for c in keep]
+            names = [n for n, _ in self.given]
+            if len(set(names)) < len(names):
+                raise ValueError(f"--cars: two cars share a name ({', '.join(names)}); rename a YAML file")
         self.use_template = TEMPLATE_CAR not in excluded and TEMPLATE_CAR in shipped_car_names()
         self.template = load_car(TEMPLATE_CAR) if self.use_template else None
 
@@ -107,13 +110,6 @@ class CarPool:
 def _car_key(name_or_path: str) -> str:
     """The name a car goes by in the set: a shipped name, or a YAML file's stem."""
     return Path(str(name_or_path)).stem
-
-
-def car_extent(car: CarModel) -> CarExtent:
-    """The car's box (from its hull), keypoints and hull distance, for the view sampler."""
-    pts = car.hull_points_car_m
-    return CarExtent(float(np.abs(pts[:, 0]).max()), float(np.abs(pts[:, 1]).max()), float(-pts[:, 2].min()),
-                     car.keypoint_array_car_m(), car.category.keypoint_names, car.distance_to_hull_m)
 
 
 # --- camera --------------------------------------------------------------------------------
@@ -163,6 +159,8 @@ def synthesize(out_dir: str | Path, count: int, seed: int, cars: list[str] | Non
     """
     if isinstance(count, bool) or not isinstance(count, int) or not 1 <= count <= MAX_COUNT:
         raise ValueError(f"--count must be an integer in 1..{MAX_COUNT}, got {count!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"--seed must be a non-negative integer, got {seed!r}")
     if not isinstance(views_per_car, int) or views_per_car < 1:
         raise ValueError(f"views_per_car must be a positive integer, got {views_per_car!r}")
     sim_cfg = load_sim_config() if sim_cfg is None else sim_cfg
@@ -222,18 +220,9 @@ def info_header(camera: PinholeCamera, sim_cfg: SimConfig, count: int, seed: int
                    "tilt_deg": sim_cfg.camera.tilt_deg, "mount": sim_cfg.camera.mount},
         "views": {"grid": grid, "yaw_count": g.yaw_count, "heights_m": list(g.heights_m),
                   "distances_half_lengths": list(g.distances_half_lengths),
-                  "proportions": _proportions(grid), "ranges": dataclasses.asdict(RandomViewRanges())},
+                  "proportions": view_proportions(grid), "ranges": dataclasses.asdict(RandomViewRanges())},
         "cars": {**pool.describe(), "views_per_car": views_per_car, "clutter_fraction": CLUTTER_FRACTION},
     }
-
-
-def _proportions(grid: bool) -> dict:
-    from .viewpoints import GRID_FRACTION, NO_GRID_OBLIQUE_FRACTION, OBLIQUE_FRACTION
-
-    if grid:
-        return {"grid": GRID_FRACTION, "oblique": OBLIQUE_FRACTION,
-                "closeup": round(1 - GRID_FRACTION - OBLIQUE_FRACTION, 6)}
-    return {"grid": 0.0, "oblique": NO_GRID_OBLIQUE_FRACTION, "closeup": round(1 - NO_GRID_OBLIQUE_FRACTION, 6)}
 
 
 def equivalent_command(count, seed, cars, exclude, size, grid) -> str:
@@ -349,7 +338,7 @@ def render_block(choice: CarChoice, block: int, start: int, requests: list[ViewR
     t0 = time.perf_counter()
     car = build_car(choice.spec)
     setup = random_setup(rng)
-    extent = car_extent(car)
+    extent = CarExtent.of(car)
     ranges = RandomViewRanges()
     keepout_m = ranges.oblique_distance_half_lengths[1] * extent.half_length_m + CLUTTER_MARGIN_M
     scene = build_scene(car, (0.0, 0.0, setup.car_yaw_rad), sim_cfg.world, camera, rng, clutter=setup.clutter,
@@ -471,5 +460,5 @@ def synth_main(args) -> int:
     return 0
 
 
-__all__ = ["CarPool", "FORMAT_VERSION", "MAX_COUNT", "Progress", "VIEWS_PER_CAR", "car_extent", "dataset_camera",
+__all__ = ["CarPool", "FORMAT_VERSION", "MAX_COUNT", "Progress", "VIEWS_PER_CAR", "dataset_camera",
            "read_info", "read_samples", "synth_main", "synthesize"]

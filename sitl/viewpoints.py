@@ -107,6 +107,13 @@ class CarExtent:
         if min(self.half_length_m, self.half_width_m, self.height_m) <= 0:
             raise ValueError("car extent must be positive")
 
+    @staticmethod
+    def of(car) -> "CarExtent":
+        """From a ``sitl.car.CarModel``: the box of its hull, its keypoints and hull distance."""
+        pts = car.hull_points_car_m
+        return CarExtent(float(np.abs(pts[:, 0]).max()), float(np.abs(pts[:, 1]).max()), float(-pts[:, 2].min()),
+                         car.keypoint_array_car_m(), car.category.keypoint_names, car.distance_to_hull_m)
+
 
 @dataclass(frozen=True, eq=False)
 class Viewpoint:
@@ -140,23 +147,24 @@ OBLIQUE_FRACTION = 0.2
 NO_GRID_OBLIQUE_FRACTION = 0.5
 
 
+def view_proportions(use_grid: bool = True) -> dict[str, float]:
+    """Fractions of grid, oblique and close-up views in a set."""
+    grid, oblique = (GRID_FRACTION, OBLIQUE_FRACTION) if use_grid else (0.0, NO_GRID_OBLIQUE_FRACTION)
+    return {"grid": grid, "oblique": oblique, "closeup": round(1.0 - grid - oblique, 9)}
+
+
 def plan_views(count: int, rng: np.random.Generator, grid: ViewGrid = ViewGrid(),
                use_grid: bool = True) -> list[ViewRequest]:
-    """The kinds of ``count`` views, shuffled (seeded).
+    """The kinds of ``count`` views in :func:`view_proportions`, shuffled (seeded).
 
-    With the grid on: ``GRID_FRACTION`` grid views, ``OBLIQUE_FRACTION``
-    oblique, the rest close-ups. Grid views take whole passes over the grid
-    (each pass in its own random order) and, for the remainder, an evenly
-    subsample of it in which every azimuth, height and distance appears about
-    equally often (:func:`grid_subsample`).
+    Grid views take whole passes over the grid (each pass in its own random
+    order) and, for the remainder, a subsample of it in which every azimuth,
+    height and distance appears about equally often (:func:`grid_subsample`).
     """
     if count < 1:
         raise ValueError(f"count must be at least 1, got {count}")
-    if use_grid:
-        n_grid = round(GRID_FRACTION * count)
-        n_oblique = round(OBLIQUE_FRACTION * count)
-    else:
-        n_grid, n_oblique = 0, round(NO_GRID_OBLIQUE_FRACTION * count)
+    share = view_proportions(use_grid)
+    n_grid, n_oblique = round(share["grid"] * count), round(share["oblique"] * count)
     n_close = count - n_grid - n_oblique
     requests = [ViewRequest("grid", int(i)) for i in grid_subsample(n_grid, rng, grid)]
     requests += [ViewRequest("oblique")] * n_oblique + [ViewRequest("closeup")] * n_close
