@@ -187,13 +187,16 @@ class CarModel:
 
     ``keypoint_tolerance_m`` is how far in front of a keypoint its own part's
     surface may lie and the keypoint still count as visible (0.03 m for points on
-    a face; a mirror's keypoint is the housing centre).
+    a face; a mirror's keypoint is the housing centre). ``keypoint_normals_car``
+    are the outward unit normals of the faces the keypoints lie on (zero for the
+    mirrors), so that keypoints seen edge-on can count as hidden.
     """
 
     spec: CarSpec
     parts: tuple[Part, ...]
     keypoints_car_m: dict[str, np.ndarray]
     keypoint_tolerance_m: dict[str, float]
+    keypoint_normals_car: dict[str, np.ndarray]
     hull: ConvexHull3
     category: Category
 
@@ -216,13 +219,13 @@ class CarModel:
 def build_car(spec: CarSpec) -> CarModel:
     """Parts, keypoints and hull of ``spec`` in the car frame."""
     category = car_category()
-    parts, keypoints, tolerance = build_parts(spec)
+    parts, keypoints, tolerance, normals = build_parts(spec)
     missing = set(category.instance_names[1:]) - {p.instance for p in parts}
     if missing or set(keypoints) != set(category.keypoint_names):
         raise AssertionError(f"car builder missed instances {missing} or keypoints")
     hull = ConvexHull3(np.concatenate([p.surface_points_car_m() for p in parts]))
     ordered = {n: keypoints[n] for n in category.keypoint_names}
-    return CarModel(spec, tuple(parts), ordered, tolerance, hull, category)
+    return CarModel(spec, tuple(parts), ordered, tolerance, normals, hull, category)
 
 
 # --- random cars ---------------------------------------------------------------------------

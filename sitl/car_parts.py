@@ -240,14 +240,15 @@ WINDOW_T_M = 0.012  # thickness of window and light geoms
 FACE_TOL_M = 0.03  # visibility tolerance of a keypoint on a face
 
 
-def build_parts(s) -> tuple[list[Part], dict[str, np.ndarray], dict[str, float]]:
-    """Geoms, keypoints and keypoint tolerances of a :class:`sitl.car.CarSpec`.
+def build_parts(s) -> tuple[list[Part], dict[str, np.ndarray], dict[str, float], dict[str, np.ndarray]]:
+    """Geoms, keypoints, keypoint tolerances and keypoint normals of a :class:`sitl.car.CarSpec`.
 
-    Each keypoint is on its own part's surface, except a mirror's, which is the
-    housing's centre (tolerance: its largest half-extent plus 2 cm).
+    Each keypoint is on its own part's surface, with that face's outward unit
+    normal, except a mirror's: the housing's centre (tolerance: its largest
+    half-extent plus 2 cm; normal zero, as it is seen from every side).
     """
     parts = _lower_body(s) + _wheels(s) + _lights(s)
-    cabin, kps = _cabin(s)
+    cabin, kps, normals = _cabin(s)
     mirrors, mirror_kps, mirror_tol = _mirrors(s)
     parts += cabin + mirrors
     kps.update(_wheel_keypoints(s))
@@ -255,7 +256,14 @@ def build_parts(s) -> tuple[list[Part], dict[str, np.ndarray], dict[str, float]]
     kps.update(mirror_kps)
     tol = {name: FACE_TOL_M for name in kps}
     tol.update(mirror_tol)
-    return parts, kps, tol
+    for name, p in kps.items():
+        if name.startswith("wheel_"):
+            normals[name] = np.array([0.0, np.sign(p[1]), 0.0])
+        elif name.startswith(("headlight_", "taillight_")):
+            normals[name] = np.array([np.sign(p[0]), 0.0, 0.0])
+        elif name.startswith("mirror_"):
+            normals[name] = np.zeros(3)
+    return parts, kps, tol, normals
 
 
 def _span_box(name, instance, lo, hi, rgb) -> Part:
@@ -310,13 +318,13 @@ def _slab(a_xz, b_xz, out_sign: float, width_m: float, thick_m: float):
     return centre, R, (length / 2, width_m / 2, thick_m / 2), (a - b) / length, n, a, b
 
 
-def _cabin(s) -> tuple[list[Part], dict[str, np.ndarray]]:
+def _cabin(s) -> tuple[list[Part], dict[str, np.ndarray], dict[str, np.ndarray]]:
     hl, cw, h, pil = s.length_m / 2, s.cabin_width_m, s.cabin_height_m, s.pillar_m
     x_fb, x_rb = hl - s.hood_length_m, -hl + s.trunk_length_m
     zb, zr = -s.belt_height_m, -s.height_m
     x_roof_f, x_roof_r = x_fb - s.windshield_run_m, x_rb + s.rear_window_run_m
     parts = [_span_box("cabin_roof", "body", (x_roof_r, -cw / 2, zr), (x_roof_f, cw / 2, zb), s.body_rgb)]
-    kps = {}
+    kps, normals = {}, {}
     for tag, a, b, out, run, kp in (
             ("windshield", (x_fb, zb), (x_roof_f, zr), 1.0, s.windshield_run_m, "windshield"),
             ("rear_window", (x_rb, zb), (x_roof_r, zr), -1.0, s.rear_window_run_m, "rearwindow")):
@@ -330,8 +338,9 @@ def _cabin(s) -> tuple[list[Part], dict[str, np.ndarray]]:
         corner = b3 + to_a * (pil + 0.02) + n * WINDOW_T_M
         for side, sign in (("l", -1.0), ("r", 1.0)):
             kps[f"{kp}_u{side}"] = corner + np.array([0.0, sign * (cw / 2 - pil - 0.02), 0.0])
+            normals[f"{kp}_u{side}"] = n
     parts += _side_windows(s, x_fb, x_rb, zb, zr)
-    return parts, kps
+    return parts, kps, normals
 
 
 def _side_windows(s, x_fb, x_rb, zb, zr) -> list[Part]:
@@ -394,7 +403,7 @@ def _light_geometry(s):
         for side, ys in (("l", -1.0), ("r", 1.0)):
             centre = np.array([xs * (hl + WINDOW_T_M / 2), ys * (hw - inset), -z])
             kp = centre + np.array([xs * WINDOW_T_M / 2, 0.0, 0.0])
-            out.append((f"{light}_{side}", centre, (WINDOW_T_M, w / 2, hgt / 2), kp))
+            out.append((f"{light}_{side}", centre, (WINDOW_T_M / 2, w / 2, hgt / 2), kp))
     return out
 
 

@@ -29,6 +29,8 @@ from .scene import Scene  # noqa: E402
 R_OPTICAL_MJCAM = np.diag([1.0, -1.0, -1.0])  # MuJoCo camera axes (x right, y up, -z forward) in optical
 RENDERED_GROUPS = (1, 1, 1, 0, 0, 0)  # geom groups 0-2 are seen; the drone's own geoms go in 3+
 WHAT = ("rgb", "labels", "depth")
+# A face keypoint seen more obliquely than this (angle between its normal and the view ray) is hidden.
+MAX_VIEW_ANGLE_DEG = 80.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -88,7 +90,7 @@ class SceneRenderer:
         if "depth" in what:
             r.enable_depth_rendering()
             depth = r.render().astype(np.float32)
-            depth[depth >= 0.999 * self._far_m] = np.inf
+            depth[depth >= 0.98 * self._far_m] = np.inf  # the far plane reads ~0.2 % short
             r.disable_depth_rendering()
         return RenderedFrame(rgb, labels, depth, T_world_cam)
 
@@ -107,6 +109,28 @@ class SceneRenderer:
         self.close()
 
 
+def raycast_pixels(scene: Scene, T_world_cam: Pose, uv, camera: PinholeCamera | None = None,
+                   data: mujoco.MjData | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Instance labels and optical depth at pixels ``uv`` (N, 2), by MuJoCo ray casting.
+
+    Rays go through the pixel centres of ``camera`` (PinholeCamera.backproject);
+    no GL is needed. Depth is inf where nothing is hit. Renders agree with this
+    pixel for pixel (tests/test_render.py), which checks the intrinsics.
+    """
+    camera = scene.camera if camera is None else camera
+    data = scene.make_data() if data is None else data
+    d_cam = camera.backproject(np.atleast_2d(uv), 1.0)
+    d_enu = d_cam @ (R_ENU_NED @ T_world_cam.R).T
+    norm = np.linalg.norm(d_enu, axis=1)
+    n = len(d_enu)
+    geomid, dist = np.zeros(n, np.int32), np.zeros(n)
+    mujoco.mj_multiRay(scene.model, data, R_ENU_NED @ T_world_cam.t, (d_enu / norm[:, None]).ravel(),
+                       np.array(RENDERED_GROUPS, np.uint8), 1, -1, geomid, dist, None, n, 1e9)
+    hit = geomid >= 0
+    labels = np.where(hit, scene.instance_of_geom[np.clip(geomid, 0, None)], 0).astype(np.uint8)
+    return labels, np.where(hit, dist / norm, np.inf)
+
+
 def keypoints_in_camera(scene: Scene, T_world_cam: Pose) -> np.ndarray:
     """(14, 3) keypoints in the optical frame, in the category's order."""
     p_world = scene.T_world_car.apply(scene.car.keypoint_array_car_m())
@@ -117,16 +141,18 @@ def project_keypoints(scene: Scene, T_world_cam: Pose, camera: PinholeCamera | N
                       depth: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Ground-truth keypoints: pixels ``uv`` (14, 2) and ``visible`` (14,).
 
-    Visible = in front of the camera, inside the image, and not occluded: the
-    rendered ``depth`` at the keypoint's pixel is no nearer than the keypoint's
-    optical z minus its tolerance (``CarModel.keypoint_tolerance_m``). Without
-    ``depth``, occlusion is decided by casting MuJoCo rays to each keypoint.
-    Behind the camera, ``uv`` is NaN.
+    Visible = in front of the camera, inside the image, its face turned toward
+    the camera (less than ``MAX_VIEW_ANGLE_DEG`` from its normal; mirrors are
+    seen from every side), and not occluded: the rendered ``depth`` at the
+    keypoint's pixel is no nearer than the keypoint's optical z minus its
+    tolerance (``CarModel.keypoint_tolerance_m``). Without ``depth``, occlusion
+    is decided by casting MuJoCo rays to each keypoint. Behind the camera,
+    ``uv`` is NaN.
     """
     camera = scene.camera if camera is None else camera
     p_cam = keypoints_in_camera(scene, T_world_cam)
     uv, in_front = camera.project(p_cam)
-    visible = in_front & camera.in_image(np.nan_to_num(uv, nan=-1e9))
+    visible = in_front & camera.in_image(np.nan_to_num(uv, nan=-1e9)) & _facing(scene, T_world_cam)
     tol = np.array([scene.car.keypoint_tolerance_m[n] for n in scene.car.category.keypoint_names])
     if depth is not None:
         if depth.shape != (camera.height_px, camera.width_px):
@@ -137,6 +163,18 @@ def project_keypoints(scene: Scene, T_world_cam: Pose, camera: PinholeCamera | N
     else:
         visible &= _unoccluded_by_rays(scene, T_world_cam, p_cam, tol)
     return uv, visible
+
+
+def _facing(scene: Scene, T_world_cam: Pose) -> np.ndarray:
+    """(14,) whether each keypoint's face is turned toward the camera."""
+    car = scene.car
+    names = car.category.keypoint_names
+    p_world = scene.T_world_car.apply(car.keypoint_array_car_m())
+    n_world = np.stack([car.keypoint_normals_car[n] for n in names]) @ scene.T_world_car.R.T
+    to_cam = T_world_cam.t - p_world
+    cos = np.einsum("ij,ij->i", n_world, to_cam) / np.linalg.norm(to_cam, axis=1)
+    omni = np.linalg.norm(n_world, axis=1) < 0.5
+    return omni | (cos > np.cos(np.radians(MAX_VIEW_ANGLE_DEG)))
 
 
 def _unoccluded_by_rays(scene: Scene, T_world_cam: Pose, p_cam: np.ndarray, tol: np.ndarray) -> np.ndarray:

@@ -159,6 +159,17 @@ def test_keypoints_lie_on_the_hull_surface_or_inside_their_part():
             assert -model.keypoint_tolerance_m[kp_name] - 0.35 < d < 0.02, (name, kp_name, d)
 
 
+def test_keypoint_normals_point_out_of_the_car():
+    model = build_car(load_car("pickup_b"))
+    for name, n in model.keypoint_normals_car.items():
+        if name.startswith("mirror_"):
+            assert not n.any()
+            continue
+        assert np.linalg.norm(n) == pytest.approx(1.0)
+        p = model.keypoints_car_m[name]
+        assert model.distance_to_hull_m(p + 0.3 * n) > model.distance_to_hull_m(p - 0.3 * n), name
+
+
 def test_distance_to_hull_sign_and_value():
     model = build_car(load_car(TEMPLATE_CAR))
     s = model.spec
