@@ -49,9 +49,7 @@ class FakeAutopilot:
         self.hold_m = np.zeros(3)
         self.target_down_m = 0.0
         self.calls: list[tuple[str, float]] = []  # (command, now_s), to count what reached the vehicle
-        self.setpoint_log: list[tuple[float, OffboardSetpoint]] = []  # (perf_counter, setpoint)
         self._events: list[SimEvent] = []
-        self.lock = threading.Lock()
 
     # --- AutopilotPort ----------------------------------------------------------------------
 
@@ -117,8 +115,6 @@ class FakeAutopilot:
         return CommandReply(CommandResult.ACCEPTED)
 
     def offboard_setpoint(self, now_s: float, setpoint: OffboardSetpoint) -> None:
-        with self.lock:
-            self.setpoint_log.append((time.perf_counter(), setpoint))
         self.setpoint = setpoint
         self.setpoint_time_s = now_s
 
@@ -140,12 +136,12 @@ class FakeAutopilot:
 
     # --- simulation ---------------------------------------------------------------------------
 
-    def step(self, now_s: float) -> None:
-        """Advance to ``now_s``: mode logic, then the velocity lag and integration."""
+    def step(self, now_s: float) -> float:
+        """Advance to ``now_s``: mode logic, then the velocity lag and integration; returns ``now_s``."""
         dt = max(0.0, now_s - self.time_s)
         self.time_s = now_s
         if dt == 0.0:
-            return
+            return now_s
         v_cmd, self.yaw_rate_rad_s = self._command(now_s)
         alpha = 1.0 - math.exp(-dt / VELOCITY_TAU_S)
         self.velocity_m_s = self.velocity_m_s + alpha * (v_cmd - self.velocity_m_s)
@@ -157,6 +153,7 @@ class FakeAutopilot:
         self.landed = self.position_m[2] > -0.05 and self.mode not in (FlightMode.TAKEOFF, FlightMode.OFFBOARD)
         if self.landed and self.armed and self.mode == FlightMode.LAND:
             self._set_armed(now_s, False)  # PX4's land detector, without COM_DISARM_LAND's delay
+        return now_s
 
     def _command(self, now_s: float) -> tuple[np.ndarray, float]:
         if self.mode == FlightMode.OFFBOARD and not self._setpoints_fresh(now_s):
@@ -218,8 +215,38 @@ class FakeAutopilot:
                 self.hold_m = self.position_m.copy()
 
 
+class RecordingPort:
+    """Wraps any ``AutopilotPort``; stamps each offboard setpoint with ``perf_counter`` on arrival."""
+
+    def __init__(self, port):
+        self._port = port
+        self.lock = threading.Lock()
+        self.setpoint_log: list[tuple[float, OffboardSetpoint]] = []
+
+    def offboard_setpoint(self, now_s: float, setpoint: OffboardSetpoint) -> None:
+        with self.lock:
+            self.setpoint_log.append((time.perf_counter(), setpoint))
+        self._port.offboard_setpoint(now_s, setpoint)
+
+    def __getattr__(self, name):
+        return getattr(self._port, name)
+
+
+def lockstep_stepper(vehicle):
+    """``step(now_s)`` for a ``SimVehicle``: whole control periods up to ``now_s``; returns its time."""
+    def step(now_s: float) -> float:
+        while vehicle.time_s + vehicle.control_dt_s <= now_s:
+            vehicle.step(vehicle.time_s + vehicle.control_dt_s)
+        return vehicle.time_s
+    return step
+
+
 class RealtimeLoop:
-    """Runs ``step`` + ``face.poll`` + ``face.send_due`` in a thread with simulation time = wall time."""
+    """Runs ``step`` + ``face.poll`` + ``face.send_due`` in a thread, simulation time following wall time.
+
+    ``step(wall_s)`` advances the vehicle and returns the simulation time to give
+    the face (a vehicle stepping in whole control periods lags the wall clock a little).
+    """
 
     def __init__(self, face, step, period_s: float = 0.004):
         self.face, self.step, self.period_s = face, step, period_s
@@ -229,23 +256,22 @@ class RealtimeLoop:
         self.events: list = []  # what the face handed on from the port (the owner's log)
         self.t0 = time.monotonic()
 
-    def now_s(self) -> float:
+    def wall_s(self) -> float:
         return time.monotonic() - self.t0
 
     def _run(self) -> None:
         try:
-            next_s = self.now_s()
+            next_s = self.wall_s()
             while not self._stop.is_set():
-                now = self.now_s()
-                self.step(now)
+                now = self.step(self.wall_s())
                 self.face.poll(now)
                 self.face.send_due(now)
                 self.events.extend(self.face.pop_events())
                 next_s += self.period_s
-                while self.face.wait(max(0.0, next_s - self.now_s())):
-                    self.face.poll(self.now_s())  # setpoints reach the port without waiting a period
-                if next_s < self.now_s() - self.period_s:
-                    next_s = self.now_s()
+                while self.face.wait(max(0.0, next_s - self.wall_s())):
+                    self.face.poll(now)  # setpoints reach the port without waiting a period
+                if next_s < self.wall_s() - self.period_s:
+                    next_s = self.wall_s()
         except BaseException as exc:  # surfaced by stop()
             self.error = exc
 

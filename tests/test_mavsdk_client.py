@@ -1,6 +1,8 @@
 """End to end: the real MAVSDK 4.x asyncio client flies the simulated autopilot through the face.
 
-The face and the autopilot run in a background thread in real time; MAVSDK
+Against both ports: ``SimVehicle`` (MuJoCo rigid body, PX4-like cascade and
+autopilot) and the kinematic fake of ``tests/fake_autopilot.py``. The face and
+the vehicle run in a background thread in real time; MAVSDK
 connects on a port chosen free for this test (never PX4's 14540), arms, takes
 off, starts offboard after a first setpoint, flies forward and then turns with
 body-velocity setpoints, stops offboard, lands and sees the disarm.
@@ -14,6 +16,7 @@ import socket
 import time
 
 import numpy as np
+import pytest
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.offboard import OffboardAsync, OffboardError, OffboardResult, VelocityBodyYawspeed
@@ -22,8 +25,9 @@ from mavsdk.asyncio.plugins.telemetry import LandedState, TelemetryAsync
 from config.schema import MavlinkConfig
 from sitl.mavlink_face import MavlinkFace
 from sitl.types import SetpointFrame
+from sitl.vehicle import standalone_vehicle
 
-from fake_autopilot import FakeAutopilot, RealtimeLoop
+from fake_autopilot import FakeAutopilot, RealtimeLoop, RecordingPort, lockstep_stepper
 
 FORWARD_M_S = 1.0
 FORWARD_S = 3.0
@@ -61,7 +65,7 @@ async def pose(tel: TelemetryAsync) -> tuple[np.ndarray, float]:
     return np.array([pv.position.north_m, pv.position.east_m, pv.position.down_m]), math.radians(yaw_deg)
 
 
-async def latency_s(offboard: OffboardAsync, ap: FakeAutopilot, n: int = 10) -> list[float]:
+async def latency_s(offboard: OffboardAsync, ap: RecordingPort, n: int = 10) -> list[float]:
     """Time from ``set_velocity_body`` to the port's ``offboard_setpoint`` with that value."""
     out = []
     for i in range(n):
@@ -80,7 +84,7 @@ async def latency_s(offboard: OffboardAsync, ap: FakeAutopilot, n: int = 10) -> 
     return out
 
 
-async def fly(mavsdk_port: int, ap: FakeAutopilot) -> dict:
+async def fly(mavsdk_port: int, ap: RecordingPort) -> dict:
     cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
     result: dict = {}
     async with Mavsdk(cfg) as mavsdk:
@@ -128,16 +132,29 @@ async def fly(mavsdk_port: int, ap: FakeAutopilot) -> dict:
     return result
 
 
-def test_mavsdk_arms_takes_off_flies_body_velocity_and_lands():
+def make_port(kind: str):
+    """(port, step) for the realtime loop."""
+    if kind == "fake":
+        fake = FakeAutopilot()
+        return fake, fake.step
+    vehicle = standalone_vehicle(seed=0)
+    return vehicle, lockstep_stepper(vehicle)
+
+
+@pytest.mark.parametrize("kind", ["sim", "fake"])
+def test_mavsdk_arms_takes_off_flies_body_velocity_and_lands(kind):
     mavsdk_port = free_udp_port()
     cfg = MavlinkConfig(offboard_port=mavsdk_port, gcs_port=free_udp_port(), offboard_local_port=0,
                         gcs_local_port=0)
-    ap = FakeAutopilot()
-    with MavlinkFace(ap, cfg) as face, RealtimeLoop(face, ap.step):
+    port, step = make_port(kind)
+    ap = RecordingPort(port)
+    with MavlinkFace(ap, cfg) as face, RealtimeLoop(face, step):
         r = asyncio.run(asyncio.wait_for(fly(mavsdk_port, ap), timeout=45.0))
+    print(f"{kind}: forward {r['p1'] - r['p0']}, yaw {math.degrees(r['yaw1']):.1f} -> "
+          f"{math.degrees(r['yaw2']):.1f} deg, takeoff to {r['altitude_m']:.2f} m")
 
     assert abs(r["takeoff_alt_param_m"] - TAKEOFF_ALT_M) < 1e-6
-    assert ap.params["MIS_TAKEOFF_ALT"] == TAKEOFF_ALT_M  # PARAM_SET reached the vehicle
+    assert ap.get_param("MIS_TAKEOFF_ALT") == TAKEOFF_ALT_M  # PARAM_SET reached the vehicle
     assert r["offboard_without_setpoint"] == OffboardResult.NO_SETPOINT_SET  # MAVSDK checks it itself
     assert abs(r["altitude_m"] - TAKEOFF_ALT_M) < 0.3
     assert r["offboard_active"]
@@ -159,7 +176,7 @@ def test_mavsdk_arms_takes_off_flies_body_velocity_and_lands():
     assert max(sp.yaw_rate_rad_s for sp in body) == np.float32(math.radians(YAW_RATE_DEG_S))
 
     lat = sorted(r["latency_s"])
-    print(f"set_velocity_body -> offboard_setpoint latency: median {1e3 * lat[len(lat) // 2]:.2f} ms, "
+    print(f"{kind}: set_velocity_body -> offboard_setpoint latency: median {1e3 * lat[len(lat) // 2]:.2f} ms, "
           f"max {1e3 * lat[-1]:.2f} ms over {len(lat)}")
     assert lat[len(lat) // 2] < 0.05
     assert r["disarmed"]
