@@ -21,6 +21,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import dataclasses  # noqa: E402
 import json  # noqa: E402
+import logging  # noqa: E402
 import math  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
@@ -53,6 +54,8 @@ CLUTTER_MARGIN_M = 1.5  # clutter stands this much beyond the farthest view from
 JPEG_QUALITY = 95
 SIZE_RANGE_PX = (16, 4096)
 STREAM_PLAN, STREAM_CAR, STREAM_VIEW = 0, 1, 2
+# PyOpenGL logs "No OpenGL_accelerate module loaded" at INFO when the renderer starts; it is not news.
+logging.getLogger("OpenGL.acceleratesupport").setLevel(logging.WARNING)
 
 
 # --- which cars ----------------------------------------------------------------------------
@@ -191,7 +194,8 @@ def synthesize(out_dir: str | Path, count: int, seed: int, cars: list[str] | Non
     result = {"out": str(out_dir), "images": writer.written, "cars": writer.car_count, "seconds": round(elapsed, 3),
               "images_per_s": round(rate, 2), **{k: round(v, 3) for k, v in timings.items()}}
     if progress:
-        print(f"wrote {writer.written} images of {writer.car_count} cars to {out_dir} in {elapsed:.1f} s "
+        cars_word = "car" if writer.car_count == 1 else "cars"
+        print(f"wrote {writer.written} images of {writer.car_count} {cars_word} to {out_dir} in {elapsed:.1f} s "
               f"({rate:.1f} images/s)", file=sys.stderr)
     return result
 
