@@ -327,6 +327,9 @@ class Autopilot:
         silent_s = self.now_s - self._sp_time_s
         if silent_s <= self.p("COM_OF_LOSS_T"):
             return
+        if not self.armed:  # failsafes act only in flight; Offboard is just no longer available
+            self._switch(FlightMode.HOLD, "offboard setpoints stopped")
+            return
         action = OBL_ACTIONS[self.p("COM_OBL_RC_ACT")]
         self._event("failsafe", reason="offboard_loss", action=action, silent_s=round(silent_s, 3))
         if action == "return" and self.home_m is not None:

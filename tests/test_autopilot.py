@@ -275,3 +275,18 @@ def test_telemetry_reports_odometry_not_truth():
     local_truth = truth.position_m - f.v.odometry.origin_m
     assert np.linalg.norm(tel.position_m - local_truth) > 0.05
     assert dataclasses.is_dataclass(tel) and tel.battery_remaining_pct < 100.0
+
+
+def test_offboard_from_the_ground_takes_off_and_forced_disarm_falls():
+    f = Flight()
+    f.v.offboard_setpoint(f.t, body_vel())
+    assert f.v.set_mode(f.t, FlightMode.OFFBOARD).ok and f.v.arm(f.t).ok
+    f.fly(1.0, body_vel())
+    assert f.v.telemetry().landed_state == LandedState.ON_GROUND  # zero velocity: stays down
+    f.fly(3.0, body_vel(down=-1.0))
+    assert f.v.telemetry().landed_state == LandedState.IN_AIR and f.v.truth().position_m[2] < -2.5
+    assert f.v.disarm(f.t, force=True).ok
+    f.fly(3.0)
+    assert f.v.telemetry().landed_state == LandedState.ON_GROUND and len(f.kinds("landed")) == 1
+    assert not f.kinds("failsafe")  # setpoints stopped while disarmed: no failsafe, just Hold
+    assert f.v.telemetry().mode == FlightMode.HOLD
