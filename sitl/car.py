@@ -26,10 +26,11 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
+from scipy.spatial import ConvexHull
 
 from config import CONFIG_DIR, ConfigError, bounded, load_file
 
-from .car_parts import Category, ConvexHull3, Part, build_parts, car_category
+from .car_parts import Category, Part, build_parts, car_category
 
 Style = Literal["sedan", "hatchback", "suv", "van", "pickup"]
 STYLES: tuple[str, ...] = ("sedan", "hatchback", "suv", "van", "pickup")
@@ -226,6 +227,77 @@ def build_car(spec: CarSpec) -> CarModel:
     hull = ConvexHull3(np.concatenate([p.surface_points_car_m() for p in parts]))
     ordered = {n: keypoints[n] for n in category.keypoint_names}
     return CarModel(spec, tuple(parts), ordered, tolerance, normals, hull, category)
+
+
+# --- convex hull ---------------------------------------------------------------------------
+
+
+class ConvexHull3:
+    """Signed distance to the convex hull of a point set (negative inside).
+
+    Inside, the distance is the largest facet-plane offset (exact for a convex
+    set); outside, it is the distance to the nearest hull triangle.
+    """
+
+    def __init__(self, points_m: np.ndarray):
+        self.points_m = np.asarray(points_m, dtype=float)
+        hull = ConvexHull(self.points_m)
+        self.vertices_m = self.points_m[hull.vertices]
+        self._planes = hull.equations  # (F, 4): n . x + d <= 0 inside, |n| = 1
+        self._tris = self.points_m[hull.simplices]  # (F, 3, 3)
+
+    def signed_distance_m(self, p_m) -> np.ndarray | float:
+        p = np.asarray(p_m, dtype=float)
+        pts = np.atleast_2d(p)
+        plane = pts @ self._planes[:, :3].T + self._planes[:, 3]  # (N, F)
+        out = plane.max(axis=1)
+        outside = out > 0
+        if outside.any():
+            out[outside] = _min_dist_to_triangles(pts[outside], self._tris)
+        return float(out[0]) if p.ndim == 1 else out
+
+
+def _min_dist_to_triangles(p: np.ndarray, tris: np.ndarray) -> np.ndarray:
+    """Distance from each point (N, 3) to the nearest of the triangles (F, 3, 3)."""
+    a, b, c = (tris[None, :, i, :] for i in range(3))
+    q = closest_point_on_triangles(p[:, None, :], a, b, c)
+    return np.linalg.norm(q - p[:, None, :], axis=-1).min(axis=1)
+
+
+def closest_point_on_triangles(p, a, b, c) -> np.ndarray:
+    """Closest point on triangle abc to p, broadcast (Ericson, Real-Time Collision Detection 5.1.5)."""
+    ab, ac, ap = b - a, c - a, p - a
+    d1, d2 = _dot(ab, ap), _dot(ac, ap)
+    bp = p - b
+    d3, d4 = _dot(ab, bp), _dot(ac, bp)
+    cp = p - c
+    d5, d6 = _dot(ab, cp), _dot(ac, cp)
+    va, vb, vc = d3 * d6 - d5 * d4, d5 * d2 - d1 * d6, d1 * d4 - d3 * d2
+    denom = va + vb + vc
+    denom = np.where(np.abs(denom) < 1e-18, 1e-18, denom)
+    v, w = vb / denom, vc / denom
+    result = a + ab * v[..., None] + ac * w[..., None]  # interior
+    # Edge and vertex regions, in reverse priority so the first true case wins.
+    cases = [
+        ((va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0),
+         b + (c - b) * _safe_div(d4 - d3, (d4 - d3) + (d5 - d6))[..., None]),
+        ((vb <= 0) & (d2 >= 0) & (d6 <= 0), a + ac * _safe_div(d2, d2 - d6)[..., None]),
+        ((vc <= 0) & (d1 >= 0) & (d3 <= 0), a + ab * _safe_div(d1, d1 - d3)[..., None]),
+        ((d6 >= 0) & (d5 <= d6), np.broadcast_to(c, result.shape)),
+        ((d3 >= 0) & (d4 <= d3), np.broadcast_to(b, result.shape)),
+        ((d1 <= 0) & (d2 <= 0), np.broadcast_to(a, result.shape)),
+    ]
+    for mask, value in cases:
+        result = np.where(mask[..., None], value, result)
+    return result
+
+
+def _dot(u, v):
+    return np.einsum("...i,...i->...", u, v)
+
+
+def _safe_div(n, d):
+    return n / np.where(np.abs(d) < 1e-18, 1e-18, d)
 
 
 # --- random cars ---------------------------------------------------------------------------

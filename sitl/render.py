@@ -138,7 +138,8 @@ def keypoints_in_camera(scene: Scene, T_world_cam: Pose) -> np.ndarray:
 
 
 def project_keypoints(scene: Scene, T_world_cam: Pose, camera: PinholeCamera | None = None,
-                      depth: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                      depth: np.ndarray | None = None,
+                      data: mujoco.MjData | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Ground-truth keypoints: pixels ``uv`` (14, 2) and ``visible`` (14,).
 
     Visible = in front of the camera, inside the image, its face turned toward
@@ -146,8 +147,9 @@ def project_keypoints(scene: Scene, T_world_cam: Pose, camera: PinholeCamera | N
     seen from every side), and not occluded: the rendered ``depth`` at the
     keypoint's pixel is no nearer than the keypoint's optical z minus its
     tolerance (``CarModel.keypoint_tolerance_m``). Without ``depth``, occlusion
-    is decided by casting MuJoCo rays to each keypoint. Behind the camera,
-    ``uv`` is NaN.
+    is decided by casting MuJoCo rays to each keypoint, in state ``data``
+    (default: the scene at rest, ``Scene.make_data()``; pass the live data when
+    moving bodies such as the drone matter). Behind the camera, ``uv`` is NaN.
     """
     camera = scene.camera if camera is None else camera
     p_cam = keypoints_in_camera(scene, T_world_cam)
@@ -161,7 +163,7 @@ def project_keypoints(scene: Scene, T_world_cam: Pose, camera: PinholeCamera | N
             u, v = (int(round(c)) for c in uv[k])
             visible[k] = depth[v, u] >= p_cam[k, 2] - tol[k]
     else:
-        visible &= _unoccluded_by_rays(scene, T_world_cam, p_cam, tol)
+        visible &= _unoccluded_by_rays(scene, T_world_cam, p_cam, tol, data)
     return uv, visible
 
 
@@ -177,8 +179,9 @@ def _facing(scene: Scene, T_world_cam: Pose) -> np.ndarray:
     return omni | (cos > np.cos(np.radians(MAX_VIEW_ANGLE_DEG)))
 
 
-def _unoccluded_by_rays(scene: Scene, T_world_cam: Pose, p_cam: np.ndarray, tol: np.ndarray) -> np.ndarray:
-    m, d = scene.model, scene.make_data()
+def _unoccluded_by_rays(scene: Scene, T_world_cam: Pose, p_cam: np.ndarray, tol: np.ndarray,
+                        data: mujoco.MjData | None) -> np.ndarray:
+    m, d = scene.model, (scene.make_data() if data is None else data)
     origin = R_ENU_NED @ T_world_cam.t
     groups = np.array(RENDERED_GROUPS, dtype=np.uint8)
     geomid = np.zeros(1, dtype=np.int32)
