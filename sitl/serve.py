@@ -103,7 +103,7 @@ def serve(car: str, start, seed: int, sim_cfg: SimConfig, args=None) -> int:
     north, east, yaw_deg = start
     sim = RealTimeSim(cfg, car, (north, east, math.radians(yaw_deg)), seed=seed,
                       events_path=Path(args.events) if getattr(args, "events", None) else None)
-    off_local, gcs_local = sim.face.local_ports
+    off_local, gcs_local = sim.face.local_ports.offboard, sim.face.local_ports.gcs
     print(f"mavinspect sim: car {car!r}, drone at N {north:g} E {east:g} yaw {yaw_deg:g} deg, seed {seed}")
     print(f"  MAVLink (offboard API): sending to udp {cfg.mavlink.host}:{cfg.mavlink.offboard_port} "
           f"from :{off_local}  -> MAVSDK: udpin://0.0.0.0:{cfg.mavlink.offboard_port}")

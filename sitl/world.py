@@ -23,7 +23,7 @@ from config import SimConfig  # noqa: E402
 from control.geometry import PinholeCamera, Pose, T_world_cam  # noqa: E402
 
 from .car import CarSpec, build_car, load_car  # noqa: E402
-from .quadrotor import collisions, quadrotor_mjcf  # noqa: E402
+from .quadrotor import quadrotor_mjcf  # noqa: E402
 from .scene import build_scene  # noqa: E402
 from .types import SimEvent  # noqa: E402
 from .vehicle import SimVehicle  # noqa: E402
@@ -64,11 +64,12 @@ class SimWorld:
         self.data = mujoco.MjData(self.model)
         self._check_start(start)
         self.vehicle = SimVehicle(sim_cfg, self.model, self.data, self.rng)
-        self.vehicle.body.set_pose(np.array([start[0], start[1], 0.0]), start[2])
+        self.vehicle.body.place_on_ground(start[0], start[1], start[2])
         self.port = _PortView(self.vehicle)  # what the MAVLink face talks to
         mujoco.mj_forward(self.model, self.data)
         self.physics_steps = round(sim_cfg.world.control_dt_s / sim_cfg.world.physics_dt_s)
-        self.model.opt.timestep = sim_cfg.world.physics_dt_s
+        if abs(self.model.opt.timestep - sim_cfg.world.physics_dt_s) > 1e-12:
+            raise ValueError(f"scene timestep {self.model.opt.timestep} s differs from world.physics_dt_s")
         self.time_s = 0.0
         self._steps = 0
         self._events: list[SimEvent] = []
@@ -155,7 +156,7 @@ class SimWorld:
                              f"(clearance {d:.2f} m; need {self.cfg.drone.radius_m + START_CLEARANCE_M:.2f} m)")
 
     def _check_collisions(self) -> None:
-        touching = set(collisions(self.model, self.data, self.vehicle.body))
+        touching = set(self.vehicle.collisions())
         for name in sorted(touching - self._touching):
             self.collision_count += 1
             truth = self.vehicle.truth()
