@@ -199,11 +199,12 @@ class _ThreadedSource(_SourceBase):
         self._opened = loop.create_future()
         self._thread = threading.Thread(target=self._main, args=(loop,), daemon=True,
                                         name=f"{self.name}:{self.url}")
+        self._opened.add_done_callback(lambda f: f.cancelled() or f.exception())  # retrieved, even late
         self._thread.start()
         try:
             await asyncio.wait_for(asyncio.shield(self._opened), self.open_timeout_s)
         except asyncio.TimeoutError:
-            await self.close()
+            await self.close()  # an open stuck in a driver cannot be joined: the daemon thread is left
             raise VideoSourceError(self.url, f"not opened within {self.open_timeout_s:g} s") from None
         except VideoSourceError:
             await self.close()
@@ -219,7 +220,7 @@ class _ThreadedSource(_SourceBase):
         self._stop.set()
         if self._mailbox is not None:
             self._mailbox.finish()
-        if self._thread is not None:
+        if self._thread is not None and self._opened.done():  # an unopened reader is left behind
             await asyncio.to_thread(self._thread.join)
 
     def _main(self, loop: asyncio.AbstractEventLoop) -> None:
@@ -243,8 +244,8 @@ class _ThreadedSource(_SourceBase):
         else:
             self._mailbox.finish()
 
-    def _emit(self, image_rgb: np.ndarray, stamp_s: float) -> bool:
-        frame = Frame(image_rgb, float(stamp_s), self.frames_read)
+    def _emit(self, image_rgb: np.ndarray, stamp_s: float, index: int | None = None) -> bool:
+        frame = Frame(image_rgb, float(stamp_s), self.frames_read if index is None else index)
         self.frames_read += 1
         return self._mailbox.put(frame)
 
@@ -263,20 +264,27 @@ class OpenCvVideoSource(_ThreadedSource):
     stamped on its own timeline). Stream frames are stamped at receipt on
     ``clock`` minus ``latency_s`` (the camera-to-receipt delay, when known).
     ``low_delay`` sets FFmpeg's ``nobuffer``/``low_delay`` flags unless the
-    user set ``OPENCV_FFMPEG_CAPTURE_OPTIONS`` already.
+    user set ``OPENCV_FFMPEG_CAPTURE_OPTIONS`` already. ``decode_threads``
+    (0: FFmpeg's choice) matters more: frame-threaded decoding holds each frame
+    back by (threads - 1) frames. Measured on loopback, 30 fps 640x480 (2 cores):
+    MJPEG over HTTP ~8 ms median either way; UDP MPEG-TS (MPEG-4) 101 ms with
+    FFmpeg's threads, 67 ms with 1 thread (two frames of demuxer/parser delay
+    remain), and ``low_delay`` changed neither by more than 1 ms.
     """
 
     name = "opencv"
 
     def __init__(self, url: str | int, *, realtime: bool | None = None, open_timeout_s: float = 5.0,
                  read_timeout_s: float = 5.0, low_delay: bool = True, buffer_size: int = 1,
-                 latency_s: float = 0.0, clock: Callable[[], float] = time.monotonic):
+                 decode_threads: int = 1, latency_s: float = 0.0,
+                 clock: Callable[[], float] = time.monotonic):
         self._device = _as_device_index(url)
         self._is_file = self._device is None and Path(str(url)).is_file()
         super().__init__(url, (not self._is_file) if realtime is None else realtime, open_timeout_s)
         self.read_timeout_s = float(read_timeout_s)
         self.low_delay = low_delay
         self.buffer_size = int(buffer_size)
+        self.decode_threads = int(decode_threads)
         self.latency_s = float(latency_s)
         self._clock = clock
 
@@ -285,6 +293,8 @@ class OpenCvVideoSource(_ThreadedSource):
             return cv2.VideoCapture(self._device)
         params = [cv2.CAP_PROP_OPEN_TIMEOUT_MSEC, int(self.open_timeout_s * 1000),
                   cv2.CAP_PROP_READ_TIMEOUT_MSEC, int(self.read_timeout_s * 1000)]
+        if self.decode_threads > 0:
+            params += [cv2.CAP_PROP_N_THREADS, self.decode_threads]
         if not self.low_delay or "OPENCV_FFMPEG_CAPTURE_OPTIONS" in os.environ:
             return cv2.VideoCapture(str(self.url), cv2.CAP_FFMPEG, params)
         with _ENV_LOCK:  # the variable is process-wide: set it only around this open
@@ -326,9 +336,10 @@ def _as_device_index(url: str | int) -> int | None:
 
 
 class MjpegVideoSource(_ThreadedSource):
-    """An MJPEG-over-HTTP stream read natively, keeping each part's ``X-Timestamp``.
+    """An MJPEG-over-HTTP stream read natively, keeping each part's ``X-Timestamp``
+    (and ``X-Frame-Index``, so frames the server dropped show as index gaps).
 
-    Parts without the header are stamped at receipt on ``clock``. Works with
+    Parts without the headers are stamped at receipt on ``clock`` and counted here. Works with
     any ``multipart/x-mixed-replace`` JPEG stream (IP cameras, mjpg-streamer).
     """
 
@@ -367,9 +378,10 @@ class MjpegVideoSource(_ThreadedSource):
                 bgr = cv2.imdecode(np.frombuffer(body, np.uint8), cv2.IMREAD_COLOR)
                 if bgr is None:
                     raise VideoSourceError(self.url, f"frame {self.frames_read} is not a JPEG")
-                stamp = headers.get("x-timestamp")
+                stamp, index = headers.get("x-timestamp"), headers.get("x-frame-index")
                 stamp_s = float(stamp) if stamp is not None else self._clock()
-                if not self._emit(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), stamp_s):
+                if not self._emit(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), stamp_s,
+                                  int(index) if index is not None else None):
                     return
         finally:
             conn.close()

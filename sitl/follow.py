@@ -142,7 +142,11 @@ class CameraFollower:
         except Exception as exc:  # noqa: BLE001 (pymavlink raises many kinds)
             raise OSError(f"follow: cannot open MAVLink {mavlink_url!r}: {exc}") from None
         self.mavlink_url = mavlink_url
-        self.server = MjpegServer.from_config(video).start()
+        try:
+            self.server = MjpegServer.from_config(video).start()
+        except BaseException:
+            self.mav.close()
+            raise
 
     @property
     def video_url(self) -> str:

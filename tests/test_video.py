@@ -140,6 +140,27 @@ def test_video_source_close_stops_iteration(kind, tmp_path):
         publisher.thread.join(5)
 
 
+@pytest.mark.parametrize("cls", [OpenCvVideoSource, MjpegVideoSource])
+def test_realtime_source_gives_newest_frame_to_slow_consumer(cls):
+    server = MjpegServer(port=0).start()
+    pub = LivePublisher(server, count=60, rate_hz=60.0)
+    pub.thread.start()
+
+    async def slow_consumer():
+        got = []
+        async with cls(server.url) as source:
+            async for frame in source:
+                got.append(frame)
+                await asyncio.sleep(0.1)  # a 10 Hz consumer of a 60 Hz stream
+        return got, source.frames_dropped
+
+    got, dropped = asyncio.run(asyncio.wait_for(slow_consumer(), timeout=20))
+    pub.thread.join(5)
+    counters = [read_counter(f.image, block_px=8) for f in got]
+    assert dropped > 0 and len(got) < 30
+    assert counters == sorted(set(counters)) and max(np.diff(counters)) > 2
+
+
 def test_recorded_keeps_stamps_and_indices(tmp_path):
     path = tmp_path / "run.avi"
     src = [Frame(f.image, 100.0 + 0.05 * i * i, 3 * i) for i, f in enumerate(frames_list(6))]
@@ -209,6 +230,21 @@ def test_unreachable_stream_raises_naming_url(cls):
 
     with pytest.raises(VideoSourceError, match=f"127.0.0.1:{port}"):
         asyncio.run(open_())
+
+
+@pytest.mark.parametrize("cls", [OpenCvVideoSource, MjpegVideoSource])
+def test_silent_server_times_out_naming_url(cls):
+    with socket.socket() as listener:  # accepts connections (kernel backlog), never answers
+        listener.bind(("127.0.0.1", 0))
+        listener.listen(4)
+        url = f"http://127.0.0.1:{listener.getsockname()[1]}/video"
+
+        async def open_():
+            async with cls(url, open_timeout_s=1.0, read_timeout_s=2.0):
+                pass
+
+        with pytest.raises(VideoSourceError, match=f"{url}: not opened within 1 s"):
+            asyncio.run(open_())
 
 
 def test_native_source_reads_capture_stamps():
