@@ -10,12 +10,11 @@ loop with simulation time ``now_s``.
 
 Handled: COMMAND_LONG / COMMAND_INT (ack for every one; 400, 22, 21, 20, 176,
 511, 512, 519, 520; anything else UNSUPPORTED), SET_MODE, SET_POSITION_TARGET_
-LOCAL_NED, PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET, TIMESYNC.
+LOCAL_NED, PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET, TIMESYNC, PING.
 """
 
 from __future__ import annotations
 
-import errno
 import logging
 import math
 import select
@@ -28,12 +27,13 @@ from pymavlink.dialects.v20 import common as mavlink
 from config.schema import MavlinkConfig
 from sitl import mavlink_streams as streams
 from sitl.mavlink_commands import CommandIn, DuplicateFilter, decode_setpoint, run_vehicle_command, set_mode
+from sitl.mavlink_link import COMPONENT_ID, PortInUseError, UdpLink
 from sitl.types import AutopilotPort, CommandReply, CommandResult, SimEvent
 
 log = logging.getLogger(__name__)
 
-COMPONENT_ID = mavlink.MAV_COMP_ID_AUTOPILOT1
-MAX_PEERS = 4  # remembered senders per link, besides the default destination
+__all__ = ["LocalPorts", "MavlinkFace", "PortInUseError"]
+
 MAX_DATAGRAMS_PER_POLL = 2000
 STATUSTEXT_LEN = 50
 # Events of the port that a pilot is told about (STATUSTEXT), with PX4-like severities.
@@ -47,78 +47,10 @@ _MESSAGE_COMMANDS = (mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAV_CMD_REQUE
                      mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, mavlink.MAV_CMD_REQUEST_PROTOCOL_VERSION)
 
 
-class PortInUseError(OSError):
-    """A local UDP port of the face is taken (another simulator or PX4 SITL running?)."""
-
-    def __init__(self, port: int, key: str):
-        super().__init__(errno.EADDRINUSE, f"UDP port {port} ({key}) is already in use")
-        self.port = port
-        self.key = key
-
-
 @dataclass(frozen=True)
 class LocalPorts:
     offboard: int
     gcs: int
-
-
-class _Link:
-    """One UDP socket with its codec, default destination, remembered senders and stream rates."""
-
-    def __init__(self, name: str, local_port: int, key: str, dest: tuple[str, int],
-                 rates_hz: dict[int, float], system_id: int):
-        self.name = name
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            self.sock.bind(("0.0.0.0", local_port))
-        except OSError as exc:
-            self.sock.close()
-            if exc.errno == errno.EADDRINUSE:
-                raise PortInUseError(local_port, key) from None
-            raise
-        self.sock.setblocking(False)
-        self.local_port = self.sock.getsockname()[1]
-        self.mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=COMPONENT_ID)
-        self.mav.robust_parsing = True
-        self.default_dest = dest
-        self.peers: list[tuple[str, int]] = []
-        self.schedule = streams.StreamSchedule(rates_hz)
-
-    def destinations(self) -> list[tuple[str, int]]:
-        return [self.default_dest] + [p for p in self.peers if p != self.default_dest]
-
-    def note_sender(self, addr: tuple[str, int]) -> None:
-        if addr != self.default_dest and addr not in self.peers:
-            self.peers = (self.peers + [addr])[-MAX_PEERS:]
-
-    def send(self, msg, addrs=None) -> None:
-        buf = msg.pack(self.mav)
-        self.mav.seq = (self.mav.seq + 1) % 256
-        for addr in self.destinations() if addrs is None else addrs:
-            try:
-                self.sock.sendto(buf, addr)
-            except (BlockingIOError, ConnectionRefusedError):
-                pass  # nobody listening there (yet), or a full buffer: UDP drops, as PX4's would
-            except OSError as exc:
-                log.debug("%s link: sendto %s failed: %s", self.name, addr, exc)
-
-    def receive(self, limit: int) -> list[tuple[object, tuple[str, int]]]:
-        out = []
-        for _ in range(limit):
-            try:
-                data, addr = self.sock.recvfrom(65535)
-            except BlockingIOError:
-                break
-            except ConnectionRefusedError:  # ICMP port unreachable from an earlier send
-                continue
-            self.note_sender(addr)
-            for msg in self.mav.parse_buffer(data) or ():
-                if msg.get_type() != "BAD_DATA":
-                    out.append((msg, addr))
-        return out
-
-    def close(self) -> None:
-        self.sock.close()
 
 
 class MavlinkFace:
@@ -130,17 +62,17 @@ class MavlinkFace:
     """
 
     def __init__(self, port: AutopilotPort, cfg: MavlinkConfig, clock: Callable[[], float] | None = None,
-                 origin: streams.GeoOrigin = streams.GeoOrigin()):
+                 origin: streams.GeoOrigin | None = None):
         self.port = port
         self.cfg = cfg
-        self.origin = origin
+        self.origin = streams.GeoOrigin() if origin is None else origin  # PX4 SITL's home by default
         self._clock = clock
         host = socket.gethostbyname(cfg.host)
-        self._links: list[_Link] = []
+        self._links: list[UdpLink] = []
         try:
-            self._links.append(_Link("offboard", cfg.offboard_local_port, "mavlink.offboard_local_port",
+            self._links.append(UdpLink("offboard", cfg.offboard_local_port, "mavlink.offboard_local_port",
                                      (host, cfg.offboard_port), streams.OFFBOARD_RATES_HZ, cfg.system_id))
-            self._links.append(_Link("gcs", cfg.gcs_local_port, "mavlink.gcs_local_port",
+            self._links.append(UdpLink("gcs", cfg.gcs_local_port, "mavlink.gcs_local_port",
                                      (host, cfg.gcs_port), streams.GCS_RATES_HZ, cfg.system_id))
         except OSError:
             self.close()
@@ -159,7 +91,10 @@ class MavlinkFace:
         now_s = self._now(now_s)
         handled = 0
         for link in self._links:
-            for msg, addr in link.receive(MAX_DATAGRAMS_PER_POLL):
+            messages, newcomers = link.receive(MAX_DATAGRAMS_PER_POLL)
+            if newcomers:  # a heartbeat at once: discovery need not wait for the next 1 Hz beat
+                link.send(streams.heartbeat(link.mav, self.port.telemetry()), newcomers)
+            for msg, addr in messages:
                 self._handle(link, addr, msg, now_s)
                 handled += 1
         return handled
@@ -216,7 +151,7 @@ class MavlinkFace:
         comp = getattr(msg, "target_component", 0)
         return target in (0, self.cfg.system_id) and comp in (0, COMPONENT_ID)
 
-    def _handle(self, link: _Link, addr, msg, now_s: float) -> None:
+    def _handle(self, link: UdpLink, addr, msg, now_s: float) -> None:
         kind = msg.get_type()
         handler = self._HANDLERS.get(kind)
         if handler is None or not self._for_us(msg):
@@ -229,7 +164,7 @@ class MavlinkFace:
     def _on_command_int(self, link, addr, msg, now_s):
         self._on_command(link, addr, CommandIn.from_int(msg), now_s)
 
-    def _on_command(self, link: _Link, addr, cmd: CommandIn, now_s: float) -> None:
+    def _on_command(self, link: UdpLink, addr, cmd: CommandIn, now_s: float) -> None:
         cached = None
         if cmd.command in _MESSAGE_COMMANDS:  # idempotent: answer every copy in full
             reply, extra = self._message_command(link, cmd, now_s)
@@ -252,7 +187,7 @@ class MavlinkFace:
         reply = run_vehicle_command(self.port, cmd, now_s, self.origin.alt_amsl_m - home_down_m)
         return reply or CommandReply(CommandResult.UNSUPPORTED, f"command {cmd.command} unsupported")
 
-    def _message_command(self, link: _Link, cmd: CommandIn, now_s: float):
+    def _message_command(self, link: UdpLink, cmd: CommandIn, now_s: float):
         """511, 512, 519, 520: streams and one-off messages of this link."""
         p = cmd.params
         if cmd.command == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
@@ -328,6 +263,11 @@ class MavlinkFace:
         if not ok:
             self._statustext(mavlink.MAV_SEVERITY_WARNING, f"parameter {name}: {msg.param_value:g} rejected")
 
+    def _on_ping(self, link, addr, msg, now_s):
+        if msg.target_system == 0 and msg.target_component == 0:  # a request: answer it to the sender
+            link.send(link.mav.ping_encode(msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()),
+                      [addr])
+
     def _on_timesync(self, link, addr, msg, now_s):
         if msg.tc1 == 0:  # a request: answer with our clock (ns of simulation time)
             link.send(link.mav.timesync_encode(int(now_s * 1e9), msg.ts1), [addr])
@@ -341,6 +281,7 @@ class MavlinkFace:
         "PARAM_REQUEST_READ": _on_param_request_read,
         "PARAM_SET": _on_param_set,
         "TIMESYNC": _on_timesync,
+        "PING": _on_ping,
     }
 
     # --- outgoing ----------------------------------------------------------------------------
