@@ -1,0 +1,76 @@
+"""SimWorld in lockstep: the car scene, the drone, the camera and the events, with no clock."""
+
+import numpy as np
+import pytest
+
+from config import load_sim_config, replace_from_dict
+from sitl.types import FlightMode, OffboardSetpoint, SetpointFrame
+from sitl.world import SimWorld
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return replace_from_dict(load_sim_config(), {"camera": {"width_px": 160, "height_px": 120, "fx_px": 80.0,
+                                                            "fy_px": 80.0, "cx_px": 80.0, "cy_px": 60.0}})
+
+
+def fly_to_hover(world, seconds=8.0):
+    port = world.port
+    assert port.arm(world.time_s).ok
+    assert port.takeoff(world.time_s).ok
+    world.advance_to(world.time_s + seconds)
+
+
+def test_takeoff_hover_and_camera_frames_with_latency(cfg):
+    world = SimWorld(cfg, "sedan", (-7.0, 0.0, 0.0), seed=1)
+    fly_to_hover(world)
+    truth = world.vehicle.truth()
+    assert abs(-truth.position_m[2] - cfg.autopilot.takeoff_alt_m) < 0.3
+    assert world.port.telemetry().mode == FlightMode.HOLD
+    frames = world.poll_frames()
+    # 30 Hz for 8 s, less the frames still inside their latency window
+    assert abs(len(frames) - 8.0 * cfg.camera.rate_hz) <= 3
+    assert all(b.stamp_s > a.stamp_s for a, b in zip(frames, frames[1:]))
+    assert all(f.stamp_s + cfg.camera.latency_s <= world.time_s + 1e-9 for f in frames)
+    assert frames[-1].rgb.shape == (120, 160, 3)
+    # the car is ahead of the drone: it fills part of the image with non-sky, non-ground labels
+    labels = world.render(what=("labels",)).labels
+    assert (labels > 0).mean() > 0.02
+    kinds = [e.kind for e in world.pop_events()]
+    assert "armed" in kinds or "mode" in kinds
+
+
+def test_flying_into_the_car_is_a_collision_event(cfg):
+    world = SimWorld(cfg, "sedan", (-5.0, 0.0, 0.0), seed=2)
+    port = world.port
+    fly_to_hover(world, 6.0)
+    world.pop_events()
+    # descend to bumper height then fly forward (north) into the car's rear
+    forward = OffboardSetpoint(SetpointFrame.LOCAL_NED, velocity_m_s=(1.5, 0.0, 0.5), yaw_rate_rad_s=0.0)
+    port.offboard_setpoint(world.time_s, forward)
+    assert port.set_mode(world.time_s, FlightMode.OFFBOARD).ok
+    for _ in range(int(8.0 / cfg.world.control_dt_s)):
+        port.offboard_setpoint(world.time_s, forward)
+        world.step()
+        if world.collision_count:
+            break
+    assert world.collision_count >= 1
+    hits = [e for e in world.pop_events() if e.kind == "collision"]
+    assert hits and hits[0].detail["geom"]
+    assert world.clearance_m() < 0.2
+
+
+def test_start_inside_or_touching_the_car_is_refused(cfg):
+    with pytest.raises(ValueError, match="inside the car"):
+        SimWorld(cfg, "sedan", (0.0, 0.0, 0.0))
+    with pytest.raises(ValueError, match="too close"):
+        SimWorld(cfg, "sedan", (-2.6, 0.0, 0.0))
+
+
+def test_same_seed_same_flight(cfg):
+    def run(seed):
+        world = SimWorld(cfg, "suv_a", (-7.0, 2.0, 0.3), seed=seed, render=False)
+        fly_to_hover(world, 4.0)
+        return world.port.telemetry().position_m
+    assert np.array_equal(run(5), run(5))
+    assert not np.array_equal(run(5), run(6))  # odometry noise differs with the seed
