@@ -21,6 +21,7 @@ from dataclasses import dataclass  # noqa: E402
 
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
+from mujoco import gl_context  # noqa: E402
 
 from control.geometry import R_ENU_NED, PinholeCamera, Pose  # noqa: E402
 
@@ -44,7 +45,14 @@ class RenderedFrame:
 
 
 class SceneRenderer:
-    """Renders a scene from an arbitrary camera pose; reuse one per scene (it owns a GL context)."""
+    """Renders a scene from an arbitrary camera pose; reuse one per scene (it owns a GL context,
+    current on the thread that made it).
+
+    Two GL passes at most: a normal one for RGB, and a segmentation one
+    (``mjRND_SEGMENT | mjRND_IDCOLOR``, no skybox) read back as labels and depth
+    together; its colours are geom segment ids, mapped to instance labels
+    through ``Scene.instance_of_geom``.
+    """
 
     def __init__(self, scene: Scene, camera: PinholeCamera | None = None):
         camera = scene.camera if camera is None else camera
@@ -53,11 +61,24 @@ class SceneRenderer:
             raise ValueError("SceneRenderer: camera differs from the one the scene was built with "
                              f"(K={camera.K.tolist()} vs {scene.camera.K.tolist()}); rebuild the scene")
         self.scene, self.camera = scene, camera
-        self._renderer = mujoco.Renderer(scene.model, camera.height_px, camera.width_px)
+        m, w, h = scene.model, camera.width_px, camera.height_px
+        self._gl = gl_context.GLContext(w, h)
+        self._gl.make_current()
+        self._ctx = mujoco.MjrContext(m, mujoco.mjtFontScale.mjFONTSCALE_150.value)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._ctx)
+        self._ctx.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR
+        self._scn = mujoco.MjvScene(m, maxgeom=10000)
+        self._rect = mujoco.MjrRect(0, 0, w, h)
         self._option = mujoco.MjvOption()
         self._option.geomgroup[:] = RENDERED_GROUPS
-        m = scene.model
-        self._far_m = float(m.vis.map.zfar * m.stat.extent)
+        self._cam = mujoco.MjvCamera()
+        self._cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        self._cam.fixedcamid = scene.camera_id
+        near, far = np.float32(m.vis.map.znear * m.stat.extent), np.float32(m.vis.map.zfar * m.stat.extent)
+        # glFrustum's depth mapping in MuJoCo's reversed-Z mode, undone as mujoco.Renderer does
+        self._c = np.float64(np.float32(-0.5) * (-(far + near) / (far - near)) - np.float32(0.5))
+        self._d = np.float64(np.float32(-0.5) * (-(np.float32(2) * far * near) / (far - near)))
+        self._far_m = float(far)
 
     def place_camera(self, data: mujoco.MjData, T_world_cam: Pose) -> None:
         """Write the camera pose into ``data`` (only the camera's own fields)."""
@@ -74,33 +95,73 @@ class SceneRenderer:
         unknown = set(what) - set(WHAT)
         if unknown:
             raise ValueError(f"render: unknown outputs {sorted(unknown)} (known: {', '.join(WHAT)})")
+        if self._ctx is None:
+            raise RuntimeError("SceneRenderer: render after close")
+        self._gl.make_current()
         self.place_camera(data, T_world_cam)
-        r = self._renderer
-        r.update_scene(data, camera=self.scene.camera_id, scene_option=self._option)
+        mujoco.mjv_updateScene(self.scene.model, data, self._option, None, self._cam,
+                               mujoco.mjtCatBit.mjCAT_ALL.value, self._scn)
         rgb = labels = depth = None
         if "rgb" in what:
-            r.disable_depth_rendering()
-            r.disable_segmentation_rendering()
-            rgb = r.render()
-        if "labels" in what:
-            r.disable_depth_rendering()
-            r.enable_segmentation_rendering()
-            labels = self._labels(r.render())
-            r.disable_segmentation_rendering()
-        if "depth" in what:
-            r.enable_depth_rendering()
-            depth = r.render().astype(np.float32)
-            depth[depth >= 0.98 * self._far_m] = np.inf  # the far plane reads ~0.2 % short
-            r.disable_depth_rendering()
+            rgb = self._rgb_pass()
+        if "labels" in what or "depth" in what:
+            labels, depth = self._segment_pass("labels" in what, "depth" in what)
         return RenderedFrame(rgb, labels, depth, T_world_cam)
 
-    def _labels(self, seg: np.ndarray) -> np.ndarray:
-        ids, types = seg[..., 0], seg[..., 1]
-        is_geom = (types == int(mujoco.mjtObj.mjOBJ_GEOM)) & (ids >= 0)
-        return np.where(is_geom, self.scene.instance_of_geom[np.clip(ids, 0, None)], 0).astype(np.uint8)
+    def _rgb_pass(self) -> np.ndarray:
+        rgb = np.empty((self.camera.height_px, self.camera.width_px, 3), np.uint8)
+        mujoco.mjr_render(self._rect, self._scn, self._ctx)
+        mujoco.mjr_readPixels(rgb, None, self._rect, self._ctx)
+        return np.ascontiguousarray(rgb[::-1])  # GL rows run bottom-up
+
+    def _segment_pass(self, want_labels: bool, want_depth: bool):
+        """Labels and depth from one segmentation render (no skybox there, so sky depth is far)."""
+        h, w = self.camera.height_px, self.camera.width_px
+        seg = np.empty((h, w, 3), np.uint8) if want_labels else None
+        raw = np.empty((h, w), np.float32) if want_depth else None
+        flags = self._scn.flags
+        saved = flags.copy()
+        flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = True
+        try:
+            mujoco.mjr_render(self._rect, self._scn, self._ctx)
+            mujoco.mjr_readPixels(seg, raw, self._rect, self._ctx)
+        finally:
+            np.copyto(flags, saved)
+        labels = depth = None
+        if want_labels:
+            segid = seg[::-1].astype(np.int32)
+            segid = segid[..., 0] | (segid[..., 1] << 8) | (segid[..., 2] << 16)
+            labels = self._segid_to_instance()[np.minimum(segid, self._scn.ngeom + 1)]
+        if want_depth:
+            depth = (self._d / (raw[::-1].astype(np.float64) + self._c)).astype(np.float32)
+            depth[depth >= 0.98 * self._far_m] = np.inf  # the far plane reads ~0.2 % short
+        return labels, depth
+
+    def _segid_to_instance(self) -> np.ndarray:
+        """Lookup table: segmentation colour id (segid + 1; 0 = nothing) -> instance label."""
+        lut = np.zeros(self._scn.ngeom + 2, np.uint8)
+        geom_type = int(mujoco.mjtObj.mjOBJ_GEOM)
+        for g in self._scn.geoms[:self._scn.ngeom]:
+            if g.segid >= 0 and g.objtype == geom_type and g.objid >= 0:
+                lut[g.segid + 1] = self.scene.instance_of_geom[g.objid]
+        return lut
 
     def close(self) -> None:
-        self._renderer.close()
+        """Free the GL resources in this renderer's own context (never in another's)."""
+        ctx, self._ctx = getattr(self, "_ctx", None), None
+        if ctx is not None:
+            self._gl.make_current()
+            ctx.free()
+            del ctx
+            self._gl.free()
+
+    def __del__(self):
+        # An MjrContext left to the garbage collector frees its GL objects in whatever
+        # context is current then, which corrupts a newer renderer's: free ours first.
+        try:
+            self.close()
+        except Exception:  # interpreter shutdown: GL may already be gone
+            pass
 
     def __enter__(self) -> "SceneRenderer":
         return self

@@ -168,6 +168,23 @@ def test_render_subset_and_bad_request(rig):
         SceneRenderer(scene, ODD_CAM)
 
 
+def test_a_dropped_renderer_does_not_break_the_next(rig):
+    import gc
+
+    scene, renderer, data = rig["template"]
+    T = look_at(*VIEWS[0])
+    reference = renderer.render(data, T)
+    first = SceneRenderer(scene)
+    second = SceneRenderer(scene)
+    del first
+    gc.collect()  # the first one's GL objects are freed now, while the second one's context lives
+    again = second.render(data, T)
+    assert np.array_equal(again.labels, reference.labels) and np.array_equal(again.rgb, reference.rgb)
+    second.close()
+    with pytest.raises(RuntimeError, match="after close"):
+        second.render(data, T)
+
+
 def test_scene_labels_collision_and_extra_body():
     drone = ('<body name="drone" pos="0 -6 1.5"><freejoint/>'
              '<geom name="drone_hull" type="sphere" size="0.3" group="3" mass="1.5"/></body>')
