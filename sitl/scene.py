@@ -145,7 +145,7 @@ def _scene_xml(world_cfg: WorldConfig, camera: PinholeCamera, light: Lighting, r
   <worldbody>
     <light name="sun" directional="true" castshadow="false" pos="0 0 50" dir="{_f(light.dir_enu())}"
            diffuse="{_f([light.diffuse] * 3)}" specular="0.15 0.15 0.15"/>
-    <geom name="ground" type="plane" size="{GROUND_HALF_M} {GROUND_HALF_M} 0.1" material="ground_mat"
+    <geom name="ground" type="plane" size="{GROUND_HALF_M} {GROUND_HALF_M} 2" material="ground_mat"
           contype="1" conaffinity="1" group="0"/>
 {worldbody}
   </worldbody>
