@@ -24,11 +24,12 @@ from typing import Callable
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from config.loader import ConfigError
 from config.schema import MavlinkConfig
 from sitl import mavlink_streams as streams
 from sitl.mavlink_commands import CommandIn, DuplicateFilter, decode_setpoint, run_vehicle_command, set_mode
 from sitl.mavlink_link import COMPONENT_ID, PortInUseError, UdpLink
-from sitl.types import AutopilotPort, CommandReply, CommandResult, SimEvent
+from sitl.types import AutopilotPort, CommandReply, CommandResult, SimEvent, Telemetry
 
 log = logging.getLogger(__name__)
 
@@ -67,7 +68,10 @@ class MavlinkFace:
         self.cfg = cfg
         self.origin = streams.GeoOrigin() if origin is None else origin  # PX4 SITL's home by default
         self._clock = clock
-        host = socket.gethostbyname(cfg.host)
+        try:
+            host = socket.gethostbyname(cfg.host)
+        except OSError as exc:
+            raise ConfigError("MavlinkConfig", "mavlink.host", f"cannot resolve {cfg.host!r}: {exc}") from None
         self._links: list[UdpLink] = []
         try:
             self._links.append(UdpLink("offboard", cfg.offboard_local_port, "mavlink.offboard_local_port",
@@ -103,11 +107,10 @@ class MavlinkFace:
         """Send the telemetry whose period has elapsed (and an extra heartbeat on a state change)."""
         now_s = self._now(now_s)
         self._tell_events(now_s)
-        sent = self._announce_state(now_s)
-        tel = None
+        tel = self.port.telemetry()
+        sent = self._announce_state(now_s, tel)
         for link in self._links:
             for msg_id in link.schedule.due(now_s):
-                tel = tel or self.port.telemetry()
                 msg = streams.encode(msg_id, link.mav, tel, now_s, self.origin, self.cfg.system_id)
                 if msg is not None:
                     link.send(msg)
@@ -286,9 +289,9 @@ class MavlinkFace:
 
     # --- outgoing ----------------------------------------------------------------------------
 
-    def _announce_state(self, now_s: float) -> int:
+    def _announce_state(self, now_s: float, tel: Telemetry | None = None) -> int:
         """An extra HEARTBEAT on every link when armed state or mode changed (MAVSDK lags otherwise)."""
-        tel = self.port.telemetry()
+        tel = self.port.telemetry() if tel is None else tel
         state = streams.mode_state(tel)
         if self._shown_state is None or state == self._shown_state:
             return 0

@@ -17,12 +17,13 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
+from config.loader import ConfigError
 from config.schema import MavlinkConfig
 from control.geometry import R_to_euler, R_to_quat, euler_to_R
 from sitl import mavlink_streams as streams
 from sitl.mavlink_commands import CommandIn, DuplicateFilter, decode_setpoint, takeoff_height_m
 from sitl.mavlink_face import MavlinkFace, PortInUseError
-from sitl.types import CommandReply, CommandResult, FlightMode, SetpointFrame
+from sitl.types import CommandReply, CommandResult, FlightMode, SetpointFrame, SimEvent
 
 from fake_autopilot import FakeAutopilot, RealtimeLoop
 
@@ -283,6 +284,81 @@ def test_port_in_use_is_a_clear_error():
         assert isinstance(info.value, OSError) and info.value.port == busy
     with MavlinkFace(FakeAutopilot(), MavlinkConfig(offboard_local_port=0, gcs_local_port=busy)) as face:
         assert face.local_ports.gcs == busy and face.local_ports.offboard not in (0, busy)
+    with pytest.raises(ConfigError, match="mavlink.host"):
+        MavlinkFace(FakeAutopilot(), MavlinkConfig(host="no-such-host.invalid", offboard_local_port=0,
+                                                   gcs_local_port=0))
+
+
+def test_ping_is_answered_to_the_sender(rig):
+    ap, face, gcs, loop = rig
+    gcs.mav.ping_send(123456, 7, 0, 0)
+    pong = gcs.recv("PING", 1.0)
+    assert (pong.time_usec, pong.seq, pong.target_system, pong.target_component) == (123456, 7, 255, 190)
+
+
+# --- lockstep: no thread, simulation time far from wall time ------------------------------------------
+
+
+class RawStation:
+    """A bare UDP socket and a MAVLink 2 parser, to read what a face sent without a loop."""
+
+    def __init__(self):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.setblocking(False)
+        self.port = self.sock.getsockname()[1]
+        self.mav = mavlink.MAVLink(None, 255, 190)
+
+    def drain(self) -> list:
+        out = []
+        while True:
+            try:
+                data, _ = self.sock.recvfrom(65535)
+            except BlockingIOError:
+                return out
+            out += self.mav.parse_buffer(data) or []
+
+
+@pytest.fixture
+def lockstep():
+    station = RawStation()
+    ap = FakeAutopilot()
+    cfg = MavlinkConfig(offboard_port=free_udp_port(), gcs_port=station.port, offboard_local_port=0,
+                        gcs_local_port=0)
+    with MavlinkFace(ap, cfg) as face:
+        yield ap, face, station
+    station.sock.close()
+
+
+def test_rates_and_stamps_follow_simulation_time(lockstep):
+    ap, face, station = lockstep
+    t0_s, dt_s = 1000.0, 0.004
+    for i in range(500):  # 2 s of simulation, run as fast as it goes
+        face.send_due(t0_s + i * dt_s)
+    msgs = station.drain()
+    count = {k: sum(m.get_type() == k for m in msgs) for k in ("HEARTBEAT", "ATTITUDE", "SYS_STATUS")}
+    gcs = {k: streams.GCS_RATES_HZ[getattr(mavlink, f"MAVLINK_MSG_ID_{k}")] for k in count}
+    assert count == {k: round(2.0 * hz) for k, hz in gcs.items()}
+    stamps = [m.time_boot_ms for m in msgs if m.get_type() == "ATTITUDE"]
+    assert stamps[0] == 1_000_000 and np.allclose(np.diff(stamps), 1000 / gcs["ATTITUDE"], atol=4)
+    with pytest.raises(TypeError, match="now_s"):
+        face.poll()
+
+
+def test_clock_and_long_statustext_in_chunks(lockstep):
+    ap, face, station = lockstep
+    sim_s = [5.0]
+    clocked = MavlinkFace(ap, MavlinkConfig(offboard_port=free_udp_port(), gcs_port=station.port,
+                                            offboard_local_port=0, gcs_local_port=0), clock=lambda: sim_s[0])
+    with clocked:
+        reason = "offboard setpoints lost for 1.0 s; holding position until the operator takes over again"
+        ap._events.append(SimEvent(5.0, "failsafe", {"reason": reason}))
+        clocked.send_due()
+        texts = [m for m in station.drain() if m.get_type() == "STATUSTEXT"]
+        assert clocked.pop_events()[0].detail["reason"] == reason
+    assert len(texts) == 2 and texts[0].id == texts[1].id != 0 and [t.chunk_seq for t in texts] == [0, 1]
+    assert texts[0].severity == mavlink.MAV_SEVERITY_CRITICAL
+    assert "".join(t.text for t in texts) == f"Failsafe: {reason}"
 
 
 # --- pure parts ---------------------------------------------------------------------------------------

@@ -11,10 +11,12 @@ body-velocity setpoints, stops offboard, lands and sees the disarm.
 from __future__ import annotations
 
 import asyncio
+import logging
 import math
 import socket
 import time
 
+import mavsdk
 import numpy as np
 import pytest
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
@@ -132,6 +134,26 @@ async def fly(mavsdk_port: int, ap: RecordingPort) -> dict:
     return result
 
 
+_LOG_LEVELS = {mavsdk.LogLevel.DEBUG: logging.DEBUG, mavsdk.LogLevel.INFO: logging.INFO,
+               mavsdk.LogLevel.WARN: logging.WARNING, mavsdk.LogLevel.ERROR: logging.ERROR}
+
+
+@pytest.fixture
+def mavsdk_log():
+    """MAVSDK's own log, into ``logging`` (not coloured stderr) and kept for assertions."""
+    records: list[tuple[mavsdk.LogLevel, str]] = []
+    logger = logging.getLogger("mavsdk")
+
+    def on_log(level, message, file, line) -> bool:
+        records.append((level, message))
+        logger.log(_LOG_LEVELS.get(level, logging.INFO), "%s (%s:%s)", message, file, line)
+        return True  # handled: no default printing
+
+    mavsdk.log_subscribe(on_log)
+    yield records
+    mavsdk.log_unsubscribe()
+
+
 def make_port(kind: str):
     """(port, step) for the realtime loop."""
     if kind == "fake":
@@ -142,7 +164,7 @@ def make_port(kind: str):
 
 
 @pytest.mark.parametrize("kind", ["sim", "fake"])
-def test_mavsdk_arms_takes_off_flies_body_velocity_and_lands(kind):
+def test_mavsdk_arms_takes_off_flies_body_velocity_and_lands(kind, mavsdk_log):
     mavsdk_port = free_udp_port()
     cfg = MavlinkConfig(offboard_port=mavsdk_port, gcs_port=free_udp_port(), offboard_local_port=0,
                         gcs_local_port=0)
@@ -180,3 +202,5 @@ def test_mavsdk_arms_takes_off_flies_body_velocity_and_lands(kind):
           f"max {1e3 * lat[-1]:.2f} ms over {len(lat)}")
     assert lat[len(lat) // 2] < 0.05
     assert r["disarmed"]
+    complaints = [m for level, m in mavsdk_log if level >= mavsdk.LogLevel.WARN]
+    assert not complaints, complaints  # no timeouts, no unsupported or unanswered requests
