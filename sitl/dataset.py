@@ -29,7 +29,6 @@ from dataclasses import dataclass  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import cv2  # noqa: E402
-import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 import yaml  # noqa: E402
 
@@ -347,8 +346,7 @@ def render_block(choice: CarChoice, block: int, start: int, requests: list[ViewR
     keepout_m = ranges.oblique_distance_half_lengths[1] * extent.half_length_m + CLUTTER_MARGIN_M
     scene = build_scene(car, (0.0, 0.0, setup.car_yaw_rad), sim_cfg.world, camera, rng, clutter=setup.clutter,
                         lighting=setup.lighting, clutter_keepout_m=keepout_m)
-    data = mujoco.MjData(scene.model)
-    mujoco.mj_forward(scene.model, data)
+    data = scene.make_data()
     sampler = ViewSampler(extent, math.radians(sim_cfg.camera.tilt_deg), camera.hfov_rad, camera.vfov_rad,
                           ranges=ranges)
     writer.add_car(choice)
@@ -362,8 +360,8 @@ def render_block(choice: CarChoice, block: int, start: int, requests: list[ViewR
             view = sampler.sample(request, np.random.default_rng([seed, STREAM_VIEW, index]))
             t1 = time.perf_counter()
             T_world_cam = scene.T_world_car @ view.T_car_cam
-            frame = renderer.render(data, T_world_cam, what=("rgb", "labels"))
-            uv, visible = project_keypoints(scene, T_world_cam, camera)  # rays: cheaper than a depth pass
+            frame = renderer.render(data, T_world_cam)  # depth comes with the labels' pass
+            uv, visible = project_keypoints(scene, T_world_cam, camera, depth=frame.depth)
             t2 = time.perf_counter()
             record = {"car": car_info, "scene": scene_info, "view": view.describe(sampler.grid, extent),
                       "T_world_cam": _matrix(T_world_cam), "T_world_car": _matrix(scene.T_world_car),
