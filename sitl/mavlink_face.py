@@ -9,7 +9,7 @@ owner calls :meth:`MavlinkFace.poll` and :meth:`MavlinkFace.send_due` from its
 loop with simulation time ``now_s``.
 
 Handled: COMMAND_LONG / COMMAND_INT (ack for every one; 400, 22, 21, 20, 176,
-511, 512, 519, 520; anything else UNSUPPORTED), SET_MODE, SET_POSITION_TARGET_
+511, 512, 519, 520, 410; anything else UNSUPPORTED), SET_MODE, SET_POSITION_TARGET_
 LOCAL_NED, PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET, TIMESYNC, PING.
 """
 
@@ -45,7 +45,8 @@ EVENT_SEVERITY = {
     "geofence": mavlink.MAV_SEVERITY_CRITICAL,
 }
 _MESSAGE_COMMANDS = (mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAV_CMD_REQUEST_MESSAGE,
-                     mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, mavlink.MAV_CMD_REQUEST_PROTOCOL_VERSION)
+                     mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, mavlink.MAV_CMD_REQUEST_PROTOCOL_VERSION,
+                     mavlink.MAV_CMD_GET_HOME_POSITION)
 
 
 @dataclass(frozen=True)
@@ -191,12 +192,14 @@ class MavlinkFace:
         return reply or CommandReply(CommandResult.UNSUPPORTED, f"command {cmd.command} unsupported")
 
     def _message_command(self, link: UdpLink, cmd: CommandIn, now_s: float):
-        """511, 512, 519, 520: streams and one-off messages of this link."""
+        """511, 512, 519, 520, 410: streams and one-off messages of this link."""
         p = cmd.params
         if cmd.command == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             msg_id = mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
         elif cmd.command == mavlink.MAV_CMD_REQUEST_PROTOCOL_VERSION:
             msg_id = streams.PROTOCOL_VERSION_ID
+        elif cmd.command == mavlink.MAV_CMD_GET_HOME_POSITION:  # deprecated (410), still sent by older GCSs
+            msg_id = mavlink.MAVLINK_MSG_ID_HOME_POSITION
         else:
             msg_id = int(p[0]) if math.isfinite(p[0]) else -1
         unsupported = CommandReply(CommandResult.UNSUPPORTED, f"message {msg_id} not available")

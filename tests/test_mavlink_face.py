@@ -235,6 +235,9 @@ def test_message_requests_and_intervals(rig):
     gcs.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_HOME_POSITION)
     home = gcs.recv("HOME_POSITION", 1.0)
     assert home.latitude == round(streams.HOME_LAT_DEG * 1e7) and home.altitude == round(HOME_AMSL_M * 1e3)
+    gcs.command(mavlink.MAV_CMD_GET_HOME_POSITION)
+    assert gcs.ack(mavlink.MAV_CMD_GET_HOME_POSITION).result == mavlink.MAV_RESULT_ACCEPTED
+    assert gcs.recv("HOME_POSITION", 1.0).longitude == round(streams.HOME_LON_DEG * 1e7)
     gcs.command(mavlink.MAV_CMD_REQUEST_MESSAGE, 9999)
     assert gcs.ack(mavlink.MAV_CMD_REQUEST_MESSAGE).result == mavlink.MAV_RESULT_UNSUPPORTED
     gcs.command(mavlink.MAV_CMD_REQUEST_PROTOCOL_VERSION, 1)
