@@ -8,7 +8,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from scipy.spatial import Delaunay
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.spatial import ConvexHull, Delaunay
 
 from config import ConfigError
 from sitl.car import (STYLES, TEMPLATE_CAR, CarSpec, build_car, evaluation_car_names, load_car,
@@ -183,6 +185,19 @@ def test_distance_to_hull_sign_and_value():
     inside = Delaunay(model.hull_points_car_m).find_simplex(pts) >= 0
     assert inside.any() and (~inside).any()
     assert np.array_equal(d < 0, inside)
-    # outside distances are true distances: no hull vertex is nearer than the reported distance
+    # outside distances are true distances: between the farthest facet plane and the nearest vertex
     nearest_vertex = np.linalg.norm(pts[:, None] - model.hull_points_car_m[None], axis=-1).min(1)
+    planes = ConvexHull(model.hull_points_car_m).equations
+    plane_max = (pts @ planes[:, :3].T + planes[:, 3]).max(axis=1)
     assert np.all(d[~inside] <= nearest_vertex[~inside] + 1e-9)
+    assert np.all(d[~inside] >= plane_max[~inside] - 1e-9)
+    assert np.allclose(d[inside], plane_max[inside])
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), style=st.sampled_from((None,) + STYLES))
+def test_any_seed_gives_a_buildable_car(seed, style):
+    spec = random_car(np.random.default_rng(seed), style)
+    model = build_car(spec)
+    assert style is None or spec.style == style
+    assert model.distance_to_hull_m([0.0, 0.0, -spec.belt_height_m / 2]) < 0
