@@ -44,8 +44,8 @@ from .viewpoints import (CarExtent, RandomViewRanges, ViewGrid, ViewRequest, Vie
 
 FORMAT_VERSION = 1
 MAX_COUNT = 999_999  # six-digit file names
-# A new car (MuJoCo model and renderer) every this many images: a new renderer costs ~0.17 s here
-# (its GL context), as much as ~7 renders at 320x240; see docs/dataset-format.md for the measurements.
+# A new car (MuJoCo model and renderer) every this many images: a new renderer costs ~0.15-0.3 s here
+# (its GL context), as much as ~10 renders at 320x240; see docs/dataset-format.md for the measurements.
 VIEWS_PER_CAR = 16
 TEMPLATE_EVERY = 10  # by default, every 10th car block is the template car (``--exclude template``)
 CLUTTER_FRACTION = 0.3  # of car blocks (scenes) with clutter on the ground
