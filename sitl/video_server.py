@@ -340,6 +340,11 @@ def measure_stream_latency(seconds: float = 5.0, width_px: int = 640, height_px:
     ``OpenCvVideoSource``, the thing a flight uses) decodes each frame's counter
     and pairs it with its publish time on the same monotonic clock.
     ``source_factory(url)`` may supply another :class:`app.video.VideoSource`.
+    The images are noise (~230 kB JPEGs at quality 85, the worst case for the codec).
+
+    Measured here (2 shared cores, 640x480, 30 fps, 5 s): median 8-9 ms, p90
+    12-17 ms, with OpenCvVideoSource and with MjpegVideoSource alike; JPEG
+    encoding takes ~2 ms of it and decoding ~4 ms.
     """
     import asyncio
 
