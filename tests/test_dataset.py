@@ -314,3 +314,13 @@ def test_progress_bar_without_a_terminal_prints_every_tenth():
         bar.update()
     lines = stream.getvalue().splitlines()
     assert len(lines) == 11 and lines[-1].startswith("synth 100%") and "20/20" in lines[-1]
+
+
+def test_scene_randomisation_has_clutter_in_about_30_percent_and_varied_light():
+    from sitl.dataset import CLUTTER_FRACTION, random_setup
+
+    setups = [random_setup(np.random.default_rng([0, 1, b])) for b in range(400)]
+    clutter = np.mean([s.clutter for s in setups])
+    assert abs(clutter - CLUTTER_FRACTION) < 0.07
+    azimuths = np.array([s.lighting.azimuth_deg for s in setups])
+    assert azimuths.min() < 30 and azimuths.max() > 330 and np.std([s.car_yaw_rad for s in setups]) > 1.5
