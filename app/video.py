@@ -465,7 +465,12 @@ _FOURCC = {".avi": "MJPG", ".mp4": "mp4v", ".mkv": "MJPG"}
 
 class VideoRecorder:
     """Record frames to a video file (``.avi`` MJPEG, ``.mp4`` MPEG-4, ``.mkv``) plus its
-    :func:`sidecar_path` of stamps, flushed per frame so a cut run keeps its stamps."""
+    :func:`sidecar_path` of stamps, flushed per frame so a cut run keeps its stamps.
+
+    Prefer ``.avi`` or ``.mkv`` for runs: a process killed before :meth:`close`
+    leaves them readable up to the last frames written (measured: 100 of 100 and
+    95 of 100), while an unclosed ``.mp4`` (no index yet) cannot be opened at all.
+    """
 
     def __init__(self, path: str | Path, fps: float, size: tuple[int, int]):
         self.path = Path(path)

@@ -194,6 +194,27 @@ def test_recorder_flushes_sidecar_per_frame_and_checks_input(tmp_path):
     NoVideoRecorder().write(frames[2])
 
 
+def test_unclosed_avi_recording_replays(tmp_path):
+    """A run killed mid-recording still replays: what reached the file, with its stamps."""
+    import shutil
+
+    rng = np.random.default_rng(7)
+    path, copy = tmp_path / "live.avi", tmp_path / "cut.avi"
+    rec = VideoRecorder(path, fps=30.0, size=(W, H))
+    for i in range(60):
+        rec.write(Frame(rng.integers(0, 256, (H, W, 3), dtype=np.uint8), 0.5 + i / 30.0, i))
+    shutil.copy(path, copy)  # the file as a killed process leaves it
+    shutil.copy(sidecar_path(path), sidecar_path(copy))
+    rec.close()
+
+    async def read():
+        async with RecordedVideoSource(copy) as s:
+            return [(f.index, f.stamp_s) async for f in s]
+
+    got = asyncio.run(read())
+    assert len(got) >= 40 and got == [(i, 0.5 + i / 30.0) for i in range(len(got))]
+
+
 def test_recorded_source_errors_name_the_file(tmp_path):
     async def open_(path):
         async with RecordedVideoSource(path):
