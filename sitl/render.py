@@ -17,6 +17,7 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+import threading  # noqa: E402
 from dataclasses import dataclass  # noqa: E402
 
 import mujoco  # noqa: E402
@@ -44,9 +45,26 @@ class RenderedFrame:
     T_world_cam: Pose
 
 
+_THREAD = threading.local()
+
+
+def _thread_gl_context():
+    """The calling thread's GL context, made once and shared by its renderers.
+
+    A fresh context costs ~140 ms for MuJoCo's first MjrContext (shader
+    compilation); later MjrContexts in the same context take ~15 ms. MuJoCo draws
+    into its own offscreen framebuffer, so the (surfaceless EGL) context has no size.
+    """
+    gl = getattr(_THREAD, "gl", None)
+    if gl is None:
+        gl = _THREAD.gl = gl_context.GLContext(64, 64)
+    gl.make_current()
+    return gl
+
+
 class SceneRenderer:
-    """Renders a scene from an arbitrary camera pose; reuse one per scene (it owns a GL context,
-    current on the thread that made it).
+    """Renders a scene from an arbitrary camera pose; reuse one per scene. Use (and close) it
+    on the thread that made it: its GL objects live in that thread's GL context.
 
     Two GL passes at most: a normal one for RGB, and a segmentation one
     (``mjRND_SEGMENT | mjRND_IDCOLOR``, no skybox) read back as labels and depth
@@ -62,9 +80,8 @@ class SceneRenderer:
                              f"(K={camera.K.tolist()} vs {scene.camera.K.tolist()}); rebuild the scene")
         self.scene, self.camera = scene, camera
         m, w, h = scene.model, camera.width_px, camera.height_px
-        self._gl = gl_context.GLContext(w, h)
-        self._gl.make_current()
-        self._ctx = mujoco.MjrContext(m, mujoco.mjtFontScale.mjFONTSCALE_150.value)
+        self._gl = _thread_gl_context()
+        self._ctx = mujoco.MjrContext(m, mujoco.mjtFontScale.mjFONTSCALE_100.value)
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._ctx)
         self._ctx.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR
         self._scn = mujoco.MjvScene(m, maxgeom=10000)
@@ -98,6 +115,7 @@ class SceneRenderer:
         if self._ctx is None:
             raise RuntimeError("SceneRenderer: render after close")
         self._gl.make_current()
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._ctx)  # ours, not a sibling's
         self.place_camera(data, T_world_cam)
         mujoco.mjv_updateScene(self.scene.model, data, self._option, None, self._cam,
                                mujoco.mjtCatBit.mjCAT_ALL.value, self._scn)
@@ -147,17 +165,15 @@ class SceneRenderer:
         return lut
 
     def close(self) -> None:
-        """Free the GL resources in this renderer's own context (never in another's)."""
+        """Free this renderer's GL objects, in the GL context they were made in."""
         ctx, self._ctx = getattr(self, "_ctx", None), None
         if ctx is not None:
             self._gl.make_current()
             ctx.free()
-            del ctx
-            self._gl.free()
 
     def __del__(self):
         # An MjrContext left to the garbage collector frees its GL objects in whatever
-        # context is current then, which corrupts a newer renderer's: free ours first.
+        # context is current then, which can corrupt another context's: free ours first.
         try:
             self.close()
         except Exception:  # interpreter shutdown: GL may already be gone

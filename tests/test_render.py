@@ -183,6 +183,11 @@ def test_a_dropped_renderer_does_not_break_the_next(rig):
     second.close()
     with pytest.raises(RuntimeError, match="after close"):
         second.render(data, T)
+    # renderers of different scenes share the thread's GL context: interleaving them is safe
+    van_scene, van_renderer, van_data = rig["van_a"]
+    van = van_renderer.render(van_data, T)
+    assert np.array_equal(renderer.render(data, T).labels, reference.labels)
+    assert np.array_equal(van_renderer.render(van_data, T).rgb, van.rgb)
 
 
 def test_scene_labels_collision_and_extra_body():
@@ -228,12 +233,17 @@ def test_lighting_changes_the_image_not_the_labels(rig):
     scene = rig["template"][0]
     T = look_at(*VIEWS[2])
     images = []
-    for light in (Lighting(azimuth_deg=0, elevation_deg=80), random_lighting(np.random.default_rng(1))):
+    lights = (Lighting(azimuth_deg=0, elevation_deg=80, diffuse=0.8, ambient=0.25),
+              Lighting(azimuth_deg=200, elevation_deg=20, diffuse=0.3, ambient=0.5))
+    for light in lights:
         s = build_scene(scene.car, (0, 0, 0), WorldConfig(), CAM, rng=np.random.default_rng(2), lighting=light)
         with SceneRenderer(s) as r:
             images.append(r.render(s.make_data(), T, what=("rgb", "labels")))
-    assert np.abs(images[0].rgb.astype(int) - images[1].rgb).mean() > 3
+    car = images[0].labels > 0
+    assert np.abs(images[0].rgb[car].astype(int) - images[1].rgb[car]).mean() > 10
     assert np.array_equal(images[0].labels, images[1].labels)
+    a, b = random_lighting(np.random.default_rng(1)), random_lighting(np.random.default_rng(1))
+    assert a == b and a != random_lighting(np.random.default_rng(2))
 
 
 def test_snapshot_writes_png_and_rejects_bad_poses(tmp_path):
