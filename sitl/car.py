@@ -167,11 +167,17 @@ def evaluation_car_names() -> list[str]:
 
 
 def load_car(name_or_path: str | Path) -> CarSpec:
-    """A shipped car by name (``config/cars/NAME.yaml``) or a YAML file by path."""
+    """A shipped car by name (``config/cars/NAME.yaml``) or a YAML file by path.
+
+    A path that does not exist but names a shipped file (``sedan.yaml``) loads that.
+    """
     text = str(name_or_path)
     looks_like_path = isinstance(name_or_path, Path) or "/" in text or text.endswith((".yaml", ".yml"))
     if looks_like_path:
-        return load_file(CarSpec, Path(text))
+        path = Path(text)
+        if not path.exists() and (CARS_DIR / path.name).is_file() and path.parent == Path("."):
+            path = CARS_DIR / path.name
+        return load_file(CarSpec, path)
     path = CARS_DIR / f"{text}.yaml"
     if not path.is_file():
         raise ConfigError(str(CARS_DIR), text,
