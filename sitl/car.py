@@ -45,7 +45,12 @@ def _rgb(default: RGB):
 
 @dataclass(frozen=True)
 class CarSpec:
-    """Shape parameters (metres) and colours (RGB in 0..1) of one procedural car."""
+    """Shape parameters (metres) and colours (RGB in 0..1) of one procedural car.
+
+    ``style`` names the kind of car; the shape comes from the numbers, except
+    that a pickup's trunk is built as an open bed. :func:`random_car` draws
+    style-typical numbers.
+    """
 
     style: Style = "sedan"
     length_m: float = bounded(4.7, lo=2.5, hi=7.5)
