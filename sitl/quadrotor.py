@@ -44,7 +44,7 @@ def quadrotor_mjcf(cfg: DroneConfig, position_ned=None) -> str:
     a, r = cfg.arm_length_m, cfg.radius_m
     arms = "".join(
         f'<geom name="drone_arm_{i}" type="box" size="{a:.4f} 0.012 0.008" euler="0 0 {ang}" '
-        f'contype="0" conaffinity="0" group="1" density="0" rgba="0.15 0.15 0.15 1"/>'
+        f'contype="0" conaffinity="0" group="4" density="0" rgba="0.15 0.15 0.15 1"/>'
         for i, ang in enumerate((45, -45)))
     return (
         f'<body name="{BODY_NAME}" pos="{x:.6f} {y:.6f} {z:.6f}" quat="{qw:.9f} {qx:.9f} {qy:.9f} {qz:.9f}">'
@@ -54,7 +54,7 @@ def quadrotor_mjcf(cfg: DroneConfig, position_ned=None) -> str:
         f'friction="1.0 0.02 0.02" density="0" rgba="0.9 0.5 0.1 0.15" group="3"/>'
         f'{arms}'
         f'<geom name="drone_core" type="box" size="0.06 0.04 0.025" contype="0" conaffinity="0" '
-        f'group="1" density="0" rgba="0.9 0.4 0.1 1"/>'
+        f'group="4" density="0" rgba="0.9 0.4 0.1 1"/>'
         f'</body>')
 
 
