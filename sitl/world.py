@@ -28,6 +28,8 @@ from .scene import build_scene  # noqa: E402
 from .types import SimEvent  # noqa: E402
 from .vehicle import SimVehicle  # noqa: E402
 
+# Touching the ground faster than this is a crash, not a landing (PX4 lands at 0.7 m/s).
+GROUND_IMPACT_SPEED_M_S = 1.5
 # A start closer than this to the car's hull (beyond the drone's own radius) is refused.
 START_CLEARANCE_M = 0.5
 
@@ -74,6 +76,8 @@ class SimWorld:
         self._steps = 0
         self._events: list[SimEvent] = []
         self._touching: set[str] = set()
+        self._on_ground = True
+        self._speed_m_s = 0.0
         self.collision_count = 0
         self._renderer = None
         self.render_time_s = 0.0
@@ -156,13 +160,20 @@ class SimWorld:
                              f"(clearance {d:.2f} m; need {self.cfg.drone.radius_m + START_CLEARANCE_M:.2f} m)")
 
     def _check_collisions(self) -> None:
+        """A collision event on each new contact with the car (or clutter), and on hard ground impacts."""
+        truth = self.vehicle.truth()
         touching = set(self.vehicle.collisions())
+        on_ground = any(c.other_geom == "ground" for c in self.vehicle.body.contacts())
+        if on_ground and not self._on_ground and self._speed_m_s > GROUND_IMPACT_SPEED_M_S:
+            touching.add("ground")
         for name in sorted(touching - self._touching):
             self.collision_count += 1
-            truth = self.vehicle.truth()
             self._events.append(SimEvent(self.time_s, "collision",
-                                         {"geom": name, "position_m": truth.position_m.round(3).tolist()}))
-        self._touching = touching
+                                         {"geom": name, "position_m": truth.position_m.round(3).tolist(),
+                                          "speed_m_s": round(self._speed_m_s, 2)}))
+        self._touching = touching - {"ground"} if not on_ground else touching
+        self._on_ground = on_ground
+        self._speed_m_s = float(np.linalg.norm(truth.velocity_m_s))
 
     def clearance_m(self) -> float:
         """True distance from the drone's collision sphere to the car's hull."""

@@ -74,3 +74,17 @@ def test_same_seed_same_flight(cfg):
         return world.port.telemetry().position_m
     assert np.array_equal(run(5), run(5))
     assert not np.array_equal(run(5), run(6))  # odometry noise differs with the seed
+
+
+def test_falling_onto_the_ground_is_a_collision_but_landing_is_not(cfg):
+    world = SimWorld(cfg, "sedan", (-7.0, 0.0, 0.0), seed=3, render=False)
+    fly_to_hover(world, 6.0)
+    assert world.port.land(world.time_s).ok
+    world.advance_to(world.time_s + 8.0)
+    assert world.collision_count == 0 and not world.port.telemetry().armed
+    world = SimWorld(cfg, "sedan", (-7.0, 0.0, 0.0), seed=3, render=False)
+    fly_to_hover(world, 6.0)
+    assert world.port.disarm(world.time_s, force=True).ok  # motors off at 2.5 m: it falls
+    world.advance_to(world.time_s + 2.0)
+    hits = [e for e in world.pop_events() if e.kind == "collision"]
+    assert [h.detail["geom"] for h in hits] == ["ground"] and hits[0].detail["speed_m_s"] > 3.0
