@@ -1,0 +1,53 @@
+# The car inspection mission (mission/plan.py: load_mission). Another category is
+# inspected by another file like this one: its category, its template, its sides.
+# Paths are relative to this file's folder, else to config/.
+category_file: categories/car.yaml
+template_file: templates/car_template.yaml
+
+# Sides in ring order: each is adjacent to the next, and the last to the first.
+# The mission flies only between neighbours, through a corner waypoint (sec. 4, 6).
+# Desired areas in percent of the image (sec. 7.2): wheels 10, headlights 2, mirrors 1.
+sides:
+  - name: front
+    parts:
+      - {name: headlight_l, area_pct: 2.0}
+      - {name: headlight_r, area_pct: 2.0}
+  - name: left
+    parts:
+      - {name: wheel_lf, area_pct: 10.0}
+      - {name: wheel_lb, area_pct: 10.0}
+      - {name: mirror_l, area_pct: 1.0}
+  - name: back
+    parts: []
+    available:
+      - {name: taillight_l, area_pct: 2.0}
+      - {name: taillight_r, area_pct: 2.0}
+  - name: right
+    parts:
+      - {name: wheel_rf, area_pct: 10.0}
+      - {name: wheel_rb, area_pct: 10.0}
+      - {name: mirror_r, area_pct: 1.0}
+
+config:
+  takeoff: {altitude_m: 2.5, altitude_tol_m: 0.3, timeout_s: 40.0}
+  offboard: {timeout_s: 5.0}
+  # Sec. 5.3: sideways by the first baseline; a failed initialisation retries with the next.
+  stereo: {baselines_m: [0.6, 1.0, 0.4], speed_m_s: 0.3, baseline_tol_m: 0.05, settle_s: 0.8,
+           min_conf: 0.5, min_keypoints: 4, timeout_s: 30.0}
+  induction: {method: similarity, min_points: 3, max_reprojection_px: 4.0, max_residual_m: 0.3,
+              reestimate: false, reestimate_min_baseline_m: 0.5, timeout_s: 5.0}
+  side_pbvs: {position_tol_m: 0.25, yaw_tol_deg: 8.0, waypoint_tol_m: 0.5, converged_frames: 5,
+              ellipse_margin_m: 2.0, timeout_s: 60.0}
+  side_ibvs: {enabled: true, centroid_tol_pct: 10.0, area_tol_pct: 20.0, converged_frames: 5,
+              min_mask_px: 200, timeout_s: 20.0}
+  # Part-IBVS converged: centroid within 5 % of the half-image, |A - A*| < 10 % A*, 5 frames running.
+  part_ibvs: {enabled: true, centroid_tol_pct: 5.0, area_tol_pct: 10.0, converged_frames: 5,
+              min_mask_px: 20, timeout_s: 40.0}
+  capture: {hold_s: 0.5, timeout_s: 5.0}
+  reverse_pbvs: {position_tol_m: 0.3, yaw_tol_deg: 10.0, waypoint_tol_m: 0.5, converged_frames: 3,
+                 ellipse_margin_m: 2.0, timeout_s: 40.0}
+  perception_lost: {lost_after_s: 1.5, wait_s: 2.0, retries: 1, timeout_s: 40.0}
+  timeout: {hover_s: 1.0}
+  abort: {low_battery_pct: 20.0, link_lost_s: 1.0, hold_s: 3.0}
+  speeds: {max_xy_m_s: 1.0, max_z_m_s: 0.5, max_yaw_rate_deg_s: 30.0}
+  landing: {behaviour: land}

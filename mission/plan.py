@@ -1,0 +1,310 @@
+"""The inspection mission as data: which sides and parts, and how each state behaves.
+
+``config/missions/car_inspection.yaml`` holds the car category's mission;
+:func:`load_mission` reads it into a frozen :class:`MissionPlan` (what to
+inspect: category, template, sides in ring order, parts with their desired
+area) and :class:`MissionConfig` (how: per-state timeouts, convergence
+thresholds, stereo baselines, speeds, landing). Another object category is
+inspected by swapping the file, not the code. Every error names the file and
+the key, as the rest of ``config/``.
+
+The ring order is the paper's side adjacency (sec. 4, 6): each side is next to
+the one after it and the last is next to the first, so the mission only ever
+flies between neighbours, through a corner waypoint.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+from config import ConfigError, bounded, config_path, from_dict, read_yaml
+
+DEFAULT_MISSION = "missions/car_inspection.yaml"
+
+
+# --- the category (names only: the mission must not import sitl/) ---------------------------
+
+
+@dataclass(frozen=True)
+class _Instance:
+    name: str
+    class_name: str
+
+
+@dataclass(frozen=True)
+class _Keypoint:
+    name: str
+    instance: str
+
+
+@dataclass(frozen=True)
+class CategoryNames:
+    """Instance and keypoint names of an object category; ids are list positions."""
+
+    classes: tuple[str, ...]
+    instances: tuple[_Instance, ...]
+    keypoints: tuple[_Keypoint, ...]
+
+    @property
+    def instance_names(self) -> tuple[str, ...]:
+        return tuple(i.name for i in self.instances)
+
+    @property
+    def keypoint_names(self) -> tuple[str, ...]:
+        return tuple(k.name for k in self.keypoints)
+
+    def instance_id(self, name: str) -> int:
+        return self.instance_names.index(name)
+
+    def keypoint_of_instance(self, instance: str) -> str | None:
+        """The first keypoint lying on ``instance`` (a part's 3D anchor), if any."""
+        return next((k.name for k in self.keypoints if k.instance == instance), None)
+
+
+# --- what to inspect -----------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class MaskTarget:
+    """Desired moments of a mask: centroid in normalised image coordinates and area in % of image."""
+
+    x_g: float = 0.0
+    y_g: float = 0.0
+    area_pct: float = bounded(10.0, lo=0.0, lo_open=True, hi=100.0)
+
+
+@dataclass(frozen=True)
+class PartSpec:
+    """A part instance to photograph and the area (% of image) it should fill (sec. 7.2)."""
+
+    name: str
+    area_pct: float = bounded(lo=0.0, lo_open=True, hi=100.0)
+
+
+@dataclass(frozen=True)
+class SideSpec:
+    """One side of the object: parts of the default plan, parts that may be asked instead."""
+
+    name: str
+    parts: tuple[PartSpec, ...] = ()
+    available: tuple[PartSpec, ...] = ()
+    # Desired whole-object mask moments at this side's vantage (SIDE_IBVS, sec. 6.1); none: skip.
+    car_mask_target: MaskTarget | None = None
+
+
+@dataclass(frozen=True)
+class MissionPlan:
+    """Category, template and sides in ring order (sides[i] is adjacent to sides[i +- 1])."""
+
+    category_file: str
+    template_file: str
+    sides: tuple[SideSpec, ...]
+    category: CategoryNames | None = field(default=None, compare=False)
+
+    @property
+    def side_names(self) -> tuple[str, ...]:
+        return tuple(s.name for s in self.sides)
+
+    def side(self, name: str) -> SideSpec:
+        return self.sides[self.side_names.index(name)]
+
+    def neighbours(self, name: str) -> tuple[str, str]:
+        i, n = self.side_names.index(name), len(self.sides)
+        return self.sides[(i - 1) % n].name, self.sides[(i + 1) % n].name
+
+
+# --- how to fly it -------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TakeoffConfig:
+    altitude_m: float = bounded(2.5, lo=0.3, hi=100.0)
+    altitude_tol_m: float = bounded(0.3, lo=0.01)
+    timeout_s: float = bounded(40.0, lo=0.1)
+
+
+@dataclass(frozen=True)
+class OffboardConfig:
+    timeout_s: float = bounded(5.0, lo=0.1)
+
+
+@dataclass(frozen=True)
+class StereoConfig:
+    """Sec. 5.3: a sideways move by a baseline, orthogonal to the optical axis; retries use the next."""
+
+    baselines_m: tuple[float, ...] = (0.6, 1.0, 0.4)
+    speed_m_s: float = bounded(0.3, lo=0.01, hi=5.0)
+    baseline_tol_m: float = bounded(0.05, lo=0.0)
+    settle_s: float = bounded(0.8, lo=0.0)
+    min_conf: float = bounded(0.5, lo=0.0, hi=1.0)
+    min_keypoints: int = bounded(4, lo=2)
+    timeout_s: float = bounded(30.0, lo=0.1)
+
+    def __post_init__(self):
+        if not self.baselines_m or min(self.baselines_m) <= 0.0:
+            raise ValueError("baselines_m must list at least one positive baseline")
+
+
+@dataclass(frozen=True)
+class InductionConfig:
+    method: Literal["similarity", "axis"] = "similarity"
+    min_points: int = bounded(3, lo=2)
+    max_reprojection_px: float = bounded(4.0, lo=0.0, lo_open=True)
+    max_residual_m: float = bounded(0.3, lo=0.0, lo_open=True)
+    # Re-induce as more keypoints are triangulated in flight (optional, sec. 5.3's partial model).
+    reestimate: bool = False
+    reestimate_min_baseline_m: float = bounded(0.5, lo=0.01)
+    timeout_s: float = bounded(5.0, lo=0.1)
+
+
+@dataclass(frozen=True)
+class PbvsConfig:
+    position_tol_m: float = bounded(0.25, lo=0.01)
+    yaw_tol_deg: float = bounded(8.0, lo=0.1, hi=180.0)
+    waypoint_tol_m: float = bounded(0.5, lo=0.01)
+    converged_frames: int = bounded(5, lo=1)
+    ellipse_margin_m: float = bounded(2.0, lo=0.0)
+    timeout_s: float = bounded(60.0, lo=0.1)
+
+
+@dataclass(frozen=True)
+class ImageServoConfig:
+    """Converged when the centroid is within ``centroid_tol_pct`` of the half-image and |A-A*| < tol A*."""
+
+    enabled: bool = True
+    centroid_tol_pct: float = bounded(5.0, lo=0.0, lo_open=True, hi=100.0)
+    area_tol_pct: float = bounded(10.0, lo=0.0, lo_open=True, hi=100.0)
+    converged_frames: int = bounded(5, lo=1)
+    min_mask_px: int = bounded(20, lo=1)
+    timeout_s: float = bounded(40.0, lo=0.1)
+
+
+@dataclass(frozen=True)
+class CaptureConfig:
+    hold_s: float = bounded(0.5, lo=0.0)
+    timeout_s: float = bounded(5.0, lo=0.1)
+
+
+@dataclass(frozen=True)
+class PerceptionLostConfig:
+    """No detection of the target for ``lost_after_s``: hover ``wait_s``, back off, retry, else skip."""
+
+    lost_after_s: float = bounded(1.5, lo=0.0, lo_open=True)
+    wait_s: float = bounded(2.0, lo=0.0)
+    retries: int = bounded(1, lo=0)
+    timeout_s: float = bounded(40.0, lo=0.1)
+
+
+@dataclass(frozen=True)
+class TimeoutConfig:
+    hover_s: float = bounded(1.0, lo=0.0)
+
+
+@dataclass(frozen=True)
+class AbortConfig:
+    low_battery_pct: float = bounded(20.0, lo=0.0, hi=100.0)
+    link_lost_s: float = bounded(1.0, lo=0.0, lo_open=True)
+    hold_s: float = bounded(3.0, lo=0.0)
+
+
+@dataclass(frozen=True)
+class SpeedConfig:
+    """Saturation of every command the mission emits (the safety filter clips again downstream)."""
+
+    max_xy_m_s: float = bounded(1.0, lo=0.01, hi=20.0)
+    max_z_m_s: float = bounded(0.5, lo=0.01, hi=10.0)
+    max_yaw_rate_deg_s: float = bounded(30.0, lo=0.1, hi=360.0)
+
+
+@dataclass(frozen=True)
+class LandingConfig:
+    behaviour: Literal["land", "return"] = "land"
+
+
+@dataclass(frozen=True)
+class MissionConfig:
+    takeoff: TakeoffConfig = field(default_factory=TakeoffConfig)
+    offboard: OffboardConfig = field(default_factory=OffboardConfig)
+    stereo: StereoConfig = field(default_factory=StereoConfig)
+    induction: InductionConfig = field(default_factory=InductionConfig)
+    side_pbvs: PbvsConfig = field(default_factory=PbvsConfig)
+    side_ibvs: ImageServoConfig = field(default_factory=lambda: ImageServoConfig(
+        centroid_tol_pct=10.0, area_tol_pct=20.0, timeout_s=20.0))
+    part_ibvs: ImageServoConfig = field(default_factory=ImageServoConfig)
+    capture: CaptureConfig = field(default_factory=CaptureConfig)
+    reverse_pbvs: PbvsConfig = field(default_factory=lambda: PbvsConfig(
+        position_tol_m=0.3, yaw_tol_deg=10.0, converged_frames=3, timeout_s=40.0))
+    perception_lost: PerceptionLostConfig = field(default_factory=PerceptionLostConfig)
+    timeout: TimeoutConfig = field(default_factory=TimeoutConfig)
+    abort: AbortConfig = field(default_factory=AbortConfig)
+    speeds: SpeedConfig = field(default_factory=SpeedConfig)
+    landing: LandingConfig = field(default_factory=LandingConfig)
+
+
+@dataclass(frozen=True)
+class _MissionFile:
+    category_file: str
+    template_file: str
+    sides: tuple[SideSpec, ...]
+    config: MissionConfig = field(default_factory=MissionConfig)
+
+
+# --- loading -------------------------------------------------------------------------------
+
+
+def _resolve(name: str, base: Path) -> Path:
+    """A file named in the mission: absolute, beside the mission file, else shipped in config/."""
+    p = Path(name)
+    if p.is_absolute():
+        return p
+    return base / p if (base / p).exists() else config_path(name)
+
+
+def load_category_names(path: str | Path) -> CategoryNames:
+    data = read_yaml(path)
+    return from_dict(CategoryNames, data, source=str(path))
+
+
+def load_mission(path: str | Path | None = None) -> tuple[MissionPlan, MissionConfig]:
+    """The mission in ``path`` (default: the shipped car inspection) as (plan, config).
+
+    Checks that sides are unique and at least two (a ring), every part is an
+    instance of the category and is asked only once. The template file is only
+    named here (pose induction loads it).
+    """
+    path = Path(config_path(DEFAULT_MISSION) if path is None else path)
+    source = str(path)
+    raw = read_yaml(path)
+    mf = from_dict(_MissionFile, {} if raw is None else raw, source=source)
+    cat_path = _resolve(mf.category_file, path.parent)
+    if not cat_path.exists():
+        raise ConfigError(source, "category_file", f"file not found: {mf.category_file}")
+    category = load_category_names(cat_path)
+    _check_sides(mf.sides, category, source)
+    plan = MissionPlan(mf.category_file, mf.template_file, mf.sides, category)
+    return plan, mf.config
+
+
+def _check_sides(sides: tuple[SideSpec, ...], category: CategoryNames, source: str) -> None:
+    names = [s.name for s in sides]
+    if len(sides) < 2:
+        raise ConfigError(source, "sides", f"needs at least two sides in ring order, got {len(sides)}")
+    seen: dict[str, str] = {}
+    for i, side in enumerate(sides):
+        if names.count(side.name) > 1:
+            raise ConfigError(source, f"sides[{i}].name", f"duplicate side {side.name!r}")
+        for group in ("parts", "available"):
+            for j, part in enumerate(getattr(side, group)):
+                key = f"sides[{i}].{group}[{j}].name"
+                if part.name not in category.instance_names:
+                    raise ConfigError(source, key, f"unknown part {part.name!r} (category instances: "
+                                      f"{', '.join(category.instance_names[1:])})")
+                if group == "parts" and part.name in seen:
+                    raise ConfigError(source, key, f"part {part.name!r} already asked on side "
+                                      f"{seen[part.name]!r}")
+                if group == "parts":
+                    seen[part.name] = side.name
+    if not seen:
+        raise ConfigError(source, "sides", "the plan asks for no part on any side")
