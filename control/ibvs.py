@@ -1,0 +1,112 @@
+"""Image-based visual servoing over the drone's 4 controllable DOF (paper, sec. 6.1 and 7.2).
+
+The law is eq. 11, ``v = -lambda L+ (s - s*)``, solved over the 4 DOF the autopilot takes:
+the camera twist (optical frame) is ``J @ (forward, right, down, yaw_rate)`` with
+``J = J_cam_body4(tilt, position)`` (ViSP's ``cVe * eJe``), so the task matrix is
+``L_4 = L_6 @ J`` (3x4) and the command is ``-lambda pinv(L_4) (s - s*)`` (minimum norm).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .geometry import Pose, R_body_cam, twist_transform
+from .types import VelocityBodyFrd
+
+# (forward, right, down, yaw_rate) -> body twist (v_x, v_y, v_z, w_x, w_y, w_z) in FRD
+SELECT_BODY4 = np.zeros((6, 4))
+SELECT_BODY4[0, 0] = SELECT_BODY4[1, 1] = SELECT_BODY4[2, 2] = SELECT_BODY4[5, 3] = 1.0
+
+
+def J_cam_body4(tilt_rad: float, position_body_m=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """(6, 4) map from a 4-DOF body command to the camera twist in the optical frame.
+
+    For a roll/pitch-stabilised mount the camera is rigid in the yaw-only body frame,
+    at ``position_body_m`` (FRD) with ``R_body_cam(tilt)``: ``J = V_cam_body @ S``
+    where ``V_cam_body = twist_transform(T_body_cam^-1)`` (ViSP's ``cVe``) and ``S``
+    selects (v_x, v_y, v_z, w_z) (``eJe``).
+    """
+    T_body_cam = Pose(R_body_cam(tilt_rad), np.asarray(position_body_m, dtype=float))
+    return twist_transform(T_body_cam.inverse()) @ SELECT_BODY4
+
+
+def ibvs_velocity(L: np.ndarray, error: np.ndarray, gain: float) -> np.ndarray:
+    """Eq. 11: ``v = -lambda L+ e`` (Moore-Penrose pseudo-inverse, minimum-norm for a wide L)."""
+    L = np.atleast_2d(np.asarray(L, dtype=float))
+    e = np.asarray(error, dtype=float).ravel()
+    if L.shape[0] != e.size:
+        raise ValueError(f"ibvs_velocity: L has {L.shape[0]} rows but the error has {e.size} entries")
+    return -float(gain) * (np.linalg.pinv(L) @ e)
+
+
+@dataclass(frozen=True)
+class AdaptiveGain:
+    """ViSP's ``vpAdaptiveGain``: large gain near the goal, small gain far from it.
+
+    ``lambda(x) = (l0 - linf) exp(-l0' x / (l0 - linf)) + linf`` with ``x = ||e||_inf``;
+    ``gain_at_zero = l0``, ``gain_at_infinity = linf``, ``slope_at_zero = l0'``.
+    """
+
+    gain_at_zero: float = 1.5
+    gain_at_infinity: float = 0.5
+    slope_at_zero: float = 10.0
+
+    def __post_init__(self):
+        if not (self.gain_at_zero >= self.gain_at_infinity > 0) or self.slope_at_zero < 0:
+            raise ValueError(f"AdaptiveGain: need gain_at_zero >= gain_at_infinity > 0 and slope_at_zero >= 0 "
+                             f"(got {self.gain_at_zero}, {self.gain_at_infinity}, {self.slope_at_zero})")
+
+    def __call__(self, error) -> float:
+        return adaptive_gain(float(np.max(np.abs(error))), self.gain_at_zero, self.gain_at_infinity,
+                             self.slope_at_zero)
+
+
+def adaptive_gain(x: float, gain_at_zero: float, gain_at_infinity: float, slope_at_zero: float) -> float:
+    """``lambda(x) = (l0 - linf) exp(-l0' x / (l0 - linf)) + linf`` (vpAdaptiveGain::value)."""
+    d = gain_at_zero - gain_at_infinity
+    if d <= 0:
+        return float(gain_at_infinity)
+    return float(d * np.exp(-slope_at_zero * x / d) + gain_at_infinity)
+
+
+@dataclass(frozen=True)
+class Limits4:
+    """Saturation of a 4-DOF command; the whole vector is scaled so its direction is kept."""
+
+    max_speed_m_s: float = 1.0
+    max_yaw_rate_rad_s: float = 0.5
+
+    def __post_init__(self):
+        if self.max_speed_m_s <= 0 or self.max_yaw_rate_rad_s <= 0:
+            raise ValueError(f"Limits4: limits must be > 0 (got {self.max_speed_m_s}, {self.max_yaw_rate_rad_s})")
+
+
+def saturate(v4: np.ndarray, limits: Limits4) -> np.ndarray:
+    """Scale ``(forward, right, down, yaw_rate)`` by one factor so both limits hold."""
+    v = np.asarray(v4, dtype=float)
+    speed, yaw = float(np.linalg.norm(v[:3])), abs(float(v[3]))
+    k = min(1.0, limits.max_speed_m_s / speed if speed > 0 else 1.0,
+            limits.max_yaw_rate_rad_s / yaw if yaw > 0 else 1.0)
+    return v * k
+
+
+def servo_command(features, desired, depth_m: float | None, J: np.ndarray, gain,
+                  variant: str = "classical", limits: Limits4 | None = None, plane=None) -> VelocityBodyFrd:
+    """One Part-IBVS step (eq. 11-13) as a body-frame command.
+
+    ``features`` is a :class:`MomentFeatures` or :class:`NormalisedMomentFeatures`; ``desired``
+    the goal vector (``[0, 0, a*]`` or ``[0, 0, Z*]``); ``depth_m`` the depth used in ``L``
+    (from the reconstruction, or :func:`control.moments.depth_from_area`; None lets normalised
+    features use their own ``a_n``); ``gain`` a number or a callable of the error
+    (:class:`AdaptiveGain`); ``limits`` saturates keeping the direction.
+    """
+    s = features.as_array()
+    e = s - np.asarray(desired, dtype=float)
+    L4 = features.interaction(depth_m, plane, variant) @ J
+    lam = gain(e) if callable(gain) else float(gain)
+    v4 = ibvs_velocity(L4, e, lam)
+    if limits is not None:
+        v4 = saturate(v4, limits)
+    return VelocityBodyFrd.from_array(v4)
