@@ -16,8 +16,9 @@ import cv2
 import numpy as np
 import pytest
 
-from app.video import (ArrayVideoSource, Frame, MjpegVideoSource, NoVideoRecorder, OpenCvVideoSource,
-                       RecordedVideoSource, VideoRecorder, VideoSource, VideoSourceError, sidecar_path)
+from app.recording import NoVideoRecorder, RecordedVideoSource, VideoRecorder, sidecar_path
+from app.video import (ArrayVideoSource, Frame, MjpegVideoSource, OpenCvVideoSource, VideoSource,
+                       VideoSourceError)
 from sitl.video_server import (MjpegServer, PortInUseError, draw_counter, measure_stream_latency,
                                read_counter)
 
