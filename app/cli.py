@@ -64,9 +64,11 @@ def cmd_sim_follow(args) -> int:
 
 
 def cmd_sim_bench(args) -> int:
+    from app.video import OpenCvVideoSource
     from sitl.bench import bench_main
 
-    return bench_main(args.car, seconds=args.seconds, seed=args.seed, sim_cfg=_sim_config(args))
+    return bench_main(args.car, seconds=args.seconds, seed=args.seed, sim_cfg=_sim_config(args),
+                      video_source_factory=OpenCvVideoSource, video_seconds=args.video_seconds)
 
 
 def cmd_sim_mission(args) -> int:
@@ -135,6 +137,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = simsub.add_parser("bench", help="print the real-time factor of physics + rendering")
     p.add_argument("--car", default="sedan")
     p.add_argument("--seconds", type=float, default=10.0, help="simulated seconds to run")
+    p.add_argument("--video-seconds", type=float, default=3.0,
+                   help="seconds of video-stream latency measurement (0: skip)")
     p.add_argument("--seed", type=int, default=0)
     _add_common(p)
     p.set_defaults(func=cmd_sim_bench)

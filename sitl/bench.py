@@ -52,7 +52,9 @@ def run_bench(sim_cfg: SimConfig, car: str = "sedan", seconds: float = 10.0, see
     }
 
 
-def bench_main(car: str, seconds: float, seed: int, sim_cfg: SimConfig) -> int:
+def bench_main(car: str, seconds: float, seed: int, sim_cfg: SimConfig, video_source_factory=None,
+               video_seconds: float = 3.0) -> int:
+    """Print the real-time factor, and the video stream's latency when a reader is given."""
     if not (seconds > 0 and math.isfinite(seconds)):
         raise ValueError(f"--seconds must be positive, got {seconds}")
     r = run_bench(sim_cfg, car, seconds, seed)
@@ -61,5 +63,14 @@ def bench_main(car: str, seconds: float, seed: int, sim_cfg: SimConfig) -> int:
     print(f"  rendering: {r['render_ms_per_frame']} ms per frame, {r['frames']} frames at {r['camera']}")
     print(f"  flight: offboard {'on' if r['offboard'] else 'OFF'}, altitude {r['altitude_m']} m, "
           f"collisions {r['collisions']}")
+    if video_source_factory is not None and video_seconds > 0:
+        from .video_server import measure_stream_latency
+
+        c = sim_cfg.camera
+        v = measure_stream_latency(video_seconds, c.width_px, c.height_px, c.rate_hz,
+                                   sim_cfg.video.jpeg_quality, source_factory=video_source_factory)
+        print(f"video stream (MJPEG over HTTP, loopback, {c.width_px}x{c.height_px} @ {c.rate_hz:g} Hz): "
+              f"latency median {v['median_ms']:.1f} ms, p90 {v['p90_ms']:.1f} ms, "
+              f"{v['frames_received']}/{v['frames_published']} frames, in order: {v['in_order']}")
     return 0 if r["real_time_factor"] >= 1.0 else 1
 

@@ -332,14 +332,14 @@ def read_counter(rgb: np.ndarray, block_px: int = 16) -> int | None:
 
 def measure_stream_latency(seconds: float = 5.0, width_px: int = 640, height_px: int = 480,
                            rate_hz: float = 30.0, jpeg_quality: int = 85, seed: int = 0,
-                           source_factory=None) -> dict:
+                           *, source_factory) -> dict:
     """Publish -> receive latency of the MJPEG stream on loopback, in milliseconds.
 
     A publisher thread draws a frame counter (:func:`draw_counter`) into noisy
     images at ``rate_hz``; the receiver (by default the app's
-    ``OpenCvVideoSource``, the thing a flight uses) decodes each frame's counter
-    and pairs it with its publish time on the same monotonic clock.
-    ``source_factory(url)`` may supply another :class:`app.video.VideoSource`.
+    ``OpenCvVideoSource``, the thing a flight uses, passed in as
+    ``source_factory(url)`` since sitl does not import app) decodes each frame's
+    counter and pairs it with its publish time on the same monotonic clock.
     The images are noise (~230 kB JPEGs at quality 85, the worst case for the codec).
 
     Measured here (2 shared cores, 640x480, 30 fps, 5 s): median 8-9 ms, p90
@@ -348,8 +348,6 @@ def measure_stream_latency(seconds: float = 5.0, width_px: int = 640, height_px:
     """
     import asyncio
 
-    if source_factory is None:  # a benchmark of the app's reader; sitl itself does not use app
-        from app.video import OpenCvVideoSource as source_factory
     rng = np.random.default_rng(seed)
     base = rng.integers(0, 256, size=(height_px, width_px, 3), dtype=np.uint8)
     sent_at: dict[int, float] = {}
@@ -408,9 +406,3 @@ def _latency_summary(sent_at, received, seconds, width_px, height_px, rate_hz, s
         "max_ms": float(lat_ms.max()) if lat_ms.size else float("nan"),
         "server_dropped": sum(s.frames_dropped for s in stats),
     }
-
-
-if __name__ == "__main__":
-    import json
-
-    print(json.dumps(measure_stream_latency(), indent=2))

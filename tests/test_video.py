@@ -367,6 +367,6 @@ def test_counter_pattern_round_trips_through_jpeg():
 
 
 def test_measure_stream_latency_gets_frames_in_order():
-    result = measure_stream_latency(seconds=1.0, width_px=320, height_px=240)
+    result = measure_stream_latency(seconds=1.0, width_px=320, height_px=240, source_factory=OpenCvVideoSource)
     assert result["frames_received"] >= 5 and result["in_order"]
     assert 0.0 < result["median_ms"] <= result["p90_ms"] <= result["max_ms"]
