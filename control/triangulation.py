@@ -1,0 +1,139 @@
+"""Two-view triangulation of keypoints: the multiview stereo initialisation (sec. 5.3).
+
+The drone moves sideways between views a and b; the camera poses come from
+odometry (``T_world_cam`` of each view), so the reconstruction is metric and in
+the odometry (world NED) frame. Each point is solved linearly (DLT on
+normalised image coordinates, Hartley & Zisserman, Multiple View Geometry,
+sec. 12.2), then refined by Gauss-Newton on the reprojection error of both
+views (the "gold standard" cost, H&Z sec. 12.3, here per point with fixed
+cameras). A point is rejected (``ok`` False) when its pixels are not finite,
+it lies behind (or too near) either camera, the two rays meet at too small an
+angle (parallax: a short baseline makes depth meaningless) or it reprojects
+worse than ``max_reprojection_px`` in either view.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .geometry import PinholeCamera, Pose
+
+MAX_REPROJECTION_PX = 4.0
+MIN_PARALLAX_DEG = 1.0
+MIN_DEPTH_M = 0.1
+GAUSS_NEWTON_ITERATIONS = 5
+
+
+@dataclass(frozen=True, eq=False)
+class Triangulation:
+    """Triangulated points in the world frame; rows where ``ok`` is False hold NaN."""
+
+    points_world: np.ndarray  # (N, 3) metres, world (odometry) frame
+    ok: np.ndarray  # (N,) bool
+    reprojection_px: np.ndarray  # (N,) worse of the two views' reprojection errors (NaN if unsolved)
+    parallax_deg: np.ndarray  # (N,) angle between the two rays at the point
+
+    def as_dict(self, names) -> dict[str, np.ndarray]:
+        """``{name: point}`` of the accepted points, for :func:`control.pose_induction.induce_vantage_poses`."""
+        names = list(names)
+        if len(names) != len(self.ok):
+            raise ValueError(f"Triangulation.as_dict: {len(names)} names for {len(self.ok)} points")
+        return {n: self.points_world[i] for i, n in enumerate(names) if self.ok[i]}
+
+
+def normalised_points(camera: PinholeCamera, uv) -> np.ndarray:
+    """Pixels (N, 2) to undistorted normalised image coordinates (N, 2) (NaN stays NaN)."""
+    uv = np.atleast_2d(np.asarray(uv, dtype=float))
+    if not np.any(camera.distortion):
+        return camera.normalise(uv)
+    out = np.full(uv.shape, np.nan)
+    good = np.isfinite(uv).all(axis=1)
+    if good.any():
+        und = cv2.undistortPoints(uv[good].reshape(-1, 1, 2), camera.K, camera.distortion)
+        out[good] = und.reshape(-1, 2)
+    return out
+
+
+def triangulate(camera: PinholeCamera, T_world_cam_a: Pose, T_world_cam_b: Pose, uv_a, uv_b,
+                max_reprojection_px: float = MAX_REPROJECTION_PX,
+                min_parallax_deg: float = MIN_PARALLAX_DEG, min_depth_m: float = MIN_DEPTH_M,
+                refine: bool = True) -> Triangulation:
+    """Triangulate N correspondences ``uv_a``/``uv_b`` (pixels, (N, 2); NaN = not seen).
+
+    Linear DLT then (``refine``) Gauss-Newton on both views' reprojection
+    error; see the module docstring for the rejection rules.
+    """
+    uv_a, uv_b = (np.atleast_2d(np.asarray(u, dtype=float)) for u in (uv_a, uv_b))
+    if uv_a.shape != uv_b.shape or uv_a.shape[-1] != 2:
+        raise ValueError(f"triangulate: uv_a {uv_a.shape} and uv_b {uv_b.shape} must both be (N, 2)")
+    xa, xb = normalised_points(camera, uv_a), normalised_points(camera, uv_b)
+    finite = np.isfinite(xa).all(axis=1) & np.isfinite(xb).all(axis=1)
+    T_ca, T_cb = T_world_cam_a.inverse(), T_world_cam_b.inverse()
+    X = np.full((len(xa), 3), np.nan)
+    if finite.any():
+        X[finite] = _dlt(T_ca, T_cb, xa[finite], xb[finite])
+        if refine:
+            X[finite] = _gauss_newton(T_ca, T_cb, xa[finite], xb[finite], X[finite])
+    reproj = np.maximum(_reprojection_px(camera, T_ca, X, uv_a), _reprojection_px(camera, T_cb, X, uv_b))
+    parallax = _parallax_deg(T_world_cam_a.t, T_world_cam_b.t, X)
+    depth_ok = (T_ca.apply(X)[:, 2] > min_depth_m) & (T_cb.apply(X)[:, 2] > min_depth_m)
+    with np.errstate(invalid="ignore"):
+        ok = finite & depth_ok & (parallax >= min_parallax_deg) & (reproj <= max_reprojection_px)
+    X[~ok] = np.nan
+    return Triangulation(X, ok, reproj, parallax)
+
+
+def _dlt(T_ca: Pose, T_cb: Pose, xa: np.ndarray, xb: np.ndarray) -> np.ndarray:
+    """Linear triangulation: the null vector of the 4x4 DLT system per point (H&Z eq. 12.2)."""
+    Pa, Pb = T_ca.as_matrix()[:3], T_cb.as_matrix()[:3]
+    A = np.stack([xa[:, :1] * Pa[2] - Pa[0], xa[:, 1:] * Pa[2] - Pa[1],
+                  xb[:, :1] * Pb[2] - Pb[0], xb[:, 1:] * Pb[2] - Pb[1]], axis=1)  # (N, 4, 4)
+    A /= np.linalg.norm(A, axis=2, keepdims=True)
+    _, _, vt = np.linalg.svd(A)
+    h = vt[:, -1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return h[:, :3] / h[:, 3:]
+
+
+def _gauss_newton(T_ca: Pose, T_cb: Pose, xa, xb, X) -> np.ndarray:
+    """Minimise the summed squared normalised reprojection error of both views, per point."""
+    X = X.copy()
+    for _ in range(GAUSS_NEWTON_ITERATIONS):
+        J_all, r_all = [], []
+        for T, x in ((T_ca, xa), (T_cb, xb)):
+            p = T.apply(X)
+            z = np.where(np.abs(p[:, 2]) < 1e-9, 1e-9, p[:, 2])
+            r_all.append(p[:, :2] / z[:, None] - x)
+            # d(p_xy / z)/dp = [[1/z, 0, -x/z^2], [0, 1/z, -y/z^2]], then dp/dX = R
+            d = np.zeros((len(p), 2, 3))
+            d[:, 0, 0] = d[:, 1, 1] = 1 / z
+            d[:, :, 2] = -p[:, :2] / z[:, None] ** 2
+            J_all.append(d @ T.R)
+        J, r = np.concatenate(J_all, axis=1), np.concatenate(r_all, axis=1)  # (N, 4, 3), (N, 4)
+        JtJ = np.einsum("nki,nkj->nij", J, J) + 1e-12 * np.eye(3)
+        step = np.linalg.solve(JtJ, np.einsum("nki,nk->ni", J, r)[..., None])[..., 0]
+        good = np.isfinite(step).all(axis=1)
+        X[good] -= step[good]
+    return X
+
+
+def _reprojection_px(camera: PinholeCamera, T_cam_world: Pose, X: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    p = T_cam_world.apply(X)
+    if np.any(camera.distortion):
+        proj = np.full((len(p), 2), np.nan)
+        good = np.isfinite(p).all(axis=1) & (p[:, 2] > 1e-9)
+        if good.any():
+            proj[good] = cv2.projectPoints(p[good], np.zeros(3), np.zeros(3), camera.K,
+                                           camera.distortion)[0].reshape(-1, 2)
+    else:
+        proj, _ = camera.project(p)
+    return np.linalg.norm(proj - uv, axis=1)
+
+
+def _parallax_deg(c_a, c_b, X: np.ndarray) -> np.ndarray:
+    ra, rb = X - c_a, X - c_b
+    cos = np.einsum("ij,ij->i", ra, rb) / (np.linalg.norm(ra, axis=1) * np.linalg.norm(rb, axis=1))
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
