@@ -82,6 +82,8 @@ def fit_similarity_yaw(src, dst, weights=None, ransac: bool = True, rng: np.rand
             continue
         err = np.linalg.norm(s * src @ rot_z(yaw).T + t - dst, axis=1)
         inl = err <= threshold_m
+        if inl.sum() < 2:
+            continue
         key = (int(inl.sum()), float(np.sqrt(np.mean(err[inl] ** 2))))
         if key[0] > best_key[0] or (key[0] == best_key[0] and key[1] < best_key[1]):
             best, best_key = inl, key
