@@ -156,7 +156,6 @@ class InductionConfig:
     # Re-induce as more keypoints are triangulated in flight (optional, sec. 5.3's partial model).
     reestimate: bool = False
     reestimate_min_baseline_m: float = bounded(0.5, lo=0.01)
-    timeout_s: float = bounded(5.0, lo=0.1)
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,338 @@
+"""What each state does on a tick: a command and, when it is over, "success" or "failure".
+
+Mixed into :class:`mission.machine.Mission`, which owns the transitions. A
+``tick_<state>`` method returns ``(command | None, outcome | None)``; an
+``enter_<state>`` method prepares the state's scratch data. Convergence tests
+are the ones of the mission data (mission/plan.py), counted over consecutive
+fresh frames; each frame (``frame_index``) is used once.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from control.geometry import Pose
+from control.types import VelocityBodyFrd
+from perception.types import Detections
+
+from .controllers import optical_heading_rad
+from .observation import MaskMeasurement, Observation
+from .plan import ImageServoConfig, MaskTarget, PbvsConfig
+from .states import identify_side, side_route
+
+HOVER = VelocityBodyFrd.zero()
+
+
+class Behaviours:
+    """State behaviours; attributes (plan, cfg, ctl, progress, scratch, ...) belong to Mission."""
+
+    scratch_error: float | None = None
+
+    # --- helpers ---------------------------------------------------------------------------
+
+    def _fresh(self, obs: Observation, after_s: float = -np.inf) -> Detections | None:
+        """The observation's detections if not used before and captured at or after ``after_s``."""
+        d = obs.detections
+        if d is None or d.frame_index == self.last_frame_index or d.stamp_s < after_s:
+            return None
+        self.last_frame_index = d.frame_index
+        return d
+
+    def _elapsed(self, obs: Observation) -> float:
+        return obs.time_s - self.entered_s
+
+    def _pose_error(self, T_now: Pose, T_goal: Pose) -> tuple[float, float]:
+        """(position error m, optical-axis heading error deg) between camera poses."""
+        d_yaw = np.angle(np.exp(1j * (optical_heading_rad(T_goal) - optical_heading_rad(T_now))))
+        return float(np.linalg.norm(T_goal.t - T_now.t)), float(np.degrees(abs(d_yaw)))
+
+    def _count(self, ok: bool, needed: int) -> bool:
+        """Consecutive-frame convergence counter in the state's scratch."""
+        self.scratch["count"] = self.scratch.get("count", 0) + 1 if ok else 0
+        return self.scratch["count"] >= needed
+
+    def _vantage(self) -> Pose:
+        return self.induction.vantage_T_world_cam[self.side]
+
+    def _depth_to(self, point_world, T_world_cam: Pose) -> float:
+        """Depth along the optical axis to a world point (at least 0.3 m)."""
+        return max(0.3, float(T_world_cam.R[:, 2] @ (np.asarray(point_world) - T_world_cam.t)))
+
+    def _part_depth_m(self, part: str, T_world_cam: Pose) -> float:
+        """Depth of the part from the reconstruction: its keypoint, else the car centre."""
+        kp = self.plan.category.keypoint_of_instance(part)
+        estimated = getattr(self.induction, "keypoints_world", None) or {}
+        point = self.points_world.get(kp, estimated.get(kp))
+        if point is None:
+            point = self.induction.T_world_template.t
+        return self._depth_to(point, T_world_cam)
+
+    # --- takeoff and offboard --------------------------------------------------------------
+
+    def tick_takeoff(self, obs: Observation):
+        c = self.cfg.takeoff
+        up = obs.vehicle.in_air and -obs.pose.down_m >= c.altitude_m - c.altitude_tol_m
+        return None, "success" if up else None
+
+    def tick_offboard_start(self, obs: Observation):
+        return HOVER, "success" if obs.vehicle.offboard_active else None
+
+    # --- stereo initialisation (sec. 5.3) --------------------------------------------------
+
+    def enter_stereo_init(self, obs: Observation) -> None:
+        p = self.progress
+        self.scratch.update(phase="view_a", baseline_m=self.cfg.stereo.baselines_m[p.stereo_attempt],
+                            sign=1.0 if p.stereo_attempt % 2 == 0 else -1.0)
+
+    def _view(self, d: Detections, obs: Observation) -> dict:
+        conf = np.asarray(d.keypoint_conf) >= self.cfg.stereo.min_conf
+        return {"uv": np.asarray(d.keypoints_px, dtype=float), "ok": conf,
+                "T": self.ctl.camera_pose(obs.pose_at_capture), "frame_index": d.frame_index}
+
+    def tick_stereo_init(self, obs: Observation):
+        c, s = self.cfg.stereo, self.scratch
+        if s["phase"] == "view_a":
+            d = self._fresh(obs, after_s=self.entered_s + c.settle_s)
+            if d is not None and int(np.sum(d.keypoint_conf >= c.min_conf)) >= c.min_keypoints:
+                s.update(phase="move", view_a=self._view(d, obs), start=obs.pose.position_m)
+                self._emit("stereo_view", view="a", frame_index=d.frame_index)
+            return HOVER, None
+        if s["phase"] == "move":
+            moved = float(np.hypot(*(obs.pose.position_m - s["start"])[:2]))
+            self.scratch_error = s["baseline_m"] - moved
+            if moved >= s["baseline_m"] - c.baseline_tol_m:
+                s.update(phase="view_b", stopped_s=obs.time_s)
+                return HOVER, None
+            # Sideways in body FRD: with a front camera, orthogonal to the optical axis.
+            return VelocityBodyFrd(0.0, s["sign"] * c.speed_m_s, 0.0, 0.0), None
+        d = self._fresh(obs, after_s=s["stopped_s"] + c.settle_s)
+        if d is None:
+            return HOVER, None
+        s["view_b"] = self._view(d, obs)
+        common = int(np.sum(s["view_a"]["ok"] & s["view_b"]["ok"]))
+        self._emit("stereo_view", view="b", frame_index=d.frame_index, common_keypoints=common)
+        if common < c.min_keypoints:
+            return HOVER, "failure"
+        self.stereo_views = (s["view_a"], s["view_b"])
+        return HOVER, "success"
+
+    # --- pose induction (sec. 5.4, eq. 2) --------------------------------------------------
+
+    def tick_pose_induction(self, obs: Observation):
+        a, b = self.stereo_views
+        idx = np.flatnonzero(a["ok"] & b["ok"])
+        c = self.cfg.induction
+        tri = self.ctl.triangulate(self.camera, a["T"], b["T"], a["uv"][idx], b["uv"][idx])
+        good = np.asarray(tri.ok, bool) & (np.asarray(tri.reprojection_px) <= c.max_reprojection_px)
+        names = self.plan.category.keypoint_names
+        points = {names[k]: np.asarray(tri.points_world[i]) for i, k in enumerate(idx) if good[i]}
+        if len(points) < c.min_points:
+            self._emit("induction_failed", reason=f"{len(points)} triangulated points < {c.min_points}")
+            return HOVER, "failure"
+        induction = self._induce(points)
+        if induction is None:
+            return HOVER, "failure"
+        self.points_world, self.induction = points, induction
+        T_cam = self.ctl.camera_pose(obs.pose)
+        start = identify_side(induction, T_cam.t, self.plan.side_names)
+        self.progress.route = side_route(self.plan, start)
+        self.progress.route_index, self.progress.part_index = 0, -1
+        self._emit("induced", points=sorted(points), residual_m=float(induction.residual_m),
+                   scale=float(induction.scale), start_side=start, route=list(self.progress.route))
+        return HOVER, "success"
+
+    def _induce(self, points: dict):
+        """Induction from points, or None (with an event) if it fails or fits badly."""
+        try:
+            induction = self.ctl.induce(points, method=self.cfg.induction.method, rng=self.rng)
+        except ValueError as exc:
+            self._emit("induction_failed", reason=str(exc))
+            return None
+        if induction is None or float(induction.residual_m) > self.cfg.induction.max_residual_m:
+            residual = None if induction is None else float(induction.residual_m)
+            self._emit("induction_failed", reason="residual too large", residual_m=residual)
+            return None
+        return induction
+
+    # --- PBVS to a side, and back (sec. 6, 7.3) --------------------------------------------
+
+    def enter_side_pbvs(self, obs: Observation) -> None:
+        p, side = self.progress, self.side
+        waypoints = []
+        if p.route_index > 0:
+            prev = p.route[p.route_index - 1]
+            v = self.induction.vantage_T_world_cam
+            waypoints = list(self.ctl.corner_waypoints(self.induction, prev, side, v[prev], v[side],
+                                                       self.cfg.side_pbvs.ellipse_margin_m))
+        self.scratch["waypoints"] = waypoints + [self._vantage()]
+
+    def _pbvs_to(self, obs: Observation, goal: Pose, c: PbvsConfig, final: bool):
+        T = self.ctl.camera_pose(obs.pose)
+        err_m, err_deg = self._pose_error(T, goal)
+        self.scratch_error = err_m
+        if final:
+            reached = self._count(err_m <= c.position_tol_m and err_deg <= c.yaw_tol_deg,
+                                  c.converged_frames)
+        else:
+            reached = err_m <= c.waypoint_tol_m
+        return self.ctl.pbvs(T, goal), reached
+
+    def tick_side_pbvs(self, obs: Observation):
+        wps = self.scratch["waypoints"]
+        cmd, reached = self._pbvs_to(obs, wps[0], self.cfg.side_pbvs, final=len(wps) == 1)
+        if reached and len(wps) > 1:
+            self._emit("waypoint_reached", remaining=len(wps) - 1)
+            wps.pop(0)
+        elif reached:
+            return HOVER, "success"
+        self._reestimate(obs)
+        return cmd, None
+
+    def tick_reverse_pbvs(self, obs: Observation):
+        cmd, reached = self._pbvs_to(obs, self._vantage(), self.cfg.reverse_pbvs, final=True)
+        self._reestimate(obs)
+        return (HOVER, "success") if reached else (cmd, None)
+
+    # --- image servoing on masks (sec. 6.1, 7.2) -------------------------------------------
+
+    def _servo_mask(self, obs: Observation, mask_of, target: MaskTarget, c: ImageServoConfig,
+                    depth_m) -> tuple[VelocityBodyFrd, str | None]:
+        """One IBVS tick on the mask ``mask_of(detections)``; failure when unseen for lost_after_s."""
+        s = self.scratch
+        s.setdefault("last_seen_s", self.entered_s)
+        d = self._fresh(obs)
+        mask = None if d is None else mask_of(d)
+        m = None if mask is None else MaskMeasurement.of(mask, self.camera)
+        if m is not None and m.pixels >= c.min_mask_px:
+            s["last_seen_s"], s["measurement"], s["visible"] = obs.time_s, m, True
+            T = self.ctl.camera_pose(obs.pose_at_capture)
+            s["command"] = self.ctl.image_servo(mask, target, depth_m(T))
+            offset = m.offset_from_pct(target.x_g, target.y_g, self.camera)
+            area_err = m.area_error_pct_of_desired(target.area_pct)
+            s["error"] = float(np.linalg.norm([m.x_g - target.x_g, m.y_g - target.y_g,
+                                               area_err / 100.0]))
+            if self._count(offset < c.centroid_tol_pct and area_err < c.area_tol_pct,
+                           c.converged_frames):
+                self.scratch_error = s["error"]
+                return HOVER, "success"
+        elif d is not None:
+            s["visible"] = False
+            self._count(False, c.converged_frames)
+        self.scratch_error = s.get("error")
+        if obs.time_s - s["last_seen_s"] >= self.cfg.perception_lost.lost_after_s:
+            return HOVER, "failure"
+        # Between frames keep the last command while the target is in view; else hover.
+        return (s["command"] if s.get("visible") else HOVER), None
+
+    def tick_side_ibvs(self, obs: Observation):
+        target = self.plan.side(self.side).car_mask_target
+        centre = self.induction.T_world_template.t
+        cmd, outcome = self._servo_mask(obs, lambda d: d.car_mask, target, self.cfg.side_ibvs,
+                                        lambda T: self._depth_to(centre, T))
+        if outcome == "failure":
+            self._emit("side_ibvs_lost", side=self.side)
+        return cmd, outcome
+
+    def _part_target(self) -> MaskTarget:
+        spec = next(p for p in self.plan.side(self.side).parts if p.name == self.part)
+        return MaskTarget(0.0, 0.0, spec.area_pct)
+
+    def tick_part_ibvs(self, obs: Observation):
+        part = self.part
+        iid = self.plan.category.instance_id(part)
+        cmd, outcome = self._servo_mask(obs, lambda d: d.mask_of(iid), self._part_target(),
+                                        self.cfg.part_ibvs, lambda T: self._part_depth_m(part, T))
+        if outcome == "success":
+            self.last_part_measurement = self.scratch.get("measurement")
+        return cmd, outcome
+
+    def enter_capture(self, obs: Observation) -> None:
+        m = self.last_part_measurement
+        self.progress.captured.append(self.part)
+        self._emit("part_captured", part=self.part, area_pct=None if m is None else m.area_pct,
+                   centroid_offset_pct=None if m is None else m.centroid_offset_pct,
+                   frame_index=self.last_frame_index)
+
+    def tick_capture(self, obs: Observation):
+        return HOVER, "success" if self._elapsed(obs) >= self.cfg.capture.hold_s else None
+
+    # --- failure states --------------------------------------------------------------------
+
+    def enter_perception_lost(self, obs: Observation) -> None:
+        self.interrupted = self.previous_state
+        retries = self.progress.retries.get(self.part, 0)
+        self.scratch.update(phase="wait", retries=retries)
+        self._emit("perception_lost", part=self.part, retries_used=retries)
+
+    def tick_perception_lost(self, obs: Observation):
+        s, c = self.scratch, self.cfg.perception_lost
+        if s["phase"] == "wait":
+            d = self._fresh(obs)
+            if d is not None:
+                m = MaskMeasurement.of(d.mask_of(self.plan.category.instance_id(self.part)),
+                                       self.camera)
+                if m is not None and m.pixels >= self.cfg.part_ibvs.min_mask_px:
+                    self._emit("perception_regained", part=self.part)
+                    return HOVER, "success"
+            if self._elapsed(obs) < c.wait_s:
+                return HOVER, None
+            if s["retries"] >= c.retries:
+                return HOVER, "failure"
+            self.progress.retries[self.part] = s["retries"] + 1
+            s["phase"] = "back_off"
+            self._emit("back_off", part=self.part)
+        cmd, reached = self._pbvs_to(obs, self._vantage(), self.cfg.reverse_pbvs, final=True)
+        return (HOVER, "success") if reached else (cmd, None)
+
+    def tick_timeout(self, obs: Observation):
+        return HOVER, "success" if self._elapsed(obs) >= self.cfg.timeout.hover_s else None
+
+    def enter_abort(self, obs: Observation) -> None:
+        self._emit("abort", reason=self.abort_reason or "unknown")
+
+    def tick_abort(self, obs: Observation):
+        return None, "success" if self._elapsed(obs) >= self.cfg.abort.hold_s else None
+
+    def enter_done(self, obs: Observation) -> None:
+        p = self.progress
+        self._emit("mission_complete", captured=list(p.captured), skipped=list(p.skipped))
+
+    def tick_done(self, obs: Observation):
+        return HOVER, "success"
+
+    def tick_land(self, obs: Observation):
+        return None, None
+
+    def tick_return(self, obs: Observation):
+        return None, None
+
+    # --- optional re-estimation ------------------------------------------------------------
+
+    def _reestimate(self, obs: Observation) -> None:
+        """Triangulate keypoints first seen earlier from far enough away, then re-induce."""
+        c = self.cfg.induction
+        d = obs.detections
+        if not c.reestimate or d is None or obs.pose_at_capture is None:
+            return
+        T = self.ctl.camera_pose(obs.pose_at_capture)
+        first = self.__dict__.setdefault("_first_sightings", {})
+        names, added = self.plan.category.keypoint_names, {}
+        for k in np.flatnonzero(np.asarray(d.keypoint_conf) >= self.cfg.stereo.min_conf):
+            name = names[k]
+            if name in self.points_world:
+                continue
+            if name not in first:
+                first[name] = (np.asarray(d.keypoints_px[k], float), T)
+                continue
+            uv0, T0 = first[name]
+            if np.linalg.norm(T.t - T0.t) < c.reestimate_min_baseline_m:
+                continue
+            tri = self.ctl.triangulate(self.camera, T0, T, uv0[None], np.asarray(d.keypoints_px[k])[None])
+            if bool(tri.ok[0]) and float(tri.reprojection_px[0]) <= c.max_reprojection_px:
+                added[name] = np.asarray(tri.points_world[0])
+        if added:
+            induction = self._induce({**self.points_world, **added})
+            if induction is not None:
+                self.points_world.update(added)
+                self.induction = induction
+                self._emit("reinduced", added=sorted(added), residual_m=float(induction.residual_m))
