@@ -1,0 +1,154 @@
+"""The safety filter every velocity command passes through before the setpoint streamer (DESIGN, sec. 8).
+
+Pure: ``SafetyFilter(cfg).apply(cmd, pose, hull_world_m, dt_s) -> (cmd', reasons)``. In order:
+
+1. speed and yaw-rate limits (one scale factor, so the direction is kept);
+2. each keep-out constraint, as a signed margin ``s`` (metres left before the limit; negative
+   once past it) and the unit direction ``n`` toward the limit:
+   - clearance to the car's hull estimate (``control.hull``): ``s = d_hull - min_clearance_m``;
+   - geofence: a horizontal radius around the car's estimated centre, or a NED box;
+   - altitude band: height above home in ``[min_height_m, max_height_m]``.
+   The velocity toward a limit is capped at ``min(s / (2 dt), max_speed s / slow_zone_m)``
+   (it never covers more than half the gap in one period and ramps down near it); past the
+   limit, the component toward it is removed and ``push_out_m_s`` is added away from it.
+3. the speed limit again.
+
+Every change is reported as a reason string, ``"<limit>: <value> <rule>"``, for the run log.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from config.loader import bounded
+
+from .hull import ConvexHullDistance
+from .ibvs import Limits4, saturate
+from .types import PoseNed, VelocityBodyFrd
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    """Limits of the safety filter (YAML angles in degrees, converted at use)."""
+
+    max_speed_m_s: float = bounded(1.0, lo=0.0, lo_open=True, hi=20.0)
+    max_yaw_rate_deg_s: float = bounded(30.0, lo=0.0, lo_open=True, hi=720.0)
+    # Minimum distance from the drone's centre to the car's hull estimate (its radius included).
+    min_clearance_m: float = bounded(1.0, lo=0.0, hi=20.0)
+    # Within this distance beyond a limit, the speed toward it ramps down to zero.
+    slow_zone_m: float = bounded(1.0, lo=0.0, lo_open=True, hi=50.0)
+    push_out_m_s: float = bounded(0.2, lo=0.0, hi=5.0)
+    # Horizontal radius around the car's estimated centre; used when no box is given.
+    geofence_radius_m: float = bounded(15.0, lo=0.5, hi=10000.0)
+    # (north_min, north_max, east_min, east_max) in the local NED world; overrides the radius.
+    geofence_box_ned_m: tuple[float, float, float, float] | None = None
+    min_height_m: float = bounded(0.5, lo=-1000.0, hi=10000.0)
+    max_height_m: float = bounded(8.0, lo=-1000.0, hi=10000.0)
+
+    def __post_init__(self):
+        if self.max_height_m <= self.min_height_m:
+            raise ValueError(f"max_height_m ({self.max_height_m}) must exceed min_height_m ({self.min_height_m})")
+        box = self.geofence_box_ned_m
+        if box is not None and (len(box) != 4 or box[0] >= box[1] or box[2] >= box[3]):
+            raise ValueError(f"geofence_box_ned_m must be (north_min, north_max, east_min, east_max) "
+                             f"with min < max, got {box}")
+
+
+@dataclass(frozen=True)
+class _Limit:
+    name: str
+    margin_m: float  # metres left before the limit (negative past it)
+    toward: np.ndarray  # unit NED direction toward the limit
+    value: str  # what was measured, for the reason
+
+
+class SafetyFilter:
+    """Applies a :class:`SafetyConfig` to one command at a time; holds no state."""
+
+    def __init__(self, cfg: SafetyConfig = SafetyConfig()):
+        self.cfg = cfg
+        self.limits = Limits4(cfg.max_speed_m_s, np.radians(cfg.max_yaw_rate_deg_s))
+
+    def apply(self, cmd: VelocityBodyFrd, pose: PoseNed, hull_world_m=None, dt_s: float = 0.05,
+              fence_center_ned_m=None, home_down_m: float = 0.0) -> tuple[VelocityBodyFrd, list[str]]:
+        """The filtered command and the reasons it changed (empty when it passed untouched).
+
+        ``hull_world_m``: the hull estimate as world points (M, 3) or a ready
+        :class:`ConvexHullDistance` (None: no estimate yet, clearance unchecked).
+        ``fence_center_ned_m``: the geofence centre (default: the hull's centroid; without
+        either, only a box fence applies). ``home_down_m``: the home's NED down.
+        """
+        if dt_s <= 0:
+            raise ValueError(f"SafetyFilter.apply: dt_s must be > 0 (got {dt_s})")
+        reasons: list[str] = []
+        v4 = cmd.as_array()
+        if not np.all(np.isfinite(v4)):
+            return VelocityBodyFrd.zero(), [f"invalid_command: {v4.tolist()} is not finite, hover"]
+        v4 = self._speed_limits(v4, reasons)
+        hull = _as_hull(hull_world_m)
+        if fence_center_ned_m is None and hull is not None:
+            fence_center_ned_m = hull.centroid_m
+        v_ned = pose.as_pose().R @ v4[:3]
+        for lim in self._constraints(pose, hull, fence_center_ned_m, home_down_m):
+            v_ned = self._enforce(lim, v_ned, dt_s, reasons)
+        v4 = np.concatenate([pose.as_pose().R.T @ v_ned, v4[3:]])
+        v4 = self._speed_limits(v4, reasons, again=True)
+        return VelocityBodyFrd.from_array(v4), reasons
+
+    def _speed_limits(self, v4: np.ndarray, reasons: list[str], again: bool = False) -> np.ndarray:
+        out = saturate(v4, self.limits)
+        if not np.allclose(out, v4):
+            speed, yaw = np.linalg.norm(v4[:3]), abs(v4[3])
+            reasons.append(f"speed_limit: {speed:.2f} m/s, {np.degrees(yaw):.1f} deg/s scaled to "
+                           f"<= {self.cfg.max_speed_m_s:.2f} m/s, {self.cfg.max_yaw_rate_deg_s:.1f} deg/s"
+                           + (" (after push-out)" if again else ""))
+        return out
+
+    def _constraints(self, pose: PoseNed, hull, center, home_down_m) -> list[_Limit]:
+        cfg, p = self.cfg, pose.position_m
+        out = []
+        if hull is not None:
+            d, n_out = hull.query(p)
+            out.append(_Limit("clearance", d - cfg.min_clearance_m, -n_out,
+                              f"{d:.2f} m to the hull (min {cfg.min_clearance_m:.2f} m)"))
+        if cfg.geofence_box_ned_m is not None:
+            n0, n1, e0, e1 = cfg.geofence_box_ned_m
+            for margin, axis, sign, what in ((p[0] - n0, 0, -1.0, "north_min"), (n1 - p[0], 0, 1.0, "north_max"),
+                                             (p[1] - e0, 1, -1.0, "east_min"), (e1 - p[1], 1, 1.0, "east_max")):
+                toward = np.zeros(3)
+                toward[axis] = sign
+                out.append(_Limit("geofence", margin, toward, f"{what} margin {margin:.2f} m"))
+        elif center is not None:
+            r = np.array([p[0] - center[0], p[1] - center[1], 0.0])
+            dist = float(np.linalg.norm(r))
+            toward = r / dist if dist > 1e-9 else np.array([1.0, 0.0, 0.0])
+            out.append(_Limit("geofence", cfg.geofence_radius_m - dist, toward,
+                              f"{dist:.2f} m from the centre (radius {cfg.geofence_radius_m:.2f} m)"))
+        h = home_down_m - p[2]  # height above home
+        out.append(_Limit("altitude_min", h - cfg.min_height_m, np.array([0.0, 0.0, 1.0]),
+                          f"height {h:.2f} m (min {cfg.min_height_m:.2f} m)"))
+        out.append(_Limit("altitude_max", cfg.max_height_m - h, np.array([0.0, 0.0, -1.0]),
+                          f"height {h:.2f} m (max {cfg.max_height_m:.2f} m)"))
+        return out
+
+    def _enforce(self, lim: _Limit, v_ned: np.ndarray, dt_s: float, reasons: list[str]) -> np.ndarray:
+        cfg = self.cfg
+        v_toward = float(v_ned @ lim.toward)
+        if lim.margin_m < 0:
+            v_new = v_ned - max(v_toward, 0.0) * lim.toward - cfg.push_out_m_s * lim.toward
+            reasons.append(f"{lim.name}: {lim.value}, past the limit by {-lim.margin_m:.2f} m: "
+                           f"approach removed, pushing out at {cfg.push_out_m_s:.2f} m/s")
+            return v_new
+        allowed = min(lim.margin_m / (2 * dt_s), cfg.max_speed_m_s * lim.margin_m / cfg.slow_zone_m)
+        if v_toward <= allowed:
+            return v_ned
+        reasons.append(f"{lim.name}: {lim.value}: speed toward it {v_toward:.2f} m/s capped at {allowed:.2f} m/s")
+        return v_ned - (v_toward - allowed) * lim.toward
+
+
+def _as_hull(hull_world_m) -> ConvexHullDistance | None:
+    if hull_world_m is None or isinstance(hull_world_m, ConvexHullDistance):
+        return hull_world_m
+    return ConvexHullDistance(hull_world_m)

@@ -1,0 +1,137 @@
+"""Hull distance and the safety filter: limits hold in closed loop, and every intervention says why."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from config.loader import ConfigError, from_dict
+from control.hull import ConvexHullDistance
+from control.safety import SafetyConfig, SafetyFilter
+from control.types import PoseNed, VelocityBodyFrd
+
+HALF_M = np.array([2.3, 0.95, 0.75])  # a car-sized box centred 0.75 m above the ground at (5, -3)
+CENTER_M = np.array([5.0, -3.0, -0.75])
+BOX = CENTER_M + HALF_M * np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+DT_S = 0.05
+
+
+def box_sdf(p):
+    """Exact signed distance to the box (the reference)."""
+    q = np.abs(np.atleast_2d(p) - CENTER_M) - HALF_M
+    return np.linalg.norm(np.maximum(q, 0), axis=1) + np.minimum(q.max(axis=1), 0)
+
+
+def test_hull_distance_is_exact_inside_outside_and_at_corners():
+    rng = np.random.default_rng(0)
+    hull = ConvexHullDistance(np.vstack([BOX, CENTER_M + rng.uniform(-1, 1, (30, 3)) * HALF_M]))
+    p = CENTER_M + rng.uniform(-3, 3, (500, 3)) * HALF_M
+    d, n = hull.query(p)
+    assert np.allclose(d, box_sdf(p), atol=1e-9)
+    h = 1e-6  # the direction is the gradient of the distance
+    for i in range(0, 500, 50):
+        grad = [(box_sdf(p[i] + h * e) - box_sdf(p[i] - h * e))[0] / (2 * h) for e in np.eye(3)]
+        assert np.allclose(n[i], grad, atol=1e-4)
+    assert hull.signed_distance_m(CENTER_M) == pytest.approx(-HALF_M.min())
+
+
+def test_hull_rejects_degenerate_points():
+    with pytest.raises(ValueError, match="degenerate"):
+        ConvexHullDistance(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0.0]]))
+    with pytest.raises(ValueError, match="N >= 4"):
+        ConvexHullDistance(np.zeros((3, 3)))
+
+
+def _fly(filt, pose, cmd_of, steps, **kw):
+    """Integrate filtered commands; returns (poses, all reasons)."""
+    poses, reasons = [pose], []
+    for _ in range(steps):
+        cmd, why = filt.apply(cmd_of(pose), pose, **kw, dt_s=DT_S)
+        reasons += why
+        p = pose.position_m + cmd.to_ned(pose.yaw_rad) * DT_S
+        pose = PoseNed(*p, pose.yaw_rad + cmd.yaw_rate_rad_s * DT_S)
+        poses.append(pose)
+    return poses, reasons
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_clearance_never_violated_approaching_a_box_hull(seed):
+    rng = np.random.default_rng(seed)
+    cfg = SafetyConfig(max_speed_m_s=1.5, min_clearance_m=1.0)
+    filt, hull = SafetyFilter(cfg), ConvexHullDistance(BOX)
+    az = rng.uniform(-np.pi, np.pi)  # start 7 m out at a random bearing, aim at a random point of the car
+    start = CENTER_M + np.array([7 * np.cos(az), 7 * np.sin(az), -rng.uniform(0.0, 1.5)])
+    target = CENTER_M + rng.uniform(-1, 1, 3) * HALF_M
+    yaw = float(np.arctan2(*(target - start)[[1, 0]]))
+
+    def straight_at_it(pose):  # a controller that wants to fly through the car at full speed
+        return VelocityBodyFrd.from_ned(2.0 * (target - pose.position_m) / np.linalg.norm(target - pose.position_m),
+                                        pose.yaw_rad, 0.1)
+
+    poses, reasons = _fly(filt, PoseNed(*start, yaw), straight_at_it, 300, hull_world_m=hull,
+                          fence_center_ned_m=CENTER_M, home_down_m=0.0)
+    d = box_sdf(np.array([p.position_m for p in poses]))
+    assert d.min() >= cfg.min_clearance_m - 1e-9
+    assert d.min() < cfg.min_clearance_m + 0.1  # it did get close: the filter let it approach
+    assert any(r.startswith("clearance:") for r in reasons) and any(r.startswith("speed_limit:") for r in reasons)
+
+
+def test_inside_the_clearance_the_filter_pushes_out():
+    cfg = SafetyConfig(min_clearance_m=1.0, push_out_m_s=0.2)
+    pose = PoseNed(CENTER_M[0] + HALF_M[0] + 0.5, CENTER_M[1], -1.0, np.pi)  # 0.5 m off the front, facing it
+    cmd, reasons = SafetyFilter(cfg).apply(VelocityBodyFrd(0.5, 0.3, 0, 0), pose, BOX, DT_S)
+    v = cmd.to_ned(pose.yaw_rad)
+    assert v[0] == pytest.approx(0.2) and v[1] == pytest.approx(-0.3)  # approach removed, sideways kept
+    assert any("past the limit by 0.50 m" in r for r in reasons)
+
+
+@pytest.mark.parametrize("box", [None, (-10.0, 10.0, -4.0, 6.0)])
+def test_geofence_holds(box):
+    cfg = SafetyConfig(geofence_radius_m=8.0, geofence_box_ned_m=box)
+    center = np.array([0.0, 0.0, -2.0])
+    poses, reasons = _fly(SafetyFilter(cfg), PoseNed(1.0, 1.0, -2.0, 0.4),
+                          lambda p: VelocityBodyFrd(1.0, 0.4, 0.0, 0.0), 400, fence_center_ned_m=center)
+    P = np.array([p.position_m for p in poses])
+    if box is None:
+        assert np.linalg.norm(P[:, :2], axis=1).max() <= 8.0 + 1e-9
+        assert np.linalg.norm(P[-1, :2]) > 7.5
+    else:
+        assert P[:, 0].max() <= 10.0 and P[:, 1].max() <= 6.0 and P[:, 1].min() >= -4.0
+    assert any(r.startswith("geofence:") for r in reasons)
+
+
+@pytest.mark.parametrize("down_m_s, limit", [(1.0, "altitude_min"), (-1.0, "altitude_max")])
+def test_altitude_band_holds(down_m_s, limit):
+    cfg = SafetyConfig(min_height_m=0.5, max_height_m=6.0)
+    home_down = 0.3  # home is 0.3 m below the local origin
+    poses, reasons = _fly(SafetyFilter(cfg), PoseNed(0, 0, -2.0, 0.0),
+                          lambda p: VelocityBodyFrd(0.0, 0.0, down_m_s, 0.0), 300, home_down_m=home_down)
+    heights = np.array([home_down - p.down_m for p in poses])
+    assert heights.min() >= 0.5 - 1e-9 and heights.max() <= 6.0 + 1e-9
+    assert any(r.startswith(limit + ":") for r in reasons)
+
+
+def test_below_the_band_it_climbs_and_says_so():
+    cmd, reasons = SafetyFilter(SafetyConfig()).apply(VelocityBodyFrd(0, 0, 0.5, 0), PoseNed(0, 0, -0.2, 0), None, DT_S)
+    assert cmd.down_m_s == pytest.approx(-0.2) and any(r.startswith("altitude_min:") for r in reasons)
+
+
+def test_speed_and_yaw_limits_keep_direction_and_a_safe_command_passes_untouched():
+    filt = SafetyFilter(SafetyConfig(max_speed_m_s=1.0, max_yaw_rate_deg_s=30.0))
+    pose = PoseNed(0, 0, -3.0, 0.0)
+    cmd, reasons = filt.apply(VelocityBodyFrd(2.0, 0.0, 0.0, 0.2), pose, None, DT_S)
+    assert cmd.forward_m_s == pytest.approx(1.0) and cmd.yaw_rate_rad_s == pytest.approx(0.1)
+    assert len(reasons) == 1 and reasons[0].startswith("speed_limit:")
+    cmd, reasons = filt.apply(VelocityBodyFrd(0.3, -0.2, 0.1, 0.05), pose, None, DT_S)
+    assert reasons == [] and cmd == VelocityBodyFrd(0.3, -0.2, 0.1, 0.05)
+    cmd, reasons = filt.apply(VelocityBodyFrd(float("nan"), 0, 0, 0), pose, None, DT_S)
+    assert cmd == VelocityBodyFrd.zero() and reasons[0].startswith("invalid_command:")
+
+
+def test_bad_config_names_file_and_key():
+    with pytest.raises(ConfigError, match=r"safety.yaml: max_speed_m_s"):
+        from_dict(SafetyConfig, {"max_speed_m_s": -1.0}, source="safety.yaml")
+    with pytest.raises(ValueError, match="max_height_m"):
+        SafetyConfig(min_height_m=5.0, max_height_m=2.0)
+    with pytest.raises(ValueError, match="geofence_box_ned_m"):
+        SafetyConfig(geofence_box_ned_m=(1.0, 0.0, 0.0, 1.0))
