@@ -28,7 +28,7 @@ class RealTimeSim:
     """A SimWorld behind a MAVLink face and an MJPEG stream, paced by the wall clock."""
 
     def __init__(self, sim_cfg: SimConfig, car: str, start_ned_yaw_rad, seed: int = 0,
-                 events_path: Path | None = None):
+                 events_path: Path | None = None, truth_port: int | None = None):
         from .mavlink_face import MavlinkFace
         from .video_server import MjpegServer
         from .world import SimWorld
@@ -41,6 +41,16 @@ class RealTimeSim:
         except BaseException:
             self.video.stop()
             raise
+        self.truth = None  # ground truth per published frame (sitl.truth_stream), when asked for
+        if truth_port is not None:
+            from .truth_stream import TruthServer
+
+            try:
+                self.truth = TruthServer(sim_cfg.video.host, truth_port).start()
+            except BaseException:
+                self.face.close()
+                self.video.stop()
+                raise
         self.stop_event = threading.Event()
         self._events_file = open(events_path, "a", buffering=1) if events_path else None
         self.lag_s = 0.0  # how far simulation time fell behind the wall clock, at worst
@@ -59,7 +69,8 @@ class RealTimeSim:
                 world.advance_to(target)
                 self.lag_s = max(self.lag_s, wall - world.time_s)
                 for frame in world.poll_frames()[-1:]:
-                    self.video.publish(frame.rgb, frame.stamp_s)
+                    encoded = self.video.publish(frame.rgb, frame.stamp_s)
+                    self._publish_truth(encoded.index, frame)
                 face.send_due(world.time_s)
                 self._log_events()
                 sleep = world.time_s + dt - (time.monotonic() - t0)
@@ -67,6 +78,13 @@ class RealTimeSim:
                     time.sleep(min(sleep, dt))
         finally:
             self.close()
+
+    def _publish_truth(self, index: int, frame) -> None:
+        """Labels + keypoints of the frame just published, only while a truth client wants one."""
+        if self.truth is not None and self.truth.wants(frame.stamp_s):
+            from .truth_stream import render_truth
+
+            self.truth.publish(index, frame.stamp_s, *render_truth(self.world, frame.T_world_cam), frame.T_world_cam)
 
     def _log_events(self) -> None:
         for event in self.world.pop_events():
@@ -79,6 +97,8 @@ class RealTimeSim:
     def close(self) -> None:
         self.face.close()
         self.video.stop()
+        if self.truth is not None:
+            self.truth.stop()
         if self._events_file:
             self._events_file.close()
             self._events_file = None
@@ -102,13 +122,16 @@ def serve(car: str, start, seed: int, sim_cfg: SimConfig, args=None) -> int:
     cfg = _with_ports(sim_cfg, args)
     north, east, yaw_deg = start
     sim = RealTimeSim(cfg, car, (north, east, math.radians(yaw_deg)), seed=seed,
-                      events_path=Path(args.events) if getattr(args, "events", None) else None)
+                      events_path=Path(args.events) if getattr(args, "events", None) else None,
+                      truth_port=getattr(args, "truth", None))
     off_local, gcs_local = sim.face.local_ports.offboard, sim.face.local_ports.gcs
     print(f"mavinspect sim: car {car!r}, drone at N {north:g} E {east:g} yaw {yaw_deg:g} deg, seed {seed}")
     print(f"  MAVLink (offboard API): sending to udp {cfg.mavlink.host}:{cfg.mavlink.offboard_port} "
           f"from :{off_local}  -> MAVSDK: udpin://0.0.0.0:{cfg.mavlink.offboard_port}")
     print(f"  MAVLink (ground station): sending to udp {cfg.mavlink.host}:{cfg.mavlink.gcs_port} from :{gcs_local}")
     print(f"  video (MJPEG over HTTP): {sim.video.url}")
+    if sim.truth is not None:
+        print(f"  ground truth (labels PNG + keypoints JSON): {sim.truth.url}")
     print("  Ctrl-C to stop", flush=True)
 
     def _stop(signum, frame):
