@@ -112,7 +112,7 @@ class Mission(Behaviours):
         finished = self.state in TERMINAL and not obs.vehicle.in_air
         hull = None if self.induction is None else np.asarray(self.induction.hull_world_m)
         return MissionOutput(command, self._action, self._events, self.state, self.part,
-                             self.scratch_error, hull, finished)
+                             self.scratch_error, hull, finished, obs.time_s)
 
     # --- transitions -----------------------------------------------------------------------
 
@@ -188,6 +188,11 @@ class Mission(Behaviours):
             self.progress.skipped.append(part)
             self._emit("part_skipped", part=part, reason=why)
 
+    def _needs_offboard(self) -> bool:
+        """TIMEOUT hovers in whatever mode the state that timed out was flown in."""
+        name = self.timed_out if self.state == "TIMEOUT" else self.state
+        return self.table[name].offboard
+
     # --- safety pre-emption ----------------------------------------------------------------
 
     def _check_abort(self, obs: Observation) -> bool:
@@ -206,7 +211,7 @@ class Mission(Behaviours):
         elif (self.link_lost_since is not None
               and obs.time_s - self.link_lost_since >= self.cfg.abort.link_lost_s):
             reason = f"link lost for {obs.time_s - self.link_lost_since:.1f} s"
-        elif self.table[self.state].offboard and not v.offboard_active:
+        elif self._needs_offboard() and not v.offboard_active:
             reason = "vehicle left offboard"
         if reason is None:
             return False

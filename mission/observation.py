@@ -85,7 +85,8 @@ class MissionOutput:
     feature_error: float | None = None
     # The current hull estimate for the safety filter (None before pose induction).
     hull_world_m: np.ndarray | None = None
-    finished: bool = False
+    finished: bool = False  # in a terminal state and on the ground
+    time_s: float = 0.0  # the observation's time
 
 
 # --- mask measurements (for convergence tests; the control laws have their own features) -----
