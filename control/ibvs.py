@@ -4,6 +4,21 @@ The law is eq. 11, ``v = -lambda L+ (s - s*)``, solved over the 4 DOF the autopi
 the camera twist (optical frame) is ``J @ (forward, right, down, yaw_rate)`` with
 ``J = J_cam_body4(tilt, position)`` (ViSP's ``cVe * eJe``), so the task matrix is
 ``L_4 = L_6 @ J`` (3x4) and the command is ``-lambda pinv(L_4) (s - s*)`` (minimum norm).
+
+Default features (``DEFAULT_FEATURES``), chosen by measurement (``PYTHONPATH=. python
+tests/test_ibvs_pbvs.py``: kinematic loop, 640x480, fx 320, tilt 10 deg, a 0.33 m disc, A* = 10 %,
+40 seeded random starts with the centroid up to 0.45 / 0.35 off and the area 1.5-5x too small,
+gain 0.8, 1 m/s / 0.6 rad/s saturation, converged = |A - A*| <= 5 % and centroid within 0.02):
+
+    features                depth x0.7         depth x1.3
+    centroid+area classical 40/40, 4.85 s med  40/40, 3.05 s med
+    centroid+area simplified40/40, 4.93 s      40/40, 3.10 s
+    normalised (Tahri)      40/40, 6.35 s      40/40, 3.58 s   (Z* wrong by the same factor)
+
+All converge along near-straight paths (path / displacement <= 1.003); centroid+area with the
+classical matrix is fastest, so it is the default. Depth for ``L``: the distance to the part's
+triangulated keypoint (reconstruction) or ``control.moments.depth_from_area`` from the area and
+the part's size (the desired depth ``Z*`` from ``a*``); both survive a 30 % error (tests).
 """
 
 from __future__ import annotations
@@ -12,8 +27,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .geometry import Pose, R_body_cam, twist_transform
+from .geometry import PinholeCamera, Pose, R_body_cam, twist_transform
+from .moments import MomentFeatures, NormalisedMomentFeatures
 from .types import VelocityBodyFrd
+
+FEATURE_SETS = ("centroid_area", "normalised")
+DEFAULT_FEATURES = "centroid_area"
 
 # (forward, right, down, yaw_rate) -> body twist (v_x, v_y, v_z, w_x, w_y, w_z) in FRD
 SELECT_BODY4 = np.zeros((6, 4))
@@ -110,3 +129,18 @@ def servo_command(features, desired, depth_m: float | None, J: np.ndarray, gain,
     if limits is not None:
         v4 = saturate(v4, limits)
     return VelocityBodyFrd.from_array(v4)
+
+
+def part_features(mask: np.ndarray, camera: PinholeCamera, desired_area: float,
+                  desired_depth_m: float | None = None, kind: str = DEFAULT_FEATURES):
+    """(features, desired) for Part-IBVS of one mask: ``[x_g, y_g, a]`` toward ``[0, 0, a*]``, or the
+    normalised ``[x_n, y_n, a_n]`` toward ``[0, 0, Z*]`` (needs ``desired_depth_m``)."""
+    m = MomentFeatures.from_mask(mask, camera)
+    if kind == "centroid_area":
+        return m, np.array([0.0, 0.0, float(desired_area)])
+    if kind == "normalised":
+        if desired_depth_m is None:
+            raise ValueError("part_features: kind='normalised' needs desired_depth_m (Z*), e.g. depth_from_area")
+        f = NormalisedMomentFeatures.from_moments(m, desired_area, desired_depth_m)
+        return f, f.desired()
+    raise ValueError(f"part_features: unknown kind {kind!r} (known: {', '.join(FEATURE_SETS)})")

@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from control.geometry import PinholeCamera, Pose, T_world_cam, rot_z, so3_log
-from control.ibvs import AdaptiveGain, J_cam_body4, Limits4, adaptive_gain, ibvs_velocity, saturate, servo_command
+from control.ibvs import (AdaptiveGain, J_cam_body4, Limits4, adaptive_gain, ibvs_velocity, part_features,
+                          saturate, servo_command)
 from control.moments import MomentFeatures, NormalisedMomentFeatures, depth_from_area, pct_to_area
 from control.pbvs import (PbvsGains, converged, ellipse_point, ellipse_waypoints, pbvs_velocity)
 from control.types import PoseNed, VelocityBodyFrd
@@ -192,3 +193,39 @@ def test_ellipse_waypoints_go_the_short_way_and_never_across():
 def ellipse_angle(w: PoseNed, center, yaw, axes) -> float:
     q = rot_z(yaw).T @ (w.position_m - np.asarray(center))
     return float(np.arctan2(q[1] / axes[1], q[0] / axes[0]))
+
+
+def test_part_features_builds_both_sets():
+    mask = _mask(_start(0.2, 0.1, 2.0))
+    f, d = part_features(mask, CAM, AREA_STAR)
+    assert isinstance(f, MomentFeatures) and np.allclose(d, [0, 0, AREA_STAR])
+    f, d = part_features(mask, CAM, AREA_STAR, Z_STAR_M, kind="normalised")
+    assert f.a_n == pytest.approx(Z_STAR_M * np.sqrt(2.0), rel=0.05) and np.allclose(d, [0, 0, Z_STAR_M])
+    with pytest.raises(ValueError, match="needs desired_depth_m"):
+        part_features(mask, CAM, AREA_STAR, kind="normalised")
+    with pytest.raises(ValueError, match="unknown kind 'x'"):
+        part_features(mask, CAM, AREA_STAR, kind="x")
+
+
+def measure_feature_sets(n_starts: int = 40, seed: int = 0, gain=0.8) -> None:
+    """The measurement behind ``control.ibvs.DEFAULT_FEATURES``: convergence over random starts.
+
+    Run: ``python tests/test_ibvs_pbvs.py``. Starts: centroid up to 0.45 / 0.35 (normalised) off,
+    area 1.5-5x too small, yaw -0.3..0.3 rad; depth (or Z*) wrong by -30 % and +30 %.
+    """
+    rng = np.random.default_rng(seed)
+    starts = [(rng.uniform(-0.45, 0.45), rng.uniform(-0.35, 0.35), rng.uniform(1.5, 5.0), rng.uniform(-0.3, 0.3))
+              for _ in range(n_starts)]
+    for kind in ("classical", "simplified", "normalised"):
+        for scale in (0.7, 1.3):
+            if kind == "normalised":
+                runs = [_servo(_start(*s), *_normalised(scale), 1.0, gain=gain)[1] for s in starts]
+            else:
+                runs = [_servo(_start(*s), *CENTROID_AREA, scale, variant=kind, gain=gain)[1] for s in starts]
+            ok = [k for k in runs if k is not None]
+            t = f"median {np.median(ok) * DT_S:.2f} s, max {max(ok) * DT_S:.2f} s" if ok else "-"
+            print(f"{kind:10s} depth x{scale}: {len(ok)}/{len(runs)} converged, {t}")
+
+
+if __name__ == "__main__":
+    measure_feature_sets()
