@@ -231,3 +231,49 @@ def _unit(v: np.ndarray) -> np.ndarray:
     if n < 1e-9:
         raise ValueError("axis protocol: two keypoints of a rule coincide")
     return v / n
+
+
+# --- refinement on the images ------------------------------------------------------------------
+
+
+def refine_similarity_on_views(sim: Similarity, src, dst, views, camera, huber_px: float = 2.0) -> Similarity:
+    """Refine ``sim`` (``src`` template points -> ``dst`` world points) on the stereo views' pixels.
+
+    ``views`` is a sequence of ``(T_world_cam, uv)`` with ``uv`` (N, 2) the
+    observed pixels of the ``src`` points (NaN where not seen); only the
+    inliers of ``sim`` take part. Triangulated
+    points err mostly along the viewing rays (depth), by ``z^2 / (f b)`` per
+    pixel; fitting the 5 similarity parameters to the pixels of both views
+    weighs each observation by its true (pixel) noise instead, the maximum
+    likelihood estimate given the template's shape. Huber loss (``huber_px``)
+    bounds the pull of the outliers of the 3D fit. Undistorted pinhole ``camera``.
+    """
+    from scipy.optimize import least_squares
+
+    src, dst = (np.asarray(a, dtype=float).reshape(-1, 3) for a in (src, dst))
+    obs = []
+    for T, uv in views:
+        uv = np.asarray(uv, dtype=float).reshape(-1, 2).copy()
+        uv[~sim.inliers] = np.nan
+        obs.append((T.inverse(), uv))
+
+    def residuals(x):
+        s, R = np.exp(x[0]), rot_z(x[1])
+        p_world = s * src @ R.T + x[2:]
+        out = []
+        for T_cam_world, uv in obs:
+            seen = np.isfinite(uv).all(axis=1)
+            p = T_cam_world.apply(p_world[seen])
+            z = np.maximum(p[:, 2], 1e-3)
+            proj = np.column_stack([camera.fx * p[:, 0] / z + camera.cx, camera.fy * p[:, 1] / z + camera.cy])
+            out.append((proj - uv[seen]).ravel())
+        return np.concatenate(out)
+
+    x0 = np.concatenate([[np.log(sim.scale), sim.yaw_rad], sim.t])
+    if residuals(x0).size < 6:
+        return sim
+    res = least_squares(residuals, x0, loss="huber", f_scale=huber_px, method="trf")
+    s, yaw, t = float(np.exp(res.x[0])), float(res.x[1]), res.x[2:]
+    if not SCALE_RANGE[0] <= s <= SCALE_RANGE[1]:
+        return sim
+    return _finish(src, dst, s, yaw, t, sim.inliers)

@@ -21,7 +21,8 @@ import numpy as np
 from config import CameraConfig, ConfigError, config_path, from_dict, read_yaml
 
 from .alignment import (DEFAULT_PROTOCOL, RANSAC_THRESHOLD_M, Similarity, axis_protocol_frame,
-                        fit_similarity_yaw, induce_pose, longest_side_scale, select_rule)
+                        fit_similarity_yaw, induce_pose, longest_side_scale, refine_similarity_on_views,
+                        select_rule)
 from .geometry import PinholeCamera, Pose
 from .pnp import solve_pnp
 
@@ -158,14 +159,17 @@ def induce_vantage_poses(points_world: dict[str, np.ndarray], template: Template
                          camera: PinholeCamera | None = None,
                          method: Literal["similarity", "axis"] = "similarity",
                          rng: np.random.Generator | None = None, protocol=DEFAULT_PROTOCOL,
-                         threshold_m: float = RANSAC_THRESHOLD_M) -> Induction:
+                         threshold_m: float = RANSAC_THRESHOLD_M, views=None) -> Induction:
     """Vantage camera poses ``F*_X`` in the world from reconstructed keypoints (sec. 5.4, eq. 2).
 
     ``points_world`` maps keypoint names to triangulated world points (pass
     more as more of the car is seen). ``method``: "similarity" (the
     gravity-constrained RANSAC fit over all keypoints; the default, chosen by
-    ``python -m sitl.bench_induction``) or "axis" (the paper's protocol). Raises
-    ValueError when the points cannot place the template.
+    ``python -m sitl.bench_induction``) or "axis" (the paper's protocol).
+    ``views``: optionally the stereo views the points came from, as
+    ``[(T_world_cam, {name: uv_px}), ...]``; the similarity is then refined on
+    their pixels (:func:`control.alignment.refine_similarity_on_views`; needs
+    ``camera``, undistorted). Raises ValueError when the points cannot place the template.
     """
     unknown = set(points_world) - set(template.keypoint_names)
     if unknown:
@@ -175,6 +179,9 @@ def induce_vantage_poses(points_world: dict[str, np.ndarray], template: Template
     dst = np.array([points_world[n] for n in names], dtype=float).reshape(-1, 3)
     if method == "similarity":
         sim = fit_similarity_yaw(src, dst, ransac=True, rng=rng, threshold_m=threshold_m)
+        if views:
+            uvs = [(T, np.array([uv.get(n, (np.nan, np.nan)) for n in names], dtype=float)) for T, uv in views]
+            sim = refine_similarity_on_views(sim, src, dst, uvs, template.camera if camera is None else camera)
         T_v_X, T_v_Y, scale = Pose(sim.R, sim.t).inverse(), Pose.identity(), sim.scale
     elif method == "axis":
         T_v_X, T_v_Y, scale = _axis_alignment(points_world, template, protocol)

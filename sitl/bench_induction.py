@@ -35,7 +35,7 @@ from .car import build_car, evaluation_car_names, load_car  # noqa: E402
 from .render import project_keypoints  # noqa: E402
 from .scene import build_scene  # noqa: E402
 
-METHODS = ("similarity", "axis")
+METHODS = ("similarity", "similarity+views", "axis")
 NOISE_PX = (0.0, 1.0, 3.0)
 ODOMETRY_FACTORS = (0.0, 1.0, 3.0)  # times the default OdometryConfig noise and drift
 BASELINE_M = 1.0
@@ -98,14 +98,18 @@ def odometry_error(rng: np.random.Generator, factor: float, cfg: OdometryConfig 
 
 
 def reconstruct(camera: PinholeCamera, obs: Observation, names, noise_px: float, odo_factor: float,
-                rng: np.random.Generator) -> dict[str, np.ndarray]:
-    """Noisy pixels, the second view's odometry perturbed, triangulated: ``{name: point}``."""
+                rng: np.random.Generator) -> tuple[dict[str, np.ndarray], list]:
+    """Noisy pixels, the second view's odometry perturbed, triangulated: ``{name: point}``, and the
+    views ``[(T_world_cam_odometry, {name: uv})]`` for ``induce_vantage_poses(views=...)``."""
     uv_a = np.where(obs.seen[:, None], obs.uv_a + rng.normal(0, noise_px, obs.uv_a.shape), np.nan)
     uv_b = np.where(obs.seen[:, None], obs.uv_b + rng.normal(0, noise_px, obs.uv_b.shape), np.nan)
     err = odometry_error(rng, odo_factor)
     T_b_odo = Pose(err.R @ obs.T_world_cam_b.R, err.R @ (obs.T_world_cam_b.t - obs.T_world_cam_a.t)
                    + obs.T_world_cam_a.t + err.t)
-    return triangulate(camera, obs.T_world_cam_a, T_b_odo, uv_a, uv_b).as_dict(names)
+    points = triangulate(camera, obs.T_world_cam_a, T_b_odo, uv_a, uv_b).as_dict(names)
+    views = [(T, {n: uv[i] for i, n in enumerate(names) if obs.seen[i]})
+             for T, uv in ((obs.T_world_cam_a, uv_a), (T_b_odo, uv_b))]
+    return points, views
 
 
 def pose_errors(induced: dict[str, Pose], true: dict[str, Pose]) -> tuple[np.ndarray, np.ndarray]:
@@ -132,16 +136,17 @@ def run(views_per_car: int = 8, seed: int = 0, cars=None) -> list[dict]:
             obs = observe(scene, start_view(scene, rng, tilt), data=data)
             for noise in NOISE_PX:
                 for odo in ODOMETRY_FACTORS:
-                    points = reconstruct(camera, obs, template.keypoint_names, noise, odo, rng)
+                    points, views = reconstruct(camera, obs, template.keypoint_names, noise, odo, rng)
                     for method in METHODS:
                         results.setdefault((method, noise, odo), []).append(
-                            _one(points, template, method, rng, truth))
+                            _one(points, views, template, method, rng, truth))
     return [_summary(k, v) for k, v in sorted(results.items())]
 
 
-def _one(points, template, method, rng, truth):
+def _one(points, views, template, method, rng, truth):
+    base, _, refine = method.partition("+")
     try:
-        ind = induce_vantage_poses(points, template, method=method, rng=rng)
+        ind = induce_vantage_poses(points, template, method=base, rng=rng, views=views if refine else None)
     except ValueError:
         return None
     return pose_errors(ind.vantage_T_world_cam, truth)
@@ -161,11 +166,11 @@ def _summary(key, trials) -> dict:
 
 
 def format_table(rows: list[dict]) -> str:
-    head = (f"{'method':<11}{'noise_px':>9}{'odo_x':>6}{'trials':>7}{'failed%':>8}{'pos_med_m':>10}"
+    head = (f"{'method':<17}{'noise_px':>9}{'odo_x':>6}{'trials':>7}{'failed%':>8}{'pos_med_m':>10}"
             f"{'pos_p90_m':>10}{'rot_med_deg':>12}{'rot_p90_deg':>12}{f'ok<{SUCCESS_M}m/{SUCCESS_DEG:g}deg%':>17}")
     lines = [head]
     for r in rows:
-        lines.append(f"{r['method']:<11}{r['noise_px']:>9.1f}{r['odometry_x']:>6.1f}{r['trials']:>7d}"
+        lines.append(f"{r['method']:<17}{r['noise_px']:>9.1f}{r['odometry_x']:>6.1f}{r['trials']:>7d}"
                      f"{r['failed_pct']:>8.1f}{r['pos_median_m']:>10.3f}{r['pos_p90_m']:>10.3f}"
                      f"{r['rot_median_deg']:>12.2f}{r['rot_p90_deg']:>12.2f}{r['within_pct']:>17.1f}")
     return "\n".join(lines)
