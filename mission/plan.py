@@ -292,7 +292,7 @@ def _check_sides(sides: tuple[SideSpec, ...], category: CategoryNames, source: s
         raise ConfigError(source, "sides", f"needs at least two sides in ring order, got {len(sides)}")
     seen: dict[str, str] = {}
     for i, side in enumerate(sides):
-        if names.count(side.name) > 1:
+        if side.name in names[:i]:
             raise ConfigError(source, f"sides[{i}].name", f"duplicate side {side.name!r}")
         for group in ("parts", "available"):
             for j, part in enumerate(getattr(side, group)):

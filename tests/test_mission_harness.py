@@ -122,7 +122,8 @@ class Bench:
         self.dt_s, self.time_s, self.frame = dt_s, 0.0, 0
         self.pose = PoseNed(0.0, 0.0, 0.0, 0.0)
         self.vehicle = VehicleStatus()
-        self.keypoint_conf = np.r_[np.ones(6), np.zeros(8)]
+        k = len(self.plan.category.keypoints)
+        self.keypoint_conf = np.r_[np.ones(min(6, k)), np.zeros(max(k - 6, 0))]
         self.part_area_pct: float | None = None  # None: the plan's A*; 0: part not seen
         self.car_area_pct = 20.0
         self.detections_on = True
@@ -146,7 +147,8 @@ class Bench:
         if self.detections_on:
             self.frame += 1
             det = Detections(self.frame, self.time_s, (CAMERA.width_px, CAMERA.height_px),
-                             self.labels(), np.full((14, 2), 50.0), self.keypoint_conf.copy())
+                             self.labels(), np.full((len(self.keypoint_conf), 2), 50.0),
+                             self.keypoint_conf.copy())
         return Observation(self.time_s, self.pose, det, self.pose if det else None, self.vehicle)
 
     def tick(self):
