@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import asyncio
 import collections
+import contextlib
 import logging
 import math
 import time
@@ -105,8 +106,8 @@ class MavsdkLink:
 
     async def _wait_armable(self, timeout_s: float) -> bool:
         try:
-            async with asyncio.timeout(timeout_s):
-                async for h in self.tel.subscribe_health():
+            async with asyncio.timeout(timeout_s), contextlib.aclosing(self.tel.subscribe_health()) as health:
+                async for h in health:
                     if h.is_armable and h.is_local_position_ok and h.is_home_position_ok:
                         return True
         except TimeoutError:

@@ -12,6 +12,7 @@ flight-mode change; then land and see the auto-disarm.
 from __future__ import annotations
 
 import asyncio
+import logging
 import math
 import socket
 
@@ -131,8 +132,13 @@ def run_mavsdk() -> dict:
 
 
 @pytest.mark.parametrize("run", [run_sim, run_mavsdk], ids=["sim", "mavsdk"])
-def test_link_contract(run):
-    r = run()
+def test_link_contract(run, caplog):
+    with caplog.at_level(logging.INFO, logger="mavsdk"):
+        r = run()
+    complaints = [rec.getMessage() for rec in caplog.records if rec.name == "mavsdk" and rec.levelno >= logging.WARNING]
+    assert not complaints, complaints  # no timeouts, no unanswered requests
+    if run is run_mavsdk:
+        assert any(rec.name == "mavsdk" for rec in caplog.records)  # MAVSDK's own log goes to logging
     assert r["connected"] == (True, False, True)
     assert r["reached_altitude"] and r["in_air"]
     assert "Return denied: no home position" in r["rtl_denied"]  # the autopilot's own reason
