@@ -200,3 +200,37 @@ def test_real_time_simulator_serves_truth_of_its_video_frames():
     assert (got.instance_labels != ref).mean() < 1e-3  # same frame; the drone's own geoms are not drawn
     stamps = [stamp for _, stamp in received]
     assert all(b - a >= 0.2 - 1e-6 for a, b in zip(stamps, stamps[1:]))  # at most the asked 5 Hz
+
+
+def _views():
+    from sitl.car import evaluation_car_names
+
+    starts = [(-6.0, 1.0, 0.0), (0.5, -5.0, math.pi / 2), (6.0, 1.5, math.pi), (-1.0, 5.0, -math.pi / 2)]
+    names = ["template", *evaluation_car_names()]
+    return [(name, starts[i % len(starts)]) for i, name in enumerate(names)]
+
+
+@pytest.mark.parametrize("car, start", _views(), ids=[name for name, _ in _views()])
+def test_oracle_keypoints_lie_on_their_parts_for_every_car(car, start):
+    """Noise-free oracle on the template and the 12 evaluation cars: visible part keypoints sit on
+    their own part's mask (within 2 px), and the car fills part of the view."""
+    world = SimWorld(load_sim_config(), car, start=start, seed=0)
+    truth = SimWorldTruth(world)
+    frames = []
+    while not frames:
+        world.step()
+        frames = truth.poll_frames()
+    f = frames[0]
+    det = OraclePerception(truth, CAT).process(f.rgb, f.stamp_s, f.index)
+    assert det.car_mask.mean() > 0.01 and det.car_box_px is not None
+    kp_inst = CAT.keypoint_instance_ids()
+    h, w = det.instance_labels.shape
+    checked = 0
+    for k in det.confident_keypoints(0.5):
+        if CAT.instance_names[kp_inst[k]] == "window":
+            continue  # window keypoints are the glass's corners: on its edge
+        u, v = (int(round(c)) for c in det.keypoints_px[k])
+        patch = det.instance_labels[max(0, v - 2):min(h, v + 3), max(0, u - 2):min(w, u + 3)]
+        assert kp_inst[k] in patch, (CAT.keypoint_names[k], np.unique(patch))
+        checked += 1
+    assert checked >= 2
