@@ -195,6 +195,38 @@ def ellipse_angle(w: PoseNed, center, yaw, axes) -> float:
     return float(np.arctan2(q[1] / axes[1], q[0] / axes[0]))
 
 
+@pytest.mark.parametrize("car_name, part, depth_scale", [("template", "wheel_rf", 1.3), ("suv_a", "wheel_rb", 0.7)])
+def test_part_ibvs_converges_on_rendered_labels(car_name, part, depth_scale):
+    """The whole loop on real renders: label mask -> moments -> 4-DOF command -> kinematic drone."""
+    import os
+
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from config import WorldConfig
+    from sitl.car import build_car, load_car
+    from sitl.car_parts import car_category
+    from sitl.render import SceneRenderer
+    from sitl.scene import build_scene
+
+    car = build_car(load_car(car_name))
+    scene = build_scene(car, (0.0, 0.0, 0.0), WorldConfig(), CAM, clutter=False)
+    iid, kp = car_category().instance_id(part), car.keypoints_car_m[part]
+    radius_m = car.spec.wheel_radius_m
+    area_star = pct_to_area(10.0, CAM)
+    body = PoseNed(kp[0] + 0.5, kp[1] + 2.6, kp[2] - 0.6, -np.pi / 2 + 0.15)  # off-centre, too far
+    with SceneRenderer(scene) as r:
+        data = scene.make_data()
+        for k in range(300):
+            mask = r.render(data, _cam(body), what=("labels",)).labels == iid
+            m = MomentFeatures.from_mask(mask, CAM)
+            if k == 0:  # a real offset to start from: too small, off-centre
+                assert m.area < 0.6 * area_star and abs(m.x_g) > 0.1, m
+            if abs(m.area - area_star) <= 0.05 * area_star and max(abs(m.x_g), abs(m.y_g)) <= 0.02:
+                break
+            depth = depth_from_area(m.area, np.pi * radius_m ** 2) * depth_scale  # depth from the part's size
+            body = _move(body, servo_command(m, [0.0, 0.0, area_star], depth, J, 0.8, limits=Limits4(1.0, 0.6)))
+    assert k > 10 and abs(m.area - area_star) <= 0.05 * area_star and max(abs(m.x_g), abs(m.y_g)) <= 0.02, m
+
+
 def test_part_features_builds_both_sets():
     mask = _mask(_start(0.2, 0.1, 2.0))
     f, d = part_features(mask, CAM, AREA_STAR)

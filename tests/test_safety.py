@@ -35,6 +35,16 @@ def test_hull_distance_is_exact_inside_outside_and_at_corners():
     assert hull.signed_distance_m(CENTER_M) == pytest.approx(-HALF_M.min())
 
 
+@pytest.mark.parametrize("car_name", ["template", "van_a", "pickup_b"])
+def test_hull_distance_agrees_with_the_simulators_car_hull(car_name):
+    from sitl.car import build_car, load_car  # test data only; control never imports sitl
+
+    car = build_car(load_car(car_name))
+    hull = ConvexHullDistance(car.hull_points_car_m)
+    p = np.random.default_rng(1).uniform([-5, -3, -3], [5, 3, 0.5], (400, 3))
+    assert np.allclose(hull.signed_distance_m(p), car.distance_to_hull_m(p), atol=1e-6)
+
+
 def test_hull_rejects_degenerate_points():
     with pytest.raises(ValueError, match="degenerate"):
         ConvexHullDistance(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0.0]]))
