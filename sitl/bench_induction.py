@@ -12,7 +12,10 @@ scaled by a factor). The keypoints seen in both views are triangulated
 (``control.triangulation``), the template is aligned (both methods) and the
 induced vantage poses are compared with the car's *true* vantage poses: PnP of
 the template's desired views against the car's true keypoints, i.e. the pose
-whose view of this car best matches the desired image.
+whose view of this car best matches the desired image. Rows "oracle" align
+all 14 true keypoints without noise: the floor set by the car's shape
+differing from the template's. ``near`` is the vantage of the side nearest the
+start (the first one flown to); ``all`` pools the four sides.
 """
 
 from __future__ import annotations
@@ -112,6 +115,11 @@ def reconstruct(camera: PinholeCamera, obs: Observation, names, noise_px: float,
     return points, views
 
 
+def nearest_side(truth: dict[str, Pose], T_start: Pose) -> int:
+    """Index of the vantage nearest the start view's camera."""
+    return int(np.argmin([np.linalg.norm(T.t - T_start.t) for T in truth.values()]))
+
+
 def pose_errors(induced: dict[str, Pose], true: dict[str, Pose]) -> tuple[np.ndarray, np.ndarray]:
     """Per side: position error (m) and rotation error (deg)."""
     pos = np.array([np.linalg.norm(induced[s].t - true[s].t) for s in true])
@@ -132,24 +140,30 @@ def run(views_per_car: int = 8, seed: int = 0, cars=None) -> list[dict]:
         scene = build_scene(car, (rng.uniform(-3, 3), rng.uniform(-3, 3), rng.uniform(-np.pi, np.pi)),
                             cfg.world, camera)
         data, truth = scene.make_data(), true_vantages(scene, template)
+        oracle = dict(zip(template.keypoint_names, scene.T_world_car.apply(car.keypoint_array_car_m())))
+        for method in METHODS[::2]:
+            results.setdefault((f"{method} oracle", 0.0, 0.0), []).append(
+                _one(oracle, None, template, method, rng, truth, None))
         for _ in range(views_per_car):
             obs = observe(scene, start_view(scene, rng, tilt), data=data)
+            near = nearest_side(truth, obs.T_world_cam_a)
             for noise in NOISE_PX:
                 for odo in ODOMETRY_FACTORS:
                     points, views = reconstruct(camera, obs, template.keypoint_names, noise, odo, rng)
                     for method in METHODS:
                         results.setdefault((method, noise, odo), []).append(
-                            _one(points, views, template, method, rng, truth))
-    return [_summary(k, v) for k, v in sorted(results.items())]
+                            _one(points, views, template, method, rng, truth, near))
+    return [_summary(k, v) for k, v in sorted(results.items(), key=lambda kv: (kv[0][0].split()[0], kv[0]))]
 
 
-def _one(points, views, template, method, rng, truth):
-    base, _, refine = method.partition("+")
+def _one(points, views, template, method, rng, truth, near):
+    base, _, refine = method.split(" ")[0].partition("+")
     try:
         ind = induce_vantage_poses(points, template, method=base, rng=rng, views=views if refine else None)
     except ValueError:
         return None
-    return pose_errors(ind.vantage_T_world_cam, truth)
+    pos, rot = pose_errors(ind.vantage_T_world_cam, truth)
+    return pos, rot, near
 
 
 def _summary(key, trials) -> dict:
@@ -158,21 +172,28 @@ def _summary(key, trials) -> dict:
     pos = np.concatenate([t[0] for t in done]) if done else np.array([np.nan])
     rot = np.concatenate([t[1] for t in done]) if done else np.array([np.nan])
     ok = (pos <= SUCCESS_M) & (rot <= SUCCESS_DEG)
+    near = np.array([t[0][t[2]] for t in done if t[2] is not None] or [np.nan])
+    near_ok = np.array([t[0][t[2]] <= SUCCESS_M and t[1][t[2]] <= SUCCESS_DEG
+                        for t in done if t[2] is not None] or [np.nan])
     return {"method": method, "noise_px": noise, "odometry_x": odo, "trials": len(trials),
             "failed_pct": 100.0 * (len(trials) - len(done)) / len(trials),
+            "near_median_m": float(np.median(near)), "near_ok_pct": 100.0 * float(np.sum(near_ok)) / len(trials),
             "pos_median_m": float(np.median(pos)), "pos_p90_m": float(np.percentile(pos, 90)),
             "rot_median_deg": float(np.median(rot)), "rot_p90_deg": float(np.percentile(rot, 90)),
             "within_pct": 100.0 * float(ok.sum()) / (4 * len(trials))}
 
 
 def format_table(rows: list[dict]) -> str:
-    head = (f"{'method':<17}{'noise_px':>9}{'odo_x':>6}{'trials':>7}{'failed%':>8}{'pos_med_m':>10}"
-            f"{'pos_p90_m':>10}{'rot_med_deg':>12}{'rot_p90_deg':>12}{f'ok<{SUCCESS_M}m/{SUCCESS_DEG:g}deg%':>17}")
+    ok = f"ok{SUCCESS_M:g}m{SUCCESS_DEG:g}d%"
+    head = (f"{'method':<18}{'noise_px':>9}{'odo_x':>6}{'trials':>7}{'failed%':>8}{'near_med_m':>11}"
+            f"{'near_' + ok:>16}{'all_med_m':>10}{'all_p90_m':>10}{'rot_med_deg':>12}{'rot_p90_deg':>12}"
+            f"{'all_' + ok:>15}")
     lines = [head]
     for r in rows:
-        lines.append(f"{r['method']:<17}{r['noise_px']:>9.1f}{r['odometry_x']:>6.1f}{r['trials']:>7d}"
-                     f"{r['failed_pct']:>8.1f}{r['pos_median_m']:>10.3f}{r['pos_p90_m']:>10.3f}"
-                     f"{r['rot_median_deg']:>12.2f}{r['rot_p90_deg']:>12.2f}{r['within_pct']:>17.1f}")
+        lines.append(f"{r['method']:<18}{r['noise_px']:>9.1f}{r['odometry_x']:>6.1f}{r['trials']:>7d}"
+                     f"{r['failed_pct']:>8.1f}{r['near_median_m']:>11.3f}{r['near_ok_pct']:>16.1f}"
+                     f"{r['pos_median_m']:>10.3f}{r['pos_p90_m']:>10.3f}{r['rot_median_deg']:>12.2f}"
+                     f"{r['rot_p90_deg']:>12.2f}{r['within_pct']:>15.1f}")
     return "\n".join(lines)
 
 

@@ -158,3 +158,27 @@ def test_longest_side_scale():
     y = {"a": np.zeros(3), "b": np.array([2.0, 0, 0]), "c": np.array([0, 1.0, 0])}
     x = {"a": np.zeros(3), "b": np.array([3.0, 0, 0]), "c": np.array([0, 5.0, 0])}  # b-c longest in x
     assert longest_side_scale(x, y) == pytest.approx(np.hypot(3, 5) / np.hypot(2, 1))
+
+
+def test_refinement_on_the_views_beats_the_3d_fit_for_an_exact_template():
+    """With the template's true shape, fitting the pixels (ML) beats fitting the triangulated points."""
+    from control.alignment import refine_similarity_on_views
+    from control.triangulation import triangulate
+
+    src = np.stack(list(TEMPLATE_KP.values()))
+    errs_3d, errs_views = [], []
+    for seed in range(12):
+        rng = np.random.default_rng(seed)
+        s, yaw, t = 1.08, rng.uniform(-np.pi, np.pi), np.array([1.0, -2.0, 0.0])
+        dst_true = s * src @ rot_z(yaw).T + t
+        T_a = camera_looking_at_car(rng.uniform(-0.6, 0.6), 8.0, 1.8)
+        T_b = Pose(T_a.R, T_a.t + T_a.R[:, 0])
+        uv_a, uv_b = (CAM.project(T.inverse().apply(dst_true))[0] + rng.normal(0, 1.0, (14, 2))
+                      for T in (T_a, T_b))
+        tri = triangulate(CAM, T_a, T_b, uv_a, uv_b)
+        fit = fit_similarity_yaw(src[tri.ok], tri.points_world[tri.ok], rng=rng)
+        refined = refine_similarity_on_views(fit, src[tri.ok], tri.points_world[tri.ok],
+                                             [(T_a, uv_a[tri.ok]), (T_b, uv_b[tri.ok])], CAM)
+        errs_3d.append(np.abs(fit.apply(src) - dst_true).max())
+        errs_views.append(np.abs(refined.apply(src) - dst_true).max())
+    assert np.mean(errs_views) < 0.8 * np.mean(errs_3d)
