@@ -8,7 +8,8 @@ Interaction matrices map the camera twist ``(v, w)`` in the optical frame (scene
 the feature rates, ``s_dot = L @ [v; w]``:
 
 - ``"classical"`` (default): Chaumette 2004, "Image moments: a general and useful set of
-  features for visual servoing", eqs. 15-16, for a planar region ``1/Z = A x + B y + C``
+  features for visual servoing" (IEEE T-RO 2004), the area and centre-of-gravity
+  matrices for a planar region ``1/Z = A x + B y + C``
   (``plane = (A, B, C)``; a plane parallel to the image at depth Z is ``(0, 0, 1/Z)``)::
 
       L_a  = [-a A, -a B, a (3/Z_g - C), 3 a y_g, -3 a x_g, 0]
@@ -23,7 +24,7 @@ the feature rates, ``s_dot = L @ [v; w]``:
   so the finite-difference test can show it; servoing with it drives the area away.
 
 ``NormalisedMomentFeatures`` are Tahri & Chaumette 2005 ("Point-based and region-based image
-moments for visual servoing of planar objects", eq. 41): ``a_n = Z* sqrt(a*/a)``,
+moments for visual servoing of planar objects", IEEE T-RO 2005): ``a_n = Z* sqrt(a*/a)``,
 ``x_n = a_n x_g``, ``y_n = a_n y_g``; their interaction follows from the chain rule through
 the classical matrix, which for a parallel plane (``a_n = Z``) is the published form
 ``L_xn = [-1, 0, 0, a_n e11, -a_n (1 + e12), y_n]`` etc.
@@ -157,7 +158,7 @@ def _plane(depth_m, plane) -> tuple[float, float, float]:
 
 @dataclass(frozen=True)
 class NormalisedMomentFeatures:
-    """Decoupled features ``[x_n, y_n, a_n]`` (Tahri & Chaumette 2005, eq. 41).
+    """Decoupled features ``[x_n, y_n, a_n]`` (Tahri & Chaumette 2005).
 
     ``a_n = Z* sqrt(a* / a)`` is the depth the region would have if it were a
     fronto-parallel plane that measures ``a*`` at depth ``Z*``; at the goal

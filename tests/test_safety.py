@@ -139,6 +139,8 @@ def test_speed_and_yaw_limits_keep_direction_and_a_safe_command_passes_untouched
 
 
 def test_bad_config_names_file_and_key():
+    box = from_dict(SafetyConfig, {"geofence_box_ned_m": [-5, 5, -4, 4]}, source="safety.yaml")
+    assert box.geofence_box_ned_m == (-5.0, 5.0, -4.0, 4.0)
     with pytest.raises(ConfigError, match=r"safety.yaml: max_speed_m_s"):
         from_dict(SafetyConfig, {"max_speed_m_s": -1.0}, source="safety.yaml")
     with pytest.raises(ValueError, match="max_height_m"):
