@@ -122,7 +122,8 @@ class MavsdkLink:
             "armed": (tel.subscribe_armed, lambda a: c.update(armed=bool(a))),
             "in_air": (tel.subscribe_in_air, lambda a: c.update(in_air=bool(a))),
             "landed_state": (tel.subscribe_landed_state, lambda s: c.update(landed=s == LandedState.ON_GROUND)),
-            "flight_mode": (tel.subscribe_flight_mode, lambda m: c.update(flight_mode=LinkFlightMode.from_name(m.name))),
+            "flight_mode": (tel.subscribe_flight_mode,
+                            lambda m: c.update(flight_mode=LinkFlightMode.from_name(m.name))),
             "battery": (tel.subscribe_battery, lambda b: c.update(battery_pct=float(b.remaining_percent))),
             "status_text": (tel.subscribe_status_text, self._on_status_text),
         }

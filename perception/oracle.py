@@ -128,7 +128,8 @@ class OraclePerception:
 
     def _noisy_labels(self, labels: np.ndarray, dropped: set[int], rng: np.random.Generator) -> np.ndarray:
         m = int(self.noise.mask_erode_dilate_px)
-        ks = rng.integers(-m, m + 1, size=len(self.instance_names)) if m > 0 else np.zeros(len(self.instance_names), int)
+        n = len(self.instance_names)
+        ks = rng.integers(-m, m + 1, size=n) if m > 0 else np.zeros(n, int)
         if m == 0 and not dropped:
             return labels.copy()
         car = morph(labels > 0, int(ks[0]))
