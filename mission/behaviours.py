@@ -59,10 +59,12 @@ class Behaviours:
         return max(0.3, float(T_world_cam.R[:, 2] @ (np.asarray(point_world) - T_world_cam.t)))
 
     def _part_depth_m(self, part: str, T_world_cam: Pose) -> float:
-        """Depth of the part from the reconstruction: its keypoint, else the car centre."""
+        """Depth of the part from the reconstruction: its triangulated keypoint, else the placed
+        template's, else the car centre (DESIGN "Pitfalls": the depth comes from the reconstruction)."""
         kp = self.plan.category.keypoint_of_instance(part)
-        estimated = getattr(self.induction, "keypoints_world", None) or {}
-        point = self.points_world.get(kp, estimated.get(kp))
+        point = self.points_world.get(kp)
+        if point is None and kp is not None:
+            point = self.ctl.keypoint_world(self.induction, kp)
         if point is None:
             point = self.induction.T_world_template.t
         return self._depth_to(point, T_world_cam)

@@ -107,7 +107,9 @@ class Controllers:
     ``partial(induce_vantage_poses, template=..., camera=..., method=...)`` with
     ``rng`` passed by keyword. ``pbvs``: ``partial(pbvs_velocity, gains=...,
     limits=..., J=...)``. ``image_servo``: moments of the mask -> ``servo_command``.
-    ``corner_waypoints``: the ellipse helper (default here).
+    ``corner_waypoints``: the ellipse helper (default here). ``keypoint_world``: a part's
+    keypoint on the placed template (the depth of Part-IBVS when it was not triangulated).
+    mission/wiring.py binds all of them from ``control/``.
     """
 
     camera_pose: Callable[[PoseNed], Pose]
@@ -116,3 +118,5 @@ class Controllers:
     pbvs: PbvsFn
     image_servo: ImageServoFn
     corner_waypoints: CornerFn = ellipse_corner_waypoints
+    # (induction, keypoint name) -> the keypoint of the placed template in the world, or None
+    keypoint_world: Callable[[Any, str], np.ndarray | None] = lambda induction, name: None
