@@ -174,6 +174,8 @@ def axis_protocol_frame(points: dict[str, np.ndarray], protocol=DEFAULT_PROTOCOL
                         gravity: bool = True) -> Pose | None:
     """The canonical frame placed by the first usable rule: ``T_frame_v`` (None if no rule fits).
 
+    The result is the inverse of eq. 2's ``vT_X`` (``vT_X = axis_protocol_frame(points_X).inverse()``).
+
     ``points`` are keypoints in a frame with z down (world NED or the car
     frame). With ``gravity`` the canonical z is up and the yaw comes from the
     rule's pairs (the circular mean when it has both); without it, the paper's

@@ -125,7 +125,7 @@ def template_vantage_poses(template: TemplateModel, camera: PinholeCamera | None
     template's geometry is exact, and a side shows only ~3 unoccluded keypoints.
     """
     camera = template.camera if camera is None else camera
-    key = id(camera) if camera is not template.camera else "own"
+    key = (camera.width_px, camera.height_px, *camera.K.ravel(), *camera.distortion)
     if key not in template._vantage_cache:
         out = {}
         for side, view in template.views.items():
@@ -167,9 +167,11 @@ def induce_vantage_poses(points_world: dict[str, np.ndarray], template: Template
     gravity-constrained RANSAC fit over all keypoints; the default, chosen by
     ``python -m sitl.bench_induction``) or "axis" (the paper's protocol).
     ``views``: optionally the stereo views the points came from, as
-    ``[(T_world_cam, {name: uv_px}), ...]``; the similarity is then refined on
-    their pixels (:func:`control.alignment.refine_similarity_on_views`; needs
-    ``camera``, undistorted). Raises ValueError when the points cannot place the template.
+    ``[(T_world_cam, {name: uv_px}), ...]`` in the drone's ``camera`` (default:
+    the template's, undistorted); the similarity is then refined on their
+    pixels (:func:`control.alignment.refine_similarity_on_views`). The desired
+    views are always solved in the template's own camera, the one they were
+    annotated in. Raises ValueError when the points cannot place the template.
     """
     unknown = set(points_world) - set(template.keypoint_names)
     if unknown:
@@ -180,15 +182,16 @@ def induce_vantage_poses(points_world: dict[str, np.ndarray], template: Template
     if method == "similarity":
         sim = fit_similarity_yaw(src, dst, ransac=True, rng=rng, threshold_m=threshold_m)
         if views:
-            uvs = [(T, np.array([uv.get(n, (np.nan, np.nan)) for n in names], dtype=float)) for T, uv in views]
-            sim = refine_similarity_on_views(sim, src, dst, uvs, template.camera if camera is None else camera)
+            uvs = [(T, np.array([uv.get(n, (np.nan, np.nan)) for n in names], dtype=float))
+                   for T, uv in views]
+            sim = refine_similarity_on_views(sim, src, dst, uvs, camera or template.camera)
         T_v_X, T_v_Y, scale = Pose(sim.R, sim.t).inverse(), Pose.identity(), sim.scale
     elif method == "axis":
         T_v_X, T_v_Y, scale = _axis_alignment(points_world, template, protocol)
     else:
         raise ValueError(f"induce_vantage_poses: method must be 'similarity' or 'axis', got {method!r}")
     vantages = {side: induce_pose(T_v_X, T_v_Y, F_Y, scale)  # eq. 2
-                for side, F_Y in template_vantage_poses(template, camera).items()}
+                for side, F_Y in template_vantage_poses(template).items()}
     T_world_template = T_v_X.inverse() @ Pose(T_v_Y.R, scale * T_v_Y.t)
     placed = Similarity(scale, T_world_template.yaw, T_world_template.t, np.ones(len(names), bool), 0.0)
     err = np.linalg.norm(placed.apply(src) - dst, axis=1)
