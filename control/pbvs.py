@@ -70,6 +70,9 @@ def converged(T_world_cam: Pose, T_world_cam_desired: Pose, tol_m: float, tol_ra
 def ellipse_point(center, semi_axes, yaw: float, angle_rad: float) -> PoseNed:
     """The point at ``angle_rad`` on an ellipse around ``center`` (north, east, down), facing it.
 
+    ``angle_rad`` is the ellipse's parameter (``x = a cos t``, ``y = b sin t``); for a point
+    seen from the centre at a bearing use :func:`ellipse_angle`.
+
     ``semi_axes = (a, b)`` lie along the ellipse's own x (rotated by ``yaw`` from north, e.g. the
     car's heading) and y; angle 0 is in front (+x), pi/2 on the right (+y).
     """
@@ -78,6 +81,14 @@ def ellipse_point(center, semi_axes, yaw: float, angle_rad: float) -> PoseNed:
     p = c + rot_z(yaw) @ np.array([a * np.cos(angle_rad), b * np.sin(angle_rad), 0.0])
     heading = float(np.arctan2(c[1] - p[1], c[0] - p[0]))
     return PoseNed(float(p[0]), float(p[1]), float(p[2]), heading)
+
+
+def ellipse_angle(point, center, semi_axes, yaw: float) -> float:
+    """The ellipse angle (the parameter of :func:`ellipse_point`, not the polar angle) of a point's
+    direction from ``center``: ``atan2(y / b, x / a)`` in the ellipse's frame."""
+    q = rot_z(yaw).T @ (np.asarray(point, dtype=float) - np.asarray(center, dtype=float))
+    a, b = (float(v) for v in semi_axes)
+    return float(np.arctan2(q[1] / b, q[0] / a))
 
 
 def ellipse_waypoints(center, semi_axes, yaw: float, from_angle: float, to_angle: float,

@@ -15,7 +15,7 @@ from control.geometry import PinholeCamera, Pose, T_world_cam, rot_z, so3_log
 from control.ibvs import (AdaptiveGain, J_cam_body4, Limits4, adaptive_gain, ibvs_velocity, part_features,
                           saturate, servo_command)
 from control.moments import MomentFeatures, NormalisedMomentFeatures, depth_from_area, pct_to_area
-from control.pbvs import (PbvsGains, converged, ellipse_point, ellipse_waypoints, pbvs_velocity)
+from control.pbvs import PbvsGains, converged, ellipse_angle, ellipse_point, ellipse_waypoints, pbvs_velocity
 from control.types import PoseNed, VelocityBodyFrd
 
 CAM = PinholeCamera.from_intrinsics(320, 320, 320, 240, 640, 480)
@@ -184,15 +184,15 @@ def test_ellipse_waypoints_go_the_short_way_and_never_across():
         to_c = np.array(center[:2]) - w.position_m[:2]
         assert np.arctan2(to_c[1], to_c[0]) == pytest.approx(w.yaw_rad)
     back = ellipse_waypoints(center, axes, yaw, np.pi * 0.9, -np.pi * 0.9, step=0.1)  # across +-pi
-    assert len(back) == 8 and all(abs(abs(ellipse_angle(w, center, yaw, axes)) - np.pi) < 0.35 for w in back)
+    assert len(back) == 8 and all(abs(abs(ellipse_angle(w.position_m, center, axes, yaw)) - np.pi) < 0.35 for w in back)
     with pytest.raises(ValueError, match="adjacent sides only"):
         ellipse_waypoints(center, axes, yaw, 0.0, np.pi)
     assert ellipse_point(center, axes, yaw, 0.0).yaw_rad == pytest.approx(yaw + np.pi - 2 * np.pi)
+    for t in (-2.5, -0.4, 0.0, 1.1, 3.0):  # ellipse_angle inverts ellipse_point, even far off the ellipse
+        p = ellipse_point(center, axes, yaw, t).position_m
+        assert ellipse_angle(p, center, axes, yaw) == pytest.approx(t)
+        assert ellipse_angle(center + 3.0 * (p - np.asarray(center)), center, axes, yaw) == pytest.approx(t)
 
-
-def ellipse_angle(w: PoseNed, center, yaw, axes) -> float:
-    q = rot_z(yaw).T @ (w.position_m - np.asarray(center))
-    return float(np.arctan2(q[1] / axes[1], q[0] / axes[0]))
 
 
 @pytest.mark.parametrize("car_name, part, depth_scale", [("template", "wheel_rf", 1.3), ("suv_a", "wheel_rb", 0.7)])
