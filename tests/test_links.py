@@ -21,7 +21,7 @@ import pytest
 
 from app.link_mavsdk import MavsdkLink
 from app.link_sim import SimLink
-from app.links import CommandDenied, LinkConnectError, LinkFlightMode
+from app.links import CommandDenied, LinkConnectError, LinkFlightMode, OffboardRejected
 from app.telemetry import VehicleTelemetry
 from config import load_sim_config
 from config.schema import MavlinkConfig
@@ -102,6 +102,12 @@ async def contract(link, gate: GatedPort) -> dict:
     await fly_for(link, VelocityBodyFrd.zero(), 0.3)
     await link.stop_offboard()
     r["hold_after_stop"] = await link.wait_for(mode_is(LinkFlightMode.HOLD), 2.0)
+    gate.cut = True  # the first setpoint never arrives: the autopilot refuses offboard and says why
+    await link.wait_for(lambda t: False, 0.7)  # older than the autopilot's freshness window (0.5 s)
+    with pytest.raises(OffboardRejected) as rejected:
+        await link.start_offboard()
+    r["offboard_rejected"] = str(rejected.value)
+    gate.cut = False
 
     await link.start_offboard()
     assert await link.wait_for(mode_is(LinkFlightMode.OFFBOARD), 2.0)
@@ -157,6 +163,7 @@ def test_link_contract(run, caplog):
     assert 0.6 * YAW_RATE_RAD_S * YAW_S < turned < 1.25 * YAW_RATE_RAD_S * YAW_S, math.degrees(turned)
 
     assert r["hold_after_stop"]
+    assert "no recent offboard setpoints" in r["offboard_rejected"], r["offboard_rejected"]
     assert r["offboard_lost"] and r["mode_after_loss"] == LinkFlightMode.HOLD  # sim's default loss action
     assert r["landed"]
 
@@ -186,3 +193,20 @@ def test_mavsdk_link_reports_no_autopilot_clearly():
     link = MavsdkLink(f"udpin://127.0.0.1:{free_udp_port()}")
     with pytest.raises(LinkConnectError, match="no autopilot heard"):
         asyncio.run(link.connect(timeout_s=0.5))
+
+
+def test_telemetry_cache_wakes_waiters_and_reports_a_silent_link():
+    from app.telemetry import TelemetryCache
+
+    async def scenario():
+        cache = TelemetryCache(loss_s=0.3)
+        assert not cache.get().link_alive and cache.get().flight_mode == LinkFlightMode.UNKNOWN
+        waiter = asyncio.create_task(cache.wait_for(lambda t: t.armed, 2.0))
+        await asyncio.sleep(0)  # let it start waiting
+        cache.update(armed=True)
+        woke = await asyncio.wait_for(waiter, 0.2)  # woken by the update, not by its timeout
+        alive_now = cache.get().link_alive
+        went_silent = await cache.wait_for(lambda t: not t.link_alive, 1.0)  # no update: the link dies
+        return woke, alive_now, went_silent, await cache.wait_for(lambda t: False, 0.1)
+
+    assert asyncio.run(scenario()) == (True, True, True, False)
