@@ -141,7 +141,7 @@ def run_vehicle_command(port: AutopilotPort, cmd: CommandIn, now_s: float,
         if p[0] == 1.0:
             return port.arm(now_s)
         if p[0] == 0.0:
-            return port.disarm(now_s, force=int(p[1]) == FORCE_DISARM_MAGIC)
+            return port.disarm(now_s, force=p[1] == FORCE_DISARM_MAGIC)  # NaN (MAVSDK's default) is no force
         return CommandReply(CommandResult.DENIED, f"arm/disarm: param1 must be 0 or 1, got {p[0]}")
     if cmd.command == mavlink.MAV_CMD_NAV_TAKEOFF:
         return port.takeoff(now_s, takeoff_height_m(p[6], cmd.frame, home_amsl_m))

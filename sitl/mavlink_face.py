@@ -160,7 +160,10 @@ class MavlinkFace:
         handler = self._HANDLERS.get(kind)
         if handler is None or not self._for_us(msg):
             return
-        handler(self, link, addr, msg, now_s)
+        try:
+            handler(self, link, addr, msg, now_s)
+        except Exception:  # one malformed message must never take the vehicle's link down
+            log.exception("MAVLink %s from %s could not be handled; ignored", kind, addr)
 
     def _on_command_long(self, link, addr, msg, now_s):
         self._on_command(link, addr, CommandIn.from_long(msg), now_s)

@@ -155,6 +155,18 @@ def test_duplicate_command_is_acked_each_time_and_applied_once(rig):
     assert [c for c, _ in ap.calls] == ["arm", "disarm", "arm"]
 
 
+def test_nan_params_never_take_the_link_down(rig):
+    """MAVSDK's disarm sends param2 = NaN; a NaN mode is refused; the face keeps answering."""
+    ap, face, gcs, loop = rig
+    arm(gcs)
+    gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, float("nan"))
+    assert gcs.ack(mavlink.MAV_CMD_COMPONENT_ARM_DISARM).result == mavlink.MAV_RESULT_ACCEPTED
+    assert [c for c, _ in ap.calls].count("disarm") == 1 and not ap.telemetry().armed
+    gcs.command(mavlink.MAV_CMD_DO_SET_MODE, float("nan"), float("nan"), 0)
+    assert gcs.ack(mavlink.MAV_CMD_DO_SET_MODE).result == mavlink.MAV_RESULT_DENIED
+    assert gcs.recv("HEARTBEAT", 3.0) is not None  # still alive
+
+
 def test_offboard_needs_setpoints_and_falls_back_on_their_loss(rig):
     ap, face, gcs, loop = rig
     gcs.command(mavlink.MAV_CMD_DO_SET_MODE, 129, 6, 0)
