@@ -105,7 +105,7 @@ class Mission(Behaviours):
                     self._go(spec.on_success if outcome == "success" else spec.on_failure, obs)
                     command = None
         spec = self.table[self.state]
-        if command is None and spec.offboard:
+        if command is None and spec.commands:
             command = VelocityBodyFrd.zero()
         if command is not None:
             command = saturate(command, self.cfg.speeds)

@@ -41,9 +41,14 @@ class StateSpec:
     on_timeout: str | None = None
     entry_action: Action = Action.NONE
     offboard: bool = True  # the vehicle must be in offboard (else: abort)
+    streams: bool | None = None  # outputs a velocity command every tick (None: as ``offboard``)
     # Evaluated on entry with the machine; False skips the state (its on_success is taken).
     entry: Callable[[object], bool] | None = None
     doc: str = ""
+
+    @property
+    def commands(self) -> bool:
+        return self.offboard if self.streams is None else self.streams
 
 
 def _side_ibvs_applies(machine) -> bool:
@@ -57,7 +62,8 @@ def build_state_table(cfg: MissionConfig) -> dict[str, StateSpec]:
         StateSpec("TAKEOFF", cfg.takeoff.timeout_s, "OFFBOARD_START", None, "ABORT",
                   Action.TAKEOFF, offboard=False, doc="in the air at the mission altitude"),
         StateSpec("OFFBOARD_START", cfg.offboard.timeout_s, "STEREO_INIT", None, "ABORT",
-                  Action.START_OFFBOARD, offboard=False, doc="autopilot reports offboard"),
+                  Action.START_OFFBOARD, offboard=False, streams=True,
+                  doc="autopilot reports offboard (hover setpoints stream from entry on)"),
         StateSpec("STEREO_INIT", cfg.stereo.timeout_s, "POSE_INDUCTION", RETRY_STEREO, RETRY_STEREO,
                   doc="two views a baseline apart share enough confident keypoints (sec. 5.3)"),
         # Computed within one tick, so it has no timeout.

@@ -101,7 +101,8 @@ def controllers_from_control(camera: PinholeCamera, camera_cfg: CameraConfig,
     return Controllers(
         camera_pose=camera_pose,
         triangulate=triangulate,
-        induce=partial(induce_vantage_poses, template=template, camera=camera),
+        # camera=None: the template's desired views are pixels of the template's own camera.
+        induce=partial(induce_vantage_poses, template=template, camera=None),
         pbvs=partial(pbvs_velocity, gains=tuning.pbvs, limits=tuning.limits, J=J),
         image_servo=image_servo_fn(camera, J, tuning),
         corner_waypoints=corner_waypoints_fn(camera_pose, tuning.corner_step_rad),

@@ -70,7 +70,7 @@ def test_actions_are_sent_once_each_in_order(happy):
 def test_offboard_states_always_command_and_commands_are_saturated(happy):
     sp = happy.cfg.speeds
     for o in happy.outputs:
-        if happy.mission.table[o.state].offboard:
+        if happy.mission.table[o.state].commands:
             assert o.command is not None, o.state
         if o.command is not None:
             v = o.command.as_array()
@@ -137,3 +137,10 @@ def test_start_beside_the_car_visits_the_shorter_way_round():
     bench.pose = dataclasses.replace(bench.pose, north_m=float(left.t[0]), east_m=float(left.t[1]))
     bench.run_until(lambda o: o.finished)
     assert bench.events("induced")[0].data["route"] == ["left", "front", "right"]
+
+
+def test_start_offboard_comes_with_a_hover_setpoint(happy):
+    """PX4 enters offboard only while setpoints already stream: the action carries zero velocity."""
+    out = next(o for o in happy.outputs if o.action is Action.START_OFFBOARD)
+    assert out.command is not None and not np.any(out.command.as_array())
+    assert all(o.command is None for o in happy.outputs if o.state == "TAKEOFF")
