@@ -88,6 +88,8 @@ class Mission(Behaviours):
 
     def step(self, obs: Observation) -> MissionOutput:
         """Advance the mission by one observation."""
+        if self.state is not None and obs.time_s < self.now_s:
+            raise ValueError(f"Mission.step: time went back from {self.now_s} s to {obs.time_s} s")
         self._events, self._action, self.now_s = [], Action.NONE, obs.time_s
         self.scratch_error = None
         if self.state is None:

@@ -144,3 +144,31 @@ def test_start_offboard_comes_with_a_hover_setpoint(happy):
     out = next(o for o in happy.outputs if o.action is Action.START_OFFBOARD)
     assert out.command is not None and not np.any(out.command.as_array())
     assert all(o.command is None for o in happy.outputs if o.state == "TAKEOFF")
+
+
+def test_time_must_not_go_back():
+    b = Bench()
+    b.tick()
+    b.time_s -= 1.0
+    with pytest.raises(ValueError, match="time went back"):
+        b.tick()
+
+
+def test_reestimation_adds_keypoints_seen_later_from_far_enough():
+    b = Bench(induction={"reestimate": True, "reestimate_min_baseline_m": 0.5})
+    b.run_to_state("SIDE_PBVS")
+    first = set(b.doubles.induce_calls[0]["points"])
+    b.keypoint_conf = np.r_[np.zeros(6), np.ones(3), np.zeros(5)]  # 3 keypoints not triangulated yet
+    b.run_until(lambda o: bool(b.events("reinduced")), max_s=60.0)
+    added = set(b.events("reinduced")[0].data["added"])
+    names = b.plan.category.keypoint_names
+    assert added == set(names[6:9]) and not added & first
+    assert set(b.doubles.induce_calls[-1]["points"]) == first | added
+
+
+def test_reestimation_is_off_by_default():
+    b = Bench()
+    b.run_to_state("SIDE_PBVS")
+    b.keypoint_conf = np.ones(14)  # new keypoints in view, from many places
+    b.run_until(lambda o: o.finished)
+    assert len(b.doubles.induce_calls) == 1 and not b.events("reinduced")
