@@ -164,7 +164,8 @@ class Behaviours:
         if p.route_index > 0:
             prev = p.route[p.route_index - 1]
             v = self.induction.vantage_T_world_cam
-            waypoints = list(self.ctl.corner_waypoints(self.induction, prev, side, v[prev], v[side],
+            T_from = v.get(prev) or self.ctl.camera_pose(obs.pose)  # a skipped side: from here
+            waypoints = list(self.ctl.corner_waypoints(self.induction, prev, side, T_from, v[side],
                                                        self.cfg.side_pbvs.ellipse_margin_m))
         self.scratch["waypoints"] = waypoints + [self._vantage()]
 

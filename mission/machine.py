@@ -128,7 +128,7 @@ class Mission(Behaviours):
             spec = self.table[name]
             if spec.entry is not None and not spec.entry(self):
                 self._emit("state_skipped", part=self.part, previous=previous)
-                name = self._resolve(spec.on_success, obs)
+                name = self._resolve(spec.on_skip or spec.on_success, obs)
                 continue
             self.previous_state = previous
             self._emit("state", part=self.part, previous=previous)

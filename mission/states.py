@@ -3,7 +3,7 @@
 Each :class:`StateSpec` names its timeout, the next state on success, on
 failure and on timeout, the action sent once on entry, whether the vehicle
 must be in offboard while in it, and an entry condition (when false the state
-is skipped as if it had succeeded). Targets in capitals are states; the
+is skipped to its ``on_skip`` target, by default its ``on_success``). Targets in capitals are states; the
 pseudo-targets below are resolved by the machine from its progress:
 
 - ``NEXT``: the next part of the current side (PART_IBVS), else the next side
@@ -42,13 +42,18 @@ class StateSpec:
     entry_action: Action = Action.NONE
     offboard: bool = True  # the vehicle must be in offboard (else: abort)
     streams: bool | None = None  # outputs a velocity command every tick (None: as ``offboard``)
-    # Evaluated on entry with the machine; False skips the state (its on_success is taken).
+    # Evaluated on entry with the machine; False skips the state to ``on_skip`` (default on_success).
     entry: Callable[[object], bool] | None = None
+    on_skip: str | None = None
     doc: str = ""
 
     @property
     def commands(self) -> bool:
         return self.offboard if self.streams is None else self.streams
+
+
+def _side_has_vantage(machine) -> bool:
+    return machine.side in machine.induction.vantage_T_world_cam
 
 
 def _side_ibvs_applies(machine) -> bool:
@@ -70,6 +75,7 @@ def build_state_table(cfg: MissionConfig) -> dict[str, StateSpec]:
         StateSpec("POSE_INDUCTION", None, "SIDE_PBVS", RETRY_STEREO,
                   doc="triangulated points induce the vantage poses (sec. 5.4, eq. 2)"),
         StateSpec("SIDE_PBVS", cfg.side_pbvs.timeout_s, "SIDE_IBVS", None, SKIP_SIDE,
+                  entry=_side_has_vantage, on_skip=SKIP_SIDE,
                   doc="through the corner waypoints to the side's vantage (sec. 6, eq. 3-4)"),
         StateSpec("SIDE_IBVS", cfg.side_ibvs.timeout_s, NEXT, NEXT, NEXT, entry=_side_ibvs_applies,
                   doc="whole-car mask moments at the template's desired ones (sec. 6.1)"),
@@ -90,7 +96,7 @@ def build_state_table(cfg: MissionConfig) -> dict[str, StateSpec]:
     ]
     table = {s.name: s for s in specs}
     for s in specs:
-        for target in (s.on_success, s.on_failure, s.on_timeout):
+        for target in (s.on_success, s.on_failure, s.on_timeout, s.on_skip):
             if target is not None and target not in table and target not in PSEUDO_TARGETS:
                 raise ValueError(f"state {s.name}: unknown target {target!r}")
     return table

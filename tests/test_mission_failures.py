@@ -265,3 +265,15 @@ def test_a_part_timeout_skips_only_that_part():
     b.part_area_pct = None
     b.run_until(lambda o: o.finished)
     assert [e.part for e in b.events("part_skipped")] == [part]
+
+
+def test_a_side_without_an_induced_vantage_is_skipped_with_its_parts():
+    b = Bench()
+    ind = b.doubles.induction
+    b.doubles.induction = dataclasses.replace(
+        ind, vantage_T_world_cam={k: v for k, v in ind.vantage_T_world_cam.items() if k != "left"})
+    b.run_until(lambda o: o.finished)
+    assert [e.part for e in b.events("part_skipped")] == [p.name for p in b.plan.side("left").parts]
+    assert b.events("mission_complete")[0].data["captured"] == [
+        p.name for s in ("front", "right") for p in b.plan.side(s).parts]
+    assert any(e.kind == "state_skipped" and e.state == "SIDE_PBVS" for e in b.events("state_skipped"))
