@@ -92,10 +92,11 @@ class Mission(Behaviours):
             raise ValueError(f"Mission.step: time went back from {self.now_s} s to {obs.time_s} s")
         self._events, self._action, self.now_s = [], Action.NONE, obs.time_s
         self.scratch_error = None
-        if self.state is None:
+        started = self.state is None
+        if started:  # the first state's entry action goes out alone; it ticks from the next step
             self._enter("TAKEOFF", obs)
         command = None
-        if not self._check_abort(obs):
+        if not self._check_abort(obs) and not started:
             spec = self.table[self.state]
             if spec.timeout_s is not None and obs.time_s - self.entered_s >= spec.timeout_s:
                 self.timed_out = self.state

@@ -172,3 +172,12 @@ def test_reestimation_is_off_by_default():
     b.keypoint_conf = np.ones(14)  # new keypoints in view, from many places
     b.run_until(lambda o: o.finished)
     assert len(b.doubles.induce_calls) == 1 and not b.events("reinduced")
+
+
+def test_each_entry_action_goes_out_on_its_own_tick_even_when_already_airborne():
+    b = Bench()
+    b.vehicle = dataclasses.replace(b.vehicle, armed=True, in_air=True)
+    b.pose = dataclasses.replace(b.pose, down_m=-b.cfg.takeoff.altitude_m)
+    assert b.tick().action is Action.TAKEOFF
+    out = b.tick()
+    assert out.state == "OFFBOARD_START" and out.action is Action.START_OFFBOARD
