@@ -181,3 +181,10 @@ def test_each_entry_action_goes_out_on_its_own_tick_even_when_already_airborne()
     assert b.tick().action is Action.TAKEOFF
     out = b.tick()
     assert out.state == "OFFBOARD_START" and out.action is Action.START_OFFBOARD
+
+
+def test_events_are_json_lines(happy):
+    import json
+    lines = [json.dumps(e.as_dict()) for o in happy.outputs for e in o.events]
+    kinds = {json.loads(s)["kind"] for s in lines}
+    assert {"state", "induced", "part_captured", "mission_complete"} <= kinds
