@@ -318,7 +318,7 @@ class Behaviours:
         if not c.reestimate or d is None or obs.pose_at_capture is None:
             return
         T = self.ctl.camera_pose(obs.pose_at_capture)
-        first = self.__dict__.setdefault("_first_sightings", {})
+        first = self.first_sightings
         names, added = self.plan.category.keypoint_names, {}
         for k in np.flatnonzero(np.asarray(d.keypoint_conf) >= self.cfg.stereo.min_conf):
             name = names[k]

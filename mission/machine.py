@@ -57,6 +57,8 @@ class Mission(Behaviours):
         self.progress = Progress()
         self.induction = None
         self.points_world: dict[str, np.ndarray] = {}
+        # keypoint -> (uv, T_world_cam) of its first sighting after induction (re-estimation)
+        self.first_sightings: dict[str, tuple[np.ndarray, object]] = {}
         self.last_frame_index: int | None = None
         self.previous_state: str | None = None
         self.interrupted: str | None = None  # state PERCEPTION_LOST resumes
