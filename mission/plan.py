@@ -20,47 +20,9 @@ from pathlib import Path
 from typing import Literal
 
 from config import ConfigError, bounded, config_path, from_dict, read_yaml
+from config.category import Category, load_category
 
 DEFAULT_MISSION = "missions/car_inspection.yaml"
-
-
-# --- the category (names only: the mission must not import sitl/) ---------------------------
-
-
-@dataclass(frozen=True)
-class _Instance:
-    name: str
-    class_name: str
-
-
-@dataclass(frozen=True)
-class _Keypoint:
-    name: str
-    instance: str
-
-
-@dataclass(frozen=True)
-class CategoryNames:
-    """Instance and keypoint names of an object category; ids are list positions."""
-
-    classes: tuple[str, ...]
-    instances: tuple[_Instance, ...]
-    keypoints: tuple[_Keypoint, ...]
-
-    @property
-    def instance_names(self) -> tuple[str, ...]:
-        return tuple(i.name for i in self.instances)
-
-    @property
-    def keypoint_names(self) -> tuple[str, ...]:
-        return tuple(k.name for k in self.keypoints)
-
-    def instance_id(self, name: str) -> int:
-        return self.instance_names.index(name)
-
-    def keypoint_of_instance(self, instance: str) -> str | None:
-        """The first keypoint lying on ``instance`` (a part's 3D anchor), if any."""
-        return next((k.name for k in self.keypoints if k.instance == instance), None)
 
 
 # --- what to inspect -----------------------------------------------------------------------
@@ -101,7 +63,7 @@ class MissionPlan:
     category_file: str
     template_file: str
     sides: tuple[SideSpec, ...]
-    category: CategoryNames | None = field(default=None, compare=False)
+    category: Category | None = field(default=None, compare=False)
 
     @property
     def side_names(self) -> tuple[str, ...]:
@@ -261,11 +223,6 @@ def _resolve(name: str, base: Path) -> Path:
     return base / p if (base / p).exists() else config_path(name)
 
 
-def load_category_names(path: str | Path) -> CategoryNames:
-    data = read_yaml(path)
-    return from_dict(CategoryNames, data, source=str(path))
-
-
 def load_mission(path: str | Path | None = None) -> tuple[MissionPlan, MissionConfig]:
     """The mission in ``path`` (default: the shipped car inspection) as (plan, config).
 
@@ -280,13 +237,13 @@ def load_mission(path: str | Path | None = None) -> tuple[MissionPlan, MissionCo
     cat_path = _resolve(mf.category_file, path.parent)
     if not cat_path.exists():
         raise ConfigError(source, "category_file", f"file not found: {mf.category_file}")
-    category = load_category_names(cat_path)
+    category = load_category(cat_path)
     _check_sides(mf.sides, category, source)
     plan = MissionPlan(mf.category_file, mf.template_file, mf.sides, category)
     return plan, mf.config
 
 
-def _check_sides(sides: tuple[SideSpec, ...], category: CategoryNames, source: str) -> None:
+def _check_sides(sides: tuple[SideSpec, ...], category: Category, source: str) -> None:
     names = [s.name for s in sides]
     if len(sides) < 2:
         raise ConfigError(source, "sides", f"needs at least two sides in ring order, got {len(sides)}")

@@ -75,7 +75,7 @@ class OracleNoise:
 
 class OraclePerception:
     """``perception.types.Perception`` from ground truth. ``category`` is the car category
-    (``instance_names`` and ``keypoint_instance_ids()``, as ``sitl.car_parts.Category`` has)."""
+    (``instance_names`` and ``keypoint_instance_ids()``, as ``config.category.Category`` has)."""
 
     def __init__(self, truth_provider: TruthProvider, category, noise: OracleNoise = OracleNoise()):
         self.provider = truth_provider

@@ -29,8 +29,9 @@ import numpy as np
 from scipy.spatial import ConvexHull
 
 from config import CONFIG_DIR, ConfigError, bounded, load_file
+from config.category import Category, car_category
 
-from .car_parts import Category, Part, build_parts, car_category
+from .car_parts import Part, build_parts
 
 Style = Literal["sedan", "hatchback", "suv", "van", "pickup"]
 STYLES: tuple[str, ...] = ("sedan", "hatchback", "suv", "van", "pickup")

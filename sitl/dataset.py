@@ -202,7 +202,7 @@ def synthesize(out_dir: str | Path, count: int, seed: int, cars: list[str] | Non
 def info_header(camera: PinholeCamera, sim_cfg: SimConfig, count: int, seed: int, command: str,
                 grid: bool, pool: CarPool, views_per_car: int) -> dict:
     """``dataset.json`` (before ``complete`` and ``written`` are filled in)."""
-    from .car_parts import car_category
+    from config.category import car_category
 
     cat = car_category()
     g = ViewGrid()

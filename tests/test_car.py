@@ -15,7 +15,7 @@ from scipy.spatial import ConvexHull, Delaunay
 from config import ConfigError
 from sitl.car import (STYLES, TEMPLATE_CAR, CarSpec, build_car, evaluation_car_names, load_car,
                       random_car, shipped_car_names)
-from sitl.car_parts import car_category
+from config.category import car_category
 
 CLASSES = ["background", "body", "window", "wheel", "headlight", "taillight", "mirror_left", "mirror_right"]
 INSTANCES = ["background", "body", "window", "wheel_lf", "wheel_rf", "wheel_lb", "wheel_rb", "headlight_l",
@@ -45,7 +45,7 @@ def test_category_ids_and_lookups():
 
 
 def test_category_rejects_a_keypoint_on_an_unknown_instance(tmp_path):
-    from sitl.car_parts import load_category
+    from config.category import load_category
 
     bad = tmp_path / "cat.yaml"
     bad.write_text("classes: [background, body]\ninstances: [{name: background, class_name: background}]\n"

@@ -203,7 +203,7 @@ def test_part_ibvs_converges_on_rendered_labels(car_name, part, depth_scale):
     os.environ.setdefault("MUJOCO_GL", "egl")
     from config import WorldConfig
     from sitl.car import build_car, load_car
-    from sitl.car_parts import car_category
+    from config.category import car_category
     from sitl.render import SceneRenderer
     from sitl.scene import build_scene
 

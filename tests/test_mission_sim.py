@@ -23,7 +23,7 @@ from mission.observation import Action, Observation, VehicleStatus
 from mission.plan import load_mission
 from mission.wiring import controllers_from_control
 from perception.oracle import OraclePerception
-from sitl.car_parts import car_category
+from config.category import car_category
 from sitl.types import FlightMode, LandedState, OffboardSetpoint, SetpointFrame
 from sitl.world import SimWorld
 

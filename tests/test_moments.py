@@ -14,7 +14,7 @@ from control.geometry import PinholeCamera, Pose, T_world_cam, rot_z, so3_exp  #
 from control.moments import (MomentFeatures, NormalisedMomentFeatures, area_pct, area_to_pct,  # noqa: E402
                              depth_from_area, pct_to_area, plane_from_depth)
 from sitl.car import build_car, load_car  # noqa: E402
-from sitl.car_parts import car_category  # noqa: E402
+from config.category import car_category  # noqa: E402
 from sitl.render import SceneRenderer  # noqa: E402
 from sitl.scene import build_scene  # noqa: E402
 

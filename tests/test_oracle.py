@@ -14,7 +14,7 @@ import pytest
 from app.oracle_truth import SimWorldTruth, StreamTruth
 from config import load_sim_config
 from perception.oracle import GroundTruth, OracleNoise, OraclePerception, car_box_px, morph
-from sitl.car_parts import car_category
+from config.category import car_category
 from sitl.render import SceneRenderer, project_keypoints
 from sitl.truth_stream import TruthServer, render_truth
 from sitl.world import SimWorld
