@@ -1,0 +1,318 @@
+"""The lockstep runner: one simulated flight, deterministic, as fast as the CPU allows.
+
+``run_lockstep(car, seed, sim_cfg) -> summary`` flies the inspection mission on the
+built-in simulator (``sitl.world.SimWorld``) with oracle perception on EVERY camera frame
+in order (DESIGN "Data flow": lockstep mode). Per control step (``world.control_dt_s``):
+
+1. the world steps; odometry joins a short pose history;
+2. frames whose latency elapsed are perceived and each is paired with the odometry at its
+   capture time (DESIGN "Pitfalls": frames arrive late);
+3. the setpoint streamer sends the latest filtered command at the control rate; a command
+   older than ``watchdog_s`` is replaced by hover and raises a ``watchdog`` event;
+4. every ``mission_dt_s`` the mission ticks (mission/machine.py, the same code the
+   real-time runner uses), its command goes through ``control.safety.SafetyFilter``,
+   its action goes to the autopilot, and a tick line is logged.
+
+Captures are scored against ground truth (app/scoring.py) at the TRUE camera pose of the
+frame the mission converged on. Everything is written to a run folder (app/runlog.py).
+"""
+
+from __future__ import annotations
+
+import bisect
+import collections
+import dataclasses
+import time
+import zlib
+from pathlib import Path
+
+import numpy as np
+
+from config import SimConfig, load_sim_config, replace_from_dict
+from config.category import car_category
+from control.geometry import PinholeCamera, quat_to_R, yaw_of
+from control.hull import ConvexHullDistance
+from control.safety import SafetyConfig, SafetyFilter
+from control.types import PoseNed, VelocityBodyFrd
+from mission.machine import Mission
+from mission.observation import Action, Observation, VehicleStatus
+from mission.plan import load_mission
+from mission.wiring import controllers_from_control
+from perception.oracle import OracleNoise, OraclePerception
+from sitl.types import FlightMode, LandedState, OffboardSetpoint, SetpointFrame
+from sitl.world import SimWorld
+
+from .oracle_truth import SimWorldTruth
+from .runlog import RunFolder, default_run_dir, to_jsonable
+from .scoring import not_captured, score_capture
+from .start_pose import draw_start
+
+MISSION_DT_S = 0.05  # the mission ticks at 20 Hz
+WATCHDOG_S = 0.25  # a command older than this is replaced by hover
+KEEP_POSES_S = 2.0  # odometry history for pairing frames with their capture time
+KEEP_FRAMES = 90  # recent frames kept for captures (3 s at 30 Hz)
+
+
+def velocity_setpoint(c: VelocityBodyFrd) -> OffboardSetpoint:
+    return OffboardSetpoint(SetpointFrame.BODY_NED, velocity_m_s=(c.forward_m_s, c.right_m_s, c.down_m_s),
+                            yaw_rate_rad_s=c.yaw_rate_rad_s)
+
+
+def pose_of(tel) -> PoseNed:
+    return PoseNed(*tel.position_m, yaw_of(quat_to_R(tel.attitude_quat_wxyz)))
+
+
+class PoseHistory:
+    """Odometry poses by time; ``at(t)`` is the pose nearest to ``t``."""
+
+    def __init__(self, keep_s: float = KEEP_POSES_S):
+        self.times: collections.deque[float] = collections.deque()
+        self.poses: collections.deque[PoseNed] = collections.deque()
+        self.keep_s = keep_s
+
+    def add(self, t_s: float, pose: PoseNed) -> None:
+        self.times.append(t_s)
+        self.poses.append(pose)
+        while self.times and self.times[0] < t_s - self.keep_s:
+            self.times.popleft()
+            self.poses.popleft()
+
+    def at(self, t_s: float) -> PoseNed:
+        times = list(self.times)
+        i = bisect.bisect_left(times, t_s)
+        if i == len(times) or (i > 0 and t_s - times[i - 1] <= times[i] - t_s):
+            i -= 1
+        return self.poses[max(i, 0)]
+
+
+class SetpointStreamer:
+    """Streams the latest command each control step; hover (and an event) when it is stale."""
+
+    def __init__(self, port, log: RunFolder, watchdog_s: float = WATCHDOG_S):
+        self.port, self.log, self.watchdog_s = port, log, watchdog_s
+        self.command: VelocityBodyFrd | None = None
+        self.stamp_s = 0.0
+        self.stale = False
+        self.last_sent_s: float | None = None
+        self.gaps_s: list[float] = []
+
+    def set(self, command: VelocityBodyFrd | None, now_s: float) -> None:
+        self.command, self.stamp_s = command, now_s
+        if command is None:
+            self.last_sent_s = None
+
+    def send(self, now_s: float) -> None:
+        if self.command is None:
+            return
+        stale = now_s - self.stamp_s > self.watchdog_s
+        if stale != self.stale:
+            self.stale = stale
+            self.log.event({"t_s": now_s, "kind": "watchdog", "stale": stale,
+                            "command_age_s": now_s - self.stamp_s})
+        self.port.offboard_setpoint(now_s, velocity_setpoint(VelocityBodyFrd.zero() if stale else self.command))
+        if self.last_sent_s is not None:
+            self.gaps_s.append(now_s - self.last_sent_s)
+        self.last_sent_s = now_s
+
+
+def act(port, action: Action, now_s: float, altitude_m: float, command) -> None:
+    """One-shot mission actions on the autopilot port (CAPTURE is the runner's own)."""
+    if action is Action.TAKEOFF:
+        port.arm(now_s)
+        port.takeoff(now_s, altitude_m)
+    elif action is Action.START_OFFBOARD:
+        port.offboard_setpoint(now_s, velocity_setpoint(command or VelocityBodyFrd.zero()))
+        port.set_mode(now_s, FlightMode.OFFBOARD)
+    elif action is Action.HOLD:
+        port.set_mode(now_s, FlightMode.HOLD)
+    elif action is Action.LAND:
+        port.land(now_s)
+    elif action is Action.RETURN:
+        port.return_to_launch(now_s)
+
+
+def restrict_sides(plan, sides: tuple[str, ...] | None):
+    """The plan with parts only on ``sides`` (None: all); the ring of sides is kept."""
+    if sides is None:
+        return plan
+    unknown = set(sides) - set(plan.side_names)
+    if unknown:
+        raise ValueError(f"sides: {sorted(unknown)} not in the plan's sides {list(plan.side_names)}")
+    return dataclasses.replace(plan, sides=tuple(
+        s if s.name in sides else dataclasses.replace(s, parts=()) for s in plan.sides))
+
+
+def run_seed(car: str, seed: int) -> int:
+    """The simulator's seed for (car, seed): different cars get different noise and starts."""
+    return int(seed) * 1_000_003 + zlib.crc32(car.encode()) % 1_000_003
+
+
+def run_lockstep(car: str, seed: int, sim_cfg: SimConfig | None = None, mission_file=None,
+                 perception: str = "oracle", noise: OracleNoise = OracleNoise(),
+                 out_dir: str | Path | None = None, max_time_s: float = 400.0,
+                 safety_cfg: SafetyConfig = SafetyConfig(), video: bool = False,
+                 sides: tuple[str, ...] | None = None, camera: dict | None = None,
+                 mission_dt_s: float = MISSION_DT_S, argv: list[str] | None = None) -> dict:
+    """Fly one simulated inspection in lockstep; returns the run's summary (also summary.json)."""
+    if perception != "oracle":
+        raise ValueError(f"--perception {perception!r}: lockstep runs support only 'oracle' for now")
+    sim_cfg = load_sim_config() if sim_cfg is None else sim_cfg
+    if camera:
+        sim_cfg = replace_from_dict(sim_cfg, {"camera": camera}, source="--camera")
+    plan, mcfg = load_mission(mission_file)
+    plan = restrict_sides(plan, sides)
+    start = draw_start(car, run_seed(car, seed), sim_cfg.camera, altitude_m=mcfg.takeoff.altitude_m)
+    out = Path(out_dir) if out_dir is not None else default_run_dir(car, seed)
+    config = {"sim": sim_cfg, "mission": {"file": str(mission_file) if mission_file else None,
+                                          "plan": plan, "config": mcfg},
+              "perception": {"kind": perception, "noise": noise}, "safety": safety_cfg,
+              "runner": {"max_time_s": max_time_s, "mission_dt_s": mission_dt_s, "watchdog_s": WATCHDOG_S,
+                         "video": video, "sides": sides, "start_ned": start}}
+    with RunFolder(out, mode="lockstep", car=car, seed=seed, perception=perception,
+                   config=to_jsonable(config), argv=argv) as log:
+        flight = _Flight(car, seed, sim_cfg, plan, mcfg, noise, safety_cfg, start, log, mission_dt_s)
+        if video:
+            log.open_video(sim_cfg.camera.rate_hz, (sim_cfg.camera.width_px, sim_cfg.camera.height_px))
+        summary = flight.fly(max_time_s)
+        summary["run_dir"] = str(out)
+        log.write_summary(summary)
+        log.outcome = summary["outcome"]
+    return summary
+
+
+class _Flight:
+    """The loop of one lockstep flight and what it accumulates for the summary."""
+
+    def __init__(self, car, seed, sim_cfg, plan, mcfg, noise, safety_cfg, start, log: RunFolder, mission_dt_s):
+        self.car = car
+        self.world = SimWorld(sim_cfg, car, start=start, seed=run_seed(car, seed))
+        self.truth = SimWorldTruth(self.world)
+        self.oracle = OraclePerception(self.truth, car_category(), dataclasses.replace(noise, seed=seed))
+        self.camera = PinholeCamera.from_config(sim_cfg.camera)
+        self.plan, self.mcfg, self.log, self.dt_s = plan, mcfg, log, mission_dt_s
+        self.mission = Mission(plan, mcfg, self.camera, controllers_from_control(self.camera, sim_cfg.camera),
+                               seed=seed)
+        self.safety = SafetyFilter(safety_cfg)
+        self.port = self.world.port
+        self.streamer = SetpointStreamer(self.port, log)
+        self.history = PoseHistory()
+        self.frames: collections.OrderedDict[int, tuple] = collections.OrderedDict()  # index -> (frame, det)
+        self.scores: dict[str, dict] = {}
+        self.hull_key, self.hull = None, None
+        self.min_clearance_m = np.inf
+        self.time_per_state_s: dict[str, float] = collections.defaultdict(float)
+        self.last_reasons: tuple[str, ...] = ()
+        self.started_wall_s = time.perf_counter()
+
+    def fly(self, max_time_s: float) -> dict:
+        world, det, det_pose, next_s = self.world, None, None, 0.0
+        out = None
+        while world.time_s < max_time_s:
+            world.step()
+            now, tel = world.time_s, self.port.telemetry()
+            pose = pose_of(tel)
+            self.history.add(now, pose)
+            for f in self.truth.poll_frames():
+                det = self.oracle.process(f.rgb, f.stamp_s, f.index)
+                det_pose = self.history.at(f.stamp_s)
+                self.frames[f.index] = (f, det)
+                while len(self.frames) > KEEP_FRAMES:
+                    self.frames.popitem(last=False)
+                self.log.video.write(_video_frame(f))
+            for e in world.pop_events():
+                self.log.event({"t_s": e.time_s, "kind": e.kind, "source": "sim", **to_jsonable(e.detail)})
+            self.streamer.send(now)
+            if now + 1e-9 < next_s:
+                continue
+            next_s += self.dt_s
+            out = self._tick(now, tel, pose, det, det_pose)
+            if out.finished:
+                break
+        return self._summary(out, world.time_s >= max_time_s)
+
+    def _tick(self, now, tel, pose, det, det_pose):
+        vehicle = VehicleStatus(tel.armed, tel.landed_state not in (LandedState.ON_GROUND, LandedState.UNDEFINED),
+                                tel.mode == FlightMode.OFFBOARD, tel.battery_remaining_pct)
+        out = self.mission.step(Observation(now, pose, det, det_pose if det is not None else None, vehicle))
+        self.time_per_state_s[out.state] += self.dt_s
+        for e in out.events:
+            self.log.event({"t_s": e.time_s, "source": "mission", **to_jsonable(e.as_dict())})
+        cmd, reasons = out.command, []
+        if cmd is not None:
+            cmd, reasons = self.safety.apply(cmd, pose, self._hull(out.hull_world_m), self.dt_s,
+                                             home_down_m=float(tel.home_position_m[2]))
+        if tuple(r.split(":")[0] for r in reasons) != self.last_reasons:  # rate-limited to changes
+            self.last_reasons = tuple(r.split(":")[0] for r in reasons)
+            self.log.event({"t_s": now, "kind": "safety", "source": "runner", "reasons": reasons})
+        if out.action is Action.CAPTURE:
+            self._capture(now)
+        act(self.port, out.action, now, self.mcfg.takeoff.altitude_m, cmd)
+        offboard = tel.mode == FlightMode.OFFBOARD or out.action is Action.START_OFFBOARD
+        self.streamer.set(cmd if offboard and cmd is not None else None, now)
+        clearance = self.world.clearance_m()
+        self.min_clearance_m = min(self.min_clearance_m, clearance)
+        truth = self.world.vehicle.truth()
+        self.log.tick({"t_s": now, "state": out.state, "part": out.part,
+                       "pose_ned": [*pose.position_m, pose.yaw_rad],
+                       "truth_ned": [*truth.position_m, yaw_of(truth.R_world_body)],
+                       "cmd": None if cmd is None else cmd.as_array(),
+                       "cmd_raw": None if out.command is None else out.command.as_array(),
+                       "feature_error": out.feature_error, "clearance_m": clearance, "safety": reasons})
+        return out
+
+    def _hull(self, hull_world_m):
+        """A ConvexHullDistance of the mission's hull estimate, rebuilt only when it changes."""
+        if hull_world_m is None:
+            return None
+        key = (hull_world_m.shape, hash(np.asarray(hull_world_m).tobytes()))
+        if key != self.hull_key:
+            self.hull_key, self.hull = key, ConvexHullDistance(hull_world_m)
+        return self.hull
+
+    def _capture(self, now_s: float) -> None:
+        """Save the frame the mission converged on; score it at that frame's TRUE camera pose."""
+        part, index = self.mission.part, self.mission.last_frame_index
+        f, det = self.frames.get(index, (None, None))
+        target = next(p.area_pct for s in self.plan.sides for p in s.parts if p.name == part)
+        if f is None:
+            self.log.event({"t_s": now_s, "kind": "capture_missing", "source": "runner", "part": part,
+                            "frame_index": index})
+            return
+        score = score_capture(self.world, f.T_world_cam, part, target)
+        m = self.mission.last_part_measurement
+        mask = det.mask_of(car_category().instance_id(part))
+        meta = {"t_s": f.stamp_s, "frame_index": f.index, "pose_ned": [*self.history.at(f.stamp_s).position_m,
+                                                                       self.history.at(f.stamp_s).yaw_rad],
+                "area_pct": None if m is None else m.area_pct,
+                "centroid_offset": None if m is None else m.centroid_offset_pct / 100.0,
+                "area_target_pct": target, "truth": score.as_dict()}
+        path = self.log.capture(part, f.rgb, mask, meta)
+        self.scores[part] = {**score.as_dict(), "image": str(path.relative_to(self.log.path)),
+                             "measured_area_pct": meta["area_pct"], "measured_centroid_offset": meta["centroid_offset"]}
+
+    def _summary(self, out, ran_out: bool) -> dict:
+        m = self.mission
+        if ran_out:
+            outcome = f"aborted: max_time_s {self.world.time_s:.0f} s reached in {m.state}"
+        elif m.abort_reason is not None:
+            outcome = f"aborted: {m.abort_reason}"
+        else:
+            outcome = "completed"
+        parts = []
+        for side in self.plan.sides:
+            for p in side.parts:
+                s = self.scores.get(p.name) or {**not_captured(p.name, p.area_pct).as_dict(), "image": None}
+                parts.append({"name": p.name, "side": side.name, "converged_source": "simulator", **s})
+        gaps = np.asarray(self.streamer.gaps_s)
+        return {"outcome": outcome, "car": self.car, "duration_s": self.world.time_s,
+                "mission_time_s": self.world.time_s, "wall_time_s": time.perf_counter() - self.started_wall_s,
+                "collisions": self.world.collision_count, "min_clearance_m": self.min_clearance_m,
+                "parts": parts, "setpoint_gap_p99_ms": float(np.percentile(gaps, 99) * 1e3) if gaps.size else None,
+                "time_per_state_s": dict(self.time_per_state_s), "final_state": m.state,
+                "captured": list(m.progress.captured), "skipped": list(m.progress.skipped)}
+
+
+def _video_frame(f):
+    from .video import Frame
+
+    return Frame(f.rgb, f.stamp_s, f.index)
