@@ -1,0 +1,156 @@
+"""What one mission tick does, the same for the real-time and the lockstep runner (DESIGN: "Lockstep
+and real time must run the same mission code; only the clock, the link and the video source differ").
+
+- :func:`vehicle_status` / :func:`build_observation`: telemetry + the newest detections paired with
+  the odometry at their capture time -> ``mission.Observation``;
+- :func:`safe_command`: the mission's command through ``control.safety.SafetyFilter``;
+- :func:`perform_action`: a one-shot ``mission.Action`` on any ``VehicleLink`` (async: MavsdkLink
+  and SimLink alike), returning the run-log events it caused (a refusal is an event, not a crash);
+- :class:`ReasonLog`: safety reasons logged on change only (rate-limited to state changes);
+- :func:`tick_record`: one ``ticks.jsonl`` line of the run-folder contract;
+- :func:`part_entries`: the ``parts`` of ``summary.json`` from the captures.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from control.safety import SafetyFilter
+from control.types import PoseNed, VelocityBodyFrd
+from mission.observation import Action, MissionOutput, Observation, VehicleStatus
+
+from .links import LinkError, OffboardRejected
+from .scoring import is_converged
+from .telemetry import LinkFlightMode, VehicleTelemetry
+
+
+def vehicle_status(tel: VehicleTelemetry, operator_abort: bool = False) -> VehicleStatus:
+    battery = tel.battery_pct if math.isfinite(tel.battery_pct) else 100.0  # unknown: do not abort on it
+    return VehicleStatus(armed=tel.armed, in_air=tel.in_air, offboard_active=tel.flight_mode == LinkFlightMode.OFFBOARD,
+                         battery_pct=battery, link_ok=tel.link_alive, operator_abort=operator_abort)
+
+
+def build_observation(time_s: float, tel: VehicleTelemetry, detections=None, pose_at_capture: PoseNed | None = None,
+                      operator_abort: bool = False) -> Observation:
+    """The mission's input; detections without a pose at their capture time are withheld."""
+    if pose_at_capture is None:
+        detections = None
+    return Observation(time_s, tel.pose, detections, pose_at_capture, vehicle_status(tel, operator_abort))
+
+
+def safe_command(safety: SafetyFilter, out: MissionOutput, pose: PoseNed, dt_s: float,
+                 home_down_m: float = 0.0) -> tuple[VelocityBodyFrd | None, list[str]]:
+    """(filtered command or None when the mission does not command, safety reasons)."""
+    if out.command is None:
+        return None, []
+    if not pose.position_m.size or not np.all(np.isfinite(pose.position_m)):
+        return VelocityBodyFrd.zero(), ["no_position: odometry unknown, hover"]
+    return safety.apply(out.command, pose, out.hull_world_m, dt_s, home_down_m=home_down_m)
+
+
+class ReasonLog:
+    """Safety reasons become an event only when the set of limits acting changes."""
+
+    def __init__(self):
+        self._active: tuple[str, ...] = ()
+
+    def update(self, t_s: float, reasons: list[str]) -> dict | None:
+        kinds = tuple(sorted({r.split(":", 1)[0] for r in reasons}))
+        if kinds == self._active:
+            return None
+        self._active = kinds
+        return {"t_s": t_s, "kind": "safety", "limits": list(kinds), "reasons": list(reasons)}
+
+
+async def perform_action(link, action: Action, t_s: float, altitude_m: float) -> list[dict]:
+    """Do ``action`` on ``link``; returns events (``action``, ``action_failed``, ``offboard_rejected``).
+
+    TAKEOFF arms first; START_OFFBOARD sends a zero setpoint and switches (the link does);
+    HOLD leaves offboard to the autopilot's hold (PX4: ``offboard.stop`` is Hold), else ``hold``.
+    CAPTURE is the runner's own business (the frame and its masks), not the link's.
+    """
+    if action in (Action.NONE, Action.CAPTURE):
+        return []
+    try:
+        if action is Action.TAKEOFF:
+            if not link.telemetry().armed:
+                await link.arm()
+            await link.takeoff(altitude_m)
+        elif action is Action.START_OFFBOARD:
+            await link.start_offboard()
+        elif action is Action.HOLD:
+            if link.telemetry().flight_mode == LinkFlightMode.OFFBOARD:
+                await link.stop_offboard()
+            else:
+                await link.hold()
+        elif action is Action.LAND:
+            await link.land()
+        elif action is Action.RETURN:
+            await link.return_to_launch()
+    except OffboardRejected as exc:
+        return [{"t_s": t_s, "kind": "offboard_rejected", "action": action.value, "error": str(exc)}]
+    except LinkError as exc:
+        return [{"t_s": t_s, "kind": "action_failed", "action": action.value, "error": str(exc)}]
+    return [{"t_s": t_s, "kind": "action", "action": action.value}]
+
+
+def _pose_list(pose: PoseNed | None):
+    if pose is None:
+        return None
+    return [pose.north_m, pose.east_m, pose.down_m, pose.yaw_rad]
+
+
+def tick_record(t_s: float, out: MissionOutput, pose: PoseNed, cmd: VelocityBodyFrd | None, reasons: list[str],
+                truth_ned: PoseNed | None = None, clearance_m: float | None = None) -> dict:
+    """One ``ticks.jsonl`` line (the run-folder contract)."""
+    raw = out.command
+    return {"t_s": t_s, "state": out.state, "part": out.part, "pose_ned": _pose_list(pose),
+            "truth_ned": _pose_list(truth_ned),
+            "cmd": None if cmd is None else cmd.as_array().tolist(),
+            "cmd_raw": None if raw is None else raw.as_array().tolist(),
+            "feature_error": out.feature_error, "clearance_m": clearance_m, "safety": list(reasons)}
+
+
+@dataclass(frozen=True)
+class PlannedPart:
+    name: str
+    area_target_pct: float
+
+
+def planned_parts(plan) -> list[PlannedPart]:
+    """Every part of the mission plan, in side order."""
+    return [PlannedPart(p.name, float(p.area_pct)) for s in plan.sides for p in s.parts]
+
+
+def part_entries(plan, captures: list[dict]) -> list[dict]:
+    """``summary.json`` ``parts``: one per planned part, from its (last) capture record.
+
+    A capture record carries the mission's own measurement (``area_pct``, ``centroid_offset``)
+    and, in simulation, the ground truth under ``truth`` (app.scoring.PartScore.as_dict()):
+    ``converged`` comes from the truth when present, else from the measurement.
+    """
+    by_part = {c["part"]: c for c in captures}
+    out = []
+    for p in planned_parts(plan):
+        c = by_part.get(p.name)
+        if c is None:
+            out.append({"name": p.name, "converged": False, "converged_source": "not_captured", "area_pct": None,
+                        "area_target_pct": p.area_target_pct, "centroid_offset": None, "image": None})
+            continue
+        truth = c.get("truth")
+        src = truth if truth else c
+        area, offset = src.get("area_pct"), src.get("centroid_offset")
+        converged = bool(truth["converged"]) if truth else (
+            area is not None and is_converged(area, p.area_target_pct, offset))
+        out.append({"name": p.name, "converged": converged, "converged_source": "truth" if truth else "measured",
+                    "area_pct": area, "area_target_pct": p.area_target_pct, "centroid_offset": offset,
+                    "image": c.get("image")})
+    return out
+
+
+def percentile_ms(gaps_s: list[float], q: float = 99.0) -> float | None:
+    """The ``q``-th percentile of gaps, in milliseconds (None with no gap)."""
+    return None if not gaps_s else float(np.percentile(np.asarray(gaps_s) * 1e3, q))

@@ -1,0 +1,413 @@
+"""The real-time mission runner: ``await run_realtime(link, video, perception_factory, mission, camera,
+safety, run)`` flies one mission on a live vehicle link and video stream (DESIGN "Data flow").
+
+Tasks of one ``asyncio.TaskGroup``:
+
+- frames: the newest frame wins (the source drops and counts the rest); each frame is
+  recorded, remembered briefly for captures, and submitted to the perception worker (a separate,
+  lower-priority process: app/perception_worker.py, where the newest frame wins again);
+- detections: each result's capture stamp is mapped onto the runner's clock
+  (``runner_parts.ClockMap``) and paired with the odometry at that time (``PoseHistory``);
+- ticks: the mission steps at ``tick_hz`` on its own thread (app/mission_tick.py: observation,
+  safety filter, actions), so a hung mission never stops the setpoint stream;
+- setpoints: ``SetpointStreamer`` at >= 20 Hz with its watchdog (stale command -> zero, event);
+- watcher: telemetry into the pose history, flight-mode changes, battery, link loss, a stalled
+  mission, the run's time limit.
+
+Failures the mission handles itself (state ABORT, then land): vehicle left offboard, low
+battery, a short link drop. Failures the runner handles (:meth:`RealtimeRunner.emergency`:
+hover, stop offboard (PX4: Hold), land, wait for the ground): operator abort (SIGINT),
+link lost for ``link_end_s``, offboard refused, a mission stalled for ``stall_s`` or raising,
+the time limit. ``summary.json`` carries ``setpoint_gap_p99_ms``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import logging
+import math
+import signal
+import time
+from dataclasses import dataclass
+from typing import Callable, Protocol
+
+import numpy as np
+
+from control.geometry import PinholeCamera
+from control.safety import SafetyFilter
+from control.types import PoseNed
+from mission.observation import Action, MaskMeasurement
+
+from .mission_tick import (ReasonLog, build_observation, part_entries, percentile_ms, perform_action, safe_command,
+                           tick_record)
+from .perception_worker import PerceptionUnavailable, PerceptionWorker
+from .runner_parts import ClockMap, FrameRecorderThread, MissionThread, PoseHistory, SetpointStreamer
+from .status import StatusLine, status_text
+from .telemetry import LinkFlightMode
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class RunnerConfig:
+    tick_hz: float = 20.0
+    setpoint_hz: float = 25.0  # >= 20 Hz, on its own timer
+    watchdog_s: float = 0.3  # the mission's command older than this -> zero velocity
+    watch_hz: float = 50.0  # telemetry sampling into the pose history
+    link_end_s: float = 3.0  # telemetry silent this long -> the runner lands and ends
+    stall_s: float = 2.0  # one mission step longer than this -> the runner lands and ends
+    max_duration_s: float = 900.0
+    hover_s: float = 1.0  # emergency: hover this long before landing
+    land_timeout_s: float = 40.0
+    command_timeout_s: float = 5.0
+    keep_frames: int = 45  # recent frames kept for captures
+    record_video: bool = True
+
+
+class TruthMonitor(Protocol):
+    """Ground truth a simulated run has (app/mission_cmd.py builds one from the simulator)."""
+
+    def score(self, frame_index: int, part: str, area_target_pct: float) -> dict | None: ...
+
+    def pose_and_clearance(self, frame_index: int | None) -> tuple[PoseNed | None, float | None]: ...
+
+    def pop_events(self) -> list[dict]: ...  # simulator events, ``time_s`` in simulation seconds
+
+
+class RealtimeRunner:
+    def __init__(self, link, video, perception_factory, mission, camera: PinholeCamera, safety: SafetyFilter,
+                 run, cfg: RunnerConfig = RunnerConfig(), truth: TruthMonitor | None = None,
+                 status: StatusLine | None = None, clock: Callable[[], float] = time.monotonic):
+        self.link, self.video, self.factory, self.mission = link, video, perception_factory, mission
+        self.camera, self.safety, self.run, self.cfg, self.truth = camera, safety, run, cfg, truth
+        self.status = StatusLine() if status is None else status
+        self._clock = clock
+        self.t0 = clock()
+        self.history = PoseHistory()
+        self.clock_map = ClockMap()
+        self.streamer = SetpointStreamer(link.send_velocity_body, self.now, cfg.setpoint_hz, cfg.watchdog_s,
+                                         on_event=self.event)
+        self.reasons = ReasonLog()
+        self.done = asyncio.Event()
+        self.outcome: str | None = None
+        self.emergency_reason: str | None = None
+        self._emergency_task: asyncio.Task | None = None
+        self.worker: PerceptionWorker | None = None
+        self.detections = None  # newest, stamps on the runner clock
+        self.det_by_index: dict[int, object] = {}
+        self.frames: dict[int, object] = {}
+        self.recorder: FrameRecorderThread | None = None
+        self.frames_seen = 0
+        self.latencies_s: list[float] = []
+        self.time_per_state: dict[str, float] = {}
+        self.last_out = None
+        self.mission_start_s: float | None = None
+        self.mission_end_s: float | None = None
+        self.min_clearance_m = math.inf
+        self.collisions = 0
+        self.home_down_m: float | None = None
+        self._mode: LinkFlightMode | None = None
+        self._link_alive = True
+        self._battery_logged = False
+
+    # --- clock and log ------------------------------------------------------------------------
+
+    def now(self) -> float:
+        return self._clock() - self.t0
+
+    def event(self, record: dict) -> None:
+        self.run.event(record)
+        if record["kind"] in ("watchdog", "emergency", "offboard_rejected", "action_failed", "link_lost", "abort"):
+            log.warning("%s", {k: v for k, v in record.items() if k != "t_s"})
+
+    # --- the run ------------------------------------------------------------------------------
+
+    async def run_mission(self) -> dict:
+        self._install_sigint()
+        self.mission_thread = MissionThread(self._clock)
+        try:
+            if self.factory is not None:
+                self.worker = PerceptionWorker(self.factory)
+                await self.worker.start()
+                self.event({"t_s": self.now(), "kind": "perception_ready"})
+            tel = self.link.telemetry()
+            self.home_down_m = tel.pose.down_m if math.isfinite(tel.pose.down_m) else 0.0
+            try:
+                async with asyncio.TaskGroup() as tg:
+                    tasks = [tg.create_task(c, name=n) for n, c in (
+                        ("frames", self._frames()), ("detections", self._detections()),
+                        ("ticks", self._ticks()), ("setpoints", self.streamer.run()), ("watcher", self._watch()))]
+                    await self.done.wait()
+                    for t in tasks:
+                        t.cancel()
+            except* Exception as group:
+                error = group.exceptions[0]
+                self.event({"t_s": self.now(), "kind": "runner_error", "error": f"{type(error).__name__}: {error}"})
+                await self._emergency_now(f"runner error: {type(error).__name__}: {error}")
+        finally:
+            self._remove_sigint()
+            self.mission_thread.close()
+            self.status.done()
+            if self.worker is not None:
+                await self.worker.close()
+            if self.recorder is not None:
+                await asyncio.to_thread(self.recorder.close)
+        return self.summary()
+
+    def request_abort(self, reason: str = "operator abort") -> None:
+        """Operator abort (SIGINT does this): hover, stop offboard, land, end."""
+        self.emergency(reason)
+
+    def emergency(self, reason: str) -> None:
+        if self.emergency_reason is None and not self.done.is_set():
+            self.emergency_reason = reason
+            self._emergency_task = asyncio.get_running_loop().create_task(self._emergency_now(reason))
+
+    async def _emergency_now(self, reason: str) -> None:
+        """Hover, leave offboard (Hold), land, and wait for the ground (unless the link is dead)."""
+        self.emergency_reason = self.emergency_reason or reason
+        self.event({"t_s": self.now(), "kind": "emergency", "reason": reason})
+        self.outcome = f"aborted: {reason}"
+        tel = self.link.telemetry()
+        if self.streamer.streaming:
+            self.streamer.hover(self.now())
+        if tel.link_alive and tel.in_air:
+            if tel.flight_mode == LinkFlightMode.OFFBOARD:
+                await asyncio.sleep(self.cfg.hover_s)  # hover on the zero setpoints first
+            await self._act(Action.HOLD)
+            self.streamer.set(None, self.now())
+            await self._act(Action.LAND)
+            await self.link.wait_for(lambda t: t.landed or not t.link_alive, self.cfg.land_timeout_s)
+        self.streamer.set(None, self.now())
+        self.mission_end_s = self.now()
+        self.done.set()
+
+    async def _act(self, action: Action) -> None:
+        try:
+            events = await asyncio.wait_for(perform_action(self.link, action, self.now(),
+                                                           self.mission.cfg.takeoff.altitude_m),
+                                            self.cfg.command_timeout_s)
+        except TimeoutError:
+            events = [{"t_s": self.now(), "kind": "action_failed", "action": action.value, "error": "timed out"}]
+        for e in events:
+            self.event(e)
+        if events and events[0]["kind"] == "offboard_rejected":
+            self.emergency(f"offboard rejected: {events[0]['error']}")
+
+    # --- tasks --------------------------------------------------------------------------------
+
+    async def _frames(self) -> None:
+        async for frame in self.video:
+            received = self._clock()
+            self.clock_map.observe(frame.stamp_s, received)
+            self.frames_seen += 1
+            if self.cfg.record_video and self.recorder is None:
+                h, w = frame.image.shape[:2]
+                self.recorder = FrameRecorderThread(self.run.open_video(self.camera_rate_hz(), (w, h)))
+            if self.recorder is not None:
+                self.recorder.write(frame)
+            self.frames[frame.index] = frame
+            while len(self.frames) > self.cfg.keep_frames:
+                self.frames.pop(next(iter(self.frames)))
+            if self.worker is not None:
+                self.worker.submit(frame.image, frame.stamp_s, frame.index)
+
+    def camera_rate_hz(self) -> float:
+        return float(getattr(self.video, "rate_hz", 0) or 30.0)
+
+    async def _detections(self) -> None:
+        if self.worker is None:
+            return
+        while True:
+            try:
+                res = await self.worker.get()
+            except PerceptionUnavailable as exc:
+                self.event({"t_s": self.now(), "kind": "perception_failed", "error": str(exc)})
+                return  # the mission sees no detections: it hovers, skips, then lands
+            if res.detections is None or not self.clock_map.ready:
+                continue
+            stamp = self.clock_map.local(res.stamp_s) - self.t0
+            det = dataclasses.replace(res.detections, stamp_s=stamp)
+            self.latencies_s.append(res.received_s - self.t0 - stamp)
+            self.det_by_index[det.frame_index] = det
+            while len(self.det_by_index) > self.cfg.keep_frames:
+                self.det_by_index.pop(next(iter(self.det_by_index)))
+            if self.detections is None or det.frame_index > self.detections.frame_index:
+                self.detections = det
+
+    async def _ticks(self) -> None:
+        period, next_s, last_s = 1.0 / self.cfg.tick_hz, self.now(), None
+        while not self.done.is_set():
+            if self.emergency_reason is None:
+                now = self.now()
+                await self._tick(now, period if last_s is None else now - last_s)
+                last_s = now
+            next_s += period
+            await asyncio.sleep(max(0.0, next_s - self.now()))
+
+    async def _tick(self, now: float, dt_s: float) -> None:
+        tel = self.link.telemetry()
+        det = self.detections
+        pose_cap = None if det is None else self.history.at(det.stamp_s)
+        obs = build_observation(now, tel, det, pose_cap)
+        try:
+            out = await self.mission_thread.call(self.mission.step, obs)
+        except Exception as exc:
+            self.event({"t_s": now, "kind": "mission_error", "error": f"{type(exc).__name__}: {exc}"})
+            self.emergency(f"mission error: {type(exc).__name__}: {exc}")
+            return
+        if self.emergency_reason is not None:  # the step outlived an emergency: ignore it
+            return
+        now = self.now()
+        self.mission_start_s = now if self.mission_start_s is None else self.mission_start_s
+        if self.last_out is not None:
+            self.time_per_state[self.last_out.state] = self.time_per_state.get(self.last_out.state, 0.0) + dt_s
+        self.last_out = out
+        cmd, reasons = safe_command(self.safety, out, tel.pose, max(dt_s, 1e-3), self.home_down_m or 0.0)
+        self.streamer.set(cmd, now)
+        for e in out.events:
+            self.event({"t_s": now, **e.as_dict(), "mission_time_s": e.time_s})
+            if e.kind == "part_captured":
+                await self._capture(e, now)
+        safety_event = self.reasons.update(now, reasons)
+        if safety_event is not None:
+            self.event(safety_event)
+        truth_ned, clearance = self._truth(det)
+        self.run.tick(tick_record(now, out, tel.pose, cmd, reasons, truth_ned, clearance))
+        if out.action is not Action.NONE:
+            asyncio.get_running_loop().create_task(self._act(out.action))
+        speed = float(np.linalg.norm(tel.velocity_ned)) if tel.has_position else 0.0
+        self.status.update(status_text(now, out.state, out.part, out.feature_error, speed,
+                                       tel.flight_mode.value, tel.battery_pct))
+        if out.finished:
+            self.outcome = self.outcome or _outcome_of(self.mission)
+            self.mission_end_s = now
+            self.done.set()
+
+    def _truth(self, det) -> tuple[PoseNed | None, float | None]:
+        if self.truth is None:
+            return None, None
+        for e in self.truth.pop_events():
+            t = e.get("time_s")
+            local = self.clock_map.local(t) - self.t0 if (t is not None and self.clock_map.ready) else self.now()
+            self.event({**e, "t_s": local, "source": "simulator", "sim_time_s": t})
+            self.collisions += e.get("kind") == "collision"
+        pose, clearance = self.truth.pose_and_clearance(None if det is None else det.frame_index)
+        if clearance is not None:
+            self.min_clearance_m = min(self.min_clearance_m, clearance)
+        return pose, clearance
+
+    async def _capture(self, e, now: float) -> None:
+        part, index = e.part, e.data.get("frame_index")
+        frame, det = self.frames.get(index), self.det_by_index.get(index)
+        if frame is None:
+            self.event({"t_s": now, "kind": "capture_failed", "part": part, "frame_index": index,
+                        "error": "the frame is no longer kept"})
+            return
+        target = _target_area(self.mission.plan, part)
+        iid = self.mission.plan.category.instance_id(part)
+        mask = None if det is None else det.mask_of(iid)
+        m = None if mask is None else MaskMeasurement.of(mask, self.camera)
+        pose = None if det is None else self.history.at(det.stamp_s)
+        meta = {"t_s": now, "frame_index": index, "stamp_s": None if det is None else det.stamp_s,
+                "pose_ned": None if pose is None else [pose.north_m, pose.east_m, pose.down_m, pose.yaw_rad],
+                "area_pct": None if m is None else m.area_pct,
+                "centroid_offset": None if m is None else m.centroid_offset_pct / 100.0,
+                "area_target_pct": target,
+                "truth": None if self.truth is None else self.truth.score(index, part, target)}
+        await asyncio.to_thread(self.run.capture, part, frame.image, mask, meta)
+
+    async def _watch(self) -> None:
+        period = 1.0 / self.cfg.watch_hz
+        silent_since = None
+        while not self.done.is_set():
+            now = self.now()
+            tel = self.link.telemetry()
+            if tel.has_position and tel.link_alive:
+                self.history.add(tel.stamp_s - self.t0, tel.pose)  # the link stamps on time.monotonic
+            if tel.flight_mode != self._mode:
+                self.event({"t_s": now, "kind": "flight_mode", "mode": tel.flight_mode.value,
+                            "previous": None if self._mode is None else self._mode.value,
+                            "state": None if self.last_out is None else self.last_out.state})
+                self._mode = tel.flight_mode
+            if tel.link_alive != self._link_alive:
+                self._link_alive = tel.link_alive
+                self.event({"t_s": now, "kind": "link_regained" if tel.link_alive else "link_lost"})
+                silent_since = None if tel.link_alive else now
+            if silent_since is not None and now - silent_since >= self.cfg.link_end_s:
+                self.emergency(f"link lost for {now - silent_since:.1f} s")
+            low = self.mission.cfg.abort.low_battery_pct
+            if not self._battery_logged and math.isfinite(tel.battery_pct) and tel.battery_pct < low:
+                self._battery_logged = True
+                self.event({"t_s": now, "kind": "battery_low", "battery_pct": tel.battery_pct, "threshold_pct": low})
+            busy = self.mission_thread.busy_since_s
+            if busy is not None and self._clock() - busy > self.cfg.stall_s:
+                self.emergency(f"mission stalled for {self._clock() - busy:.1f} s")
+            if now > self.cfg.max_duration_s:
+                self.emergency(f"time limit {self.cfg.max_duration_s:g} s")
+            await asyncio.sleep(period)
+
+    # --- SIGINT --------------------------------------------------------------------------------
+
+    def _install_sigint(self) -> None:
+        try:
+            asyncio.get_running_loop().add_signal_handler(signal.SIGINT, self.request_abort)
+            self._sigint = True
+        except (RuntimeError, ValueError, NotImplementedError):  # not the main thread
+            self._sigint = False
+
+    def _remove_sigint(self) -> None:
+        if self._sigint:
+            asyncio.get_running_loop().remove_signal_handler(signal.SIGINT)
+
+    # --- the end ------------------------------------------------------------------------------
+
+    def summary(self) -> dict:
+        worker = self.worker
+        dropped = int(getattr(self.video, "frames_dropped", 0) or 0) + (worker.frames_dropped if worker else 0)
+        mission_time = (None if self.mission_start_s is None
+                        else (self.mission_end_s or self.now()) - self.mission_start_s)
+        return {
+            "outcome": self.outcome or "aborted: the run ended before the mission did",
+            "duration_s": self.now(),
+            "collisions": self.collisions if self.truth is not None else None,
+            "min_clearance_m": None if not math.isfinite(self.min_clearance_m) else self.min_clearance_m,
+            "parts": part_entries(self.mission.plan, self.run.captures),
+            "setpoint_gap_p99_ms": percentile_ms(self.streamer.gaps_s, 99.0),
+            "setpoint_gap_max_ms": percentile_ms(self.streamer.gaps_s, 100.0),
+            "setpoints_sent": self.streamer.sent,
+            "watchdog_trips": self.streamer.trips,
+            "time_per_state_s": self.time_per_state,
+            "mission_time_s": mission_time,
+            "frames_seen": self.frames_seen,
+            "frames_dropped": dropped,
+            "frames_processed": worker.frames_done if worker else 0,
+            "perception_latency_p50_ms": percentile_ms(self.latencies_s, 50.0),
+            "perception_latency_p99_ms": percentile_ms(self.latencies_s, 99.0),
+            "video_frames_recorded": getattr(self.run.video, "frames_written", 0),
+        }
+
+
+def _target_area(plan, part: str) -> float:
+    return next(float(p.area_pct) for s in plan.sides for p in s.parts if p.name == part)
+
+
+def _outcome_of(mission) -> str:
+    reason = getattr(mission, "abort_reason", None)
+    return f"aborted: {reason}" if reason else "completed"
+
+
+async def run_realtime(link, video, perception_factory, mission, camera: PinholeCamera, safety: SafetyFilter,
+                       run, cfg: RunnerConfig = RunnerConfig(), truth: TruthMonitor | None = None,
+                       status: StatusLine | None = None) -> dict:
+    """Fly ``mission`` on a connected ``link`` and an open ``video``; write summary.json; return it.
+
+    ``perception_factory``: a picklable zero-argument callable building a ``Perception`` in the
+    worker process (None: no perception, the mission never sees a detection).
+    """
+    runner = RealtimeRunner(link, video, perception_factory, mission, camera, safety, run, cfg, truth, status)
+    summary = await runner.run_mission()
+    run.write_summary(summary)
+    run.outcome = summary["outcome"]
+    return summary
