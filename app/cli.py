@@ -76,6 +76,21 @@ def cmd_sim_mission(args) -> int:
                      "available now: `mavinspect sim snapshot|serve|follow|bench`")
 
 
+def cmd_report(args) -> int:
+    from app.report import write_report
+
+    print(f"wrote {write_report(Path(args.run_dir))}")
+    return 0
+
+
+def cmd_replay(args) -> int:
+    from app.replay import format_summary, replay_run
+
+    result = replay_run(Path(args.run_dir), perception=args.perception, out_dir=args.out)
+    print(format_summary(result))
+    return 0
+
+
 def cmd_dataset_synth(args) -> int:
     from sitl.dataset import synth_main
 
@@ -145,6 +160,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     _add_common(p)
     p.set_defaults(func=cmd_sim_bench)
+
+    p = sub.add_parser("report", help="(re)build RUN_DIR/report.html from a run folder")
+    p.add_argument("run_dir", metavar="RUN_DIR")
+    p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser("replay", help="re-run perception and the mission on a run's recorded frames")
+    p.add_argument("run_dir", metavar="RUN_DIR")
+    p.add_argument("--out", metavar="DIR", default=None, help="where replay.json goes (default: RUN_DIR)")
+    p.add_argument("--perception", default="oracle", choices=("oracle", "cnn"),
+                   help="oracle: re-render the truth at the recorded true poses (simulated runs only)")
+    p.set_defaults(func=cmd_replay)
 
     ds = sub.add_parser("dataset", help="training data")
     dssub = ds.add_subparsers(dest="dataset_command", metavar="SUBCOMMAND", required=True)

@@ -1,0 +1,323 @@
+"""Replay a recorded run offline: the same Mission fed the same Observations, compared tick by tick.
+
+``replay_run(run_dir, perception="oracle", out_dir=None) -> dict`` rebuilds the
+mission from the run's ``config.yaml``, reads the recorded frames
+(``video.avi`` + ``video.frames.jsonl`` through app/recording.RecordedVideoSource)
+and runs perception on every frame in order, as the lockstep runner does. Each
+recorded tick of ``ticks.jsonl`` becomes an :class:`mission.Observation`: the
+recorded odometry (``pose_ned``), the detections of the frame the runner gave
+(``frame_index`` when the tick records it, else the newest frame available by
+its stamp plus the camera and perception latency), paired with the odometry at
+that frame's capture stamp (``pose_at_capture`` when recorded, else
+interpolated between ticks: DESIGN "Pitfalls"), and the vehicle status
+(``vehicle`` when recorded, else inferred: in air above 0.15 m of odometry
+altitude, offboard while the recorded state is flown in offboard, operator
+abort at a recorded "operator abort"). Replayed and recorded states, parts and
+commands (``cmd_raw``, the mission's own, before the safety filter) are
+compared, and ``replay.json`` says where they agree and where they diverge.
+
+Oracle perception needs the truth, which is not in the video: its labels and
+keypoints are re-rendered on the simulator's car at the camera pose of the
+recorded ``truth_ned`` at each frame's stamp (the camera mount of the run's
+sim config). A run without ``truth_ned`` (a real flight) cannot be replayed
+with the oracle, and says so.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import bisect
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from config import from_dict
+from config.schema import SimConfig
+from control.geometry import PinholeCamera
+from control.types import PoseNed
+from mission import Mission, Observation, VehicleStatus, load_mission
+from mission.states import build_state_table
+from mission.wiring import controllers_from_control, mount_pose_fn
+from perception.oracle import GroundTruth, OracleNoise, OraclePerception
+
+from .recording import RecordedVideoSource, sidecar_path
+from .report import RunFolderError, load_run
+
+PERCEPTIONS = ("oracle", "cnn")
+REPLAY_JSON = "replay.json"
+IN_AIR_ALTITUDE_M = 0.15
+COMMAND_TOL = 1e-6  # commands equal within this (m/s, rad/s) count as agreeing
+MAX_STRETCHES = 20
+
+
+# --- the run's configuration ---------------------------------------------------------------
+
+
+def _read_config(run_dir: Path) -> dict:
+    path = run_dir / "config.yaml"
+    if not path.is_file():
+        raise RunFolderError(path, "not found (replay rebuilds the mission and camera from it)")
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as exc:
+        raise RunFolderError(path, f"malformed YAML: {exc}") from None
+    if not isinstance(data, dict):
+        raise RunFolderError(path, "expected a mapping at the top level")
+    return data
+
+
+def sim_config_of(cfg: dict, source: str) -> SimConfig:
+    """The run's simulator config (``sim``), or the shipped defaults when the run did not log it."""
+    return from_dict(SimConfig, cfg.get("sim") or {}, source=source, key="sim")
+
+
+def mission_of(cfg: dict, source: str):
+    """(plan, mission config) from ``mission.plan`` + ``mission.config``, or ``mission.file``, or the default."""
+    m = cfg.get("mission") or {}
+    if isinstance(m, dict) and isinstance(m.get("plan"), dict):
+        doc = {k: m["plan"][k] for k in ("category_file", "template_file", "sides") if k in m["plan"]}
+        if m.get("config") is not None:
+            doc["config"] = m["config"]
+        fd, tmp = tempfile.mkstemp(suffix=".yaml", prefix="replay-mission-")
+        try:
+            with os.fdopen(fd, "w") as fh:
+                yaml.safe_dump(doc, fh, sort_keys=False)
+            return load_mission(tmp)
+        except ValueError as exc:
+            raise RunFolderError(source, f"mission: {exc}") from None
+        finally:
+            os.unlink(tmp)
+    if isinstance(m, dict) and m.get("file"):
+        return load_mission(m["file"])
+    return load_mission()
+
+
+def noise_of(cfg: dict, source: str) -> OracleNoise:
+    p = cfg.get("perception") or {}
+    noise = p.get("noise") if isinstance(p, dict) else None
+    return from_dict(OracleNoise, noise or {}, source=source, key="perception.noise")
+
+
+# --- recorded tracks -----------------------------------------------------------------------
+
+
+class PoseTrack:
+    """Poses [n, e, d, yaw] at recorded times, interpolated linearly (yaw unwrapped)."""
+
+    def __init__(self, times_s, poses):
+        self.t = np.asarray(times_s, float)
+        p = np.asarray(poses, float)
+        p[:, 3] = np.unwrap(p[:, 3])
+        self.p = p
+
+    def at(self, t_s: float) -> PoseNed:
+        v = [float(np.interp(t_s, self.t, self.p[:, i])) for i in range(4)]
+        return PoseNed(v[0], v[1], v[2], float(np.angle(np.exp(1j * v[3]))))
+
+
+def _track(ticks: list[dict], key: str) -> PoseTrack | None:
+    rows = [(t["t_s"], t[key]) for t in ticks if isinstance(t.get(key), list) and len(t[key]) >= 4
+            and all(isinstance(v, (int, float)) for v in t[key][:4])]
+    if len(rows) < 2:
+        return None
+    return PoseTrack([r[0] for r in rows], [r[1][:4] for r in rows])
+
+
+class RecordedTruth:
+    """``perception.oracle.TruthProvider`` re-rendering the car at the recorded true camera pose."""
+
+    def __init__(self, world, truth: PoseTrack, camera_pose):
+        from sitl.truth_stream import render_truth  # app may import sitl; only the oracle needs it
+
+        self._render, self.world, self.truth_track, self.camera_pose = render_truth, world, truth, camera_pose
+
+    def truth(self, frame_index: int, stamp_s: float) -> GroundTruth | None:
+        labels, uv, visible = self._render(self.world, self.camera_pose(self.truth_track.at(stamp_s)))
+        return GroundTruth(labels, uv, visible)
+
+
+def make_perception(kind: str, run, sim_cfg: SimConfig, noise: OracleNoise, category):
+    if kind not in PERCEPTIONS:
+        raise ValueError(f"--perception: expected one of {', '.join(PERCEPTIONS)}, got {kind!r}")
+    if kind == "cnn":
+        raise ValueError("--perception cnn: not available yet: the CNN weights are not trained (issue 4)")
+    truth = _track(run.ticks, "truth_ned")
+    if truth is None:
+        raise RunFolderError(run.path / "ticks.jsonl", "no recorded truth (truth_ned): --perception oracle "
+                             "re-renders the truth at the true poses, which only a simulated run records")
+    from sitl.world import SimWorld
+
+    car = run.run.get("car")
+    if not car:
+        raise RunFolderError(run.path / "run.json", "no 'car': the oracle needs the simulated car")
+    car_pose = tuple(run.run.get("car_pose") or (0.0, 0.0, 0.0))
+    world = SimWorld(sim_cfg, car, start=(0.0, 0.0, 0.0), seed=int(run.run.get("seed", 0)), car_pose=car_pose)
+    return OraclePerception(RecordedTruth(world, truth, mount_pose_fn(sim_cfg.camera)), category, noise)
+
+
+# --- the observations ----------------------------------------------------------------------
+
+
+def infer_vehicle(tick: dict, table, operator_abort_s: float | None) -> VehicleStatus:
+    """Vehicle status of a tick that did not record it (see the module docstring)."""
+    if isinstance(tick.get("vehicle"), dict):
+        return from_dict(VehicleStatus, tick["vehicle"], source="ticks.jsonl", key="vehicle")
+    pose = tick["pose_ned"]
+    in_air = -float(pose[2]) > IN_AIR_ALTITUDE_M
+    spec = table.get(str(tick.get("state")))
+    offboard = bool(spec is not None and spec.offboard)
+    abort = operator_abort_s is not None and tick["t_s"] >= operator_abort_s
+    return VehicleStatus(armed=in_air, in_air=in_air, offboard_active=offboard, operator_abort=abort)
+
+
+def _pose(v) -> PoseNed:
+    return PoseNed(*(float(x) for x in v[:4]))
+
+
+async def _frames(video: Path):
+    """Every recorded frame, in order, through RecordedVideoSource."""
+    source = RecordedVideoSource(video)
+    await source.open()
+    try:
+        async for frame in source:
+            yield frame
+    finally:
+        await source.close()
+
+
+async def _replay_ticks(run, mission, perception, latency_s: float, odometry: PoseTrack, table):
+    """Step the mission on every recorded tick; returns per-tick (recorded, replayed) pairs."""
+    frames = _frames(run.path / "video.avi")
+    pending = await anext(frames, None)
+    det, rows, by_index = None, [], bool(run.ticks) and all("frame_index" in t for t in run.ticks)
+    abort_s = next((e["t_s"] for e in run.events if e.get("kind") == "abort"
+                    and e.get("reason") == "operator abort"), None)
+    for tick in run.ticks:
+        t_s = float(tick["t_s"])
+        want = tick.get("frame_index") if by_index else None
+        while pending is not None and ((by_index and want is not None and pending.index <= want)
+                                       or (not by_index and pending.stamp_s + latency_s <= t_s + 1e-9)):
+            det = perception.process(pending.image, pending.stamp_s, pending.index)
+            pending = await anext(frames, None)
+        use = det if (not by_index or (want is not None and det is not None and det.frame_index == want)) else None
+        if by_index and want is None:
+            use = None
+        at_capture = None
+        if use is not None:
+            at_capture = _pose(tick["pose_at_capture"]) if tick.get("pose_at_capture") else odometry.at(use.stamp_s)
+        obs = Observation(t_s, _pose(tick["pose_ned"]), use, at_capture, infer_vehicle(tick, table, abort_s))
+        rows.append((tick, mission.step(obs)))
+    await frames.aclose()
+    return rows
+
+
+# --- comparison ----------------------------------------------------------------------------
+
+
+def _cmd(v) -> np.ndarray | None:
+    return None if v is None else np.asarray(v, float)
+
+
+def compare(rows) -> dict:
+    """Agreement of states/parts/commands and the stretches where the replay diverged."""
+    agree_state, stretches, first, diffs = 0, [], None, []
+    for tick, out in rows:
+        rec, rep = (tick.get("state"), tick.get("part")), (out.state, out.part)
+        same = rec == rep
+        agree_state += same
+        recorded_cmd = _cmd(tick.get("cmd_raw", tick.get("cmd")))
+        replayed_cmd = None if out.command is None else out.command.as_array()
+        if (recorded_cmd is None) != (replayed_cmd is None):
+            diffs.append(np.full(4, np.inf))
+        elif recorded_cmd is not None:
+            diffs.append(np.abs(recorded_cmd - replayed_cmd))
+        if not same:
+            if first is None:
+                first = {"t_s": tick["t_s"], "recorded": list(rec), "replayed": list(rep)}
+            if stretches and stretches[-1]["open"]:
+                stretches[-1]["t1_s"] = tick["t_s"]
+            elif len(stretches) < MAX_STRETCHES:
+                stretches.append({"t0_s": tick["t_s"], "t1_s": tick["t_s"], "recorded": list(rec),
+                                  "replayed": list(rep), "open": True})
+        elif stretches:
+            stretches[-1]["open"] = False
+    for s in stretches:
+        s.pop("open")
+    d = np.asarray(diffs) if diffs else np.zeros((0, 4))
+    finite = np.where(np.isfinite(d), d, np.nan)
+    n = len(rows)
+    return {"ticks": n, "states_agree": agree_state, "state_agreement": agree_state / n if n else 0.0,
+            "first_divergence": first, "divergent_stretches": stretches,
+            "command_presence_mismatches": int(np.sum(~np.isfinite(d[:, 0]))) if len(d) else 0,
+            "command_max_abs_diff": [float(np.nanmax(finite[:, i])) if np.isfinite(finite[:, i]).any() else 0.0
+                                     for i in range(4)],
+            "commands_agree": int(np.sum(np.all(d <= COMMAND_TOL, axis=1))) if len(d) else 0}
+
+
+def _captured(events) -> list[str]:
+    return [e.get("part") for e in events if e.get("kind") == "part_captured"]
+
+
+def replay_run(run_dir: str | Path, perception: str = "oracle", out_dir: str | Path | None = None) -> dict:
+    """Replay ``run_dir`` (see the module docstring); writes ``replay.json`` in ``out_dir`` (default: the run)."""
+    run = load_run(run_dir)
+    if not run.ticks:
+        raise RunFolderError(run.path / "ticks.jsonl", "no tick recorded: nothing to replay")
+    video = run.path / "video.avi"
+    if not video.is_file() or not sidecar_path(video).is_file():
+        raise RunFolderError(video, "not found (with its video.frames.jsonl): replay needs the recorded "
+                             "frames; record the run with video on")
+    source = str(run.path / "config.yaml")
+    cfg = _read_config(run.path)
+    sim_cfg = sim_config_of(cfg, source)
+    plan, mcfg = mission_of(cfg, source)
+    noise = noise_of(cfg, source)
+    odometry = _track(run.ticks, "pose_ned")
+    if odometry is None:
+        raise RunFolderError(run.path / "ticks.jsonl", "fewer than two ticks with pose_ned")
+    percept = make_perception(perception, run, sim_cfg, noise, plan.category)
+    camera = PinholeCamera.from_config(sim_cfg.camera)
+    mission = Mission(plan, mcfg, camera, controllers_from_control(camera, sim_cfg.camera),
+                      seed=int(run.run.get("seed", 0)))
+    latency_s = float(sim_cfg.camera.latency_s) + noise.latency_s
+    rows = asyncio.run(_replay_ticks(run, mission, percept, latency_s, odometry, build_state_table(mcfg)))
+    percept.close()
+    replayed_events = [e.as_dict() for _, out in rows for e in out.events]
+    result = {"run_dir": str(run.path), "perception": perception, "cut_short": run.cut_short,
+              "frame_source": "ticks.frame_index" if all("frame_index" in t for t in run.ticks) else "stamps",
+              "vehicle_source": "ticks.vehicle" if all("vehicle" in t for t in run.ticks) else "inferred",
+              "pose_at_capture_source": ("ticks.pose_at_capture" if all("pose_at_capture" in t for t in run.ticks)
+                                         else "interpolated"),
+              **compare(rows),
+              "recorded_captures": _captured(run.events), "replayed_captures": _captured(replayed_events),
+              "recorded_final_state": run.ticks[-1].get("state"), "replayed_final_state": rows[-1][1].state}
+    out = Path(out_dir) if out_dir is not None else run.path
+    out.mkdir(parents=True, exist_ok=True)
+    (out / REPLAY_JSON).write_text(json.dumps(result, indent=2) + "\n")
+    result["replay_json"] = str(out / REPLAY_JSON)
+    return result
+
+
+def format_summary(r: dict) -> str:
+    """The printed summary of a replay."""
+    lines = [f"replay of {r['run_dir']} with {r['perception']} perception"
+             + (" (the run was CUT SHORT: run.json complete=false)" if r["cut_short"] else ""),
+             f"  {r['ticks']} ticks; state agreement {100 * r['state_agreement']:.1f} % "
+             f"({r['states_agree']}/{r['ticks']}); commands equal on {r['commands_agree']} ticks",
+             f"  frames paired by {r['frame_source']}, vehicle status {r['vehicle_source']}, "
+             f"pose at capture {r['pose_at_capture_source']}",
+             "  max |command difference| fwd/right/down/yaw_rate: "
+             + " / ".join(f"{v:.3g}" for v in r["command_max_abs_diff"]),
+             f"  captures recorded {r['recorded_captures']}, replayed {r['replayed_captures']}",
+             f"  final state recorded {r['recorded_final_state']}, replayed {r['replayed_final_state']}"]
+    fd = r["first_divergence"]
+    lines.append("  no divergence of state or part" if fd is None else
+                 f"  first divergence at t={fd['t_s']:.2f} s: recorded {fd['recorded']}, replayed {fd['replayed']}")
+    for s in r["divergent_stretches"][:5]:
+        lines.append(f"    {s['t0_s']:.2f}-{s['t1_s']:.2f} s: recorded {s['recorded']} vs replayed {s['replayed']}")
+    lines.append(f"  wrote {r.get('replay_json')}")
+    return "\n".join(lines)
