@@ -1,0 +1,21 @@
+# CNN perception (perception/config.py documents every key). Network input sizes travel in the
+# checkpoints; see perception/models/factory.py for the two architectures.
+arch: lite              # lite: the CPU real-time default; paper: the published networks (a GPU)
+weights_dir: weights/{arch}   # keypoints.pt, car_segmenter.pt, part_segmenter.pt
+torch_threads: 2
+category_file: null     # null: config/categories/car.yaml
+crop:
+  pad_frac: 0.1
+  min_car_px: 20
+instances:
+  min_keypoint_conf: 0.3
+  min_component_px: 12
+  max_match_dist_frac: 0.25
+fusion:
+  enabled: true
+  size_px: [320, 240]
+  p_min: 0.02
+  dis_preset: ultrafast
+  max_median_flow_frac: 0.15
+  max_hole_frac: 0.5
+  scene_change_grey: 40.0

@@ -1,0 +1,84 @@
+"""Typed configuration of the CNN perception (``config/perception.yaml``).
+
+Loaded with ``config.loader`` (unknown keys, wrong types and out-of-range values are
+errors naming the file and the key). Network input sizes are not here: they travel in
+each checkpoint (``input_size``), and ``perception.models.default_input_size`` gives
+them for untrained networks.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+from config.loader import bounded, load_file
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+DEFAULT_CONFIG = REPO_ROOT / "config" / "perception.yaml"
+
+
+@dataclass(frozen=True)
+class CropConfig:
+    """The cascade's car crop (paper sec. 7.1.1): the stage-1 box, padded and squared."""
+
+    pad_frac: float = bounded(0.1, lo=0.0, hi=1.0)
+    # Fewer car pixels than this (at the stage-1 input size) means "no car in the frame".
+    min_car_px: int = bounded(20, lo=1)
+
+
+@dataclass(frozen=True)
+class InstanceConfig:
+    """Splitting semantic classes into part instances (``perception/instances.py``)."""
+
+    min_keypoint_conf: float = bounded(0.3, lo=0.0, hi=1.0)
+    # Connected components smaller than this (pixels of the labelled frame) are noise: read as body.
+    min_component_px: int = bounded(12, lo=1)
+    # A component further than this (fraction of the car box diagonal) from every keypoint of its
+    # class stays unresolved (read as body).
+    max_match_dist_frac: float = bounded(0.25, lo=0.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class FusionConfig:
+    """Multiview log-odds fusion (paper sec. 7.1.3, eq. 8-10; ``perception/fusion.py``)."""
+
+    enabled: bool = True
+    # Where the per-pixel class log-probabilities live and the optical flow runs (width, height).
+    size_px: tuple[int, int] = bounded((320, 240), lo=16)
+    # Fused probabilities are clamped to [p_min, 1]: no class becomes impossible, none certain forever.
+    p_min: float = bounded(0.02, lo=1e-6, hi=0.5, lo_open=True)
+    dis_preset: Literal["ultrafast", "fast", "medium"] = "ultrafast"
+    # Reset (start from the current frame) when the median flow exceeds this fraction of the width,
+    # when more than ``max_hole_frac`` of the warped frame has no source pixel, or when the mean
+    # absolute grey difference between the warped previous and the current frame exceeds
+    # ``scene_change_grey`` (0-255).
+    max_median_flow_frac: float = bounded(0.15, lo=0.0, lo_open=True)
+    max_hole_frac: float = bounded(0.5, lo=0.0, hi=1.0)
+    scene_change_grey: float = bounded(40.0, lo=0.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class PerceptionConfig:
+    """What ``CnnPerception`` runs: which network size, its weights, the threads, the stages' knobs."""
+
+    arch: Literal["lite", "paper"] = "lite"
+    # Folder of keypoints.pt, car_segmenter.pt (stage 1) and part_segmenter.pt (stage 2); "{arch}"
+    # is replaced by the arch; relative paths are relative to the repository root.
+    weights_dir: str = "weights/{arch}"
+    # torch.set_num_threads: the 2 cores of the target computer; the inference worker owns them.
+    torch_threads: int = bounded(2, lo=1, hi=256)
+    # None: the shipped car category (config/categories/car.yaml).
+    category_file: str | None = None
+    crop: CropConfig = field(default_factory=CropConfig)
+    instances: InstanceConfig = field(default_factory=InstanceConfig)
+    fusion: FusionConfig = field(default_factory=FusionConfig)
+
+    def weights_path(self, arch: str | None = None) -> Path:
+        path = Path(self.weights_dir.replace("{arch}", arch or self.arch))
+        return path if path.is_absolute() else REPO_ROOT / path
+
+
+def load_perception_config(path: str | Path | None = None) -> PerceptionConfig:
+    """``config/perception.yaml`` (or ``path``) as a PerceptionConfig."""
+    return load_file(PerceptionConfig, DEFAULT_CONFIG if path is None else path)
