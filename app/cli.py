@@ -72,8 +72,15 @@ def cmd_sim_bench(args) -> int:
 
 
 def cmd_sim_mission(args) -> int:
-    raise UsageError("the inspection mission (`mavinspect sim` with no subcommand) is not built yet; "
-                     "available now: `mavinspect sim snapshot|serve|follow|bench`")
+    from app.mission_cmd import cmd_sim
+
+    return cmd_sim(args)
+
+
+def cmd_fly(args) -> int:
+    from app.mission_cmd import cmd_fly as fly
+
+    return fly(args)
 
 
 def cmd_report(args) -> int:
@@ -113,6 +120,10 @@ def build_parser() -> argparse.ArgumentParser:
     sim.set_defaults(func=cmd_sim_mission)
     sim.add_argument("--car", default="sedan", help="shipped car name or car YAML path")
     sim.add_argument("--seed", type=int, default=0)
+    sim.add_argument("--perception", choices=("oracle", "cnn"), default="oracle",
+                     help="ground-truth oracle from the simulator (default) or the CNNs")
+    sim.add_argument("--out", metavar="DIR", help="run folder (default runs/YYYYmmdd-HHMMSS-<car>-s<seed>/)")
+    sim.add_argument("--config", metavar="FILE", help="simulator YAML (default: config/sim.yaml)")
     simsub = sim.add_subparsers(dest="sim_command", metavar="SUBCOMMAND")
 
     p = simsub.add_parser("snapshot", help="write what the drone's camera sees at a pose")
@@ -171,6 +182,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--perception", default="oracle", choices=("oracle", "cnn"),
                    help="oracle: re-render the truth at the recorded true poses (simulated runs only)")
     p.set_defaults(func=cmd_replay)
+
+    p = sub.add_parser("fly", help="fly the inspection on a real drone or PX4 SITL (MAVLink + video)")
+    p.add_argument("--connect", default="udpin://0.0.0.0:14540", metavar="URL",
+                   help="MAVSDK connection URL (default udpin://0.0.0.0:14540, PX4 SITL's offboard link)")
+    p.add_argument("--video", required=True, metavar="URL", help="video URL (RTSP, udp://, http MJPEG, file, device)")
+    p.add_argument("--mjpeg", action="store_true", help="read an http:// MJPEG stream natively (keeps X-Timestamp)")
+    p.add_argument("--config", metavar="FILE", help="fly YAML: camera, mission_file, safety, runner")
+    p.add_argument("--perception", choices=("oracle", "cnn"), default="cnn",
+                   help="the CNNs (the oracle exists only in the simulator)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", metavar="DIR", help="run folder (default runs/YYYYmmdd-HHMMSS-drone-s<seed>/)")
+    p.set_defaults(func=cmd_fly)
 
     ds = sub.add_parser("dataset", help="training data")
     dssub = ds.add_subparsers(dest="dataset_command", metavar="SUBCOMMAND", required=True)

@@ -63,6 +63,7 @@ class RunnerConfig:
     command_timeout_s: float = 5.0
     keep_frames: int = 45  # recent frames kept for captures
     record_video: bool = True
+    video_fps: float = 30.0  # frame rate written into video.avi (the camera's)
 
 
 class TruthMonitor(Protocol):
@@ -204,7 +205,7 @@ class RealtimeRunner:
             self.frames_seen += 1
             if self.cfg.record_video and self.recorder is None:
                 h, w = frame.image.shape[:2]
-                self.recorder = FrameRecorderThread(self.run.open_video(self.camera_rate_hz(), (w, h)))
+                self.recorder = FrameRecorderThread(self.run.open_video(self.cfg.video_fps, (w, h)))
             if self.recorder is not None:
                 self.recorder.write(frame)
             self.frames[frame.index] = frame
@@ -212,9 +213,6 @@ class RealtimeRunner:
                 self.frames.pop(next(iter(self.frames)))
             if self.worker is not None:
                 self.worker.submit(frame.image, frame.stamp_s, frame.index)
-
-    def camera_rate_hz(self) -> float:
-        return float(getattr(self.video, "rate_hz", 0) or 30.0)
 
     async def _detections(self) -> None:
         if self.worker is None:

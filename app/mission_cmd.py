@@ -1,0 +1,354 @@
+"""``mavinspect sim`` (the README's main job) and ``mavinspect fly``: the inspection mission in real time.
+
+``mavinspect sim [--car NAME|FILE] [--seed S] [--perception oracle|cnn] [--out DIR]`` starts
+``mavinspect sim serve`` as a child process (free ports, ``--truth`` for the oracle, the start
+pose of ``app.start_pose.draw_start(seed)``, its truth events into the run folder), then flies
+exactly what a real drone would be flown with: ``MavsdkLink`` over UDP MAVLink, the MJPEG
+stream with its capture stamps, perception in a worker process (the oracle reads the
+simulator's truth stream), ``app.runner.run_realtime``. The child is stopped with SIGINT
+(then SIGTERM) at the end, whatever happened.
+
+``mavinspect fly --connect URL --video URL [--config FILE]`` is the same path on a real drone
+or PX4 SITL: only the link URL, the video source and the perception differ (no oracle there).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import dataclasses
+import functools
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from config import CameraConfig, ConfigError, SimConfig, from_dict, load_sim_config, read_yaml
+from control.geometry import PinholeCamera, rot_z
+from control.safety import SafetyConfig, SafetyFilter
+from control.types import PoseNed
+
+from .perception_worker import CNN_UNAVAILABLE, PerceptionUnavailable, cnn_perception, stream_oracle
+from .runner import RunnerConfig, run_realtime
+from .status import summary_text
+
+READY_LINE = "Ctrl-C to stop"
+SERVE_START_TIMEOUT_S = 30.0
+CONNECT_TIMEOUT_S = 20.0
+
+
+class MissionCommandError(ValueError):
+    """A mission command cannot run; the message says why (the CLI prints it, exit code 2)."""
+
+
+# --- perception choice (the same for sim and fly) ------------------------------------------
+
+
+def perception_factory(name: str, truth_url: str | None):
+    """The picklable factory of the worker's perception; a clear error when it is not available."""
+    if name == "oracle":
+        if truth_url is None:
+            raise MissionCommandError("--perception oracle needs the simulator's ground truth: it exists only "
+                                      "under `mavinspect sim` (use --perception cnn on a real drone)")
+        return functools.partial(stream_oracle, truth_url)
+    if name == "cnn":
+        try:
+            cnn_perception()  # builds nothing today: there are no trained weights yet
+        except PerceptionUnavailable as exc:
+            raise MissionCommandError(str(exc)) from None
+        return cnn_perception
+    raise MissionCommandError(f"--perception: expected oracle or cnn, got {name!r}")
+
+
+# --- ports and the simulator child ---------------------------------------------------------
+
+
+def free_port(kind: int = socket.SOCK_STREAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@dataclass(frozen=True)
+class SimPorts:
+    mavlink: int
+    gcs: int
+    video: int
+    truth: int
+
+    @staticmethod
+    def free() -> "SimPorts":
+        return SimPorts(free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_DGRAM), free_port(), free_port())
+
+
+def child_sim_config(sim_cfg: SimConfig, ports: SimPorts) -> SimConfig:
+    """The child's config: our free ports, and OS-chosen local ports (never a fixed one that a
+    concurrent run holds)."""
+    mav = dataclasses.replace(sim_cfg.mavlink, offboard_port=ports.mavlink, gcs_port=ports.gcs,
+                              offboard_local_port=0, gcs_local_port=0)
+    return dataclasses.replace(sim_cfg, mavlink=mav, video=dataclasses.replace(sim_cfg.video, port=ports.video))
+
+
+class SimChild:
+    """``python -m app.cli sim serve ...`` as a child process, its output in ``log_path``."""
+
+    def __init__(self, car: str, start, seed: int, config_file: Path, ports: SimPorts, events_path: Path,
+                 log_path: Path, truth: bool):
+        north, east, yaw_rad = start
+        self.cmd = [sys.executable, "-m", "app.cli", "sim", "serve", "--car", car,
+                    f"--start={north:.4f},{east:.4f},{math.degrees(yaw_rad):.3f}", "--seed", str(seed),
+                    "--config", str(config_file), "--events", str(events_path)]
+        if truth:
+            self.cmd += ["--truth", str(ports.truth)]
+        self.log_path = log_path
+        self.proc: subprocess.Popen | None = None
+
+    def start(self, timeout_s: float = SERVE_START_TIMEOUT_S) -> None:
+        self._log = open(self.log_path, "w")
+        root = str(Path(__file__).resolve().parent.parent)
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")])))
+        self.proc = subprocess.Popen(self.cmd, stdout=self._log, stderr=subprocess.STDOUT, env=env, cwd=root,
+                                     start_new_session=True)  # our SIGINT is for us; we stop it ourselves
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            if self.proc.poll() is not None:
+                raise MissionCommandError(f"the simulator exited with code {self.proc.returncode} while starting:\n"
+                                          + self.tail())
+            if READY_LINE in self.log_path.read_text(errors="replace"):
+                return
+            time.sleep(0.1)
+        self.stop()
+        raise MissionCommandError(f"the simulator did not start within {timeout_s:g} s:\n" + self.tail())
+
+    def tail(self, lines: int = 15) -> str:
+        return "\n".join(self.log_path.read_text(errors="replace").splitlines()[-lines:])
+
+    def stop(self, timeout_s: float = 10.0) -> int | None:
+        """SIGINT (the child's clean stop), then SIGTERM, then SIGKILL."""
+        p = self.proc
+        if p is None:
+            return None
+        for sig, wait_s in ((signal.SIGINT, timeout_s), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
+            if p.poll() is not None:
+                break
+            p.send_signal(sig)
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                p.wait(wait_s)
+        self._log.close()
+        return p.returncode
+
+
+# --- ground truth of the simulated run -----------------------------------------------------
+
+
+class SimTruth:
+    """``app.runner.TruthMonitor`` from the simulator: the truth stream and the events file.
+
+    Poses: the true camera pose of a frame, back to the body through the mount (heading of the
+    optical axis; the stabilised mount's lever arm rotated by it), in the odometry's local frame
+    (origin = the first true position, as ``sitl.odometry``). Clearance as ``SimWorld.clearance_m``.
+    """
+
+    def __init__(self, stream, car_model, camera_cfg: CameraConfig, drone_radius_m: float,
+                 camera: PinholeCamera, category, events_path: Path):
+        self.stream, self.car, self.camera_cfg = stream, car_model, camera_cfg
+        self.radius_m, self.camera, self.category = drone_radius_m, camera, category
+        self.events_path, self._offset = events_path, 0
+        self.origin_m: np.ndarray | None = None
+
+    def _body(self, T) -> tuple[np.ndarray, float]:
+        T = np.asarray(T, float)
+        z = T[:3, 2]
+        yaw = float(np.arctan2(z[1], z[0]))
+        return T[:3, 3] - rot_z(yaw) @ np.asarray(self.camera_cfg.position_body_m, float), yaw
+
+    def pose_and_clearance(self, frame_index):
+        received = self.stream.received()
+        if not received:
+            return None, None
+        T = self.stream.T_world_cam(received[-1][0] if frame_index is None else frame_index)
+        if T is None:
+            T = self.stream.T_world_cam(received[-1][0])
+        if T is None:
+            return None, None
+        p, yaw = self._body(T)
+        if self.origin_m is None:
+            first = self.stream.T_world_cam(received[0][0])
+            self.origin_m = self._body(first if first is not None else T)[0]
+        local = p - self.origin_m
+        clearance = float(self.car.distance_to_hull_m(p) - self.radius_m)
+        return PoseNed(float(local[0]), float(local[1]), float(local[2]), yaw), clearance
+
+    def score(self, frame_index: int, part: str, area_target_pct: float) -> dict | None:
+        from .scoring import score_labels
+
+        gt = self.stream.truth(frame_index, 0.0)
+        if gt is None:
+            return None
+        return score_labels(gt.instance_labels, self.category.instance_id(part), part, area_target_pct,
+                            self.camera).as_dict()
+
+    def pop_events(self) -> list[dict]:
+        if not self.events_path.exists():
+            return []
+        with open(self.events_path) as fh:
+            fh.seek(self._offset)
+            text = fh.read()
+        complete = text[:text.rfind("\n") + 1]
+        self._offset += len(complete.encode())
+        return [json.loads(line) for line in complete.splitlines() if line.strip()]
+
+
+# --- the commands ----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class FlyConfig:
+    """``mavinspect fly --config FILE``: the drone's camera, the mission file, the safety limits."""
+
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    mission_file: str | None = None
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    runner: RunnerConfig = field(default_factory=RunnerConfig)
+
+
+def _mission(camera_cfg: CameraConfig, seed: int, mission_file=None):
+    from mission.machine import Mission
+    from mission.plan import load_mission
+    from mission.wiring import controllers_from_control
+
+    plan, cfg = load_mission(mission_file)
+    camera = PinholeCamera.from_config(camera_cfg)
+    return Mission(plan, cfg, camera, controllers_from_control(camera, camera_cfg), seed=seed), camera
+
+
+def _config_record(args, **parts) -> dict:
+    from .runlog import to_jsonable
+
+    cli = {k: v for k, v in vars(args).items() if k != "func" and not callable(v)}
+    return {"cli": to_jsonable(cli), **{k: to_jsonable(v) for k, v in parts.items()}}
+
+
+async def _fly(link, video, factory, mission, camera, safety, run, runner_cfg, truth=None) -> dict:
+    """Connect, fly, close: the one path of both commands."""
+    try:
+        await link.connect(timeout_s=CONNECT_TIMEOUT_S)
+        async with video:
+            return await run_realtime(link, video, factory, mission, camera, safety, run, runner_cfg, truth)
+    finally:
+        await link.close()
+
+
+def _finish(run, summary: dict) -> int:
+    from .report import write_report
+
+    run.finish(summary["outcome"])
+    try:
+        write_report(run.path)
+    except Exception as exc:  # the flight's record is complete without its report
+        print(f"mavinspect: report.html not written: {exc}", file=sys.stderr)
+    print(summary_text(summary, run.path), file=sys.stderr)
+    return 0 if summary["outcome"] == "completed" else 1
+
+
+def cmd_sim(args) -> int:
+    """``mavinspect sim``: the whole inspection on the built-in simulator, in real time."""
+    from config.category import car_category
+    from sitl.car import build_car, load_car
+
+    from .link_mavsdk import MavsdkLink
+    from .oracle_truth import StreamTruth
+    from .runlog import RunFolder, default_run_dir
+    from .start_pose import draw_start
+    from .video import MjpegVideoSource
+
+    sim_cfg = load_sim_config(getattr(args, "config", None))
+    ports = SimPorts.free()
+    truth_url = f"http://127.0.0.1:{ports.truth}/truth" if args.perception == "oracle" else None
+    factory = perception_factory(args.perception, truth_url)  # fails fast, before the simulator starts
+    car_model = build_car(load_car(args.car))
+    mission, camera = _mission(sim_cfg.camera, args.seed)
+    start = draw_start(car_model, args.seed, sim_cfg.camera, altitude_m=mission.cfg.takeoff.altitude_m)
+    child_cfg = child_sim_config(sim_cfg, ports)
+    safety_cfg = SafetyConfig()
+    runner_cfg = RunnerConfig(video_fps=sim_cfg.camera.rate_hz)
+    car_name = Path(args.car).stem if args.car.endswith((".yaml", ".yml")) else args.car
+    out = Path(args.out) if args.out else default_run_dir(car_name, args.seed)
+    run = RunFolder(out, mode="realtime", car=car_name, seed=args.seed, perception=args.perception,
+                    config=_config_record(args, sim=child_cfg, start_ned_yaw_rad=start, ports=ports,
+                                          mission_plan=mission.plan, mission=mission.cfg, safety=safety_cfg,
+                                          runner=runner_cfg, perception={"name": args.perception}))
+    (run.path / "sim_config.yaml").write_text(yaml.safe_dump(_config_record(args, sim=child_cfg)["sim"]))
+    child = SimChild(args.car, start, args.seed, run.path / "sim_config.yaml", ports, run.path / "sim_events.jsonl",
+                     run.path / "sim_serve.log", truth=truth_url is not None)
+    print(f"mavinspect sim: car {car_name!r}, seed {args.seed}, start N {start[0]:.2f} E {start[1]:.2f} "
+          f"yaw {math.degrees(start[2]):.1f} deg; run folder {run.path}", file=sys.stderr)
+    truth = None
+    try:
+        child.start()
+        if truth_url is not None:
+            truth = SimTruth(StreamTruth(truth_url), car_model, sim_cfg.camera, sim_cfg.drone.radius_m, camera,
+                             car_category(), run.path / "sim_events.jsonl")
+        link = MavsdkLink(f"udpin://127.0.0.1:{ports.mavlink}")
+        video = MjpegVideoSource(f"http://127.0.0.1:{ports.video}/video", realtime=True)
+        summary = asyncio.run(_fly(link, video, factory, mission, camera, SafetyFilter(safety_cfg), run,
+                                   runner_cfg, truth))
+    except BaseException as exc:
+        run.__exit__(type(exc), exc, exc.__traceback__)
+        raise
+    finally:
+        if truth is not None:
+            truth.stream.close()
+        code = child.stop()
+        if code not in (0, None):
+            print(f"mavinspect: the simulator exited with code {code}; see {child.log_path}", file=sys.stderr)
+    return _finish(run, summary)
+
+
+def load_fly_config(path) -> FlyConfig:
+    if path is None:
+        return FlyConfig()
+    raw = read_yaml(path)
+    return from_dict(FlyConfig, {} if raw is None else raw, source=str(path))
+
+
+def cmd_fly(args) -> int:
+    """``mavinspect fly``: the inspection on a real drone or PX4 SITL (MAVLink + a video URL)."""
+    from .link_mavsdk import MavsdkLink
+    from .runlog import RunFolder, default_run_dir
+    from .video import MjpegVideoSource, OpenCvVideoSource
+
+    cfg = load_fly_config(args.config)
+    factory = perception_factory(args.perception, None)  # no oracle outside the simulator
+    mission, camera = _mission(cfg.camera, args.seed, cfg.mission_file)
+    out = Path(args.out) if args.out else default_run_dir("drone", args.seed)
+    run = RunFolder(out, mode="realtime", car="unknown", seed=args.seed, perception=args.perception,
+                    config=_config_record(args, fly=cfg, mission_plan=mission.plan, mission=mission.cfg))
+    video = (MjpegVideoSource(args.video) if args.video.startswith("http://") and args.mjpeg
+             else OpenCvVideoSource(args.video, realtime=True))
+    try:
+        summary = asyncio.run(_fly(MavsdkLink(args.connect), video, factory, mission, camera,
+                                   SafetyFilter(cfg.safety), run, cfg.runner))
+    except BaseException as exc:
+        run.__exit__(type(exc), exc, exc.__traceback__)
+        raise
+    return _finish(run, summary)
+
+
+def add_mission_options(p, fly: bool = False) -> None:
+    p.add_argument("--perception", choices=("oracle", "cnn"), default="cnn" if fly else "oracle",
+                   help="ground-truth oracle (simulator only) or the CNNs" + ("" if fly else " (default oracle)"))
+    p.add_argument("--out", metavar="DIR", help="run folder (default runs/YYYYmmdd-HHMMSS-<car>-s<seed>/)")
+
+
+__all__ = ["cmd_sim", "cmd_fly", "add_mission_options", "perception_factory", "MissionCommandError", "CNN_UNAVAILABLE",
+           "ConfigError"]
