@@ -18,4 +18,4 @@ fusion:
   dis_preset: ultrafast
   max_median_flow_frac: 0.15
   max_hole_frac: 0.5
-  scene_change_grey: 40.0
+  scene_change_grey: 20.0   # correct warps measured ~2-3, unrelated textures ~36

@@ -55,7 +55,7 @@ class FusionConfig:
     # ``scene_change_grey`` (0-255).
     max_median_flow_frac: float = bounded(0.15, lo=0.0, lo_open=True)
     max_hole_frac: float = bounded(0.5, lo=0.0, hi=1.0)
-    scene_change_grey: float = bounded(40.0, lo=0.0, lo_open=True)
+    scene_change_grey: float = bounded(20.0, lo=0.0, lo_open=True)
 
 
 @dataclass(frozen=True)
