@@ -1,0 +1,153 @@
+"""The three training views of a labelled set (sec. 7.1.1 cascade, sec. 5.1 keypoints).
+
+- :class:`Stage1View`: the full frame at the stage-1 size -> car vs background
+  (``classes="car"``) or the semantic classes (``classes="parts"``).
+- :class:`Stage2View`: the car cropped from its ground-truth box and rescaled
+  -> the semantic part classes at the crop size.
+- :class:`KeypointView`: the same crop -> one Gaussian heatmap per keypoint at
+  1/4 of the crop size (``perception.models.heatmap_targets``), with
+  per-keypoint weights and visibility.
+
+The crop is inference's (``perception.models.common.square_box`` and
+``crop_affine``: a square around the box, padded by ``pad_frac``), then jittered
+by the augmentation. Each item is a dict of numpy arrays; the image stays uint8
+RGB (the collate function applies ``preprocess``). Sample ``i`` of epoch ``e``
+draws from ``np.random.default_rng([seed, e, i])``: reproducible with any
+number of loader workers or DDP ranks.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from config.category import Category
+from perception.models.common import crop_affine, square_box
+from perception.models.hourglass import heatmap_targets
+
+from .augment import NO_AUGMENT, AugmentConfig, box_to_output, draw_spatial, mirror_permutation, photometric, warp_sample
+
+
+@dataclass(frozen=True)
+class CropConfig:
+    """How the car is cut from the frame (as inference does) and which samples are too small to use."""
+
+    pad_frac: float = 0.1
+    min_box_px: float = 8.0  # samples whose car box is smaller on its longer side are skipped
+
+
+class _View:
+    """Common plumbing: the source set, augmentation, seed, epoch and left/right permutations."""
+
+    def __init__(self, source, out_size: tuple[int, int], augment: AugmentConfig = NO_AUGMENT, seed: int = 0):
+        self.source, self.out_size, self.augment, self.seed = source, tuple(out_size), augment, seed
+        self.category: Category = source.category
+        self.instance_perm = mirror_permutation(self.category.instance_names)
+        self.keypoint_perm = mirror_permutation(self.category.keypoint_names)
+        self.lut = self.category.instance_to_class_lut()
+        self.epoch = 0
+        self.positions = self._usable()
+
+    def _usable(self) -> list[int]:
+        return list(range(len(self.source)))
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+
+    def __len__(self) -> int:
+        return len(self.positions)
+
+    def rng(self, i: int) -> np.random.Generator:
+        return np.random.default_rng([self.seed, self.epoch, self.positions[i]])
+
+
+class Stage1View(_View):
+    """Full frame -> (car vs background | semantic classes) at ``out_size`` (width_px, height_px)."""
+
+    def __init__(self, source, out_size, augment=NO_AUGMENT, seed=0, classes: str = "car"):
+        if classes not in ("car", "parts"):
+            raise ValueError(f"stage-1 classes must be 'car' or 'parts', got {classes!r}")
+        self.classes = classes
+        super().__init__(source, out_size, augment, seed)
+
+    @property
+    def class_names(self) -> tuple[str, ...]:
+        return ("background", "car") if self.classes == "car" else self.category.classes
+
+    def __getitem__(self, i: int) -> dict:
+        s, rng = self.source[self.positions[i]], self.rng(i)
+        h, w = s.image_rgb.shape[:2]
+        draw = draw_spatial(rng, self.augment, box_to_output((0, 0, w, h), self.out_size), self.out_size)
+        img, lab, _ = warp_sample(s.image_rgb, s.instance_labels, None, draw, self.out_size, self.instance_perm)
+        target = self.lut[lab]
+        if self.classes == "car":
+            target = (target > 0).astype(np.uint8)
+        return {"image": photometric(img, rng, self.augment), "target": target.astype(np.int64)}
+
+
+class _CropView(_View):
+    def __init__(self, source, out_px: int, augment=NO_AUGMENT, seed=0, crop: CropConfig = CropConfig()):
+        self.crop = crop
+        super().__init__(source, (int(out_px), int(out_px)), augment, seed)
+
+    def _usable(self) -> list[int]:
+        keep = []
+        for i in range(len(self.source)):
+            box = self.source.record(i).get("bbox_px")
+            if box and max(box[2] - box[0], box[3] - box[1]) >= self.crop.min_box_px:
+                keep.append(i)
+        return keep
+
+    def _warped(self, i: int):
+        s, rng = self.source[self.positions[i]], self.rng(i)
+        base = crop_affine(square_box(s.bbox_px, self.crop.pad_frac), self.out_size[0])
+        draw = draw_spatial(rng, self.augment, base, self.out_size)
+        img, lab, kp = warp_sample(s.image_rgb, s.instance_labels, s.keypoints_px, draw, self.out_size,
+                                   self.instance_perm, self.keypoint_perm)
+        visible = s.keypoints_visible[self.keypoint_perm] if draw.flipped else s.keypoints_visible
+        return s, draw, photometric(img, rng, self.augment), lab, kp, visible
+
+
+class Stage2View(_CropView):
+    """Car crop -> semantic part classes at the crop size."""
+
+    @property
+    def class_names(self) -> tuple[str, ...]:
+        return self.category.classes
+
+    def __getitem__(self, i: int) -> dict:
+        _, _, img, lab, _, _ = self._warped(i)
+        return {"image": img, "target": self.lut[lab].astype(np.int64)}
+
+
+class KeypointView(_CropView):
+    """Car crop -> (K, h/4, w/4) heatmaps, weights (K,), keypoints in crop pixels and visibility.
+
+    A keypoint that is not visible (occluded, turned away, outside the crop)
+    gets an all-zero heatmap with weight ``invisible_weight``: the network is
+    taught a low peak there, and the peak is its confidence (sec. 5.1).
+    ``box_size_px`` is max(w, h) of the car's box in crop pixels (PCK's reference).
+    """
+
+    def __init__(self, source, out_px, augment=NO_AUGMENT, seed=0, crop: CropConfig = CropConfig(),
+                 sigma_cells: float = 1.0, invisible_weight: float = 1.0):
+        self.sigma_cells, self.invisible_weight = sigma_cells, invisible_weight
+        super().__init__(source, out_px, augment, seed, crop)
+
+    @property
+    def class_names(self) -> tuple[str, ...]:
+        return self.category.keypoint_names
+
+    def __getitem__(self, i: int) -> dict:
+        s, draw, img, _, kp, visible = self._warped(i)
+        n = self.out_size[0]
+        inside = np.isfinite(kp).all(axis=1) & (np.nan_to_num(kp, nan=-1.0) >= -0.5).all(axis=1) & \
+            (np.nan_to_num(kp, nan=n) < n - 0.5).all(axis=1)
+        visible = visible & inside
+        heat = heatmap_targets(kp, visible, n, self.sigma_cells)
+        weights = np.where(visible, 1.0, self.invisible_weight).astype(np.float32)
+        x0, y0, x1, y1 = s.bbox_px
+        box_side = max(x1 - x0, y1 - y0) * float(np.sqrt(abs(np.linalg.det(draw.M[:, :2]))))
+        return {"image": img, "heatmaps": heat, "weights": weights, "keypoints": np.nan_to_num(kp).astype(np.float32),
+                "visible": visible, "box_size_px": np.float32(box_side)}

@@ -1,0 +1,64 @@
+"""``mavinspect train keypoints|segmentation`` options and handler (torch is imported only on run)."""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from pathlib import Path
+
+
+def add_train_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of ``mavinspect train`` (app/cli.py adds the subcommand)."""
+    p.add_argument("kind", choices=("keypoints", "segmentation"), help="which network to train")
+    p.add_argument("--arch", choices=("lite", "paper"), default="lite", help="network size (default lite)")
+    p.add_argument("--data", required=True, type=Path, metavar="DIR",
+                   help="a `mavinspect dataset synth` set, a PASCAL-Part root or a PASCAL3D+ root")
+    p.add_argument("--stage", type=int, choices=(1, 2), default=2,
+                   help="segmentation: 1 = car on the full frame, 2 = parts on the car crop (default 2)")
+    p.add_argument("--out", required=True, type=Path, metavar="DIR", help="checkpoints and log.jsonl go here")
+    p.add_argument("--epochs", type=int, default=10)
+    p.add_argument("--batch", type=int, default=8, help="images per step per process")
+    p.add_argument("--lr", type=float, default=1e-3, help="AdamW learning rate (cosine decay)")
+    p.add_argument("--resume", action="store_true", help="continue from DIR/latest.pt")
+    p.add_argument("--workers", type=int, default=0, help="data-loader worker processes")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch threads per process (default: CPU cores / processes)")
+    p.add_argument("--size", default=None, metavar="WxH", help="input size (default: the arch's)")
+    p.add_argument("--val-fraction", type=float, default=0.15, help="fraction of the cars held out")
+    p.add_argument("--class-weighting", choices=("none", "inverse_sqrt", "median_frequency"), default="none",
+                   help="segmentation loss weights for small parts (logit_bias in the checkpoint undoes "
+                        "their prior shift at inference)")
+    p.add_argument("--stage1-classes", choices=("car", "parts"), default="car",
+                   help="stage-1 targets: car vs background (default) or all classes")
+    p.add_argument("--no-augment", action="store_true", help="train without augmentation")
+    p.add_argument("--steps-per-epoch", type=int, default=None, help="stop each epoch after N steps (smoke runs)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def config_from_args(args):
+    from .config import TrainConfig, parse_size
+
+    return TrainConfig(kind=args.kind, arch=args.arch, data=args.data, out=args.out, stage=args.stage,
+                       epochs=args.epochs, batch=args.batch, lr=args.lr, resume=args.resume, workers=args.workers,
+                       seed=args.seed, threads=args.threads, val_fraction=args.val_fraction,
+                       input_size=parse_size(args.size) if args.size else None, augment=not args.no_augment,
+                       class_weighting=args.class_weighting, stage1_classes=args.stage1_classes,
+                       max_steps_per_epoch=args.steps_per_epoch, progress=not args.quiet,
+                       command=" ".join(["mavinspect", *map(shlex.quote, sys.argv[1:])]))
+
+
+def train_main(args) -> int:
+    from .loop import train
+
+    cfg = config_from_args(args)
+    summary = train(cfg)
+    if summary and summary.get("epoch") is not None:
+        score = {k: summary[k] for k in ("mean_iou", "pixel_accuracy", "pck") if summary.get(k) is not None}
+        print(f"trained {cfg.network} ({cfg.arch}) to epoch {summary['epoch']}: train loss "
+              f"{summary['train_loss']:.4f} {score} -> {cfg.out}/latest.pt, best.pt (epoch {summary['best_epoch']})",
+              file=sys.stderr)
+    else:
+        print(f"nothing to do: {cfg.out}/latest.pt has already reached --epochs {cfg.epochs}", file=sys.stderr)
+    return 0

@@ -1,0 +1,251 @@
+"""The training loop: one network, checkpoints every epoch, the best on held-out cars, resume, log.
+
+Segmentation minimises the pixelwise soft-max loss of eq. 5-6 (cross entropy on
+the logits, optionally class-weighted); keypoints the Euclidean loss of sec. 5.1
+(MSE to the Gaussian heatmaps, summed over every stack: Newell's intermediate
+supervision), each keypoint weighted by its visibility weight. Optimiser AdamW
+with a cosine learning-rate decay over the epochs (the paper's SGD at 3e-5 was
+for fine-tuning from pretrained weights; these nets start from scratch).
+
+Files in ``--out DIR``: ``latest.pt`` (every epoch, with the optimiser state for
+``--resume``), ``best.pt`` (best held-out score: mean part IoU, or PCK@0.1),
+``log.jsonl`` (one JSON object per line, flushed). Checkpoints follow
+``perception.models.checkpoint``; ``meta`` holds the stage, epoch, metrics, class
+weights and ``logit_bias`` (add it to the logits at inference to undo the class
+weighting's prior shift).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch.nn.parallel import DistributedDataParallel
+from torch.utils.data import DataLoader, DistributedSampler
+
+from perception.metrics import mean_iou, per_class_iou, pixel_accuracy
+from perception.models.checkpoint import load_checkpoint, save_checkpoint
+from perception.models.factory import build_keypoint_net, build_segmenter
+from perception.models.hourglass import decode_heatmaps
+
+from . import dist
+from .config import TrainConfig
+from .data import class_frequencies, class_weights, collate, input_size, split_views
+from .progress import TrainProgress
+
+PCK_ALPHA = 0.1
+
+
+class JsonLog:
+    """Append-only JSON lines, flushed per line (rank 0 only)."""
+
+    def __init__(self, path: Path, enabled: bool):
+        self.file = open(path, "a", encoding="utf-8") if enabled else None
+
+    def write(self, **record) -> None:
+        if self.file:
+            self.file.write(json.dumps(record, separators=(",", ":"), default=str) + "\n")
+            self.file.flush()
+
+    def close(self) -> None:
+        if self.file:
+            self.file.close()
+
+
+def train(cfg: TrainConfig) -> dict:
+    """Train the network ``cfg`` names; returns the last epoch's summary (on every rank)."""
+    world = dist.start()
+    try:
+        return _train(cfg, world)
+    finally:
+        dist.stop(world)
+
+
+def _train(cfg: TrainConfig, world: dist.World) -> dict:
+    threads = cfg.threads or dist.default_threads(world)
+    torch.set_num_threads(threads)
+    torch.manual_seed(cfg.seed)
+    out = Path(cfg.out)
+    _check_out(out, cfg.resume)
+    train_view, val_view, split = split_views(cfg)
+    names = tuple(train_view.class_names)
+    model = (build_keypoint_net if cfg.kind == "keypoints" else build_segmenter)(cfg.arch, len(names))
+    weights = _class_weights(cfg, train_view, len(names))
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.epochs, eta_min=cfg.lr * 0.01)
+    state = {"epoch": 0, "step": 0, "best_score": -math.inf, "best_epoch": None}
+    if cfg.resume:
+        state = _resume(cfg, out / "latest.pt", model, opt, sched, names)
+    net = DistributedDataParallel(model) if world.distributed else model
+    sampler = DistributedSampler(train_view, num_replicas=world.size, rank=world.rank, shuffle=True, seed=cfg.seed)
+    loader = DataLoader(train_view, batch_size=cfg.batch, sampler=sampler, num_workers=cfg.workers,
+                        collate_fn=collate, persistent_workers=False)
+    if world.is_main:
+        out.mkdir(parents=True, exist_ok=True)
+    log = JsonLog(out / "log.jsonl", world.is_main)
+    log.write(event="resume" if cfg.resume else "start", network=cfg.network, arch=cfg.arch, world_size=world.size,
+              threads=threads, input_size=list(input_size(cfg)), names=list(names), **split,
+              class_weights=None if weights is None else weights.tolist(), command=cfg.command,
+              epoch=state["epoch"])
+    summary = {}
+    try:
+        for epoch in range(state["epoch"], cfg.epochs):
+            t0 = time.perf_counter()
+            train_view.set_epoch(epoch)
+            sampler.set_epoch(epoch)
+            loss, steps, images = _train_epoch(cfg, net, loader, opt, weights, world, epoch)
+            metrics = evaluate(cfg, model, val_view, names, weights, world) if val_view is not None else {}
+            lr = opt.param_groups[0]["lr"]
+            sched.step()
+            state["step"] += steps
+            score = metrics.get("score", -loss)
+            improved = score > state["best_score"]
+            if improved:
+                state["best_score"], state["best_epoch"] = score, epoch + 1
+            state["epoch"] = epoch + 1
+            summary = {"event": "epoch", "epoch": epoch + 1, "step": state["step"], "train_loss": loss,
+                       "lr": lr, "seconds": round(time.perf_counter() - t0, 3),
+                       "images_per_s": round(images * world.size / max(time.perf_counter() - t0, 1e-9), 2),
+                       **{k: v for k, v in metrics.items() if k != "score"},
+                       "best_epoch": state["best_epoch"]}
+            if world.is_main:
+                _save(cfg, out, model, names, weights, state, summary, opt, sched, split, improved)
+            log.write(**summary)
+            dist.barrier(world)
+    finally:
+        log.close()
+    return summary
+
+
+def _check_out(out: Path, resume: bool) -> None:
+    if resume and not (out / "latest.pt").is_file():
+        raise ValueError(f"--resume: {out / 'latest.pt'} not found (nothing to resume in --out {out})")
+    if not resume and (out / "latest.pt").exists():
+        raise ValueError(f"--out {out}: already holds a training (latest.pt); pass --resume to continue it "
+                         "or choose a new folder")
+
+
+def _class_weights(cfg: TrainConfig, view, num_classes: int) -> np.ndarray | None:
+    if cfg.kind != "segmentation" or cfg.class_weighting == "none":
+        return None
+    return class_weights(class_frequencies(view, num_classes), cfg.class_weighting)
+
+
+def loss_of(cfg: TrainConfig, output, batch: dict, weights: np.ndarray | None) -> torch.Tensor:
+    """Eq. 5-6 (weighted cross entropy) or the heatmap MSE summed over the stacks."""
+    if cfg.kind == "segmentation":
+        w = None if weights is None else torch.as_tensor(weights, dtype=torch.float32)
+        return F.cross_entropy(output, batch["target"], weight=w)
+    target, kw = batch["heatmaps"], batch["weights"][:, :, None, None]
+    return sum((kw * (o - target) ** 2).mean() for o in output)
+
+
+def _train_epoch(cfg, net, loader, opt, weights, world, epoch):
+    net.train()
+    total = len(loader) if cfg.max_steps_per_epoch is None else min(len(loader), cfg.max_steps_per_epoch)
+    bar = TrainProgress(total, f"train {cfg.network} epoch {epoch + 1}/{cfg.epochs}",
+                        enabled=cfg.progress and world.is_main)
+    loss_sum, steps, images = 0.0, 0, 0
+    try:
+        for batch in loader:
+            if steps >= total:
+                break
+            output = net(batch["image"])
+            loss = loss_of(cfg, output, batch, weights)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            loss_sum, steps, images = loss_sum + loss.item(), steps + 1, images + len(batch["image"])
+            bar.update(loss_sum / steps)
+    finally:
+        bar.close()
+    mean = dist.all_sum(world, torch.tensor([loss_sum, steps]))
+    return float(mean[0] / max(mean[1], 1)), steps, images
+
+
+@torch.no_grad()
+def evaluate(cfg: TrainConfig, model, view, names, weights, world: dist.World) -> dict:
+    """Held-out loss and metrics (mean part IoU, pixel accuracy, per-class IoU; or PCK@0.1), all ranks' shards."""
+    model.eval()
+    n = len(names)
+    mine = list(range(world.rank, len(view), world.size))
+    acc = torch.zeros(n * n + 2 if cfg.kind == "segmentation" else 2 * n + 2, dtype=torch.float64)
+    for start in range(0, len(mine), cfg.batch):
+        batch = collate([view[i] for i in mine[start:start + cfg.batch]])
+        output = model(batch["image"])
+        acc[-2] += float(loss_of(cfg, output, batch, weights)) * len(batch["image"])
+        acc[-1] += len(batch["image"])
+        acc[:-2] += _counts(cfg, output, batch, n)
+    acc = dist.all_sum(world, acc)
+    val_loss = float(acc[-2] / max(acc[-1], 1))
+    if cfg.kind == "segmentation":
+        conf = acc[:-2].reshape(n, n).numpy()
+        miou = mean_iou(conf)
+        return {"val_loss": val_loss, "mean_iou": miou, "pixel_accuracy": pixel_accuracy(conf),
+                "per_class_iou": dict(zip(names, per_class_iou(conf))), "score": -math.inf if miou is None else miou}
+    correct, total = acc[:n].numpy(), acc[n:2 * n].numpy()
+    pck = float(correct.sum() / total.sum()) if total.sum() else None
+    return {"val_loss": val_loss, "pck": pck,
+            "per_keypoint_pck": {k: (float(c / t) if t else None) for k, c, t in zip(names, correct, total)},
+            "score": -val_loss if pck is None else pck}
+
+
+def _counts(cfg: TrainConfig, output, batch: dict, n: int) -> torch.Tensor:
+    if cfg.kind == "segmentation":
+        pred, truth = output.argmax(1).ravel(), batch["target"].ravel()
+        return torch.bincount(truth * n + pred, minlength=n * n).to(torch.float64)
+    counts = torch.zeros(2 * n, dtype=torch.float64)
+    for j, heat in enumerate(output[-1]):
+        uv, _ = decode_heatmaps(heat)
+        vis = batch["visible"][j].numpy()
+        dist_px = np.linalg.norm(uv - batch["keypoints"][j].numpy(), axis=1)
+        ok = vis & (dist_px <= PCK_ALPHA * float(batch["box_size_px"][j]))
+        counts[:n] += torch.from_numpy(ok.astype(np.float64))
+        counts[n:] += torch.from_numpy(vis.astype(np.float64))
+    return counts
+
+
+def _meta(cfg: TrainConfig, weights, state: dict, summary: dict, split: dict) -> dict:
+    meta = {"stage": cfg.stage if cfg.kind == "segmentation" else 2, "epoch": state["epoch"],
+            "step": state["step"], "metrics": summary, "best_epoch": state["best_epoch"],
+            "command": cfg.command, "data": str(cfg.data), "pad_frac": cfg.pad_frac, "split": split,
+            "train_config": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()}}
+    if cfg.kind == "keypoints":
+        meta["sigma_cells"] = cfg.sigma_cells
+    else:
+        meta["stage1_classes"] = cfg.stage1_classes if cfg.stage == 1 else None
+    if weights is not None:
+        meta["class_weights"] = weights.tolist()
+        meta["logit_bias"] = (-np.log(weights)).tolist()  # add to the logits at inference
+    return json.loads(json.dumps(meta, default=str))  # plain data only (weights_only loading)
+
+
+def _save(cfg, out, model, names, weights, state, summary, opt, sched, split, improved) -> None:
+    meta = _meta(cfg, weights, state, summary, split)
+    kw = dict(arch=cfg.arch, kind=cfg.kind, names=names, input_size=input_size(cfg))
+    if improved:
+        save_checkpoint(out / "best.pt", model, meta=meta, **kw)
+    resume = {"optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
+              "best_score": state["best_score"], "best_epoch": state["best_epoch"]}
+    save_checkpoint(out / "latest.pt", model, meta={**meta, "resume": resume}, **kw)
+
+
+def _resume(cfg: TrainConfig, path: Path, model, opt, sched, names) -> dict:
+    ckpt = load_checkpoint(path)
+    meta = ckpt["meta"]
+    theirs = (ckpt["arch"], ckpt["kind"], meta.get("stage"), tuple(ckpt["names"]))
+    ours = (cfg.arch, cfg.kind, cfg.stage if cfg.kind == "segmentation" else 2, tuple(names))
+    if theirs != ours:
+        raise ValueError(f"--resume: {path} is a {theirs[:3]} network of {len(theirs[3])} outputs, "
+                         f"not the {ours[:3]} of {len(ours[3])} asked for")
+    model.load_state_dict({k.removeprefix("module."): v for k, v in ckpt["state_dict"].items()})
+    opt.load_state_dict(meta["resume"]["optimizer"])
+    sched.load_state_dict(meta["resume"]["scheduler"])
+    return {"epoch": int(meta["epoch"]), "step": int(meta["step"]),
+            "best_score": float(meta["resume"]["best_score"]), "best_epoch": meta["resume"]["best_epoch"]}
