@@ -53,6 +53,19 @@ KEEP_POSES_S = 2.0  # odometry history for pairing frames with their capture tim
 KEEP_FRAMES = 90  # recent frames kept for captures (3 s at 30 Hz)
 
 
+# The safety filter of simulated flights: clearance of the drone's collision sphere (the sim's
+# drone radius) to the mission's hull estimate. 10 % wheels, 2 % headlights and 1 % mirrors are
+# taken 0.5-1.3 m from the part's face (camera 0.12 m ahead of the centre), so the sphere may
+# come within ~0.3 m of the hull: the margin is 0.12 m, for the hull estimate's error.
+SPHERE_CLEARANCE_M = 0.12
+
+
+def default_safety(sim_cfg: SimConfig, **overrides) -> SafetyConfig:
+    """The SafetyConfig for the simulated drone (its radius from ``sim_cfg.drone``)."""
+    return dataclasses.replace(SafetyConfig(min_clearance_m=SPHERE_CLEARANCE_M,
+                                            drone_radius_m=sim_cfg.drone.radius_m), **overrides)
+
+
 def velocity_setpoint(c: VelocityBodyFrd) -> OffboardSetpoint:
     return OffboardSetpoint(SetpointFrame.BODY_NED, velocity_m_s=(c.forward_m_s, c.right_m_s, c.down_m_s),
                             yaw_rate_rad_s=c.yaw_rate_rad_s)
@@ -150,7 +163,7 @@ def run_seed(car: str, seed: int) -> int:
 def run_lockstep(car: str, seed: int, sim_cfg: SimConfig | None = None, mission_file=None,
                  perception: str = "oracle", noise: OracleNoise = OracleNoise(),
                  out_dir: str | Path | None = None, max_time_s: float = 400.0,
-                 safety_cfg: SafetyConfig = SafetyConfig(), video: bool = False,
+                 safety_cfg: SafetyConfig | None = None, video: bool = False,
                  sides: tuple[str, ...] | None = None, camera: dict | None = None,
                  mission_dt_s: float = MISSION_DT_S, argv: list[str] | None = None) -> dict:
     """Fly one simulated inspection in lockstep; returns the run's summary (also summary.json)."""
@@ -159,6 +172,7 @@ def run_lockstep(car: str, seed: int, sim_cfg: SimConfig | None = None, mission_
     sim_cfg = load_sim_config() if sim_cfg is None else sim_cfg
     if camera:
         sim_cfg = replace_from_dict(sim_cfg, {"camera": camera}, source="--camera")
+    safety_cfg = default_safety(sim_cfg) if safety_cfg is None else safety_cfg
     plan, mcfg = load_mission(mission_file)
     plan = restrict_sides(plan, sides)
     start = draw_start(car, run_seed(car, seed), sim_cfg.camera, altitude_m=mcfg.takeoff.altitude_m)

@@ -5,7 +5,8 @@ Pure: ``SafetyFilter(cfg).apply(cmd, pose, hull_world_m, dt_s) -> (cmd', reasons
 1. speed and yaw-rate limits (one scale factor, so the direction is kept);
 2. each keep-out constraint, as a signed margin ``s`` (metres left before the limit; negative
    once past it) and the unit direction ``n`` toward the limit:
-   - clearance to the car's hull estimate (``control.hull``): ``s = d_hull - min_clearance_m``;
+   - clearance to the car's hull estimate (``control.hull``): ``s = d_hull - drone_radius_m -
+     min_clearance_m`` (clearance of the drone's collision sphere);
    - geofence: a horizontal radius around the car's estimated centre, or a NED box;
    - altitude band: height above home in ``[min_height_m, max_height_m]``.
    The velocity toward a limit is capped at ``min(s / (2 dt), max_speed s / slow_zone_m)``
@@ -35,8 +36,10 @@ class SafetyConfig:
 
     max_speed_m_s: float = bounded(1.0, lo=0.0, lo_open=True, hi=20.0)
     max_yaw_rate_deg_s: float = bounded(30.0, lo=0.0, lo_open=True, hi=720.0)
-    # Minimum distance from the drone's centre to the car's hull estimate (its radius included).
+    # Minimum clearance from the drone's collision sphere (radius ``drone_radius_m``, centred on
+    # the odometry position) to the car's hull estimate; with radius 0, from the drone's centre.
     min_clearance_m: float = bounded(1.0, lo=0.0, hi=20.0)
+    drone_radius_m: float = bounded(0.0, lo=0.0, hi=5.0)
     # Within this distance beyond a limit, the speed toward it ramps down to zero.
     slow_zone_m: float = bounded(1.0, lo=0.0, lo_open=True, hi=50.0)
     push_out_m_s: float = bounded(0.2, lo=0.0, hi=5.0)
@@ -44,7 +47,8 @@ class SafetyConfig:
     geofence_radius_m: float = bounded(15.0, lo=0.5, hi=10000.0)
     # (north_min, north_max, east_min, east_max) in the local NED world; overrides the radius.
     geofence_box_ned_m: tuple[float, float, float, float] | None = None
-    min_height_m: float = bounded(0.5, lo=-1000.0, hi=10000.0)
+    # Wheels are low: a 10 % wheel picture is taken from ~0.5 m above the ground.
+    min_height_m: float = bounded(0.3, lo=-1000.0, hi=10000.0)
     max_height_m: float = bounded(8.0, lo=-1000.0, hi=10000.0)
 
     def __post_init__(self):
@@ -111,6 +115,7 @@ class SafetyFilter:
         out = []
         if hull is not None:
             d, n_out = hull.query(p)
+            d = d - cfg.drone_radius_m  # from the collision sphere
             out.append(_Limit("clearance", d - cfg.min_clearance_m, -n_out,
                               f"{d:.2f} m to the hull (min {cfg.min_clearance_m:.2f} m)"))
         if cfg.geofence_box_ned_m is not None:

@@ -120,3 +120,46 @@ class Controllers:
     corner_waypoints: CornerFn = ellipse_corner_waypoints
     # (induction, keypoint name) -> the keypoint of the placed template in the world, or None
     keypoint_world: Callable[[Any, str], np.ndarray | None] = lambda induction, name: None
+
+
+
+# The faces of the car's hull estimate, corrected by the keypoints that lie on them. A uniformly
+# scaled template misplaces the faces of cars whose proportions differ from the template's
+# (measured on the 12 evaluation cars with exact keypoints: faces off by up to 0.4 m, and by 1 m
+# for a van's rear); each half-axis of the placed hull whose face keypoints were reconstructed is
+# stretched so that the face keeps the template's offset from them.
+FACE_KEYPOINTS = {(0, +1.0): ("headlight_l", "headlight_r"), (0, -1.0): ("taillight_l", "taillight_r"),
+                  (1, -1.0): ("mirror_l", "wheel_lf", "wheel_lb"), (1, +1.0): ("mirror_r", "wheel_rf", "wheel_rb")}
+FACE_STRETCH_LIMITS = (0.7, 1.4)
+
+
+def face_corrected_hull_world(induction: Any, points_world: dict[str, np.ndarray],
+                              keypoint_world: Callable[[Any, str], np.ndarray | None]) -> np.ndarray:
+    """The induced hull with each face (front, back, left, right) moved to its keypoints.
+
+    In the induced car frame (x forward, y right), for a face with reconstructed keypoints K,
+    the face's new position is ``f' = f + mean_K(q_k - p_k)`` along its axis (``q`` the
+    reconstructed keypoint, ``p`` the placed template's); the hull points on that side of the
+    centre are stretched by ``f' / f`` (bounded by ``FACE_STRETCH_LIMITS``).
+    """
+    hull = np.asarray(induction.hull_world_m, dtype=float)
+    T_inv = induction.T_world_template.inverse()
+    h = T_inv.apply(hull)
+    centre = 0.5 * (h.min(axis=0) + h.max(axis=0))
+    out = h.copy()
+    for (axis, sign), names in FACE_KEYPOINTS.items():
+        shifts = []
+        for name in names:
+            p, q = keypoint_world(induction, name), points_world.get(name)
+            if p is not None and q is not None:
+                shifts.append(float(T_inv.apply(np.asarray(q, float))[axis] - T_inv.apply(np.asarray(p, float))[axis]))
+        if not shifts:
+            continue
+        rel = h[:, axis] - centre[axis]
+        face = float(np.max(sign * rel))
+        if face <= 1e-6:
+            continue
+        ratio = float(np.clip((face + sign * np.mean(shifts)) / face, *FACE_STRETCH_LIMITS))
+        side = sign * rel > 0
+        out[side, axis] = centre[axis] + rel[side] * ratio
+    return induction.T_world_template.apply(out)

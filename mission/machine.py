@@ -19,7 +19,7 @@ from control.geometry import PinholeCamera
 from control.types import VelocityBodyFrd
 
 from .behaviours import Behaviours
-from .controllers import Controllers, saturate
+from .controllers import Controllers, face_corrected_hull_world, saturate
 from .observation import Action, MissionEvent, MissionOutput, Observation
 from .plan import MissionConfig, MissionPlan
 from .states import (AFTER_TIMEOUT, LANDING, NEXT, RESUME, RETRY_STEREO, SKIP_PART, SKIP_SIDE,
@@ -71,6 +71,7 @@ class Mission(Behaviours):
         self.now_s = 0.0
         self._events: list[MissionEvent] = []
         self._action = Action.NONE
+        self._hull_key, self._hull = None, None
 
     # --- public ----------------------------------------------------------------------------
 
@@ -115,9 +116,19 @@ class Mission(Behaviours):
         if command is not None:
             command = saturate(command, self.cfg.speeds)
         finished = self.state in TERMINAL and not obs.vehicle.in_air
-        hull = None if self.induction is None else np.asarray(self.induction.hull_world_m)
+        hull = self._hull_estimate()
         return MissionOutput(command, self._action, self._events, self.state, self.part,
                              self.scratch_error, hull, finished, obs.time_s)
+
+    def _hull_estimate(self) -> np.ndarray | None:
+        """The induced hull with its faces moved to the reconstructed keypoints (cached)."""
+        if self.induction is None:
+            return None
+        key = (id(self.induction), tuple(sorted(self.points_world)))
+        if self._hull_key != key:
+            self._hull_key = key
+            self._hull = face_corrected_hull_world(self.induction, self.points_world, self.ctl.keypoint_world)
+        return self._hull
 
     # --- transitions -----------------------------------------------------------------------
 

@@ -166,8 +166,11 @@ def test_reestimation_adds_keypoints_seen_later_from_far_enough():
     assert set(b.doubles.induce_calls[-1]["points"]) == first | added
 
 
-def test_reestimation_is_off_by_default():
-    b = Bench()
+def test_reestimation_is_on_in_the_shipped_mission_and_can_be_turned_off():
+    # On by default since issue 3: re-triangulated face keypoints correct the hull estimate
+    # (mission.controllers.face_corrected_hull_world) before the drone comes close to a part.
+    assert Bench().cfg.induction.reestimate
+    b = Bench(induction={"reestimate": False})
     b.run_to_state("SIDE_PBVS")
     b.keypoint_conf = np.ones(14)  # new keypoints in view, from many places
     b.run_until(lambda o: o.finished)
