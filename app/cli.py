@@ -104,6 +104,18 @@ def cmd_dataset_synth(args) -> int:
     return synth_main(args)
 
 
+def cmd_train(args) -> int:
+    from perception.train.cli import train_main
+
+    return train_main(args)
+
+
+def cmd_eval_perception(args) -> int:
+    from perception.evaluate import eval_main
+
+    return eval_main(args)
+
+
 # --- parser --------------------------------------------------------------------------------
 
 
@@ -208,6 +220,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-grid", action="store_true", help="random views only")
     _add_common(p)
     p.set_defaults(func=cmd_dataset_synth)
+
+    from perception.train.cli import add_train_arguments  # argparse only; torch loads when a run starts
+
+    p = sub.add_parser("train", help="train the keypoint network or a segmenter (one process or torchrun)")
+    add_train_arguments(p)
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("eval-perception", help="score the CNN perception on a held-out set (PCK, IoU)")
+    p.add_argument("--data", required=True, type=Path, metavar="DIR", help="a `mavinspect dataset synth` set")
+    p.add_argument("--out", required=True, type=Path, metavar="FILE.json")
+    p.add_argument("--weights", type=Path, default=None, metavar="DIR",
+                   help="folder of trained checkpoints (default: the perception config's)")
+    p.add_argument("--arch", choices=("lite", "paper"), default=None, help="default: the perception config's")
+    p.add_argument("--fusion", choices=("on", "off", "both"), default="both",
+                   help="multiview fusion on image sequences (single images are scored without)")
+    p.add_argument("--limit", type=int, default=None, help="score only the first N samples")
+    p.add_argument("--threads", type=int, default=None, help="torch threads (default: all cores)")
+    p.set_defaults(func=cmd_eval_perception)
     return parser
 
 
