@@ -110,6 +110,15 @@ def cmd_train(args) -> int:
     return train_main(args)
 
 
+def cmd_eval(args) -> int:
+    from app.eval import camera_overrides, run_eval
+
+    sides = tuple(args.sides.split(",")) if args.sides else None
+    summary = run_eval(Path(args.out), cars=args.cars, seeds=args.seed, jobs=args.jobs, sides=sides,
+                       camera=camera_overrides(args.camera_size, args.camera_rate), max_time_s=args.max_time)
+    return 0 if summary["completed_runs"] == len(summary["runs"]) else 1
+
+
 def cmd_eval_perception(args) -> int:
     from perception.evaluate import eval_main
 
@@ -226,6 +235,19 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("train", help="train the keypoint network or a segmenter (one process or torchrun)")
     add_train_arguments(p)
     p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("eval", help="fly the 12 evaluation cars in lockstep and score every part (tables 6-7)")
+    p.add_argument("--perception", choices=("oracle",), default="oracle", help="ground-truth oracle")
+    p.add_argument("--out", required=True, metavar="DIR", help="DIR/summary.json and one run folder per run")
+    p.add_argument("--cars", nargs="*", metavar="CAR", help="default: the 12 shipped non-template cars")
+    p.add_argument("--seed", type=int, nargs="+", default=[0], metavar="S", help="one run per car and seed")
+    p.add_argument("--jobs", type=int, default=2, help="parallel runs (default 2)")
+    p.add_argument("--sides", default=None, metavar="SIDE,...", help="inspect only these sides' parts")
+    p.add_argument("--camera-size", choices=("default", "small"), default="default",
+                   help="small: 320x240 with the same field of view (faster)")
+    p.add_argument("--camera-rate", type=float, default=None, metavar="HZ", help="camera rate (default 30)")
+    p.add_argument("--max-time", type=float, default=400.0, metavar="S", help="simulated seconds per run")
+    p.set_defaults(func=cmd_eval)
 
     p = sub.add_parser("eval-perception", help="score the CNN perception on a held-out set (PCK, IoU)")
     p.add_argument("--data", required=True, type=Path, metavar="DIR", help="a `mavinspect dataset synth` set")
