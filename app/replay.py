@@ -155,23 +155,31 @@ def make_perception(kind: str, run, sim_cfg: SimConfig, noise: OracleNoise, cate
     if not car:
         raise RunFolderError(run.path / "run.json", "no 'car': the oracle needs the simulated car")
     car_pose = tuple(run.run.get("car_pose") or (0.0, 0.0, 0.0))
-    world = SimWorld(sim_cfg, car, start=(0.0, 0.0, 0.0), seed=int(run.run.get("seed", 0)), car_pose=car_pose)
+    n, e, _, yaw = truth.p[0]  # the drone's true start (outside the car; its geoms are not rendered)
+    world = SimWorld(sim_cfg, car, start=(n, e, yaw), seed=int(run.run.get("seed", 0)), car_pose=car_pose)
     return OraclePerception(RecordedTruth(world, truth, mount_pose_fn(sim_cfg.camera)), category, noise)
 
 
 # --- the observations ----------------------------------------------------------------------
 
 
-def infer_vehicle(tick: dict, table, operator_abort_s: float | None) -> VehicleStatus:
-    """Vehicle status of a tick that did not record it (see the module docstring)."""
+def infer_vehicle(tick: dict, previous_state: str | None, table, aborts: dict) -> VehicleStatus:
+    """Vehicle status of a tick that did not record it (see the module docstring).
+
+    Offboard is on while the state before or after this tick's step is flown in
+    offboard (so OFFBOARD_START's success and DONE's landing replay as recorded),
+    and off from a recorded "vehicle left offboard" abort on.
+    """
     if isinstance(tick.get("vehicle"), dict):
         return from_dict(VehicleStatus, tick["vehicle"], source="ticks.jsonl", key="vehicle")
-    pose = tick["pose_ned"]
-    in_air = -float(pose[2]) > IN_AIR_ALTITUDE_M
-    spec = table.get(str(tick.get("state")))
-    offboard = bool(spec is not None and spec.offboard)
-    abort = operator_abort_s is not None and tick["t_s"] >= operator_abort_s
-    return VehicleStatus(armed=in_air, in_air=in_air, offboard_active=offboard, operator_abort=abort)
+    t_s = float(tick["t_s"])
+    in_air = -float(tick["pose_ned"][2]) > IN_AIR_ALTITUDE_M
+    flown = [table[s].offboard for s in (previous_state, tick.get("state")) if s in table]
+    left_s = aborts.get("vehicle left offboard")
+    offboard = any(flown) and not (left_s is not None and t_s >= left_s)
+    abort_s = aborts.get("operator abort")
+    return VehicleStatus(armed=in_air, in_air=in_air, offboard_active=offboard,
+                         operator_abort=abort_s is not None and t_s >= abort_s)
 
 
 def _pose(v) -> PoseNed:
@@ -194,8 +202,11 @@ async def _replay_ticks(run, mission, perception, latency_s: float, odometry: Po
     frames = _frames(run.path / "video.avi")
     pending = await anext(frames, None)
     det, rows, by_index = None, [], bool(run.ticks) and all("frame_index" in t for t in run.ticks)
-    abort_s = next((e["t_s"] for e in run.events if e.get("kind") == "abort"
-                    and e.get("reason") == "operator abort"), None)
+    aborts: dict[str, float] = {}
+    for e in run.events:
+        if e.get("kind") == "abort" and isinstance(e.get("reason"), str):
+            aborts.setdefault(e["reason"], float(e["t_s"]))
+    previous_state = None
     for tick in run.ticks:
         t_s = float(tick["t_s"])
         want = tick.get("frame_index") if by_index else None
@@ -209,8 +220,9 @@ async def _replay_ticks(run, mission, perception, latency_s: float, odometry: Po
         at_capture = None
         if use is not None:
             at_capture = _pose(tick["pose_at_capture"]) if tick.get("pose_at_capture") else odometry.at(use.stamp_s)
-        obs = Observation(t_s, _pose(tick["pose_ned"]), use, at_capture, infer_vehicle(tick, table, abort_s))
-        rows.append((tick, mission.step(obs)))
+        vehicle = infer_vehicle(tick, previous_state, table, aborts)
+        rows.append((tick, mission.step(Observation(t_s, _pose(tick["pose_ned"]), use, at_capture, vehicle))))
+        previous_state = tick.get("state")
     await frames.aclose()
     return rows
 
@@ -255,7 +267,8 @@ def compare(rows) -> dict:
             "command_presence_mismatches": int(np.sum(~np.isfinite(d[:, 0]))) if len(d) else 0,
             "command_max_abs_diff": [float(np.nanmax(finite[:, i])) if np.isfinite(finite[:, i]).any() else 0.0
                                      for i in range(4)],
-            "commands_agree": int(np.sum(np.all(d <= COMMAND_TOL, axis=1))) if len(d) else 0}
+            "commands_agree": int(np.sum(np.all(d <= COMMAND_TOL, axis=1))) if len(d) else 0,
+            "ticks_with_command": len(d)}
 
 
 def _captured(events) -> list[str]:
@@ -307,7 +320,8 @@ def format_summary(r: dict) -> str:
     lines = [f"replay of {r['run_dir']} with {r['perception']} perception"
              + (" (the run was CUT SHORT: run.json complete=false)" if r["cut_short"] else ""),
              f"  {r['ticks']} ticks; state agreement {100 * r['state_agreement']:.1f} % "
-             f"({r['states_agree']}/{r['ticks']}); commands equal on {r['commands_agree']} ticks",
+             f"({r['states_agree']}/{r['ticks']}); commands equal (within {COMMAND_TOL:g}) on "
+             f"{r['commands_agree']} of {r['ticks_with_command']} ticks with a command",
              f"  frames paired by {r['frame_source']}, vehicle status {r['vehicle_source']}, "
              f"pose at capture {r['pose_at_capture_source']}",
              "  max |command difference| fwd/right/down/yaw_rate: "

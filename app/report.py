@@ -25,6 +25,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import yaml
 
 from .plots import (PALETTE, Marker, Polygon, Series, state_bands, state_colour, time_plot,
                     top_view)
@@ -192,6 +193,22 @@ def _logged_hull(events: list[dict]) -> np.ndarray | None:
     return None
 
 
+def truth_in_odometry_frame(ticks: list[dict]) -> np.ndarray | None:
+    """True (n, e) of every tick in the odometry's frame, the two frames aligned at the first tick
+    where both are finite (the simulator's truth is in its own world; odometry starts at its own origin),
+    so the gap between the curves is the odometry's drift. None without truth."""
+    odo = np.c_[_column(ticks, "pose_ned", 0), _column(ticks, "pose_ned", 1), _column(ticks, "pose_ned", 3)]
+    tru = np.c_[_column(ticks, "truth_ned", 0), _column(ticks, "truth_ned", 1), _column(ticks, "truth_ned", 3)]
+    both = np.flatnonzero(np.all(np.isfinite(odo), axis=1) & np.all(np.isfinite(tru), axis=1))
+    if both.size == 0:
+        return None
+    k = both[0]
+    dyaw = odo[k, 2] - tru[k, 2]
+    c, s = np.cos(dyaw), np.sin(dyaw)
+    rel = tru[:, :2] - tru[k, :2]
+    return np.c_[c * rel[:, 0] - s * rel[:, 1], s * rel[:, 0] + c * rel[:, 1]] + odo[k, :2]
+
+
 def _capture_ne(cap: dict, ticks: list[dict]) -> tuple[float, float] | None:
     pose = cap.get("pose") or cap.get("pose_ned")
     if isinstance(pose, dict) and "north_m" in pose and "east_m" in pose:
@@ -215,7 +232,8 @@ def _header(run: RunData) -> str:
     outcome = s.get("outcome") or r.get("outcome") or ("cut short" if run.cut_short else "unknown")
     rows = [("car", r.get("car")), ("seed", r.get("seed")), ("mode", r.get("mode")),
             ("perception", r.get("perception")), ("outcome", outcome),
-            ("duration [s]", _num(s.get("duration_s"), "{:.1f}")),
+            ("duration [s]", _num(s.get("duration_s"), "{:.1f}") if "duration_s" in s else
+             (f"at least {run.ticks[-1]['t_s']:.1f} (last tick)" if run.ticks else "—")),
             ("mission time [s]", _num(s.get("mission_time_s"), "{:.1f}")),
             ("collisions", s.get("collisions", "—")),
             ("min clearance [m]", _num(s.get("min_clearance_m"), "{:.2f}")),
@@ -251,7 +269,22 @@ def part_rows(run: RunData) -> list[dict]:
         rows.append({"name": c.get("part"), "area_pct": c.get("area_pct"),
                      "area_target_pct": c.get("area_target_pct"), "centroid_offset": off,
                      "converged": None, "converged_source": "no summary.json", "image": c.get("image")})
+    seen = {r["name"] for r in rows}
+    for name, area_pct in planned_parts(run.path):
+        if name not in seen:
+            rows.append({"name": name, "area_target_pct": area_pct, "converged": None,
+                         "converged_source": "not captured (no summary.json)"})
     return rows
+
+
+def planned_parts(run_dir: Path) -> list[tuple[str, float | None]]:
+    """(part, A*) of the mission plan logged in config.yaml (``mission.plan.sides``), if it is there."""
+    try:
+        cfg = yaml.safe_load((run_dir / "config.yaml").read_text()) or {}
+        sides = cfg["mission"]["plan"]["sides"]
+        return [(str(p["name"]), p.get("area_pct")) for s in sides for p in (s.get("parts") or [])]
+    except (OSError, yaml.YAMLError, KeyError, TypeError, AttributeError):
+        return []
 
 
 def _parts_table(run: RunData) -> str:
@@ -262,7 +295,7 @@ def _parts_table(run: RunData) -> str:
     out.append('<table class="grid" id="parts-table"><tr><th>part</th><th>A* [%]</th><th>A [%]</th>'
                '<th>|A - A*| [%]</th><th>centroid offset [% half-image]</th><th>converged</th>'
                '<th>source</th></tr>')
-    errors, conv = [], 0
+    errors, conv, known = [], 0, 0
     for p in rows:
         a, a_star = p.get("area_pct"), p.get("area_target_pct")
         err = abs(a - a_star) if isinstance(a, (int, float)) and isinstance(a_star, (int, float)) else None
@@ -271,6 +304,7 @@ def _parts_table(run: RunData) -> str:
         off = p.get("centroid_offset")
         c = p.get("converged")
         conv += bool(c)
+        known += c is not None
         cls = "ok" if c else ("bad" if c is False else "")
         verdict = "yes" if c else ("no" if c is False else "—")
         out.append(f"<tr class='{cls}'><td>{escape(str(p.get('name')))}</td><td>{_num(a_star)}</td>"
@@ -279,7 +313,7 @@ def _parts_table(run: RunData) -> str:
                    f"<td>{verdict}</td><td>{escape(str(p.get('converged_source') or '—'))}</td></tr>")
     mean_err = _num(float(np.mean(errors)) if errors else None, "{:.4f}")
     out.append(f"<tr class='total'><th>total</th><td></td><td></td><td>mean {mean_err}</td><td></td>"
-               f"<td>{conv} / {len(rows)}</td><td></td></tr></table>")
+               f"<td>{f'{conv} / {len(rows)}' if known else 'unknown'}</td><td></td></tr></table>")
     out.append(f"<p class='crit'>Converged: right part, centroid within {100 * CONVERGED_CENTROID_FRAC:.0f} % "
                f"of the half-image and |A - A*| &le; {CONVERGED_AREA_FRAC} A* (DESIGN, Evaluation).</p>")
     return "\n".join(out)
@@ -310,10 +344,10 @@ def _trajectory(run: RunData) -> str:
     ticks = run.ticks
     paths = [Series(tuple(_column(ticks, "pose_ned", 1)), tuple(_column(ticks, "pose_ned", 0)),
                     "odometry", PALETTE[0], 1.8)]
-    truth_e = _column(ticks, "truth_ned", 1)
-    if any(np.isfinite(truth_e)):
-        paths.append(Series(tuple(truth_e), tuple(_column(ticks, "truth_ned", 0)), "truth", PALETTE[2],
-                            1.4, "5 3"))
+    truth = truth_in_odometry_frame(ticks)
+    if truth is not None:
+        paths.append(Series(tuple(truth[:, 1]), tuple(truth[:, 0]), "truth (aligned at the first tick)",
+                            PALETTE[2], 1.4, "5 3"))
     polygons = []
     hull = _logged_hull(run.events)
     if hull is not None:
