@@ -119,6 +119,12 @@ def cmd_eval(args) -> int:
     return 0 if summary["completed_runs"] == len(summary["runs"]) else 1
 
 
+def cmd_bench_perception(args) -> int:
+    from perception.bench import bench_main
+
+    return bench_main(args)
+
+
 def cmd_eval_perception(args) -> int:
     from perception.evaluate import eval_main
 
@@ -260,6 +266,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--limit", type=int, default=None, help="score only the first N samples")
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: all cores)")
     p.set_defaults(func=cmd_eval_perception)
+
+    bench = sub.add_parser("bench", help="benchmarks")
+    benchsub = bench.add_subparsers(dest="bench_command", metavar="SUBCOMMAND", required=True)
+    p = benchsub.add_parser("perception", help="ms per CNN perception iteration, lite and paper, to a JSON file")
+    p.add_argument("--out", required=True, type=Path, metavar="FILE.json")
+    p.add_argument("--config", metavar="FILE", help="perception YAML (default: config/perception.yaml)")
+    p.add_argument("--iterations", type=int, default=30, help="timed lite iterations (0: skip lite)")
+    p.add_argument("--paper-iterations", type=int, default=3, help="timed paper iterations (0: skip paper)")
+    p.add_argument("--threads", type=int, default=None, help="torch threads (default: the config's torch_threads)")
+    p.add_argument("--no-fusion", action="store_true", help="time without the multiview fusion")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=cmd_bench_perception)
     return parser
 
 
