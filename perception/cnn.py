@@ -1,0 +1,207 @@
+"""The CNN perception: cascade segmentation, keypoints, fusion and part instances for one frame.
+
+DESIGN.md Perception and the paper's sec. 5.1 and 7.1, per frame:
+
+1. stage 1 (``car_segmenter``): the whole frame, resized to the network's input, gives the
+   car probability; its mask (p > 0.5; components of at least a tenth of the largest
+   one) gives the car's box, or "no car" below ``crop.min_car_px`` pixels;
+2. the box, padded and squared (``models.common.square_box``), is cut from the
+   full-resolution frame and resized for each crop network (sec. 7.1.1's zoom-in);
+3. stage 2 (``part_segmenter``) gives part logits on the crop; the keypoint hourglass
+   (``keypoints``) gives 14 heatmaps, decoded to sub-pixel peaks and confidences;
+4. per-pixel class log-probabilities are assembled on the fusion grid
+   (``fusion.size_px``): stage 2 inside the crop, stage 1 (background vs body) outside;
+5. fusion (``flow`` + ``fusion``: eq. 8-10, or ``NoFusion``), arg-max per pixel;
+6. classes split into instances by connected components and keypoints (``instances``);
+   the instance image is scaled to the frame with nearest-neighbour sampling.
+
+``timings_ms`` holds each stage (names above) and ``total``. ``torch.set_num_threads``
+is set to ``torch_threads`` of the configuration: the process is the perception worker
+and owns that many cores.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from torch.nn import functional as F
+
+from config.category import Category, load_category
+
+from .config import PerceptionConfig
+from .fusion import log_softmax, make_fusion
+from .instances import InstanceResolver
+from .models.bundle import Network, NetworkBundle, load_bundle
+from .models.common import CropBox, crop_image, crop_to_frame_px, frame_to_crop_px, preprocess, resize_frame, square_box
+from .models.hourglass import decode_heatmaps
+from .types import Detections
+
+_FLOOR_P = 1e-4  # probability given to classes stage 1 cannot tell apart, before renormalising
+
+
+class CnnPerception:
+    """``perception.types.Perception`` from the networks of ``weights`` (default: ``config.weights_path()``)."""
+
+    def __init__(self, config: PerceptionConfig = PerceptionConfig(),
+                 weights: NetworkBundle | str | Path | None = None,
+                 category: Category | None = None, fusion: bool | None = None):
+        torch.set_num_threads(config.torch_threads)
+        self.config = config
+        self.category = category or load_category(config.category_file)
+        if not isinstance(weights, NetworkBundle):
+            weights = load_bundle(config.weights_path() if weights is None else weights, config.arch)
+        self.nets = weights
+        self._check_names()
+        for net in (weights.keypoints, weights.car, weights.parts):
+            net.model.eval().to(memory_format=torch.channels_last)
+        self.fusion = make_fusion(config.fusion, fusion)
+        self.resolver = InstanceResolver(self.category, config.instances)
+        classes = self.category.classes
+        self.body_class = classes.index("body") if "body" in classes else 1
+        self.stage1_has_parts = tuple(weights.car.names) == tuple(classes)
+
+    def _check_names(self) -> None:
+        cat, nets = self.category, self.nets
+        for net, want, what in ((nets.parts, cat.classes, "class"), (nets.keypoints, cat.keypoint_names, "keypoint")):
+            if tuple(net.names) != tuple(want):
+                raise ValueError(f"{net.source}: the network's {what} names {list(net.names)} are not the "
+                                 f"category's {list(want)}")
+        if nets.car.names[0] != "background":
+            raise ValueError(f"{nets.car.source}: stage-1 classes must start with 'background', got "
+                             f"{list(nets.car.names)}")
+
+    def process(self, image_rgb: np.ndarray, stamp_s: float, frame_index: int) -> Detections:
+        if image_rgb.dtype != np.uint8 or image_rgb.ndim != 3 or image_rgb.shape[2] != 3:
+            raise ValueError(f"CnnPerception: expected an RGB uint8 (H, W, 3) frame, got {image_rgb.dtype} "
+                             f"{image_rgb.shape}")
+        h, w = image_rgb.shape[:2]
+        grid = (min(self.config.fusion.size_px[0], w), min(self.config.fusion.size_px[1], h))
+        k = len(self.category.keypoints)
+        uv, conf = np.full((k, 2), np.nan), np.zeros(k)
+        timer = _Timer()
+        with torch.inference_mode():
+            stage1 = self._run_segmenter(self.nets.car, resize_frame(image_rgb, self.nets.car.input_size))
+            box = self._car_box(stage1, (w, h))
+            log_probs = self._stage1_log_probs(stage1, grid)
+            timer.lap("car_segmenter")
+            if box is not None:
+                part_box = square_box(box, _pad(self.nets.parts, self.config), 8.0)
+                crop = crop_image(image_rgb, part_box, self.nets.parts.input_size[0])
+                self._paste_parts(log_probs, self._run_segmenter(self.nets.parts, crop), part_box, (w, h))
+                timer.lap("part_segmenter")
+                uv, conf = self._keypoints(image_rgb, square_box(box, _pad(self.nets.keypoints, self.config), 8.0))
+                timer.lap("keypoints")
+        fused = self.fusion.update(image_rgb, log_probs)
+        timer.add(self.fusion.timings_ms)
+        inst = self.resolver.resolve(fused.argmax(0).astype(np.uint8), _to_grid(uv, (w, h), grid), conf,
+                                     np.exp(fused.max(0)))
+        labels = cv2.resize(inst.labels, (w, h), interpolation=cv2.INTER_NEAREST)
+        timer.lap("instances")
+        return Detections(frame_index, stamp_s, (w, h), labels, uv, conf, car_box_px=_box_of(inst.labels, (w, h)),
+                          instance_conf=inst.conf, timings_ms=timer.done())
+
+    def close(self) -> None:
+        self.fusion.reset()
+
+    # --- stages ------------------------------------------------------------------------------
+
+    def _run_segmenter(self, net: Network, image: np.ndarray) -> torch.Tensor:
+        """(C, h, w) logits (with the checkpoint's logit bias) of ``image`` at the network's input."""
+        x = preprocess(image).contiguous(memory_format=torch.channels_last)
+        logits = net.model(x)[0]
+        return logits if net.logit_bias is None else logits + net.logit_bias.view(-1, 1, 1)
+
+    def _car_box(self, logits: torch.Tensor, frame_wh: tuple[int, int]):
+        """The frame box (x0, y0, x1, y1) of the stage-1 car mask, or None below ``min_car_px``."""
+        car = (logits.argmax(0) != 0).numpy().astype(np.uint8)
+        if int(car.sum()) < self.config.crop.min_car_px:
+            return None
+        n, _, stats, _ = cv2.connectedComponentsWithStats(car, connectivity=8)
+        areas = stats[1:, cv2.CC_STAT_AREA]
+        keep = stats[1:][areas >= 0.1 * areas.max()]
+        x0, y0 = keep[:, 0].min(), keep[:, 1].min()
+        x1, y1 = (keep[:, 0] + keep[:, 2]).max(), (keep[:, 1] + keep[:, 3]).max()
+        sx, sy = frame_wh[0] / car.shape[1], frame_wh[1] / car.shape[0]
+        return x0 * sx, y0 * sy, x1 * sx, y1 * sy
+
+    def _stage1_log_probs(self, logits: torch.Tensor, grid: tuple[int, int]) -> np.ndarray:
+        """(C, H, W) class log-probabilities on the fusion grid from stage 1 alone."""
+        lp = F.interpolate(logits[None], size=(grid[1], grid[0]), mode="bilinear", align_corners=False)[0].numpy()
+        lp = log_softmax(lp)
+        if self.stage1_has_parts:
+            return lp
+        c = len(self.category.classes)
+        out = np.full((c,) + lp.shape[1:], np.log(_FLOOR_P), np.float32)
+        out[0] = lp[0]
+        out[self.body_class] = np.log(np.clip(1.0 - np.exp(lp[0]), _FLOOR_P, 1.0))
+        return log_softmax(out)
+
+    def _paste_parts(self, log_probs: np.ndarray, logits: torch.Tensor, box: CropBox, frame_wh) -> None:
+        """Write stage 2's log-probabilities over the grid cells whose centres fall in the crop."""
+        _, gh, gw = log_probs.shape
+        size = logits.shape[-1]
+        cols = frame_to_crop_px(np.stack([_grid_to_frame(np.arange(gw), frame_wh[0], gw), np.zeros(gw)], -1), box,
+                                size)[:, 0]
+        rows = frame_to_crop_px(np.stack([np.zeros(gh), _grid_to_frame(np.arange(gh), frame_wh[1], gh)], -1), box,
+                                size)[:, 1]
+        gx, gy = (2 * cols + 1) / size - 1, (2 * rows + 1) / size - 1
+        ci, ri = np.flatnonzero(np.abs(gx) <= 1), np.flatnonzero(np.abs(gy) <= 1)
+        if len(ci) == 0 or len(ri) == 0:
+            return
+        sample = torch.from_numpy(np.stack(np.meshgrid(gx[ci], gy[ri]), -1).astype(np.float32))[None]
+        part = F.grid_sample(logits[None].float(), sample, mode="bilinear", align_corners=False)[0].numpy()
+        log_probs[:, ri[0]:ri[-1] + 1, ci[0]:ci[-1] + 1] = log_softmax(part)
+
+    def _keypoints(self, image_rgb: np.ndarray, box: CropBox) -> tuple[np.ndarray, np.ndarray]:
+        size = self.nets.keypoints.input_size[0]
+        x = preprocess(crop_image(image_rgb, box, size)).contiguous(memory_format=torch.channels_last)
+        uv_crop, conf = decode_heatmaps(self.nets.keypoints.model(x)[-1][0])
+        return crop_to_frame_px(uv_crop, box, size), conf
+
+
+def _pad(net: Network, config: PerceptionConfig) -> float:
+    """The crop padding a network was trained with, else the configured one."""
+    return config.crop.pad_frac if net.pad_frac is None else float(net.pad_frac)
+
+
+def _grid_to_frame(i: np.ndarray, frame_n: int, grid_n: int) -> np.ndarray:
+    return (np.asarray(i, float) + 0.5) * frame_n / grid_n - 0.5
+
+
+def _to_grid(uv: np.ndarray, frame_wh, grid_wh) -> np.ndarray:
+    scale = np.array([grid_wh[0] / frame_wh[0], grid_wh[1] / frame_wh[1]])
+    return (np.asarray(uv, float) + 0.5) * scale - 0.5
+
+
+def _box_of(labels: np.ndarray, frame_wh) -> tuple[float, float, float, float] | None:
+    """(x0, y0, x1, y1) frame pixel edges of the car's cells on the grid; None when there is none."""
+    ys, xs = np.nonzero(labels > 0)
+    if len(xs) == 0:
+        return None
+    sx, sy = frame_wh[0] / labels.shape[1], frame_wh[1] / labels.shape[0]
+    return float(xs.min() * sx), float(ys.min() * sy), float((xs.max() + 1) * sx), float((ys.max() + 1) * sy)
+
+
+class _Timer:
+    """Per-stage wall-clock milliseconds."""
+
+    def __init__(self):
+        self.t0 = self.last = time.perf_counter()
+        self.ms: dict[str, float] = {}
+
+    def lap(self, name: str) -> None:
+        now = time.perf_counter()
+        self.ms[name] = self.ms.get(name, 0.0) + 1e3 * (now - self.last)
+        self.last = now
+
+    def add(self, timings_ms: dict[str, float]) -> None:
+        self.ms.update(timings_ms)
+        self.last = time.perf_counter()
+
+    def done(self) -> dict[str, float]:
+        self.ms["total"] = 1e3 * (time.perf_counter() - self.t0)
+        return self.ms

@@ -1,0 +1,148 @@
+"""Part instances from semantic classes and keypoints (DESIGN.md Perception: "part instances
+(which wheel) come from connected components plus the keypoints").
+
+The segmenter knows classes (``wheel``), the mission needs instances (``wheel_lf``). The
+category file says which instances share a class and which keypoints lie on which
+instance. For every class:
+
+- one instance (``body``, ``window``, ``mirror_left`` of the car): all its pixels are it;
+- several instances (``wheel`` -> lf, rf, lb, rb): the class mask is split into
+  8-connected components; components under ``min_component_px`` are noise. Each
+  instance with a confident keypoint (``min_keypoint_conf``) is a candidate; the cost of
+  giving a component to an instance is the distance from the instance's keypoint to the
+  component's nearest pixel (0 when the keypoint lies on it) plus a tenth of the distance
+  to its centroid (ties between touching components). The Hungarian method
+  (``scipy.optimize.linear_sum_assignment``) assigns components to instances one to one
+  within a gate of ``max_match_dist_frac`` of the car box diagonal; a further component
+  (a wheel cut in two by the fender) joins the nearest candidate within the gate.
+
+What cannot be resolved (noise, no confident keypoint near it) becomes the
+``fallback`` instance (``body`` when the category has one): pixels of the object whose
+part is unknown. ``instance_conf`` is the mean class probability over the instance's
+pixels, times its keypoint's confidence for keypoint-resolved instances.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from config.category import Category
+
+from .config import InstanceConfig
+
+
+@dataclass(frozen=True, eq=False)
+class Instances:
+    labels: np.ndarray  # (H, W) uint8 instance ids
+    conf: dict[str, float] = field(default_factory=dict)
+    unresolved_px: int = 0  # class pixels that became the fallback instance
+
+
+@dataclass(frozen=True)
+class _Component:
+    pixels: tuple[np.ndarray, np.ndarray]  # (rows, cols)
+    centroid_xy: np.ndarray
+
+
+class InstanceResolver:
+    """Class labels + keypoints -> instance labels, for one category (see the module docstring)."""
+
+    def __init__(self, category: Category, config: InstanceConfig = InstanceConfig()):
+        self.category = category
+        self.config = config
+        names = category.instance_names
+        self.fallback = category.instance_id("body") if "body" in names else 0
+        self.instances_of_class = [[i for i, inst in enumerate(category.instances) if inst.class_name == c]
+                                   for c in category.classes]
+        kp_inst = category.keypoint_instance_ids()
+        self.keypoints_of_instance = {i: np.flatnonzero(kp_inst == i) for i in range(len(names))}
+
+    def resolve(self, class_labels: np.ndarray, keypoints_px: np.ndarray, keypoint_conf: np.ndarray,
+                class_prob: np.ndarray | None = None) -> Instances:
+        """``class_labels`` (H, W) class ids; keypoints in the same pixel grid; ``class_prob`` (H, W):
+        the probability of each pixel's class (None: 1)."""
+        labels = np.zeros(class_labels.shape, np.uint8)
+        prob = np.ones(class_labels.shape, np.float32) if class_prob is None else class_prob
+        conf: dict[str, float] = {}
+        unresolved = 0
+        diag = _diagonal(class_labels > 0)
+        for c, members in enumerate(self.instances_of_class):
+            if c == 0 or not members:
+                continue
+            mask = class_labels == c
+            if not mask.any():
+                continue
+            if len(members) == 1:
+                labels[mask] = members[0]
+                conf[self.category.instances[members[0]].name] = float(prob[mask].mean())
+                continue
+            unresolved += self._split(mask, members, keypoints_px, keypoint_conf, prob, diag, labels, conf)
+        return Instances(labels, conf, unresolved)
+
+    def _split(self, mask, members, uv, kconf, prob, diag, labels, conf) -> int:
+        cands = [(i, uv[ks[kconf[ks] >= self.config.min_keypoint_conf]], kconf[ks].max(initial=0.0))
+                 for i in members if len(ks := self.keypoints_of_instance[i])]
+        cands = [(i, pts, kc) for i, pts, kc in cands if len(pts) and np.isfinite(pts).all()]
+        comps = _components(mask, self.config.min_component_px)
+        small = mask.copy()
+        for comp in comps:
+            small[comp.pixels] = False
+        labels[small] = self.fallback
+        unresolved = int(small.sum())
+        if not comps:
+            return unresolved
+        gate = self.config.max_match_dist_frac * diag
+        owner = _assign(comps, [pts for _, pts, _ in cands], gate)
+        for comp, k in zip(comps, owner):
+            if k < 0:
+                labels[comp.pixels] = self.fallback
+                unresolved += len(comp.pixels[0])
+            else:
+                labels[comp.pixels] = cands[k][0]
+        for i, _, kc in cands:
+            here = labels == i
+            if here.any() and mask[here].all():
+                conf[self.category.instances[i].name] = float(prob[here].mean() * kc)
+        return unresolved
+
+
+def _components(mask: np.ndarray, min_px: int) -> list[_Component]:
+    n, lab, stats, cents = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    return [_Component(np.nonzero(lab == j), cents[j]) for j in range(1, n) if stats[j, cv2.CC_STAT_AREA] >= min_px]
+
+
+def _assign(comps: list[_Component], points: list[np.ndarray], gate: float) -> list[int]:
+    """Index of the candidate owning each component (-1: none); one to one first, then nearest."""
+    if not points:
+        return [-1] * len(comps)
+    cost = np.array([[_distance(comp, pts) for pts in points] for comp in comps])
+    big = 1e9
+    gated = np.where(cost <= gate, cost, big)
+    owner = [-1] * len(comps)
+    for r, k in zip(*linear_sum_assignment(gated)):
+        if gated[r, k] < big:
+            owner[r] = int(k)
+    for r in range(len(comps)):
+        if owner[r] < 0 and gated[r].min() < big:
+            owner[r] = int(gated[r].argmin())
+    return owner
+
+
+def _distance(comp: _Component, pts: np.ndarray) -> float:
+    rows, cols = comp.pixels
+    best = np.inf
+    for x, y in pts:
+        nearest = np.sqrt(((cols - x) ** 2 + (rows - y) ** 2).min())
+        best = min(best, nearest + 0.1 * float(np.hypot(*(comp.centroid_xy - (x, y)))))
+    return best
+
+
+def _diagonal(car: np.ndarray) -> float:
+    ys, xs = np.nonzero(car)
+    if len(xs) == 0:
+        return float(np.hypot(*car.shape))
+    return float(np.hypot(xs.max() - xs.min() + 1, ys.max() - ys.min() + 1))
