@@ -266,6 +266,7 @@ def cmd_sim(args) -> int:
     from sitl.car import build_car, load_car
 
     from .link_mavsdk import MavsdkLink
+    from .lockstep import default_safety
     from .oracle_truth import StreamTruth
     from .runlog import RunFolder, default_run_dir
     from .start_pose import draw_start
@@ -279,7 +280,7 @@ def cmd_sim(args) -> int:
     mission, camera = _mission(sim_cfg.camera, args.seed)
     start = draw_start(car_model, args.seed, sim_cfg.camera, altitude_m=mission.cfg.takeoff.altitude_m)
     child_cfg = child_sim_config(sim_cfg, ports)
-    safety_cfg = SafetyConfig()
+    safety_cfg = default_safety(sim_cfg)  # the simulated drone's collision sphere, as the lockstep runner
     runner_cfg = RunnerConfig(video_fps=sim_cfg.camera.rate_hz)
     car_name = Path(args.car).stem if args.car.endswith((".yaml", ".yml")) else args.car
     out = Path(args.out) if args.out else default_run_dir(car_name, args.seed)
@@ -344,11 +345,4 @@ def cmd_fly(args) -> int:
     return _finish(run, summary)
 
 
-def add_mission_options(p, fly: bool = False) -> None:
-    p.add_argument("--perception", choices=("oracle", "cnn"), default="cnn" if fly else "oracle",
-                   help="ground-truth oracle (simulator only) or the CNNs" + ("" if fly else " (default oracle)"))
-    p.add_argument("--out", metavar="DIR", help="run folder (default runs/YYYYmmdd-HHMMSS-<car>-s<seed>/)")
-
-
-__all__ = ["cmd_sim", "cmd_fly", "add_mission_options", "perception_factory", "MissionCommandError", "CNN_UNAVAILABLE",
-           "ConfigError"]
+__all__ = ["cmd_sim", "cmd_fly", "perception_factory", "MissionCommandError", "CNN_UNAVAILABLE", "ConfigError"]

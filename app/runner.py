@@ -349,15 +349,18 @@ class RealtimeRunner:
     # --- SIGINT --------------------------------------------------------------------------------
 
     def _install_sigint(self) -> None:
-        try:
-            asyncio.get_running_loop().add_signal_handler(signal.SIGINT, self.request_abort)
-            self._sigint = True
-        except (RuntimeError, ValueError, NotImplementedError):  # not the main thread
-            self._sigint = False
+        """SIGINT (Ctrl-C) and SIGTERM are operator aborts: the drone lands before the process ends."""
+        self._signals = []
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                asyncio.get_running_loop().add_signal_handler(sig, self.request_abort, f"operator abort ({sig.name})")
+                self._signals.append(sig)
+            except (RuntimeError, ValueError, NotImplementedError):  # not the main thread
+                pass
 
     def _remove_sigint(self) -> None:
-        if self._sigint:
-            asyncio.get_running_loop().remove_signal_handler(signal.SIGINT)
+        for sig in self._signals:
+            asyncio.get_running_loop().remove_signal_handler(sig)
 
     # --- the end ------------------------------------------------------------------------------
 
