@@ -58,12 +58,15 @@ KEEP_FRAMES = 90  # recent frames kept for captures (3 s at 30 Hz)
 # taken 0.5-1.3 m from the part's face (camera 0.12 m ahead of the centre), so the sphere may
 # come within ~0.3 m of the hull: the margin is 0.12 m, for the hull estimate's error.
 SPHERE_CLEARANCE_M = 0.12
+# Height above home (the drone's resting position, its centre 0.3 m above the ground): a 10 %
+# wheel is taken with the camera ~0.5 m above the ground, i.e. ~0.15-0.2 m above home.
+MIN_HEIGHT_ABOVE_HOME_M = 0.1
 
 
 def default_safety(sim_cfg: SimConfig, **overrides) -> SafetyConfig:
     """The SafetyConfig for the simulated drone (its radius from ``sim_cfg.drone``)."""
-    return dataclasses.replace(SafetyConfig(min_clearance_m=SPHERE_CLEARANCE_M,
-                                            drone_radius_m=sim_cfg.drone.radius_m), **overrides)
+    return dataclasses.replace(SafetyConfig(min_clearance_m=SPHERE_CLEARANCE_M, drone_radius_m=sim_cfg.drone.radius_m,
+                                            min_height_m=MIN_HEIGHT_ABOVE_HOME_M), **overrides)
 
 
 def velocity_setpoint(c: VelocityBodyFrd) -> OffboardSetpoint:

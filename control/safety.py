@@ -47,8 +47,9 @@ class SafetyConfig:
     geofence_radius_m: float = bounded(15.0, lo=0.5, hi=10000.0)
     # (north_min, north_max, east_min, east_max) in the local NED world; overrides the radius.
     geofence_box_ned_m: tuple[float, float, float, float] | None = None
-    # Wheels are low: a 10 % wheel picture is taken from ~0.5 m above the ground.
-    min_height_m: float = bounded(0.3, lo=-1000.0, hi=10000.0)
+    # Height above home (where the drone rested on the ground; the simulated drone's centre is
+    # then 0.3 m up). A 10 % wheel picture is taken with the camera ~0.5 m above the ground.
+    min_height_m: float = bounded(0.5, lo=-1000.0, hi=10000.0)
     max_height_m: float = bounded(8.0, lo=-1000.0, hi=10000.0)
 
     def __post_init__(self):

@@ -1,0 +1,144 @@
+"""The lockstep runner and `mavinspect eval` on one side of one unseen car, and random start poses.
+
+One short evaluation (suv_a, front side: its two headlights; 320x240 camera at 10 Hz) is
+flown once for the module; the tests read its run folder and the evaluation summary.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from app.eval import camera_overrides, format_table, run_eval
+from app.lockstep import PoseHistory, SetpointStreamer
+from app.runlog import RunFolder, read_jsonl, read_run
+from app.start_pose import _car_model, car_in_view, draw_start
+from config import load_sim_config
+from control.types import PoseNed, VelocityBodyFrd
+
+TICK_KEYS = {"t_s", "state", "part", "pose_ned", "truth_ned", "cmd", "cmd_raw", "feature_error",
+             "clearance_m", "safety"}
+
+
+# --- start poses ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("car", ["compact", "van_b", "pickup_a"])
+def test_start_poses_are_on_the_ground_facing_the_car_in_view_and_never_inside(car):
+    cam = load_sim_config().camera
+    model = _car_model(car)
+    for seed in range(8):
+        n, e, yaw = draw_start(model, seed, cam)
+        assert 5.0 <= np.hypot(n, e) <= 9.0
+        assert model.distance_to_hull_m(np.array([n, e, 0.0])) >= 2.0
+        to_car = np.arctan2(-e, -n)
+        assert abs(np.angle(np.exp(1j * (yaw - to_car)))) <= np.radians(3.0) + 1e-9
+        assert car_in_view(model, (n, e, yaw), cam, altitude_m=2.5)
+        assert draw_start(model, seed, cam) == (n, e, yaw)  # deterministic per seed
+    assert not car_in_view(model, (7.0, 0.0, 0.0), cam, altitude_m=2.5)  # facing away
+
+
+def test_a_start_that_cannot_see_the_car_is_refused():
+    cam = load_sim_config().camera
+    with pytest.raises(ValueError, match="keeps it in view"):
+        draw_start("van_b", 0, cam, min_range_m=2.6, max_range_m=2.7, min_clearance_m=0.0)
+    with pytest.raises(ValueError, match="min_range_m"):
+        draw_start("van_b", 0, cam, min_range_m=9.0, max_range_m=5.0)
+
+
+# --- pieces of the loop --------------------------------------------------------------------
+
+
+def test_frames_pair_with_the_odometry_nearest_their_capture_time():
+    h = PoseHistory(keep_s=1.0)
+    for k in range(300):
+        h.add(k * 0.004, PoseNed(k * 0.004, 0.0, -1.0, 0.0))
+    assert h.at(1.0).north_m == pytest.approx(1.0, abs=0.0021)
+    assert h.at(0.1).north_m == pytest.approx(0.196, abs=1e-9)  # older than the history: its oldest
+
+
+class _Port:
+    def __init__(self):
+        self.sent = []
+
+    def offboard_setpoint(self, now_s, setpoint):
+        self.sent.append((now_s, setpoint.velocity_m_s))
+
+
+def test_the_watchdog_hovers_on_a_stale_command_and_says_so(tmp_path):
+    port = _Port()
+    log = RunFolder(tmp_path / "r", mode="lockstep", car="c", seed=0, perception="oracle")
+    s = SetpointStreamer(port, log, watchdog_s=0.25)
+    s.set(VelocityBodyFrd(0.5, 0.0, 0.0, 0.0), 0.0)
+    for k in range(1, 101):
+        s.send(k * 0.004)
+    assert port.sent[-1][1] == (0.0, 0.0, 0.0) and port.sent[0][1] == (0.5, 0.0, 0.0)
+    assert max(s.gaps_s) == pytest.approx(0.004)
+    s.set(VelocityBodyFrd(0.2, 0.0, 0.0, 0.0), 0.5)
+    s.send(0.504)
+    log.finish("completed")
+    events = [e for e in read_jsonl(log.path / "events.jsonl") if e["kind"] == "watchdog"]
+    assert [e["stale"] for e in events] == [True, False] and port.sent[-1][1] == (0.2, 0.0, 0.0)
+
+
+# --- one short evaluation ------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def front_eval(tmp_path_factory):
+    out = tmp_path_factory.mktemp("eval")
+    summary = run_eval(out, cars=["suv_a"], seeds=[0], jobs=1, sides=("front",),
+                       camera=camera_overrides("small", 10.0), max_time_s=120.0, echo=lambda s: None)
+    return out, summary
+
+
+def test_the_run_folder_follows_the_contract(front_eval):
+    out, _ = front_eval
+    run = out / "suv_a-s0"
+    meta = read_run(run)
+    assert meta["complete"] and meta["mode"] == "lockstep" and meta["outcome"] == "completed"
+    assert (run / "config.yaml").stat().st_size > 0
+    events = read_jsonl(run / "events.jsonl")
+    assert all(isinstance(e["t_s"], float) and isinstance(e["kind"], str) for e in events)
+    kinds = {e["kind"] for e in events}
+    assert {"state", "induced", "part_captured", "armed", "mode", "mission_complete"} <= kinds
+    ticks = read_jsonl(run / "ticks.jsonl")
+    assert ticks and all(TICK_KEYS <= set(t) for t in ticks)
+    assert [t["t_s"] for t in ticks] == sorted(t["t_s"] for t in ticks)
+    summary = json.loads((run / "summary.json").read_text())
+    assert {"outcome", "duration_s", "collisions", "min_clearance_m", "parts", "setpoint_gap_p99_ms",
+            "time_per_state_s", "mission_time_s"} <= set(summary)
+    assert summary["setpoint_gap_p99_ms"] == pytest.approx(4.0, abs=0.5)  # every control step
+    for p in summary["parts"]:
+        assert (run / p["image"]).is_file() and (run / p["image"].replace(".png", "_mask.png")).is_file()
+        meta = json.loads((run / p["image"].replace(".png", ".json")).read_text())
+        assert meta["part"] == p["name"] and meta["truth"]["area_pct"] == p["area_pct"]
+
+
+def test_the_front_of_an_unseen_car_converges_without_collision(front_eval):
+    _, summary = front_eval
+    run = summary["runs"][0]
+    assert [p["name"] for p in run["parts"]] == ["headlight_l", "headlight_r"]
+    for p in run["parts"]:
+        assert p["converged"] and p["converged_source"] == "simulator"
+        assert abs(p["area_pct"] - p["area_target_pct"]) <= 0.25 * p["area_target_pct"]
+        assert p["centroid_offset"] <= 0.10
+    assert run["collisions"] == 0 and run["min_clearance_m"] > 0.0
+
+
+def test_the_evaluation_summary_has_the_tables_numbers(front_eval):
+    out, summary = front_eval
+    on_disk = json.loads((out / "summary.json").read_text())
+    assert on_disk["convergence_rate"] == summary["convergence_rate"] == 1.0
+    assert on_disk["parts"] == 2 and on_disk["collisions"] == 0
+    errors = [abs(p["area_pct"] - p["area_target_pct"]) for p in summary["runs"][0]["parts"]]
+    assert on_disk["residual_error_pct"] == pytest.approx(np.mean(errors))
+    assert on_disk["runs"][0]["run_dir"].endswith("suv_a-s0")
+    table = format_table(summary)
+    assert "headlight_l" in table and "TOTAL: convergence 100.00 % (2/2)" in table
+    with pytest.raises(ValueError, match="already holds"):
+        run_eval(out, cars=["suv_a"], jobs=1)
+    with pytest.raises(ValueError, match="unknown car"):
+        run_eval(out / "x", cars=["tractor"], jobs=1)
