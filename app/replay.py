@@ -26,7 +26,7 @@ with the oracle, and says so.
 from __future__ import annotations
 
 import asyncio
-import bisect
+import dataclasses
 import json
 import os
 import tempfile
@@ -96,10 +96,17 @@ def mission_of(cfg: dict, source: str):
     return load_mission()
 
 
-def noise_of(cfg: dict, source: str) -> OracleNoise:
+def noise_of(cfg: dict, run: dict, source: str) -> OracleNoise:
+    """The oracle's noise: ``perception.noise_effective`` when logged, else ``perception.noise`` with,
+    for lockstep runs, the run's seed (app/lockstep.py seeds the oracle's noise with it)."""
     p = cfg.get("perception") or {}
-    noise = p.get("noise") if isinstance(p, dict) else None
-    return from_dict(OracleNoise, noise or {}, source=source, key="perception.noise")
+    p = p if isinstance(p, dict) else {}
+    if isinstance(p.get("noise_effective"), dict):
+        return from_dict(OracleNoise, p["noise_effective"], source=source, key="perception.noise_effective")
+    noise = from_dict(OracleNoise, p.get("noise") or {}, source=source, key="perception.noise")
+    if run.get("mode") == "lockstep":
+        noise = dataclasses.replace(noise, seed=int(run.get("seed", 0)))
+    return noise
 
 
 # --- recorded tracks -----------------------------------------------------------------------
@@ -288,7 +295,7 @@ def replay_run(run_dir: str | Path, perception: str = "oracle", out_dir: str | P
     cfg = _read_config(run.path)
     sim_cfg = sim_config_of(cfg, source)
     plan, mcfg = mission_of(cfg, source)
-    noise = noise_of(cfg, source)
+    noise = noise_of(cfg, run.run, source)
     odometry = _track(run.ticks, "pose_ned")
     if odometry is None:
         raise RunFolderError(run.path / "ticks.jsonl", "fewer than two ticks with pose_ned")

@@ -193,10 +193,10 @@ def _logged_hull(events: list[dict]) -> np.ndarray | None:
     return None
 
 
-def truth_in_odometry_frame(ticks: list[dict]) -> np.ndarray | None:
-    """True (n, e) of every tick in the odometry's frame, the two frames aligned at the first tick
-    where both are finite (the simulator's truth is in its own world; odometry starts at its own origin),
-    so the gap between the curves is the odometry's drift. None without truth."""
+def truth_to_odometry(ticks: list[dict]):
+    """``(N, 2) truth (n, e) -> (N, 2) in the odometry's frame``, the two frames aligned at the first
+    tick where both are finite (the simulator's truth is in its own world, odometry starts at its own
+    origin), so the gap between the curves is the odometry's drift. None without truth."""
     odo = np.c_[_column(ticks, "pose_ned", 0), _column(ticks, "pose_ned", 1), _column(ticks, "pose_ned", 3)]
     tru = np.c_[_column(ticks, "truth_ned", 0), _column(ticks, "truth_ned", 1), _column(ticks, "truth_ned", 3)]
     both = np.flatnonzero(np.all(np.isfinite(odo), axis=1) & np.all(np.isfinite(tru), axis=1))
@@ -204,9 +204,28 @@ def truth_in_odometry_frame(ticks: list[dict]) -> np.ndarray | None:
         return None
     k = both[0]
     dyaw = odo[k, 2] - tru[k, 2]
-    c, s = np.cos(dyaw), np.sin(dyaw)
-    rel = tru[:, :2] - tru[k, :2]
-    return np.c_[c * rel[:, 0] - s * rel[:, 1], s * rel[:, 0] + c * rel[:, 1]] + odo[k, :2]
+    R = np.array([[np.cos(dyaw), -np.sin(dyaw)], [np.sin(dyaw), np.cos(dyaw)]])
+    return lambda ne: (np.asarray(ne, float) - tru[k, :2]) @ R.T + odo[k, :2]
+
+
+def truth_in_odometry_frame(ticks: list[dict]) -> np.ndarray | None:
+    """True (n, e) of every tick in the odometry's frame (see :func:`truth_to_odometry`)."""
+    f = truth_to_odometry(ticks)
+    return None if f is None else f(np.c_[_column(ticks, "truth_ned", 0), _column(ticks, "truth_ned", 1)])
+
+
+def true_car_outline(run: RunData, to_odometry) -> np.ndarray | None:
+    """The simulated car's footprint (n, e) in the odometry's frame, from its shipped model; None for a
+    car the simulator does not know (or a real flight)."""
+    try:
+        from sitl.car import build_car, load_car  # only for simulated runs
+        hull = build_car(load_car(str(run.run.get("car")))).hull_points_car_m
+    except (ImportError, OSError, ValueError, KeyError):
+        return None
+    n, e, yaw = (list(run.run.get("car_pose") or []) + [0.0, 0.0, 0.0])[:3]
+    c, s = np.cos(yaw), np.sin(yaw)
+    ne = hull[:, :2] @ np.array([[c, -s], [s, c]]).T + [n, e]
+    return to_odometry(convex_hull_2d(ne))
 
 
 def _capture_ne(cap: dict, ticks: list[dict]) -> tuple[float, float] | None:
@@ -344,7 +363,7 @@ def _trajectory(run: RunData) -> str:
     ticks = run.ticks
     paths = [Series(tuple(_column(ticks, "pose_ned", 1)), tuple(_column(ticks, "pose_ned", 0)),
                     "odometry", PALETTE[0], 1.8)]
-    truth = truth_in_odometry_frame(ticks)
+    truth, to_odometry = truth_in_odometry_frame(ticks), truth_to_odometry(ticks)
     if truth is not None:
         paths.append(Series(tuple(truth[:, 1]), tuple(truth[:, 0]), "truth (aligned at the first tick)",
                             PALETTE[2], 1.4, "5 3"))
@@ -353,6 +372,9 @@ def _trajectory(run: RunData) -> str:
     if hull is not None:
         ring = convex_hull_2d(hull[:, [1, 0]])
         polygons.append(Polygon(tuple(map(tuple, ring)), "induced hull", "#555555"))
+    outline = None if to_odometry is None else true_car_outline(run, to_odometry)
+    if outline is not None:
+        polygons.append(Polygon(tuple(map(tuple, outline[:, [1, 0]])), "car (truth, aligned)", PALETTE[2]))
     markers = []
     for i, cap in enumerate(run.captures):
         ne = _capture_ne(cap, ticks)
