@@ -131,7 +131,7 @@ def test_a_flip_mirrors_the_crop_and_swaps_left_and_right_labels_and_keypoints()
 
 
 def test_keypoint_heatmaps_peak_at_the_keypoints_with_weights_and_the_pck_box():
-    src, cat = _OneCar(), car_category()
+    src = _OneCar()
     item = KeypointView(src, 64, NO_AUGMENT)[0]
     assert item["heatmaps"].shape == (14, 16, 16) and item["weights"].tolist() == [1.0] * 14
     uv, conf = decode_heatmaps(item["heatmaps"])
@@ -251,7 +251,6 @@ def _anchor(loc, status):
 
 
 def test_pascal3d_keypoints_map_to_ours_with_visibility(tmp_path):
-    names = ["left_front_wheel", "right_front_wheel", "upper_left_windshield", "left_back_trunk"]
     anchors = {"left_front_wheel": _anchor([11, 21], 1), "right_front_wheel": _anchor([31, 22], 2),
                "upper_left_windshield": _anchor([], 0), "left_back_trunk": _anchor([5, 6], 1)}
     viewpoint = {"azimuth": 30.0, "elevation": 10.0, "distance": 5.0}
@@ -275,6 +274,5 @@ def test_pascal3d_keypoints_map_to_ours_with_visibility(tmp_path):
     assert not vis["windshield_ul"] and np.isnan(s.keypoints_px[cat.keypoint_id("windshield_ul")]).all()
     assert not vis["mirror_l"] and not vis["mirror_r"]  # PASCAL3D+ has no mirrors
     assert ds.record(0)["viewpoint"] == {"azimuth": 30.0, "elevation": 10.0, "distance": 5.0}
-    assert names  # the fixture covers visible, occluded, unannotated and a mapped taillight
     item = KeypointView(ds, 32, NO_AUGMENT)[0]
     assert item["visible"].sum() == 2 and item["heatmaps"].shape == (14, 8, 8)

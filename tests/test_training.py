@@ -143,8 +143,9 @@ class _Truth:
     def process(self, image_rgb, stamp_s, frame_index):
         s = self.by_image[image_rgb.tobytes()]
         h, w = s.instance_labels.shape
-        return Detections(frame_index, stamp_s, (w, h), s.instance_labels, np.nan_to_num(s.keypoints_px) + self.shift_px,
-                          np.ones(len(s.keypoints_px)), timings_ms={"total": 1.0})
+        uv = np.nan_to_num(s.keypoints_px) + self.shift_px
+        return Detections(frame_index, stamp_s, (w, h), s.instance_labels, uv, np.ones(len(uv)),
+                          timings_ms={"total": 1.0})
 
     def close(self):
         self.closed += 1

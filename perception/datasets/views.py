@@ -26,7 +26,8 @@ from config.category import Category
 from perception.models.common import crop_affine, square_box
 from perception.models.hourglass import heatmap_targets
 
-from .augment import NO_AUGMENT, AugmentConfig, box_to_output, draw_spatial, mirror_permutation, photometric, warp_sample
+from .augment import (NO_AUGMENT, AugmentConfig, box_to_output, draw_spatial, mirror_permutation, photometric,
+                      warp_sample)
 
 
 @dataclass(frozen=True)
@@ -142,8 +143,8 @@ class KeypointView(_CropView):
     def __getitem__(self, i: int) -> dict:
         s, draw, img, _, kp, visible = self._warped(i)
         n = self.out_size[0]
-        inside = np.isfinite(kp).all(axis=1) & (np.nan_to_num(kp, nan=-1.0) >= -0.5).all(axis=1) & \
-            (np.nan_to_num(kp, nan=n) < n - 0.5).all(axis=1)
+        with np.errstate(invalid="ignore"):
+            inside = np.isfinite(kp).all(axis=1) & (kp >= -0.5).all(axis=1) & (kp < n - 0.5).all(axis=1)
         visible = visible & inside
         heat = heatmap_targets(kp, visible, n, self.sigma_cells)
         weights = np.where(visible, 1.0, self.invisible_weight).astype(np.float32)

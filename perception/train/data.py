@@ -63,7 +63,8 @@ def split_views(cfg: TrainConfig):
     if cfg.kind == "segmentation" and not source.has_masks:
         raise ValueError(f"--data {cfg.data}: this set has no part masks; it can train keypoints only")
     if cfg.kind == "keypoints" and not source.has_keypoints:
-        raise ValueError(f"--data {cfg.data}: this set has no keypoints (PASCAL-Part); use PASCAL3D+ or a synthetic set")
+        raise ValueError(f"--data {cfg.data}: this set has no keypoints (PASCAL-Part); "
+                         "use PASCAL3D+ or a synthetic set")
     cars = source.car_names()
     train_idx, val_idx = split_by_car(cars, cfg.val_fraction, cfg.seed)
     train = make_view(cfg, source.subset(train_idx), augment=True)
