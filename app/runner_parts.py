@@ -67,28 +67,38 @@ class PoseHistory:
 
 
 class ClockMap:
-    """Source stamps -> local clock: ``local = stamp + min(receipt - stamp)`` over the last ``window``."""
+    """Source stamps -> local clock: ``local = stamp + min(receipt - stamp)`` over the last ``window_s``.
 
-    def __init__(self, window: int = 150):
-        self._offsets: collections.deque[float] = collections.deque(maxlen=window)
+    A short window follows a drifting source: the simulator's clock falls behind the wall
+    clock when the machine is overloaded, so an old minimum would place frames too early.
+    """
+
+    def __init__(self, window_s: float = 1.0):
+        self.window_s = window_s
+        self._seen: collections.deque[tuple[float, float]] = collections.deque()  # (received_s, offset_s)
         self._min = math.inf
 
     def observe(self, stamp_s: float, received_s: float) -> None:
-        self._offsets.append(received_s - stamp_s)
-        self._min = min(self._offsets)
+        self._seen.append((received_s, received_s - stamp_s))
+        while self._seen[0][0] < received_s - self.window_s:
+            self._seen.popleft()
+        self._min = min(o for _, o in self._seen)
 
     @property
     def ready(self) -> bool:
-        return bool(self._offsets)
+        return bool(self._seen)
 
     @property
     def offset_s(self) -> float:
         return self._min
 
     def local(self, stamp_s: float) -> float:
-        if not self._offsets:
+        if not self._seen:
             raise ValueError("ClockMap.local: no frame observed yet")
         return stamp_s + self._min
+
+
+GAP_EVENT_S = 0.1  # a setpoint gap longer than this is logged (DESIGN: keep p99 < 100 ms)
 
 
 class SetpointStreamer:
@@ -114,6 +124,8 @@ class SetpointStreamer:
         self.last_sent_t: float | None = None
         self.gaps_s: list[float] = []
         self.send_errors = 0
+        self.long_gaps = 0
+        self._gap_event_t = -math.inf
 
     @property
     def streaming(self) -> bool:
@@ -139,6 +151,16 @@ class SetpointStreamer:
                             "command_age_s": round(now_s - self._cmd_t, 3), "timeout_s": self.watchdog_s})
         return VelocityBodyFrd.zero() if stale else self._cmd
 
+    def _check_gap(self, now_s: float, gap_s: float) -> None:
+        """An event for a gap over ``GAP_EVENT_S`` (at most one a second, with the count since)."""
+        if gap_s <= GAP_EVENT_S:
+            return
+        self.long_gaps += 1
+        if now_s - self._gap_event_t >= 1.0:
+            self._gap_event_t = now_s
+            self._on_event({"t_s": now_s, "kind": "setpoint_gap", "gap_ms": round(gap_s * 1e3, 1),
+                            "gaps_over_100ms": self.long_gaps})
+
     async def run(self) -> None:
         """The timer loop (absolute schedule: a late send does not shift the next ones)."""
         next_s = self._clock()
@@ -154,6 +176,7 @@ class SetpointStreamer:
                     t = time.monotonic()
                     if self.last_sent_t is not None:
                         self.gaps_s.append(t - self.last_sent_t)
+                        self._check_gap(now, t - self.last_sent_t)
                     self.last_sent, self.last_sent_t = cmd, t
                     self.sent += 1
             else:
@@ -187,7 +210,10 @@ class MissionThread:
             except BaseException as exc:
                 result, error = None, exc
             self.busy_since_s = None
-            loop.call_soon_threadsafe(_resolve, future, result, error)
+            try:
+                loop.call_soon_threadsafe(_resolve, future, result, error)
+            except RuntimeError:  # the loop closed while this call hung: nobody waits for it
+                pass
 
     async def call(self, fn, *args):
         loop = asyncio.get_running_loop()

@@ -1,0 +1,428 @@
+"""The real-time runner and its safety paths, on the real MAVLink face + SimWorld in a thread
+(as tests/test_links.py), flown through MavsdkLink; each path ends in a safe state.
+
+Scenarios: perception lost (every frame detects nothing: the mission hovers in place, gives up,
+lands), link lost (telemetry stops: the runner lands and ends), stale controller (the mission
+hangs: the watchdog sends zero within 0.3 s, then the runner lands), offboard rejected (abort,
+land), operator abort (SIGINT: hover, stop offboard, land), battery low (the mission lands),
+geofence and clearance (safety reasons logged, the limits hold). Plus unit tests of the pieces.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import functools
+import io
+import json
+import math
+import os
+import signal
+import socket
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from app.link_mavsdk import MavsdkLink
+from app.mission_tick import ReasonLog, part_entries
+from app.runlog import RunFolder, read_jsonl
+from app.runner import RealtimeRunner, RunnerConfig
+from app.runner_parts import ClockMap, MissionThread, PoseHistory, SetpointStreamer
+from app.status import StatusLine
+from app.video import Frame
+from config import load_sim_config, replace_from_dict
+from config.schema import MavlinkConfig
+from control.geometry import PinholeCamera
+from control.safety import SafetyConfig, SafetyFilter
+from control.types import PoseNed, VelocityBodyFrd
+from mission.machine import Mission
+from mission.observation import Action, MissionOutput
+from mission.plan import load_mission
+from mission.wiring import controllers_from_control
+from sitl.mavlink_face import MavlinkFace
+from sitl.types import CommandReply, CommandResult, FlightMode, LandedState
+from sitl.world import SimWorld
+
+from fake_autopilot import RealtimeLoop
+
+START = (-6.0, 0.0, 0.0)  # 6 m south of the car, facing it (north)
+ALT_M = 1.5
+
+
+# --- unit tests of the pieces --------------------------------------------------------------
+
+
+def test_pose_history_interpolates_at_the_capture_time_and_refuses_far_outside():
+    h = PoseHistory(keep_s=1.0, max_extrapolate_s=0.1)
+    h.add(0.0, PoseNed(0, 0, -1, math.pi - 0.1))
+    h.add(0.2, PoseNed(2, 0, -1, -math.pi + 0.1))  # across the +-pi seam
+    p = h.at(0.1)
+    assert p.north_m == pytest.approx(1.0) and abs(abs(p.yaw_rad) - math.pi) < 1e-9
+    assert h.at(0.25).north_m == 2 and h.at(0.5) is None and h.at(-0.5) is None
+    h.add(2.0, PoseNed(5, 0, -1, 0))
+    assert len(h) == 1  # older than keep_s are gone
+
+
+def test_clock_map_takes_the_fastest_frame_as_the_offset():
+    m = ClockMap(window_s=1.0)
+    for stamp, latency in [(1.0, 0.08), (1.1, 0.05), (1.2, 0.12)]:
+        m.observe(stamp, 100.0 + stamp + latency)  # source clock 100 s behind, latencies vary
+    assert m.offset_s == pytest.approx(100.05) and m.local(2.0) == pytest.approx(102.05)
+    for k in range(20):  # the source then runs 10 % slow: the old minimum is forgotten
+        stamp = 1.3 + 0.1 * k
+        m.observe(stamp, 100.0 + 1.3 + 0.11 * k + 0.06)
+    assert m.offset_s == pytest.approx(100.0 + 0.06 + 0.01 * 19 - 0.01 * 9, abs=0.011)
+
+
+def test_watchdog_replaces_a_stale_command_by_zero_and_says_so_once():
+    events = []
+    s = SetpointStreamer(None, lambda: 0.0, rate_hz=25.0, watchdog_s=0.3, on_event=events.append)
+    fwd = VelocityBodyFrd(0.5, 0, 0, 0)
+    s.set(fwd, 10.0)
+    assert s.command_now(10.29) == fwd
+    assert s.command_now(10.31) == VelocityBodyFrd.zero() and s.command_now(10.5) == VelocityBodyFrd.zero()
+    s.set(fwd, 10.6)
+    assert s.command_now(10.61) == fwd
+    assert [e["kind"] for e in events] == ["watchdog", "watchdog_cleared"] and s.trips == 1
+    s.set(None, 11.0)
+    assert s.command_now(20.0) is None  # the autopilot flies by itself: nothing streamed
+    with pytest.raises(ValueError, match="20 Hz"):
+        SetpointStreamer(None, lambda: 0.0, rate_hz=10.0)
+
+
+def test_a_hung_mission_step_does_not_block_the_event_loop():
+    release = threading.Event()
+
+    async def main():
+        mt = MissionThread()
+        call = asyncio.ensure_future(mt.call(release.wait, 5.0))
+        ticks = 0
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 0.3:
+            await asyncio.sleep(0.01)
+            ticks += 1
+        busy = mt.busy_since_s is not None
+        release.set()
+        await call
+        mt.close()
+        return ticks, busy
+
+    ticks, busy = asyncio.run(main())
+    assert busy and ticks >= 15
+
+
+def test_safety_reasons_are_logged_on_change_only():
+    log = ReasonLog()
+    r1 = ["clearance: 0.9 m to the hull"]
+    assert log.update(0.0, r1)["limits"] == ["clearance"]
+    assert log.update(0.1, ["clearance: 0.8 m to the hull"]) is None
+    assert log.update(0.2, [])["limits"] == []
+
+
+def test_summary_parts_prefer_the_truth_and_list_every_planned_part():
+    plan, _ = load_mission()
+    caps = [{"part": "wheel_lf", "area_pct": 10.0, "centroid_offset": 0.02, "image": "captures/01_wheel_lf.png",
+             "truth": {"area_pct": 6.0, "centroid_offset": 0.05, "converged": False}},
+            {"part": "mirror_l", "area_pct": 1.1, "centroid_offset": 0.03, "image": "captures/02_mirror_l.png"}]
+    parts = {p["name"]: p for p in part_entries(plan, caps)}
+    assert len(parts) == 8
+    assert parts["wheel_lf"]["converged"] is False and parts["wheel_lf"]["converged_source"] == "truth"
+    assert parts["mirror_l"]["converged"] is True and parts["mirror_l"]["converged_source"] == "measured"
+    assert parts["headlight_l"]["converged_source"] == "not_captured"
+
+
+# --- the harness: SimWorld + MAVLink face in a thread, MavsdkLink, the runner ------------------
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class FaultyPort:
+    """``world.port`` with faults: refuse OFFBOARD; record setpoints (wall time, velocity)."""
+
+    def __init__(self, port, refuse_offboard: bool = False):
+        self._port, self.refuse_offboard = port, refuse_offboard
+        self.setpoints: list[tuple[float, tuple]] = []
+
+    def __getattr__(self, name):
+        return getattr(self._port, name)
+
+    def set_mode(self, now_s, mode):
+        if mode == FlightMode.OFFBOARD and self.refuse_offboard:
+            return CommandReply(CommandResult.DENIED, "Offboard denied: test refuses it")
+        return self._port.set_mode(now_s, mode)
+
+    def offboard_setpoint(self, now_s, setpoint):
+        self.setpoints.append((time.monotonic(), tuple(setpoint.velocity_m_s or ())))
+        self._port.offboard_setpoint(now_s, setpoint)
+
+
+class MuteFace:
+    """The face, but its telemetry can be silenced (a radio link that stops)."""
+
+    def __init__(self, face):
+        self._face, self.mute = face, False
+
+    def __getattr__(self, name):
+        return getattr(self._face, name)
+
+    def send_due(self, now_s=None):
+        return 0 if self.mute else self._face.send_due(now_s)
+
+
+class BlankVideo:
+    """Grey frames at ``rate_hz`` stamped on time.monotonic (what an OpenCV stream source does)."""
+
+    frames_dropped = 0
+
+    def __init__(self, rate_hz: float = 10.0, size=(64, 48)):
+        self.period_s, self.size, self.index = 1.0 / rate_hz, size, 0
+
+    def __aiter__(self):
+        return self
+
+    async def __anext__(self) -> Frame:
+        await asyncio.sleep(self.period_s)
+        self.index += 1
+        return Frame(np.full((self.size[1], self.size[0], 3), 90, np.uint8), time.monotonic(), self.index)
+
+
+class NoTruth:
+    def truth(self, frame_index, stamp_s):
+        return None
+
+
+def blind_oracle():
+    """A perception that never detects anything (picklable into the worker)."""
+    from config.category import car_category
+    from perception.oracle import OraclePerception
+
+    return OraclePerception(NoTruth(), car_category())
+
+
+class Flight:
+    def __init__(self, tmp_path, sim_overrides=None, refuse_offboard=False):
+        sim = replace_from_dict(load_sim_config(), sim_overrides or {})
+        self.sim = sim
+        self.world = SimWorld(sim, "sedan", start=START, seed=0, render=False)
+        self.port = FaultyPort(self.world.port, refuse_offboard)
+        self.mav_port = free_udp_port()
+        cfg = MavlinkConfig(offboard_port=self.mav_port, gcs_port=free_udp_port(), offboard_local_port=0,
+                            gcs_local_port=0)
+        self.face = MuteFace(MavlinkFace(self.port, cfg))
+        self.samples: list[tuple] = []  # (wall_s, true position, mode, clearance_m, landed)
+        self.tmp_path = tmp_path
+
+    def step(self, wall_s: float) -> float:
+        w = self.world
+        w.advance_to(wall_s)
+        t = w.vehicle.truth()
+        tel = w.port.telemetry()
+        self.samples.append((time.monotonic(), t.position_m.copy(), tel.mode, w.clearance_m(),
+                             tel.landed_state == LandedState.ON_GROUND))
+        return w.time_s
+
+    def fly(self, mission, factory=None, safety=None, runner_cfg=RunnerConfig(), during=None, timeout_s=45.0):
+        run = RunFolder(self.tmp_path / "run", mode="realtime", car="sedan", seed=0, perception="test")
+        safety = SafetyFilter(safety or SafetyConfig(drone_radius_m=0.3, min_clearance_m=0.3, min_height_m=0.3))
+        camera = PinholeCamera.from_config(self.sim.camera)
+
+        async def main():
+            link = MavsdkLink(f"udpin://127.0.0.1:{self.mav_port}")
+            await link.connect(timeout_s=10.0)
+            runner = RealtimeRunner(link, BlankVideo(), factory, mission, camera, safety, run, runner_cfg,
+                                    status=StatusLine(io.StringIO()))
+            side = asyncio.ensure_future(during(runner, self)) if during else None
+            try:
+                summary = await asyncio.wait_for(runner.run_mission(), timeout_s)
+            finally:
+                if side is not None:
+                    side.cancel()
+                await link.close()
+            return summary, runner
+
+        with self.face._face, RealtimeLoop(self.face, self.step):
+            summary, runner = asyncio.run(main())
+        run.write_summary(summary)
+        run.finish(summary["outcome"])
+        self.events = read_jsonl(run.path / "events.jsonl")
+        self.ticks = read_jsonl(run.path / "ticks.jsonl")
+        self.final_mode = self.world.port.telemetry().mode
+        return summary, runner
+
+    def kinds(self, kind: str) -> list[dict]:
+        return [e for e in self.events if e["kind"] == kind]
+
+    def positions_in(self, mode: FlightMode) -> np.ndarray:
+        return np.array([p for _, p, m, _, _ in self.samples if m == mode])
+
+
+def real_mission(sim, **cfg_changes):
+    plan, cfg = load_mission()
+    cfg = dataclasses.replace(cfg, takeoff=dataclasses.replace(cfg.takeoff, altitude_m=ALT_M),
+                              abort=dataclasses.replace(cfg.abort, hold_s=1.0), **cfg_changes)
+    camera = PinholeCamera.from_config(sim.camera)
+    return Mission(plan, cfg, camera, controllers_from_control(camera, sim.camera), seed=0)
+
+
+async def wait_state(runner, state: str, timeout_s: float = 20.0) -> None:
+    end = time.monotonic() + timeout_s
+    while (runner.last_out is None or runner.last_out.state != state) and time.monotonic() < end:
+        await asyncio.sleep(0.05)
+
+
+def assert_landed_safely(flight: Flight):
+    assert flight.samples[-1][4] or flight.final_mode == FlightMode.LAND, flight.final_mode
+    assert flight.world.collision_count == 0
+    assert min(s[3] for s in flight.samples) > 0.0
+
+
+# --- safety paths ------------------------------------------------------------------------------
+
+
+def test_perception_lost_the_mission_hovers_in_place_then_gives_up_and_lands(tmp_path):
+    f = Flight(tmp_path)
+    _, cfg = load_mission()
+    mission = real_mission(f.sim, stereo=dataclasses.replace(cfg.stereo, timeout_s=2.0))
+    summary, runner = f.fly(mission, factory=blind_oracle)
+    assert summary["outcome"] == "aborted: stereo initialisation failed with every baseline"
+    assert summary["frames_processed"] > 20  # the worker ran and saw nothing
+    assert f.kinds("perception_ready") and not f.kinds("emergency")
+    hover = f.positions_in(FlightMode.OFFBOARD)
+    assert len(hover) > 100 and np.ptp(hover[:, :2], axis=0).max() < 0.3  # no drift while blind
+    assert summary["setpoint_gap_p99_ms"] < 100.0
+    assert_landed_safely(f)
+
+
+def test_link_lost_the_runner_lands_and_ends(tmp_path):
+    f = Flight(tmp_path)
+
+    async def cut(runner, flight):
+        await wait_state(runner, "STEREO_INIT")
+        await asyncio.sleep(0.5)
+        flight.face.mute = True
+
+    summary, _ = f.fly(real_mission(f.sim), during=cut, runner_cfg=RunnerConfig(link_end_s=2.0))
+    assert summary["outcome"].startswith("aborted: link lost")
+    assert f.kinds("link_lost")
+    assert f.final_mode in (FlightMode.HOLD, FlightMode.LAND)  # the vehicle was told to hold, then land
+
+
+class Script:
+    """A mission double: take off, offboard, then ``commands(t_in_offboard) -> VelocityBodyFrd``;
+    ``hang`` makes a step block (a controller stuck in a computation)."""
+
+    def __init__(self, commands, flight_s: float, hull_world_m=None):
+        self.plan, self.cfg = load_mission()
+        self.cfg = dataclasses.replace(self.cfg, takeoff=dataclasses.replace(self.cfg.takeoff, altitude_m=ALT_M))
+        self.commands, self.flight_s, self.hull = commands, flight_s, hull_world_m
+        self.state, self.t_offboard, self.hang = "TAKEOFF", None, threading.Event()
+        self.released = threading.Event()
+        self.abort_reason = None
+
+    def step(self, obs) -> MissionOutput:
+        v = obs.vehicle
+        action, cmd = Action.NONE, None
+        if self.state == "TAKEOFF" and obs.time_s > 0 and not v.in_air and not v.armed:
+            action = Action.TAKEOFF
+            self.state = "CLIMB"
+        elif self.state == "CLIMB" and v.in_air and -obs.pose.down_m > ALT_M - 0.3:
+            self.state, action, cmd = "OFFBOARD", Action.START_OFFBOARD, VelocityBodyFrd.zero()
+        elif self.state == "OFFBOARD":
+            if not v.offboard_active:
+                cmd = VelocityBodyFrd.zero()
+            else:
+                self.t_offboard = self.t_offboard or obs.time_s
+                t = obs.time_s - self.t_offboard
+                if self.hang.is_set():
+                    self.released.wait(10.0)
+                cmd = self.commands(t)
+                if t > self.flight_s:
+                    self.state, action, cmd = "LAND", Action.LAND, None
+        return MissionOutput(cmd, action, [], self.state, None, None, self.hull,
+                             self.state == "LAND" and not v.in_air, obs.time_s)
+
+
+def test_stale_controller_the_watchdog_sends_zero_within_0_3_s(tmp_path):
+    f = Flight(tmp_path)
+    script = Script(lambda t: VelocityBodyFrd(0.4, 0, 0, 0), flight_s=30.0)
+    hung_at = []
+
+    async def hang(runner, flight):
+        while script.t_offboard is None or runner.now() - script.t_offboard < 1.0:
+            await asyncio.sleep(0.02)
+        hung_at.append(time.monotonic())
+        script.hang.set()
+
+    try:
+        summary, runner = f.fly(script, during=hang, runner_cfg=RunnerConfig(stall_s=2.0))
+    finally:
+        script.released.set()
+    assert summary["outcome"].startswith("aborted: mission stalled")
+    moving = [t for t, v in f.port.setpoints if v and v[0] > 0.2]
+    assert moving and moving[-1] - hung_at[0] < 0.3 + 0.06 + 0.05  # watchdog + one period + the last tick
+    zeros_after = [v for t, v in f.port.setpoints if t > moving[-1]]
+    assert zeros_after and all(abs(x) < 1e-9 for v in zeros_after for x in v)
+    watchdog = f.kinds("watchdog")
+    assert watchdog and watchdog[0]["timeout_s"] == 0.3
+    assert_landed_safely(f)
+
+
+def test_offboard_rejected_aborts_and_lands(tmp_path):
+    f = Flight(tmp_path, refuse_offboard=True)
+    summary, _ = f.fly(real_mission(f.sim))
+    assert summary["outcome"].startswith("aborted: offboard rejected")
+    rejected = f.kinds("offboard_rejected")
+    assert rejected and "test refuses it" in rejected[0]["error"]  # the autopilot's own reason
+    assert not f.positions_in(FlightMode.OFFBOARD).size
+    assert_landed_safely(f)
+
+
+def test_operator_abort_by_sigint_hovers_stops_offboard_and_lands(tmp_path):
+    f = Flight(tmp_path)
+
+    async def interrupt(runner, flight):
+        await wait_state(runner, "STEREO_INIT")
+        await asyncio.sleep(0.3)
+        os.kill(os.getpid(), signal.SIGINT)
+
+    summary, _ = f.fly(real_mission(f.sim), during=interrupt)
+    assert summary["outcome"] == "aborted: operator abort (SIGINT)"
+    modes = [m for _, _, m, _, _ in f.samples]
+    i_off = max(i for i, m in enumerate(modes) if m == FlightMode.OFFBOARD)
+    assert FlightMode.HOLD in modes[i_off:] and FlightMode.LAND in modes[i_off:]  # offboard -> hold -> land
+    assert f.samples[-1][4]  # on the ground when the runner ended
+    assert_landed_safely(f)
+
+
+def test_battery_low_the_mission_lands(tmp_path):
+    f = Flight(tmp_path, sim_overrides={"battery": {"initial_pct": 20.6}})
+    summary, _ = f.fly(real_mission(f.sim))
+    assert summary["outcome"].startswith("aborted: battery")
+    assert f.kinds("battery_low") and any(e.get("state") == "ABORT" for e in f.kinds("state"))
+    assert_landed_safely(f)
+
+
+def test_geofence_and_clearance_limits_hold_and_are_logged(tmp_path):
+    """Fly at the car, then sideways at a fence: the filter stops both, and says why."""
+    f = Flight(tmp_path)
+    origin = np.array([START[0], START[1], 0.0])
+    hull = f.world.car.hull_points_car_m - origin  # the true hull, in the odometry's frame
+    script = Script(lambda t: VelocityBodyFrd(1.0, 0, 0, 0) if t < 6.0 else VelocityBodyFrd(0, 1.0, 0, 0),
+                    flight_s=11.0, hull_world_m=hull)
+    fence = SafetyConfig(drone_radius_m=0.3, min_clearance_m=0.5, min_height_m=0.3,
+                         geofence_box_ned_m=(-10.0, 10.0, -10.0, 2.0))
+    summary, _ = f.fly(script, safety=fence)
+    limits = {lim for e in f.kinds("safety") for lim in e["limits"]}
+    assert {"clearance", "geofence"} <= limits
+    assert any(r.startswith("clearance") for t in f.ticks for r in t["safety"])
+    flown = f.positions_in(FlightMode.OFFBOARD)
+    assert (flown[:, 1] - START[1]).max() < 2.0 + 0.25  # east fence in the odometry frame, small overshoot
+    assert min(s[3] for s in f.samples) > 0.15  # never near the car's true hull
+    assert summary["outcome"] == "completed"
+    assert_landed_safely(f)
