@@ -14,7 +14,8 @@ instance. For every class:
   to its centroid (ties between touching components). The Hungarian method
   (``scipy.optimize.linear_sum_assignment``) assigns components to instances one to one
   within a gate of ``max_match_dist_frac`` of the car box diagonal; a further component
-  (a wheel cut in two by the fender) joins the nearest candidate within the gate.
+  (a wheel cut in two by the fender) joins the nearest candidate when its keypoint is
+  within the size (square root of the area) of the component that candidate already has.
 
 What cannot be resolved (noise, no confident keypoint near it) becomes the
 ``fallback`` instance (``body`` when the category has one): pixels of the object whose
@@ -105,7 +106,7 @@ class InstanceResolver:
                 labels[comp.pixels] = cands[k][0]
         for i, _, kc in cands:
             here = labels == i
-            if here.any() and mask[here].all():
+            if here.any():
                 conf[self.category.instances[i].name] = float(prob[here].mean() * kc)
         return unresolved
 
@@ -126,9 +127,14 @@ def _assign(comps: list[_Component], points: list[np.ndarray], gate: float) -> l
     for r, k in zip(*linear_sum_assignment(gated)):
         if gated[r, k] < big:
             owner[r] = int(k)
+    size = np.zeros(len(points))  # side of the square of each candidate's matched component
+    for r, k in enumerate(owner):
+        if k >= 0:
+            size[k] = np.sqrt(len(comps[r].pixels[0]))
     for r in range(len(comps)):
-        if owner[r] < 0 and gated[r].min() < big:
-            owner[r] = int(gated[r].argmin())
+        k = int(gated[r].argmin())
+        if owner[r] < 0 and gated[r, k] <= size[k]:  # a fragment lies within a part's size of its keypoint
+            owner[r] = k
     return owner
 
 

@@ -1,0 +1,246 @@
+"""CnnPerception end to end with stand-in networks of known behaviour, instance resolution, missing weights.
+
+The stand-ins read a colour-coded synthetic car (each class its colour), so the cascade's
+geometry - the stage-1 box, the crop, the paste back, the keypoint mapping, the
+instances - is checked against exact ground truth without trained weights.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import cv2
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from config.category import car_category
+from perception.cnn import CnnPerception
+from perception.config import FusionConfig, InstanceConfig, PerceptionConfig
+from perception.instances import InstanceResolver
+from perception.models.bundle import MissingWeightsError, Network, NetworkBundle, load_bundle, random_bundle
+from perception.models.common import IMAGENET_MEAN_RGB, IMAGENET_STD_RGB, crop_to_heatmap_px
+from perception.models.hourglass import heatmap_targets
+from perception.types import Detections
+
+CAT = car_category()
+W, H = 640, 480
+GREY = (128, 128, 128)
+CLASS_RGB = {"body": (200, 30, 30), "window": (30, 30, 200), "wheel": (30, 200, 30),
+             "mirror_left": (220, 220, 40), "mirror_right": (40, 220, 220)}
+WHEEL_BLUE = {"wheel_lf": 30, "wheel_rf": 60, "wheel_lb": 90, "wheel_rb": 120}  # each wheel's own blue
+
+
+def synthetic_car() -> tuple[np.ndarray, np.ndarray, dict[str, tuple[float, float]]]:
+    """(RGB frame, instance labels, wheel centres in frame pixels) of a colour-coded car."""
+    img = np.zeros((H, W, 3), np.uint8)
+    img[:] = GREY
+    lab = np.zeros((H, W), np.uint8)
+
+    def paint(name, draw):
+        mask = np.zeros((H, W), np.uint8)
+        draw(mask)
+        cls = CAT.instances[CAT.instance_id(name)].class_name
+        rgb = (30, 200, WHEEL_BLUE[name]) if name in WHEEL_BLUE else CLASS_RGB[cls]
+        img[mask > 0] = rgb
+        lab[mask > 0] = CAT.instance_id(name)
+
+    paint("body", lambda m: cv2.rectangle(m, (180, 190), (460, 320), 1, -1))
+    paint("window", lambda m: cv2.rectangle(m, (240, 150), (400, 189), 1, -1))
+    paint("mirror_l", lambda m: cv2.rectangle(m, (215, 180), (232, 192), 1, -1))
+    paint("mirror_r", lambda m: cv2.rectangle(m, (408, 180), (425, 192), 1, -1))
+    centres = {"wheel_lf": (215.0, 320.0), "wheel_lb": (290.0, 325.0), "wheel_rb": (355.0, 325.0),
+               "wheel_rf": (425.0, 320.0)}
+    for name, (u, v) in centres.items():
+        paint(name, lambda m, u=u, v=v: cv2.circle(m, (int(u), int(v)), 22, 1, -1))
+    return img, lab, centres
+
+
+def _rgb(x: torch.Tensor) -> torch.Tensor:
+    """Undo ``preprocess``: (N, 3, H, W) in 0..255."""
+    mean = torch.tensor(IMAGENET_MEAN_RGB).view(1, 3, 1, 1)
+    std = torch.tensor(IMAGENET_STD_RGB).view(1, 3, 1, 1)
+    return (x * std + mean) * 255.0
+
+
+class ColourSegmenter(nn.Module):
+    """Logits = -distance to each class's colour (the background is grey)."""
+
+    def __init__(self, colours: list[tuple[int, int, int]]):
+        super().__init__()
+        self.colours = torch.tensor(colours, dtype=torch.float32)
+
+    def forward(self, x):
+        rgb = _rgb(x)
+        d = ((rgb[:, None] - self.colours.view(1, -1, 3, 1, 1)) ** 2).sum(2).sqrt()
+        return -d / 10.0
+
+
+class WheelKeypoints(nn.Module):
+    """Heatmaps with a unit Gaussian at the centroid of each wheel's colour; zeros for the other keypoints."""
+
+    def forward(self, x):
+        rgb = _rgb(x)[0]
+        size = x.shape[-1]
+        uv = np.zeros((len(CAT.keypoints), 2))
+        vis = np.zeros(len(CAT.keypoints), bool)
+        ys, xs = torch.meshgrid(torch.arange(size), torch.arange(size), indexing="ij")
+        for name, blue in WHEEL_BLUE.items():
+            code = torch.tensor([30.0, 200.0, blue]).view(3, 1, 1)
+            m = ((rgb - code).abs().amax(0) < 12).float()  # pure wheel colour only, not edge blends
+            if m.sum() > 3:
+                k = CAT.keypoint_id(name)
+                uv[k] = [(xs * m).sum() / m.sum(), (ys * m).sum() / m.sum()]
+                vis[k] = True
+        return [torch.from_numpy(heatmap_targets(uv, vis, size))[None]]
+
+
+def colour_bundle(parts_px: int = 160, kp_px: int = 128) -> NetworkBundle:
+    parts = [GREY] + [CLASS_RGB.get(c, (255, 0, 255)) for c in CAT.classes[1:]]
+    return NetworkBundle(Network(WheelKeypoints(), CAT.keypoint_names, (kp_px, kp_px), 0.1),
+                         Network(_NotGrey(), ("background", "car"), (160, 120)),
+                         Network(ColourSegmenter(parts), CAT.classes, (parts_px, parts_px), 0.1), "lite", "trained")
+
+
+class _NotGrey(nn.Module):
+    """Stage 1: 'car' wherever a pixel is far from the grey background."""
+
+    def forward(self, x):
+        d = (_rgb(x) - 128.0).abs().amax(1, keepdim=True)
+        return torch.cat([20.0 - d, d - 20.0], 1)
+
+
+def iou(a: np.ndarray, b: np.ndarray) -> float:
+    return float((a & b).sum() / max((a | b).sum(), 1))
+
+
+@pytest.mark.parametrize("grid", [(640, 480), (320, 240)])
+def test_the_cascade_finds_the_parts_and_keypoints_where_they_are(grid):
+    img, truth, centres = synthetic_car()
+    cfg = PerceptionConfig(fusion=FusionConfig(size_px=grid))
+    perc = CnnPerception(cfg, colour_bundle(), CAT, fusion=False)
+    d = perc.process(img, 1.25, 7)
+    assert d.frame_index == 7 and d.stamp_s == 1.25 and d.image_size == (W, H)
+    assert d.instance_labels.shape == (H, W) and d.instance_labels.dtype == np.uint8
+    x0, y0, x1, y1 = d.car_box_px
+    assert abs(x0 - 180) <= 4 and abs(y0 - 150) <= 4 and abs(x1 - 461) <= 4 and abs(y1 - 348) <= 4
+    for name in ("body", "window", "wheel_lf", "wheel_rf", "wheel_lb", "wheel_rb", "mirror_l", "mirror_r"):
+        i = CAT.instance_id(name)
+        floor = 0.6 if name.startswith("mirror") else 0.8
+        assert iou(d.instance_labels == i, truth == i) > floor, name
+        assert 0 < d.instance_conf[name] <= 1
+    for name, uv in centres.items():
+        k = CAT.keypoint_id(name)
+        assert d.keypoint_conf[k] > 0.8
+        assert np.linalg.norm(d.keypoints_px[k] - uv) < 2.0, name
+    assert d.keypoint_conf[CAT.keypoint_id("headlight_l")] == 0.0
+    assert {"car_segmenter", "part_segmenter", "keypoints", "instances", "total"} <= set(d.timings_ms)
+
+
+def test_a_frame_without_a_car_detects_nothing():
+    perc = CnnPerception(PerceptionConfig(), colour_bundle(), CAT, fusion=True)
+    d = perc.process(np.full((H, W, 3), 128, np.uint8), 0.0, 0)
+    assert d.car_box_px is None and not d.car_mask.any()
+    assert np.isnan(d.keypoints_px).all() and (d.keypoint_conf == 0).all()
+    assert "part_segmenter" not in d.timings_ms
+
+
+def test_fusion_runs_across_frames_and_keeps_the_parts():
+    img, truth, _ = synthetic_car()
+    perc = CnnPerception(PerceptionConfig(), colour_bundle(), CAT, fusion=True)
+    for i in range(3):
+        shifted = np.roll(img, 2 * i, axis=1)
+        d = perc.process(shifted, i / 30, i)
+    assert d.timings_ms["flow"] > 0 and perc.fusion.resets == 0
+    i = CAT.instance_id("wheel_rb")
+    assert iou(d.instance_labels == i, np.roll(truth, 4, axis=1) == i) > 0.75
+
+
+def test_random_networks_satisfy_the_perception_contract():
+    bundle = random_bundle("lite", CAT.keypoint_names, CAT.classes, seed=1)
+    perc = CnnPerception(PerceptionConfig(), bundle, CAT)
+    img = np.random.default_rng(0).integers(0, 255, (240, 320, 3), dtype=np.uint8)
+    d = perc.process(img, 0.5, 3)
+    assert isinstance(d, Detections)
+    assert d.keypoints_px.shape == (14, 2) and d.keypoint_conf.shape == (14,)
+    assert ((d.keypoint_conf >= 0) & (d.keypoint_conf <= 1)).all()
+    assert d.instance_labels.shape == (240, 320) and d.instance_labels.max() < len(CAT.instances)
+    with pytest.raises(ValueError, match="RGB uint8"):
+        perc.process(img.astype(np.float32), 0.5, 4)
+    perc.close()
+
+
+def test_missing_weights_say_which_file_and_how_to_train_it(tmp_path):
+    with pytest.raises(MissingWeightsError) as err:
+        CnnPerception(PerceptionConfig(weights_dir=str(tmp_path / "w")), category=CAT)
+    msg = str(err.value)
+    assert str(tmp_path / "w" / "keypoints" / "best.pt") in msg and "mavinspect train keypoints" in msg
+    with pytest.raises(MissingWeightsError, match="segmentation --stage 1"):
+        (tmp_path / "w" / "keypoints").mkdir(parents=True)
+        _save_random(tmp_path / "w" / "keypoints" / "best.pt", "keypoints", CAT.keypoint_names)
+        load_bundle(tmp_path / "w", "lite")
+
+
+def test_networks_for_another_category_are_refused():
+    bundle = colour_bundle()
+    wrong = dataclasses.replace(bundle, parts=dataclasses.replace(bundle.parts, names=("background", "head")))
+    with pytest.raises(ValueError, match="class names"):
+        CnnPerception(PerceptionConfig(), wrong, CAT)
+
+
+def _save_random(path, kind, names):
+    from perception.models import build_keypoint_net, save_checkpoint
+
+    save_checkpoint(path, build_keypoint_net("lite", len(names)), arch="lite", kind=kind, names=names,
+                    input_size=(128, 128), meta={"stage": 2})
+
+
+# --- instance resolution -------------------------------------------------------------------
+
+
+def wheel_scene():
+    """Class labels with four wheel discs, and the four wheel keypoints at their centres."""
+    cls = np.zeros((120, 200), np.uint8)
+    cls[30:90, 20:180] = CAT.class_id("body")
+    centres = [(40, 85), (160, 85), (75, 88), (125, 88)]  # lf, rf, lb, rb
+    for u, v in centres:
+        cv2.circle(cls, (u, v), 9, CAT.class_id("wheel"), -1)
+    uv = np.full((14, 2), np.nan)
+    conf = np.zeros(14)
+    for name, c in zip(("wheel_lf", "wheel_rf", "wheel_lb", "wheel_rb"), centres):
+        uv[CAT.keypoint_id(name)], conf[CAT.keypoint_id(name)] = c, 0.9
+    return cls, uv, conf, centres
+
+
+def test_wheel_components_take_the_instance_of_their_keypoint():
+    cls, uv, conf, centres = wheel_scene()
+    res = InstanceResolver(CAT).resolve(cls, uv, conf)
+    for name, (u, v) in zip(("wheel_lf", "wheel_rf", "wheel_lb", "wheel_rb"), centres):
+        assert res.labels[v, u] == CAT.instance_id(name)
+        assert res.conf[name] == pytest.approx(0.9)
+    swapped = uv.copy()
+    a, b = CAT.keypoint_id("wheel_lf"), CAT.keypoint_id("wheel_rf")
+    swapped[[a, b]] = swapped[[b, a]]
+    res = InstanceResolver(CAT).resolve(cls, swapped, conf)
+    assert res.labels[85, 40] == CAT.instance_id("wheel_rf") and res.labels[85, 160] == CAT.instance_id("wheel_lf")
+
+
+def test_a_split_wheel_stays_one_instance_and_noise_or_unmatched_parts_read_as_body():
+    cls, uv, conf, _ = wheel_scene()
+    cls[75:100, 40] = CAT.class_id("body")  # cut wheel_lf in two
+    cls[5:8, 5:8] = CAT.class_id("wheel")  # 9 px of noise, far from any keypoint
+    conf[CAT.keypoint_id("wheel_rb")] = 0.1  # not confident: its disc cannot be resolved
+    res = InstanceResolver(CAT, InstanceConfig(min_component_px=12)).resolve(cls, uv, conf)
+    lf = CAT.instance_id("wheel_lf")
+    assert res.labels[85, 36] == lf and res.labels[85, 44] == lf
+    assert res.labels[6, 6] == CAT.instance_id("body")  # noise: car pixels of no known part
+    assert res.labels[88, 125] == CAT.instance_id("body")
+    assert "wheel_rb" not in res.conf and res.unresolved_px > 9
+
+
+def test_a_far_keypoint_does_not_claim_a_component():
+    cls, uv, conf, _ = wheel_scene()
+    uv[CAT.keypoint_id("wheel_lf")] = (40, 10)  # 75 px away, above the car
+    res = InstanceResolver(CAT, InstanceConfig(max_match_dist_frac=0.2)).resolve(cls, uv, conf)
+    assert res.labels[85, 40] != CAT.instance_id("wheel_lf")
