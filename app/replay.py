@@ -6,8 +6,10 @@ mission from the run's ``config.yaml``, reads the recorded frames
 and runs perception on every frame in order, as the lockstep runner does. Each
 recorded tick of ``ticks.jsonl`` becomes an :class:`mission.Observation`: the
 recorded odometry (``pose_ned``), the detections of the frame the runner gave
-(``frame_index`` when the tick records it, else the newest frame available by
-its stamp plus the camera and perception latency), paired with the odometry at
+(``frame_index`` when the tick records it, with ``frame_stamp_s``, the
+detections' stamp on the runner's clock, when recorded; else the newest frame
+available by its stamp plus the camera and perception latency, which is what
+the lockstep runner gives), paired with the odometry at
 that frame's capture stamp (``pose_at_capture`` when recorded, else
 interpolated between ticks: DESIGN "Pitfalls"), and the vehicle status
 (``vehicle`` when recorded, else inferred: in air above 0.15 m of odometry
@@ -45,7 +47,7 @@ from mission.wiring import controllers_from_control, mount_pose_fn
 from perception.oracle import GroundTruth, OracleNoise, OraclePerception
 
 from .recording import RecordedVideoSource, sidecar_path
-from .report import RunFolderError, load_run
+from .report_data import RunFolderError, load_run
 
 PERCEPTIONS = ("oracle", "cnn")
 REPLAY_JSON = "replay.json"
@@ -222,8 +224,8 @@ async def _replay_ticks(run, mission, perception, latency_s: float, odometry: Po
             det = perception.process(pending.image, pending.stamp_s, pending.index)
             pending = await anext(frames, None)
         use = det if (not by_index or (want is not None and det is not None and det.frame_index == want)) else None
-        if by_index and want is None:
-            use = None
+        if use is not None and isinstance(tick.get("frame_stamp_s"), (int, float)):
+            use = dataclasses.replace(use, stamp_s=float(tick["frame_stamp_s"]))  # on the runner's clock
         at_capture = None
         if use is not None:
             at_capture = _pose(tick["pose_at_capture"]) if tick.get("pose_at_capture") else odometry.at(use.stamp_s)
@@ -315,11 +317,26 @@ def replay_run(run_dir: str | Path, perception: str = "oracle", out_dir: str | P
               **compare(rows),
               "recorded_captures": _captured(run.events), "replayed_captures": _captured(replayed_events),
               "recorded_final_state": run.ticks[-1].get("state"), "replayed_final_state": rows[-1][1].state}
+    result["notes"] = replay_notes(run, result)
     out = Path(out_dir) if out_dir is not None else run.path
     out.mkdir(parents=True, exist_ok=True)
     (out / REPLAY_JSON).write_text(json.dumps(result, indent=2) + "\n")
     result["replay_json"] = str(out / REPLAY_JSON)
     return result
+
+
+def replay_notes(run, result: dict) -> list[str]:
+    """What limits the replay's fidelity for this run."""
+    notes = []
+    if run.run.get("mode") == "realtime" and result["frame_source"] == "stamps":
+        notes.append("real-time run whose ticks do not record frame_index (and frame_stamp_s): frames are "
+                     "paired by their video stamps with a fixed latency, not as the runner delivered them "
+                     "(newest frame wins, variable inference time); expect divergence")
+    if result["vehicle_source"] == "inferred":
+        notes.append("vehicle status inferred from the recorded states and odometry (ticks do not record it)")
+    if run.cut_short:
+        notes.append("the run was cut short: its last ticks may be missing")
+    return notes
 
 
 def format_summary(r: dict) -> str:
@@ -340,5 +357,6 @@ def format_summary(r: dict) -> str:
                  f"  first divergence at t={fd['t_s']:.2f} s: recorded {fd['recorded']}, replayed {fd['replayed']}")
     for s in r["divergent_stretches"][:5]:
         lines.append(f"    {s['t0_s']:.2f}-{s['t1_s']:.2f} s: recorded {s['recorded']} vs replayed {s['replayed']}")
+    lines += [f"  note: {n}" for n in r.get("notes", [])]
     lines.append(f"  wrote {r.get('replay_json')}")
     return "\n".join(lines)

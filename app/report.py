@@ -19,100 +19,24 @@ from __future__ import annotations
 
 import base64
 import json
-from dataclasses import dataclass, field
 from html import escape
 from pathlib import Path
 
 import cv2
 import numpy as np
-import yaml
 
 from .plots import (PALETTE, Marker, Polygon, Series, state_bands, state_colour, time_plot,
                     top_view)
+from .report_data import (RunData, RunFolderError, capture_ne, column, convex_hull_2d, load_run,
+                          logged_hull, part_rows, true_car_outline, truth_in_odometry_frame,
+                          truth_to_odometry)
+
+__all__ = ["REPORT_HTML", "RunFolderError", "load_run", "render_report", "write_report"]
 
 REPORT_HTML = "report.html"
 MAX_EVENT_ROWS = 400
 CONVERGED_CENTROID_FRAC = 0.10  # DESIGN "Evaluation": within 10 % of the half-image
 CONVERGED_AREA_FRAC = 0.25  # |A - A*| <= 0.25 A*
-
-
-class RunFolderError(ValueError):
-    """A run folder (or one of its files) is missing or malformed; the message names it."""
-
-    def __init__(self, path: str | Path, message: str):
-        self.path = Path(path)
-        super().__init__(f"{self.path}: {message}")
-
-
-@dataclass(frozen=True, eq=False)
-class RunData:
-    """What a run folder holds, read once; ``notes`` says what was missing or torn."""
-
-    path: Path
-    run: dict
-    summary: dict | None
-    events: list[dict]
-    ticks: list[dict]
-    captures: list[dict]
-    notes: list[str] = field(default_factory=list)
-
-    @property
-    def cut_short(self) -> bool:
-        return not self.run.get("complete", False)
-
-
-def read_json_file(path: Path, required: bool = True) -> dict | None:
-    if not path.is_file():
-        if required:
-            raise RunFolderError(path, "not found" + (" (is this a run folder?)" if path.name == "run.json"
-                                                      else ""))
-        return None
-    try:
-        data = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise RunFolderError(path, f"malformed JSON: {exc}") from None
-    if not isinstance(data, dict):
-        raise RunFolderError(path, f"expected a JSON object, got {type(data).__name__}")
-    return data
-
-
-def read_jsonl_file(path: Path, notes: list[str]) -> list[dict]:
-    """Records of a JSONL file; a torn LAST line (a killed run) is noted, a bad line before it is an error."""
-    if not path.is_file():
-        notes.append(f"{path.name} is missing")
-        return []
-    lines = path.read_text().splitlines()
-    out = []
-    for n, line in enumerate(lines, 1):
-        if not line.strip():
-            continue
-        try:
-            rec = json.loads(line)
-        except json.JSONDecodeError as exc:
-            if n == len(lines):
-                notes.append(f"{path.name}: torn last line {n} ignored (the run was cut short)")
-                break
-            raise RunFolderError(path, f"line {n}: malformed JSON: {exc}") from None
-        if not isinstance(rec, dict) or "t_s" not in rec:
-            raise RunFolderError(path, f"line {n}: expected an object with 't_s', got {line[:80]!r}")
-        out.append(rec)
-    return out
-
-
-def load_run(run_dir: str | Path) -> RunData:
-    """Read a run folder; raises :class:`RunFolderError` naming the folder or file that is wrong."""
-    path = Path(run_dir)
-    if not path.is_dir():
-        raise RunFolderError(path, "no such run folder")
-    notes: list[str] = []
-    run = read_json_file(path / "run.json")
-    summary = read_json_file(path / "summary.json", required=False)
-    if summary is None:
-        notes.append("summary.json is missing (the run ended before writing it)")
-    events = read_jsonl_file(path / "events.jsonl", notes)
-    ticks = read_jsonl_file(path / "ticks.jsonl", notes)
-    captures = [read_json_file(p) for p in sorted((path / "captures").glob("*.json"))]
-    return RunData(path, run, summary, events, ticks, captures, notes)
 
 
 # --- small helpers ---------------------------------------------------------------------------
@@ -125,16 +49,6 @@ def _num(v, fmt: str = "{:.3g}", none: str = "—") -> str:
         return fmt.format(float(v))
     except (TypeError, ValueError):
         return escape(str(v))
-
-
-def _column(ticks: list[dict], key: str, index: int | None = None) -> list[float]:
-    out = []
-    for t in ticks:
-        v = t.get(key)
-        if index is not None:
-            v = v[index] if isinstance(v, (list, tuple)) and len(v) > index else None
-        out.append(float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else float("nan"))
-    return out
 
 
 def _png_data_uri(img_bgr: np.ndarray, jpeg: bool = False) -> str:
@@ -161,86 +75,6 @@ def outlined_capture(run: RunData, cap: dict) -> str | None:
     h, w = img.shape[:2]
     cv2.drawMarker(img, (w // 2, h // 2), (255, 255, 255), cv2.MARKER_CROSS, max(8, w // 30), 1)
     return _png_data_uri(img, jpeg=True)
-
-
-def convex_hull_2d(points: np.ndarray) -> np.ndarray:
-    """Andrew's monotone chain: the convex hull of 2-D points, counter-clockwise."""
-    pts = sorted(set(map(tuple, np.round(np.asarray(points, float), 6))))
-    if len(pts) <= 2:
-        return np.asarray(pts)
-
-    def half(seq):
-        out: list = []
-        for p in seq:
-            while len(out) >= 2 and ((out[-1][0] - out[-2][0]) * (p[1] - out[-2][1])
-                                     - (out[-1][1] - out[-2][1]) * (p[0] - out[-2][0])) <= 0:
-                out.pop()
-            out.append(p)
-        return out
-    lower, upper = half(pts), half(reversed(pts))
-    return np.asarray(lower[:-1] + upper[:-1])
-
-
-def _logged_hull(events: list[dict]) -> np.ndarray | None:
-    """The last hull estimate logged by the runner (``hull_world_m``, (M, 3) NED), if any."""
-    for e in reversed(events):
-        h = e.get("hull_world_m")
-        if isinstance(h, list) and len(h) >= 3:
-            try:
-                return np.asarray(h, float)[:, :3]
-            except (ValueError, IndexError):
-                continue
-    return None
-
-
-def truth_to_odometry(ticks: list[dict]):
-    """``(N, 2) truth (n, e) -> (N, 2) in the odometry's frame``, the two frames aligned at the first
-    tick where both are finite (the simulator's truth is in its own world, odometry starts at its own
-    origin), so the gap between the curves is the odometry's drift. None without truth."""
-    odo = np.c_[_column(ticks, "pose_ned", 0), _column(ticks, "pose_ned", 1), _column(ticks, "pose_ned", 3)]
-    tru = np.c_[_column(ticks, "truth_ned", 0), _column(ticks, "truth_ned", 1), _column(ticks, "truth_ned", 3)]
-    both = np.flatnonzero(np.all(np.isfinite(odo), axis=1) & np.all(np.isfinite(tru), axis=1))
-    if both.size == 0:
-        return None
-    k = both[0]
-    dyaw = odo[k, 2] - tru[k, 2]
-    R = np.array([[np.cos(dyaw), -np.sin(dyaw)], [np.sin(dyaw), np.cos(dyaw)]])
-    return lambda ne: (np.asarray(ne, float) - tru[k, :2]) @ R.T + odo[k, :2]
-
-
-def truth_in_odometry_frame(ticks: list[dict]) -> np.ndarray | None:
-    """True (n, e) of every tick in the odometry's frame (see :func:`truth_to_odometry`)."""
-    f = truth_to_odometry(ticks)
-    return None if f is None else f(np.c_[_column(ticks, "truth_ned", 0), _column(ticks, "truth_ned", 1)])
-
-
-def true_car_outline(run: RunData, to_odometry) -> np.ndarray | None:
-    """The simulated car's footprint (n, e) in the odometry's frame, from its shipped model; None for a
-    car the simulator does not know (or a real flight)."""
-    try:
-        from sitl.car import build_car, load_car  # only for simulated runs
-        hull = build_car(load_car(str(run.run.get("car")))).hull_points_car_m
-    except (ImportError, OSError, ValueError, KeyError):
-        return None
-    n, e, yaw = (list(run.run.get("car_pose") or []) + [0.0, 0.0, 0.0])[:3]
-    c, s = np.cos(yaw), np.sin(yaw)
-    ne = hull[:, :2] @ np.array([[c, -s], [s, c]]).T + [n, e]
-    return to_odometry(convex_hull_2d(ne))
-
-
-def _capture_ne(cap: dict, ticks: list[dict]) -> tuple[float, float] | None:
-    pose = cap.get("pose") or cap.get("pose_ned")
-    if isinstance(pose, dict) and "north_m" in pose and "east_m" in pose:
-        return float(pose["north_m"]), float(pose["east_m"])
-    if isinstance(pose, list) and len(pose) >= 2 and all(isinstance(v, (int, float)) for v in pose[:2]):
-        return float(pose[0]), float(pose[1])
-    t = cap.get("t_s")
-    if isinstance(t, (int, float)) and ticks:
-        near = min(ticks, key=lambda k: abs(float(k["t_s"]) - t))
-        p = near.get("pose_ned")
-        if isinstance(p, list) and len(p) >= 2:
-            return float(p[0]), float(p[1])
-    return None
 
 
 # --- sections --------------------------------------------------------------------------------
@@ -276,34 +110,6 @@ def _header(run: RunData) -> str:
     if cmd:
         out.append(f"<p class='cmd'><code>{escape(' '.join(map(str, cmd)))}</code></p>")
     return "\n".join(out)
-
-
-def part_rows(run: RunData) -> list[dict]:
-    """One row per planned part (summary.json), else per capture (a run without a summary)."""
-    if run.summary and isinstance(run.summary.get("parts"), list):
-        return [dict(p) for p in run.summary["parts"] if isinstance(p, dict)]
-    rows = []
-    for c in run.captures:
-        off = c.get("centroid_offset")
-        rows.append({"name": c.get("part"), "area_pct": c.get("area_pct"),
-                     "area_target_pct": c.get("area_target_pct"), "centroid_offset": off,
-                     "converged": None, "converged_source": "no summary.json", "image": c.get("image")})
-    seen = {r["name"] for r in rows}
-    for name, area_pct in planned_parts(run.path):
-        if name not in seen:
-            rows.append({"name": name, "area_target_pct": area_pct, "converged": None,
-                         "converged_source": "not captured (no summary.json)"})
-    return rows
-
-
-def planned_parts(run_dir: Path) -> list[tuple[str, float | None]]:
-    """(part, A*) of the mission plan logged in config.yaml (``mission.plan.sides``), if it is there."""
-    try:
-        cfg = yaml.safe_load((run_dir / "config.yaml").read_text()) or {}
-        sides = cfg["mission"]["plan"]["sides"]
-        return [(str(p["name"]), p.get("area_pct")) for s in sides for p in (s.get("parts") or [])]
-    except (OSError, yaml.YAMLError, KeyError, TypeError, AttributeError):
-        return []
 
 
 def _parts_table(run: RunData) -> str:
@@ -361,14 +167,14 @@ def _gallery(run: RunData) -> str:
 
 def _trajectory(run: RunData) -> str:
     ticks = run.ticks
-    paths = [Series(tuple(_column(ticks, "pose_ned", 1)), tuple(_column(ticks, "pose_ned", 0)),
+    paths = [Series(tuple(column(ticks, "pose_ned", 1)), tuple(column(ticks, "pose_ned", 0)),
                     "odometry", PALETTE[0], 1.8)]
     truth, to_odometry = truth_in_odometry_frame(ticks), truth_to_odometry(ticks)
     if truth is not None:
         paths.append(Series(tuple(truth[:, 1]), tuple(truth[:, 0]), "truth (aligned at the first tick)",
                             PALETTE[2], 1.4, "5 3"))
     polygons = []
-    hull = _logged_hull(run.events)
+    hull = logged_hull(run.events)
     if hull is not None:
         ring = convex_hull_2d(hull[:, [1, 0]])
         polygons.append(Polygon(tuple(map(tuple, ring)), "induced hull", "#555555"))
@@ -377,7 +183,7 @@ def _trajectory(run: RunData) -> str:
         polygons.append(Polygon(tuple(map(tuple, outline[:, [1, 0]])), "car (truth, aligned)", PALETTE[2]))
     markers = []
     for i, cap in enumerate(run.captures):
-        ne = _capture_ne(cap, ticks)
+        ne = capture_ne(cap, ticks)
         if ne is not None:
             markers.append(Marker(ne[1], ne[0], f"{i + 1} {cap.get('part')}", PALETTE[1]))
     svg = top_view(paths, polygons, markers, title="flight seen from above (north up)")
@@ -390,20 +196,20 @@ def _time_plots(run: RunData) -> str:
     out = ['<h2 id="plots">Errors and commands over the mission (as the paper\'s figure 15)</h2>']
     if not ticks:
         return out[0] + "<p class='empty'>No tick was recorded.</p>"
-    t = tuple(_column(ticks, "t_s"))
+    t = tuple(column(ticks, "t_s"))
     bands = state_bands(t, [str(k.get("state")) for k in ticks], [k.get("part") for k in ticks])
     plots = [
-        time_plot([Series(t, tuple(_column(ticks, "feature_error")), "feature error", PALETTE[3])],
+        time_plot([Series(t, tuple(column(ticks, "feature_error")), "feature error", PALETTE[3])],
                   "feature error (m for PBVS states, image features for IBVS states)", "error", bands),
-        time_plot([Series(t, tuple(_column(ticks, "cmd", i)), name, PALETTE[i])
+        time_plot([Series(t, tuple(column(ticks, "cmd", i)), name, PALETTE[i])
                    for i, name in enumerate(("forward", "right", "down"))],
                   "commanded body velocity (after the safety filter)", "m/s", bands),
-        time_plot([Series(t, tuple(np.degrees(_column(ticks, "cmd", 3))), "yaw rate", PALETTE[4]),
-                   Series(t, tuple(np.degrees(_column(ticks, "cmd_raw", 3))), "yaw rate (mission)",
+        time_plot([Series(t, tuple(np.degrees(column(ticks, "cmd", 3))), "yaw rate", PALETTE[4]),
+                   Series(t, tuple(np.degrees(column(ticks, "cmd_raw", 3))), "yaw rate (mission)",
                           PALETTE[8], 1.0, "3 2")], "commanded yaw rate", "deg/s", bands),
-        time_plot([Series(t, tuple(-np.asarray(_column(ticks, "pose_ned", 2))), "altitude (odometry)",
+        time_plot([Series(t, tuple(-np.asarray(column(ticks, "pose_ned", 2))), "altitude (odometry)",
                           PALETTE[0]),
-                   Series(t, tuple(_column(ticks, "clearance_m")), "true clearance to the car", PALETTE[1])],
+                   Series(t, tuple(column(ticks, "clearance_m")), "true clearance to the car", PALETTE[1])],
                   "altitude and clearance", "m", bands),
     ]
     legend = sorted({(b.label, b.colour) for b in bands}, key=lambda x: x[0])

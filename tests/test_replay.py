@@ -19,9 +19,9 @@ import pytest
 
 from app.cli import main
 from app.oracle_truth import SimWorldTruth
-from app.report import RunFolderError
+from app.report_data import RunFolderError
 from app.replay import replay_run
-from app.runlog import RunFolder, to_jsonable
+from app.runlog import RunFolder
 from app.video import Frame
 from config import load_sim_config, replace_from_dict
 from config.category import car_category

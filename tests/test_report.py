@@ -16,7 +16,6 @@ import re
 import shutil
 import xml.etree.ElementTree as ET
 from html.parser import HTMLParser
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -24,7 +23,8 @@ import pytest
 
 from app.cli import main
 from app.plots import Series, nice_ticks, state_bands, time_plot, top_view
-from app.report import RunFolderError, convex_hull_2d, load_run, truth_in_odometry_frame, write_report
+from app.report import write_report
+from app.report_data import RunFolderError, convex_hull_2d, load_run, truth_in_odometry_frame
 from app.runlog import RunFolder
 from test_replay import record_flight
 
