@@ -12,6 +12,11 @@ otherwise the networks are untrained (``"weights": "random"`` in the output), an
 stage-1 classifier's car bias is raised so that the whole frame reads as car and every
 stage runs (an untrained net finds no car, and the cascade would stop after stage 1).
 Timings, not accuracy, are what random weights measure.
+
+``median_ms``/``p90_ms`` are wall-clock; ``cpu_median_ms`` is the process's CPU time per
+iteration (all its threads): on a CPU shared with other work it shows what the
+iteration costs, where the wall clock also shows the waiting. ``load_avg_start``/``_end``
+record how busy the machine was.
 """
 
 from __future__ import annotations
@@ -91,15 +96,17 @@ def _car_everywhere(model: nn.Module) -> None:
 
 
 def _time(perception: CnnPerception, frames: list[np.ndarray], warmup: int, n: int) -> dict:
-    totals, stages = [], {}
+    totals, cpu, stages = [], [], {}
     for i, frame in enumerate(frames[:warmup + n]):
+        c0 = time.process_time()
         d = perception.process(frame, i / 30.0, i)
         if i < warmup:
             continue
+        cpu.append(1e3 * (time.process_time() - c0))
         totals.append(d.timings_ms["total"])
         for name, ms in d.timings_ms.items():
             stages.setdefault(name, []).append(ms)
-    return {"iterations": n, "warmup": warmup, **_stats(totals),
+    return {"iterations": n, "warmup": warmup, **_stats(totals), "cpu_median_ms": float(np.median(cpu)),
             "stages": {k: _stats(v) for k, v in stages.items() if k != "total"}}
 
 

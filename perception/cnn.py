@@ -36,7 +36,7 @@ from .config import PerceptionConfig
 from .fusion import log_softmax, make_fusion
 from .instances import InstanceResolver
 from .models.bundle import Network, NetworkBundle, load_bundle
-from .models.common import CropBox, crop_image, crop_to_frame_px, frame_to_crop_px, preprocess, resize_frame, square_box
+from .models.common import CropBox, crop_image, fold_batchnorm, crop_to_frame_px, frame_to_crop_px, preprocess, resize_frame, square_box
 from .models.hourglass import decode_heatmaps
 from .types import Detections
 
@@ -57,7 +57,7 @@ class CnnPerception:
         self.nets = weights
         self._check_names()
         for net in (weights.keypoints, weights.car, weights.parts):
-            net.model.eval().to(memory_format=torch.channels_last)
+            fold_batchnorm(net.model.eval()).to(memory_format=torch.channels_last)
         self.fusion = make_fusion(config.fusion, fusion)
         self.resolver = InstanceResolver(self.category, config.instances)
         classes = self.category.classes
@@ -129,16 +129,19 @@ class CnnPerception:
         return x0 * sx, y0 * sy, x1 * sx, y1 * sy
 
     def _stage1_log_probs(self, logits: torch.Tensor, grid: tuple[int, int]) -> np.ndarray:
-        """(C, H, W) class log-probabilities on the fusion grid from stage 1 alone."""
-        lp = F.interpolate(logits[None], size=(grid[1], grid[0]), mode="bilinear", align_corners=False)[0].numpy()
-        lp = log_softmax(lp)
+        """(C, H, W) class log-probabilities on the fusion grid from stage 1 alone: its own classes when it
+        was trained on the parts, else background and body (the other classes at a floor probability)."""
+        probs = logits.softmax(0).numpy()
         if self.stage1_has_parts:
-            return lp
+            planes = [cv2.resize(p, grid, interpolation=cv2.INTER_LINEAR) for p in probs]
+            return np.log(np.clip(np.stack(planes), _FLOOR_P, 1.0))
+        p_bg = np.clip(cv2.resize(probs[0], grid, interpolation=cv2.INTER_LINEAR), _FLOOR_P, 1 - _FLOOR_P)
         c = len(self.category.classes)
-        out = np.full((c,) + lp.shape[1:], np.log(_FLOOR_P), np.float32)
-        out[0] = lp[0]
-        out[self.body_class] = np.log(np.clip(1.0 - np.exp(lp[0]), _FLOOR_P, 1.0))
-        return log_softmax(out)
+        norm = np.log1p((c - 2) * _FLOOR_P)  # background + body + (C - 2) floors, renormalised
+        out = np.full((c, grid[1], grid[0]), np.log(_FLOOR_P) - norm, np.float32)
+        out[0] = np.log(p_bg) - norm
+        out[self.body_class] = np.log1p(-p_bg) - norm
+        return out
 
     def _paste_parts(self, log_probs: np.ndarray, logits: torch.Tensor, box: CropBox, frame_wh) -> None:
         """Write stage 2's log-probabilities over the grid cells whose centres fall in the crop."""

@@ -24,6 +24,7 @@ the current frame.
 from __future__ import annotations
 
 import time
+from functools import lru_cache
 from typing import Protocol
 
 import cv2
@@ -88,13 +89,14 @@ class LogOddsFusion:
         reason = self._large_motion(flow, w)
         if reason:
             return self._restart(log_probs, reason, t0)
-        stacked = np.concatenate([prev, prev_grey[None].astype(np.float32)], axis=0)
-        warped, hole = forward_warp(stacked, flow)
-        reason = self._scene_changed(warped[-1], grey, hole)
+        map_x, map_y, hole = forward_maps(flow)
+        warped_grey = cv2.remap(prev_grey, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        reason = self._scene_changed(warped_grey, grey, hole)
         if reason:
             return self._restart(log_probs, reason, t0)
-        prior = np.where(hole[None], np.float32(-np.log(c)), warped[:-1])
-        fused = clamp_log_probs(log_softmax(prior + log_probs), self.config.p_min)
+        prior = warp_planes(prev, map_x, map_y, hole, fill=float(-np.log(c)))  # holes: the uniform prior
+        prior += log_probs
+        fused = clamp_log_probs(log_softmax(prior), self.config.p_min)
         self._state = fused
         self.timings_ms = {"flow": 1e3 * (t1 - t0), "fusion": 1e3 * (time.perf_counter() - t1)}
         return fused
@@ -108,7 +110,8 @@ class LogOddsFusion:
         return self._state
 
     def _large_motion(self, flow: np.ndarray, width_px: int) -> str | None:
-        median = float(np.median(np.hypot(flow[..., 0], flow[..., 1])))
+        sub = flow[::4, ::4]  # the median of a 1/16 sample is plenty for a threshold
+        median = float(np.median(np.hypot(sub[..., 0], sub[..., 1])))
         limit = self.config.max_median_flow_frac * width_px
         return f"median flow {median:.1f} px > {limit:.1f} px" if median > limit else None
 
@@ -116,7 +119,8 @@ class LogOddsFusion:
         hole_frac = float(hole.mean())
         if hole_frac > self.config.max_hole_frac:
             return f"holes {hole_frac:.2f} > {self.config.max_hole_frac}"
-        diff = float(np.abs(warped_grey[~hole] - grey[~hole]).mean()) if (~hole).any() else 0.0
+        seen = ~hole
+        diff = float(cv2.absdiff(warped_grey, grey)[seen].mean()) if seen.any() else 0.0
         if diff > self.config.scene_change_grey:
             return f"grey difference {diff:.1f} > {self.config.scene_change_grey}"
         return None
@@ -139,18 +143,25 @@ def forward_warp(values: np.ndarray, flow: np.ndarray) -> tuple[np.ndarray, np.n
     at the source positions with bilinear interpolation. Returns the warped values (0 in
     holes) and the hole mask (H, W): targets no source pixel reaches (disocclusions, borders)."""
     map_x, map_y, hole = forward_maps(flow)
+    return warp_planes(values, map_x, map_y, hole), hole
+
+
+def warp_planes(values: np.ndarray, map_x: np.ndarray, map_y: np.ndarray, hole: np.ndarray,
+                fill: float = 0.0) -> np.ndarray:
+    """Each (H, W) plane of ``values`` read at (map_x, map_y), bilinearly; ``fill`` in the holes."""
     warped = np.empty(values.shape, np.float32)
     for i, plane in enumerate(np.asarray(values, np.float32)):
-        warped[i] = cv2.remap(plane, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-    warped[:, hole] = 0.0
-    return warped, hole
+        cv2.remap(plane, map_x, map_y, cv2.INTER_LINEAR, dst=warped[i], borderMode=cv2.BORDER_CONSTANT,
+                  borderValue=fill)
+    warped[:, hole] = fill
+    return warped
 
 
 def forward_maps(flow: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """For each target pixel, the source position (map_x, map_y; float32 for cv2.remap) found by
     splatting the forward flow, and the hole mask."""
     h, w = flow.shape[:2]
-    ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
+    ys, xs = _pixel_grid(h, w)
     tx = np.rint(xs + flow[..., 0]).astype(np.int64)
     ty = np.rint(ys + flow[..., 1]).astype(np.int64)
     ok = ((tx >= 0) & (tx < w) & (ty >= 0) & (ty < h)).ravel()
@@ -170,6 +181,13 @@ def forward_maps(flow: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return xs + dx, ys + dy, hole
 
 
+@lru_cache(maxsize=4)
+def _pixel_grid(h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
+    ys.flags.writeable = xs.flags.writeable = False
+    return ys, xs
+
+
 def log_softmax(x: np.ndarray, axis: int = 0) -> np.ndarray:
     """log-softmax over ``axis`` (the renormalising last term of eq. 10), float32."""
     x = np.asarray(x, np.float32)
@@ -179,7 +197,8 @@ def log_softmax(x: np.ndarray, axis: int = 0) -> np.ndarray:
 
 def clamp_log_probs(log_probs: np.ndarray, p_min: float) -> np.ndarray:
     """Clamp to [log p_min, 0] (paper sec. 7.1.3: fused confidence must not run away)."""
-    return np.clip(log_probs, np.float32(np.log(p_min)), np.float32(0.0)).astype(np.float32)
+    out = np.asarray(log_probs, np.float32)
+    return np.clip(out, np.float32(np.log(p_min)), np.float32(0.0), out=out)
 
 
 def make_fusion(config: FusionConfig, enabled: bool | None = None) -> LogOddsFusion | NoFusion:

@@ -113,7 +113,13 @@ class InstanceResolver:
 
 def _components(mask: np.ndarray, min_px: int) -> list[_Component]:
     n, lab, stats, cents = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
-    return [_Component(np.nonzero(lab == j), cents[j]) for j in range(1, n) if stats[j, cv2.CC_STAT_AREA] >= min_px]
+    out = []
+    for j in range(1, n):
+        x, y, w, h, area = stats[j]
+        if area >= min_px:  # search only the component's bounding box
+            rows, cols = np.nonzero(lab[y:y + h, x:x + w] == j)
+            out.append(_Component((rows + y, cols + x), cents[j]))
+    return out
 
 
 def _assign(comps: list[_Component], points: list[np.ndarray], gate: float) -> list[int]:

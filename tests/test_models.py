@@ -184,3 +184,24 @@ def test_lite_hourglass_learns_where_a_keypoint_is():
         got, conf = decode_heatmaps(net(preprocess(img))[-1][0])
     assert np.linalg.norm(got[0] - uv[0]) < 3.0
     assert conf[0] > 0.5 and conf[1] < 0.3
+
+
+@pytest.mark.parametrize("build", [lambda: build_segmenter("lite", 5), lambda: build_keypoint_net("lite", 3)])
+def test_folding_batchnorm_keeps_the_outputs(build):
+    from perception.models.common import fold_batchnorm
+
+    torch.manual_seed(0)
+    net = build()
+    for m in net.modules():  # non-trivial statistics
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.running_mean.uniform_(-0.5, 0.5)
+            m.running_var.uniform_(0.5, 2.0)
+    net.eval()
+    x = torch.randn(1, 3, 64, 64)
+    with torch.no_grad():
+        before = net(x)
+        fold_batchnorm(net)
+        after = net(x)
+    assert any(isinstance(m, torch.nn.Identity) for m in net.modules())
+    for b, a in zip(before if isinstance(before, list) else [before], after if isinstance(after, list) else [after]):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-4)

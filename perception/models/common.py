@@ -125,3 +125,15 @@ def crop_to_heatmap_px(uv_crop_px: np.ndarray) -> np.ndarray:
 
 def count_parameters(module: torch.nn.Module) -> int:
     return sum(p.numel() for p in module.parameters())
+
+
+def fold_batchnorm(model: torch.nn.Module) -> torch.nn.Module:
+    """Fold every BatchNorm2d that directly follows a Conv2d in a Sequential into that conv (inference
+    only: eval-mode statistics), replacing the BN by Identity. Returns ``model``, changed in place."""
+    for seq in [m for m in model.modules() if isinstance(m, torch.nn.Sequential)]:
+        for i in range(len(seq) - 1):
+            conv, bn = seq[i], seq[i + 1]
+            if isinstance(conv, torch.nn.Conv2d) and isinstance(bn, torch.nn.BatchNorm2d) and bn.track_running_stats:
+                seq[i] = torch.nn.utils.fusion.fuse_conv_bn_eval(conv.eval(), bn.eval())
+                seq[i + 1] = torch.nn.Identity()
+    return model
