@@ -151,6 +151,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="ground-truth oracle from the simulator (default) or the CNNs")
     sim.add_argument("--out", metavar="DIR", help="run folder (default runs/YYYYmmdd-HHMMSS-<car>-s<seed>/)")
     sim.add_argument("--config", metavar="FILE", help="simulator YAML (default: config/sim.yaml)")
+    sim.add_argument("--mission", metavar="FILE", help="mission YAML (default: config/missions/car_inspection.yaml)")
     simsub = sim.add_subparsers(dest="sim_command", metavar="SUBCOMMAND")
 
     p = simsub.add_parser("snapshot", help="write what the drone's camera sees at a pose")

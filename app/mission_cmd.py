@@ -44,6 +44,8 @@ from .status import summary_text
 READY_LINE = "Ctrl-C to stop"
 SERVE_START_TIMEOUT_S = 30.0
 CONNECT_TIMEOUT_S = 20.0
+MONITOR_RATE_HZ = 10.0  # the truth monitor's rate (poses, clearance, scoring); the oracle takes every frame
+MAX_SCORE_FRAMES_APART = 3
 
 
 class MissionCommandError(ValueError):
@@ -189,13 +191,21 @@ class SimTruth:
         return PoseNed(float(local[0]), float(local[1]), float(local[2]), yaw), clearance
 
     def score(self, frame_index: int, part: str, area_target_pct: float) -> dict | None:
+        """The part's true area and offset in the truth frame nearest to the capture frame (this
+        client asks for ``MONITOR_RATE_HZ`` only; the capture hovers, so a frame or two apart agree)."""
         from .scoring import score_labels
 
-        gt = self.stream.truth(frame_index, 0.0)
+        received = self.stream.received()
+        if not received:
+            return None
+        nearest = min(received, key=lambda r: abs(r[0] - frame_index))[0]
+        if abs(nearest - frame_index) > MAX_SCORE_FRAMES_APART:
+            return None
+        gt = self.stream.truth(nearest, 0.0)
         if gt is None:
             return None
-        return score_labels(gt.instance_labels, self.category.instance_id(part), part, area_target_pct,
-                            self.camera).as_dict()
+        return {**score_labels(gt.instance_labels, self.category.instance_id(part), part, area_target_pct,
+                               self.camera).as_dict(), "truth_frame_index": nearest}
 
     def pop_events(self) -> list[dict]:
         if not self.events_path.exists():
@@ -277,7 +287,7 @@ def cmd_sim(args) -> int:
     truth_url = f"http://127.0.0.1:{ports.truth}/truth" if args.perception == "oracle" else None
     factory = perception_factory(args.perception, truth_url)  # fails fast, before the simulator starts
     car_model = build_car(load_car(args.car))
-    mission, camera = _mission(sim_cfg.camera, args.seed)
+    mission, camera = _mission(sim_cfg.camera, args.seed, getattr(args, "mission", None))
     start = draw_start(car_model, args.seed, sim_cfg.camera, altitude_m=mission.cfg.takeoff.altitude_m)
     child_cfg = child_sim_config(sim_cfg, ports)
     safety_cfg = default_safety(sim_cfg)  # the simulated drone's collision sphere, as the lockstep runner
@@ -297,7 +307,7 @@ def cmd_sim(args) -> int:
     try:
         child.start()
         if truth_url is not None:
-            truth = SimTruth(StreamTruth(truth_url), car_model, sim_cfg.camera, sim_cfg.drone.radius_m, camera,
+            truth = SimTruth(StreamTruth(truth_url, rate_hz=MONITOR_RATE_HZ), car_model, sim_cfg.camera, sim_cfg.drone.radius_m, camera,
                              car_category(), run.path / "sim_events.jsonl")
         link = MavsdkLink(f"udpin://127.0.0.1:{ports.mavlink}")
         video = MjpegVideoSource(f"http://127.0.0.1:{ports.video}/video", realtime=True)
