@@ -67,22 +67,30 @@ class PoseHistory:
 
 
 class ClockMap:
-    """Source stamps -> local clock: ``local = stamp + min(receipt - stamp)`` over the last ``window_s``.
+    """Source stamps -> local clock, from each frame's (stamp, receipt) over the last ``window_s``.
 
-    A short window follows a drifting source: the simulator's clock falls behind the wall
-    clock when the machine is overloaded, so an old minimum would place frames too early.
+    ``offset = receipt - stamp`` is the true offset plus a transport delay that varies from
+    frame to frame. The offset also drifts: the simulator's clock falls behind the wall clock
+    when the machine is overloaded. So the offsets of the window are detrended by their
+    least-squares slope, brought to the newest receipt, and the smallest is taken (the frame
+    that travelled fastest bounds the true offset best).
     """
 
     def __init__(self, window_s: float = 1.0):
         self.window_s = window_s
         self._seen: collections.deque[tuple[float, float]] = collections.deque()  # (received_s, offset_s)
-        self._min = math.inf
+        self._offset = math.inf
+        self.drift = 0.0  # d(offset)/d(receipt): 0 for a source on our clock, > 0 for a lagging simulator
 
     def observe(self, stamp_s: float, received_s: float) -> None:
         self._seen.append((received_s, received_s - stamp_s))
         while self._seen[0][0] < received_s - self.window_s:
             self._seen.popleft()
-        self._min = min(o for _, o in self._seen)
+        r, o = (np.array(x) for x in zip(*self._seen))
+        self.drift = 0.0
+        if len(r) >= 8 and np.ptp(r) > 0.5 * self.window_s:  # a slope from jitter alone is noise
+            self.drift = float(np.clip(np.polyfit(r, o, 1)[0], 0.0, 0.9))
+        self._offset = float(np.min(o + self.drift * (received_s - r)))
 
     @property
     def ready(self) -> bool:
@@ -90,12 +98,12 @@ class ClockMap:
 
     @property
     def offset_s(self) -> float:
-        return self._min
+        return self._offset
 
     def local(self, stamp_s: float) -> float:
         if not self._seen:
             raise ValueError("ClockMap.local: no frame observed yet")
-        return stamp_s + self._min
+        return stamp_s + self._offset
 
 
 GAP_EVENT_S = 0.1  # a setpoint gap longer than this is logged (DESIGN: keep p99 < 100 ms)

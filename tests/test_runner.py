@@ -65,15 +65,19 @@ def test_pose_history_interpolates_at_the_capture_time_and_refuses_far_outside()
     assert len(h) == 1  # older than keep_s are gone
 
 
-def test_clock_map_takes_the_fastest_frame_as_the_offset():
+def test_clock_map_takes_the_fastest_frame_as_the_offset_and_follows_a_drifting_source():
     m = ClockMap(window_s=1.0)
     for stamp, latency in [(1.0, 0.08), (1.1, 0.05), (1.2, 0.12)]:
         m.observe(stamp, 100.0 + stamp + latency)  # source clock 100 s behind, latencies vary
     assert m.offset_s == pytest.approx(100.05) and m.local(2.0) == pytest.approx(102.05)
-    for k in range(20):  # the source then runs 10 % slow: the old minimum is forgotten
-        stamp = 1.3 + 0.1 * k
-        m.observe(stamp, 100.0 + 1.3 + 0.11 * k + 0.06)
-    assert m.offset_s == pytest.approx(100.0 + 0.06 + 0.01 * 19 - 0.01 * 9, abs=0.011)
+    rng = np.random.default_rng(0)
+    for k in range(60):  # then the source runs at half speed (an overloaded simulator)
+        wall = 101.5 + 0.05 * k
+        stamp = 1.45 + 0.5 * (wall - 101.5)
+        m.observe(stamp, wall + 0.02 + rng.uniform(0.0, 0.03))  # 20-50 ms in transport
+    true_offset = wall - stamp
+    assert m.drift == pytest.approx(0.5, abs=0.05)
+    assert abs(m.offset_s - (true_offset + 0.02)) < 0.015  # within the transport jitter, not the drift
 
 
 def test_watchdog_replaces_a_stale_command_by_zero_and_says_so_once():
