@@ -2,7 +2,9 @@
 # checkpoints; see perception/models/factory.py for the two architectures.
 arch: lite              # lite: the CPU real-time default; paper: the published networks (a GPU)
 weights_dir: weights/{arch}   # keypoints.pt, car_segmenter.pt, part_segmenter.pt
-torch_threads: 2
+torch_threads: 1        # measured here (2 shared cores, load 6-9): lite 112 ms/iteration at 1 thread,
+                        # 1268 ms at 2 (OpenMP threads spin against the other processes; 213 ms with
+                        # OMP_WAIT_POLICY=PASSIVE). Use 2 only on cores the perception worker owns.
 category_file: null     # null: config/categories/car.yaml
 crop:
   pad_frac: 0.1

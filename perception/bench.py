@@ -54,7 +54,7 @@ def bench_perception(out_path: str | Path | None = None, config: PerceptionConfi
     for arch, n in iterations.items():
         bundle = _bundle(config, arch, category, seed)
         perception = CnnPerception(replace(config, arch=arch), bundle, category, fusion=fusion)
-        result[arch] = _time(perception, frames, warmup, n) | {"weights": bundle.weights,
+        result[arch] = _time(perception, frames, warmup if arch == "lite" else min(warmup, 1), n) | {"weights": bundle.weights,
                                                                "networks": _describe(bundle)}
         perception.close()
         del perception, bundle

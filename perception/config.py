@@ -66,8 +66,10 @@ class PerceptionConfig:
     # Folder of keypoints.pt, car_segmenter.pt (stage 1) and part_segmenter.pt (stage 2); "{arch}"
     # is replaced by the arch; relative paths are relative to the repository root.
     weights_dir: str = "weights/{arch}"
-    # torch.set_num_threads: the 2 cores of the target computer; the inference worker owns them.
-    torch_threads: int = bounded(2, lo=1, hi=256)
+    # torch.set_num_threads for the perception process. 1 by default: on 2 cores shared with the app
+    # and the simulator, 2 OpenMP threads spin against the other processes (config/perception.yaml
+    # has the measurement); 2 pays only on cores the worker owns.
+    torch_threads: int = bounded(1, lo=1, hi=256)
     # None: the shipped car category (config/categories/car.yaml).
     category_file: str | None = None
     crop: CropConfig = field(default_factory=CropConfig)

@@ -244,3 +244,18 @@ def test_a_far_keypoint_does_not_claim_a_component():
     uv[CAT.keypoint_id("wheel_lf")] = (40, 10)  # 75 px away, above the car
     res = InstanceResolver(CAT, InstanceConfig(max_match_dist_frac=0.2)).resolve(cls, uv, conf)
     assert res.labels[85, 40] != CAT.instance_id("wheel_lf")
+
+
+def test_bench_writes_per_arch_and_per_stage_timings(tmp_path):
+    from perception.bench import bench_perception
+
+    cfg = PerceptionConfig(weights_dir=str(tmp_path / "none"))
+    out = tmp_path / "bench.json"
+    result = bench_perception(out, cfg, {"lite": 3}, camera_wh=(320, 240), warmup=1)
+    saved = __import__("json").loads(out.read_text())
+    assert saved["weights"] == "random" and saved["lite"]["weights"] == "random"
+    lite = saved["lite"]
+    assert lite["iterations"] == 3 and 0 < lite["median_ms"] <= lite["p90_ms"]
+    assert {"car_segmenter", "part_segmenter", "keypoints", "flow", "fusion", "instances"} <= set(lite["stages"])
+    assert saved["torch_threads"] == cfg.torch_threads and saved["camera_px"] == [320, 240]
+    assert result["lite"]["networks"]["part_segmenter"]["parameters"] > 0
