@@ -54,8 +54,8 @@ def bench_perception(out_path: str | Path | None = None, config: PerceptionConfi
     for arch, n in iterations.items():
         bundle = _bundle(config, arch, category, seed)
         perception = CnnPerception(replace(config, arch=arch), bundle, category, fusion=fusion)
-        result[arch] = _time(perception, frames, warmup if arch == "lite" else min(warmup, 1), n) | {"weights": bundle.weights,
-                                                               "networks": _describe(bundle)}
+        timing = _time(perception, frames, warmup if arch == "lite" else min(warmup, 1), n)
+        result[arch] = timing | {"weights": bundle.weights, "networks": _describe(bundle)}
         perception.close()
         del perception, bundle
     result["load_avg_end"] = _load()

@@ -36,7 +36,8 @@ from .config import PerceptionConfig
 from .fusion import log_softmax, make_fusion
 from .instances import InstanceResolver
 from .models.bundle import Network, NetworkBundle, load_bundle
-from .models.common import CropBox, crop_image, fold_batchnorm, crop_to_frame_px, frame_to_crop_px, preprocess, resize_frame, square_box
+from .models.common import (CropBox, crop_image, crop_to_frame_px, fold_batchnorm, frame_to_crop_px, preprocess,
+                            resize_frame, square_box)
 from .models.hourglass import decode_heatmaps
 from .types import Detections
 

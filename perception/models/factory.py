@@ -5,11 +5,11 @@ what training and inference call; :func:`default_input_size` is the input each w
 designed for (training writes the size it used into the checkpoint, and inference
 reads it from there).
 
-| network | ``paper`` | ``lite`` |
-| --- | --- | --- |
-| keypoints | 8 stacks x 256 ch, depth 4, 256x256 crop (Newell et al.; paper sec. 5.1) | 2 stacks x 48 ch, depth 3, 128x128 crop |
-| segmenter, stage 1 (full frame) | dilated VGG-16 of table 1, 376x282 (the frame's 4:3 at table 1's 376 px) | separable dilated net, 160x120 |
-| segmenter, stage 2 (car crop) | dilated VGG-16 of table 1, 376x376 | separable dilated net, 160x160 |
+- keypoints: ``paper`` 8 stacks x 256 channels, depth 4, on a 256x256 crop (Newell et al.;
+  paper sec. 5.1); ``lite`` 2 stacks x 64 channels, depth 3, on a 128x128 crop.
+- segmenter, stage 1 (the full frame): ``paper`` the dilated VGG-16 of table 1 at 376x282
+  (the frame's 4:3 at table 1's 376 px); ``lite`` the separable dilated net at 160x120.
+- segmenter, stage 2 (the car crop): ``paper`` table 1 at 376x376; ``lite`` at 160x160.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ KIND_SEGMENTATION = "segmentation"
 
 KEYPOINT_ARCHS = {
     "paper": dict(stacks=8, channels=256, depth=4, stem_channels=64),
-    "lite": dict(stacks=2, channels=48, depth=3, stem_channels=24),
+    "lite": dict(stacks=2, channels=64, depth=3, stem_channels=32),
 }
 
 _INPUT_SIZES = {  # (width_px, height_px)
