@@ -47,7 +47,8 @@ from mission.wiring import controllers_from_control, mount_pose_fn
 from perception.oracle import GroundTruth, OracleNoise, OraclePerception
 
 from .recording import RecordedVideoSource, sidecar_path
-from .report_data import RunFolderError, load_run
+from .report_data import (RunFolderError, load_run, logged_mission_config, logged_plan,
+                          truth_origin_ne)
 
 PERCEPTIONS = ("oracle", "cnn")
 REPLAY_JSON = "replay.json"
@@ -78,12 +79,13 @@ def sim_config_of(cfg: dict, source: str) -> SimConfig:
 
 
 def mission_of(cfg: dict, source: str):
-    """(plan, mission config) from ``mission.plan`` + ``mission.config``, or ``mission.file``, or the default."""
-    m = cfg.get("mission") or {}
-    if isinstance(m, dict) and isinstance(m.get("plan"), dict):
-        doc = {k: m["plan"][k] for k in ("category_file", "template_file", "sides") if k in m["plan"]}
-        if m.get("config") is not None:
-            doc["config"] = m["config"]
+    """(plan, mission config) from the logged plan and MissionConfig (see app.report_data), or the
+    logged ``mission.file``, or the shipped mission."""
+    plan, mcfg = logged_plan(cfg), logged_mission_config(cfg)
+    if plan is not None:
+        doc = {k: plan[k] for k in ("category_file", "template_file", "sides") if k in plan}
+        if mcfg is not None:
+            doc["config"] = mcfg
         fd, tmp = tempfile.mkstemp(suffix=".yaml", prefix="replay-mission-")
         try:
             with os.fdopen(fd, "w") as fh:
@@ -93,6 +95,7 @@ def mission_of(cfg: dict, source: str):
             raise RunFolderError(source, f"mission: {exc}") from None
         finally:
             os.unlink(tmp)
+    m = cfg.get("mission")
     if isinstance(m, dict) and m.get("file"):
         return load_mission(m["file"])
     return load_mission()
@@ -149,7 +152,7 @@ class RecordedTruth:
         return GroundTruth(labels, uv, visible)
 
 
-def make_perception(kind: str, run, sim_cfg: SimConfig, noise: OracleNoise, category):
+def make_perception(kind: str, run, cfg: dict, sim_cfg: SimConfig, noise: OracleNoise, category):
     if kind not in PERCEPTIONS:
         raise ValueError(f"--perception: expected one of {', '.join(PERCEPTIONS)}, got {kind!r}")
     if kind == "cnn":
@@ -164,8 +167,14 @@ def make_perception(kind: str, run, sim_cfg: SimConfig, noise: OracleNoise, cate
     if not car:
         raise RunFolderError(run.path / "run.json", "no 'car': the oracle needs the simulated car")
     car_pose = tuple(run.run.get("car_pose") or (0.0, 0.0, 0.0))
-    n, e, _, yaw = truth.p[0]  # the drone's true start (outside the car; its geoms are not rendered)
-    world = SimWorld(sim_cfg, car, start=(n, e, yaw), seed=int(run.run.get("seed", 0)), car_pose=car_pose)
+    origin_ne = truth_origin_ne(run, cfg)
+    if origin_ne != (0.0, 0.0):  # truth relative to the drone's start: place the drone there
+        start = tuple(float(v) for v in cfg["start_ned_yaw_rad"][:3])
+    else:
+        start = tuple(truth.p[0, [0, 1, 3]])  # the drone's true start (its geoms are not rendered)
+    world = SimWorld(sim_cfg, car, start=start, seed=int(run.run.get("seed", 0)), car_pose=car_pose)
+    if origin_ne != (0.0, 0.0):
+        truth.p[:, :3] += world.vehicle.truth().position_m  # the first true position, as subtracted
     return OraclePerception(RecordedTruth(world, truth, mount_pose_fn(sim_cfg.camera)), category, noise)
 
 
@@ -182,7 +191,7 @@ def infer_vehicle(tick: dict, previous_state: str | None, table, aborts: dict) -
     if isinstance(tick.get("vehicle"), dict):
         return from_dict(VehicleStatus, tick["vehicle"], source="ticks.jsonl", key="vehicle")
     t_s = float(tick["t_s"])
-    in_air = -float(tick["pose_ned"][2]) > IN_AIR_ALTITUDE_M
+    in_air = bool(-_pose(tick.get("pose_ned")).down_m > IN_AIR_ALTITUDE_M)
     flown = [table[s].offboard for s in (previous_state, tick.get("state")) if s in table]
     left_s = aborts.get("vehicle left offboard")
     offboard = any(flown) and not (left_s is not None and t_s >= left_s)
@@ -192,7 +201,9 @@ def infer_vehicle(tick: dict, previous_state: str | None, table, aborts: dict) -
 
 
 def _pose(v) -> PoseNed:
-    return PoseNed(*(float(x) for x in v[:4]))
+    """A logged [n, e, d, yaw]; unknown values (logged as null, e.g. no position fix) are NaN."""
+    v = list(v or [])[:4] + [None] * (4 - len(list(v or [])[:4]))
+    return PoseNed(*(float("nan") if x is None else float(x) for x in v))
 
 
 async def _frames(video: Path):
@@ -230,7 +241,7 @@ async def _replay_ticks(run, mission, perception, latency_s: float, odometry: Po
         if use is not None:
             at_capture = _pose(tick["pose_at_capture"]) if tick.get("pose_at_capture") else odometry.at(use.stamp_s)
         vehicle = infer_vehicle(tick, previous_state, table, aborts)
-        rows.append((tick, mission.step(Observation(t_s, _pose(tick["pose_ned"]), use, at_capture, vehicle))))
+        rows.append((tick, mission.step(Observation(t_s, _pose(tick.get("pose_ned")), use, at_capture, vehicle))))
         previous_state = tick.get("state")
     await frames.aclose()
     return rows
@@ -301,7 +312,7 @@ def replay_run(run_dir: str | Path, perception: str = "oracle", out_dir: str | P
     odometry = _track(run.ticks, "pose_ned")
     if odometry is None:
         raise RunFolderError(run.path / "ticks.jsonl", "fewer than two ticks with pose_ned")
-    percept = make_perception(perception, run, sim_cfg, noise, plan.category)
+    percept = make_perception(perception, run, cfg, sim_cfg, noise, plan.category)
     camera = PinholeCamera.from_config(sim_cfg.camera)
     mission = Mission(plan, mcfg, camera, controllers_from_control(camera, sim_cfg.camera),
                       seed=int(run.run.get("seed", 0)))

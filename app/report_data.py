@@ -169,7 +169,7 @@ def true_car_outline(run: RunData, to_odometry) -> np.ndarray | None:
         return None
     n, e, yaw = (list(run.run.get("car_pose") or []) + [0.0, 0.0, 0.0])[:3]
     c, s = np.cos(yaw), np.sin(yaw)
-    ne = hull[:, :2] @ np.array([[c, -s], [s, c]]).T + [n, e]
+    ne = hull[:, :2] @ np.array([[c, -s], [s, c]]).T + [n, e] - np.asarray(truth_origin_ne(run, read_config(run.path)))
     return to_odometry(convex_hull_2d(ne))
 
 
@@ -206,11 +206,48 @@ def part_rows(run: RunData) -> list[dict]:
     return rows
 
 
-def planned_parts(run_dir: Path) -> list[tuple[str, float | None]]:
-    """(part, A*) of the mission plan logged in config.yaml (``mission.plan.sides``), if it is there."""
+def read_config(run_dir: Path) -> dict:
+    """config.yaml as a mapping, or {} when it is missing or malformed (the report only reads hints)."""
     try:
-        cfg = yaml.safe_load((run_dir / "config.yaml").read_text()) or {}
-        sides = cfg["mission"]["plan"]["sides"]
-        return [(str(p["name"]), p.get("area_pct")) for s in sides for p in (s.get("parts") or [])]
-    except (OSError, yaml.YAMLError, KeyError, TypeError, AttributeError):
+        cfg = yaml.safe_load((Path(run_dir) / "config.yaml").read_text()) or {}
+    except (OSError, yaml.YAMLError):
+        return {}
+    return cfg if isinstance(cfg, dict) else {}
+
+
+def logged_plan(cfg: dict) -> dict | None:
+    """The mission plan a runner logged: ``mission.plan`` (app/lockstep.py) or ``mission_plan``
+    (app/mission_cmd.py)."""
+    m = cfg.get("mission")
+    plan = m.get("plan") if isinstance(m, dict) else None
+    plan = plan if isinstance(plan, dict) else cfg.get("mission_plan")
+    return plan if isinstance(plan, dict) else None
+
+
+def logged_mission_config(cfg: dict) -> dict | None:
+    """The MissionConfig a runner logged: ``mission.config``, or ``mission`` itself when it holds one."""
+    m = cfg.get("mission")
+    if not isinstance(m, dict):
+        return None
+    if "plan" in m or "config" in m or "file" in m:
+        return m.get("config") if isinstance(m.get("config"), dict) else None
+    return m
+
+
+def truth_origin_ne(run: RunData, cfg: dict) -> tuple[float, float]:
+    """Where the logged truth frame's origin lies in the simulator's world (n, e): real-time runs
+    (app/mission_cmd.py) log the truth relative to the drone's first true position, the start
+    ``start_ned_yaw_rad``; lockstep runs log the simulator's world itself."""
+    start = cfg.get("start_ned_yaw_rad")
+    if run.run.get("mode") == "realtime" and isinstance(start, list) and len(start) >= 2:
+        return float(start[0]), float(start[1])
+    return 0.0, 0.0
+
+
+def planned_parts(run_dir: Path) -> list[tuple[str, float | None]]:
+    """(part, A*) of the mission plan logged in config.yaml, if it is there."""
+    plan = logged_plan(read_config(run_dir)) or {}
+    try:
+        return [(str(p["name"]), p.get("area_pct")) for s in plan.get("sides") or [] for p in (s.get("parts") or [])]
+    except (KeyError, TypeError, AttributeError):
         return []

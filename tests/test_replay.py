@@ -223,3 +223,26 @@ def test_cli_replay_prints_a_summary_and_names_bad_folders(recorded_front, tmp_p
     assert "nowhere" in capsys.readouterr().err
     assert main(["replay", str(recorded_front), "--perception", "cnn", "--out", str(tmp_path)]) == 2
     assert "issue 4" in capsys.readouterr().err
+
+
+def _logged(plan, cfg) -> dict:
+    from app.runlog import to_jsonable
+
+    return to_jsonable({"plan": plan, "config": cfg})
+
+
+def test_the_mission_is_rebuilt_from_either_runners_config_layout():
+    """app/lockstep.py logs mission.plan + mission.config; app/mission_cmd.py mission_plan + mission."""
+    from app.replay import mission_of
+
+    plan, cfg = load_mission()
+    plan = dataclasses.replace(plan, sides=tuple(dataclasses.replace(s, parts=s.parts[:1]) for s in plan.sides))
+    cfg = dataclasses.replace(cfg, capture=dataclasses.replace(cfg.capture, hold_s=1.25))
+    logged = _logged(plan, cfg)
+    for layout in ({"mission": logged}, {"mission_plan": logged["plan"], "mission": logged["config"]}):
+        p, c = mission_of(layout, "config.yaml")
+        assert [len(s.parts) for s in p.sides] == [len(s.parts) for s in plan.sides]
+        assert c.capture.hold_s == 1.25 and p.category is not None
+    bad = {"mission": {**logged, "plan": {**logged["plan"], "sides": logged["plan"]["sides"][:1]}}}
+    with pytest.raises(RunFolderError, match="config.yaml: mission: .*sides"):
+        mission_of(bad, "config.yaml")
