@@ -23,6 +23,28 @@ from .states import identify_side, side_route
 HOVER = VelocityBodyFrd.zero()
 
 
+def approach_capped(cmd: VelocityBodyFrd, m: MaskMeasurement, target: MaskTarget, depth_m: float,
+                    c: ImageServoConfig) -> VelocityBodyFrd:
+    """Cap the translational speed at ``gain * |Z (1 - sqrt(A / A*))|`` (at least the floor).
+
+    The area feature's error is quadratic in the distance: far away the IBVS saturates and it
+    brakes only in the last decimetres, too late for a drone with ~0.3 s of lag (measured: it
+    hit a 1 % mirror it approached at 0.9 m/s). Since ``A ~ 1 / Z^2``, the distance left to the
+    desired depth is ``Z (1 - sqrt(A / A*))``; the cap makes the approach decay exponentially in
+    distance, whatever the part's size.
+    """
+    if c.approach_gain_per_s <= 0 or target.area_pct <= 0:
+        return cmd
+    left_m = abs(depth_m * (1.0 - np.sqrt(max(m.area_pct, 0.0) / target.area_pct)))
+    cap = max(c.approach_min_speed_m_s, c.approach_gain_per_s * left_m)
+    v = cmd.as_array()
+    speed = float(np.linalg.norm(v[:3]))
+    if speed <= cap:
+        return cmd
+    v[:3] *= cap / speed
+    return VelocityBodyFrd.from_array(v)
+
+
 class Behaviours:
     """State behaviours; attributes (plan, cfg, ctl, progress, scratch, ...) belong to Mission."""
 
@@ -209,7 +231,8 @@ class Behaviours:
         if m is not None and m.pixels >= c.min_mask_px:
             s["last_seen_s"], s["measurement"], s["visible"] = obs.time_s, m, True
             T = self.ctl.camera_pose(obs.pose_at_capture)
-            s["command"] = self.ctl.image_servo(mask, target, depth_m(T))
+            z_m = depth_m(T)
+            s["command"] = approach_capped(self.ctl.image_servo(mask, target, z_m), m, target, z_m, c)
             offset = m.offset_from_pct(target.x_g, target.y_g, self.camera)
             area_err = m.area_error_pct_of_desired(target.area_pct)
             s["error"] = float(np.linalg.norm([m.x_g - target.x_g, m.y_g - target.y_g,

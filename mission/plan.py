@@ -140,6 +140,10 @@ class ImageServoConfig:
     converged_frames: int = bounded(5, lo=1)
     min_mask_px: int = bounded(20, lo=1)
     timeout_s: float = bounded(40.0, lo=0.1)
+    # Approach speed cap, 1/s: |v| <= max(min_speed, gain * Z (1 - sqrt(A / A*))), the distance
+    # left to the depth where the area is A* (Z the reconstruction's depth). 0 disables it.
+    approach_gain_per_s: float = bounded(0.0, lo=0.0, hi=100.0)
+    approach_min_speed_m_s: float = bounded(0.1, lo=0.0, hi=10.0)
 
 
 @dataclass(frozen=True)

@@ -94,7 +94,7 @@ def test_stereo_fails_with_every_baseline_then_aborts():
     b = Bench()
     b.run_to_state("STEREO_INIT")
     b.run_until(lambda o: bool(b.events("stereo_view")))
-    b.keypoint_conf = np.r_[np.ones(3), np.zeros(11)]  # 3 < min_keypoints in view b
+    b.keypoint_conf = np.r_[np.ones(2), np.zeros(12)]  # 2 < min_keypoints (3) in view b
     b.run_until(lambda o: len(b.events("stereo_view")) == 2)
     b.keypoint_conf = np.zeros(14)  # nothing confident any more: view a never comes
     b.run_to_state("ABORT", max_s=200.0)
