@@ -76,11 +76,12 @@ def test_a_moving_pattern_is_warped_onto_its_new_place_by_real_optical_flow():
     assert mean_iou(fused.argmax(0), scene_labels(0, 0)) < 0.8  # it did move
 
 
+@pytest.mark.parametrize("p_min", [1e-3, FusionConfig().p_min])
 @pytest.mark.parametrize("motion_px", [(0.0, 0.0), (2.0, 1.0)])
-def test_fusing_noisy_frames_beats_single_frames(motion_px):
+def test_fusing_noisy_frames_beats_single_frames(motion_px, p_min):
     rng = np.random.default_rng(7)
     tex = texture(rng)
-    fusion = LogOddsFusion(FusionConfig(size_px=(W, H), p_min=1e-3))
+    fusion = LogOddsFusion(FusionConfig(size_px=(W, H), p_min=p_min))
     single, fused_iou = [], []
     for t in range(8):
         dx, dy = motion_px[0] * t, motion_px[1] * t
