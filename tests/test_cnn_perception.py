@@ -259,3 +259,20 @@ def test_bench_writes_per_arch_and_per_stage_timings(tmp_path):
     assert {"car_segmenter", "part_segmenter", "keypoints", "flow", "fusion", "instances"} <= set(lite["stages"])
     assert saved["torch_threads"] == cfg.torch_threads and saved["camera_px"] == [320, 240]
     assert result["lite"]["networks"]["part_segmenter"]["parameters"] > 0
+
+
+def test_bench_perception_command(tmp_path, capsys):
+    from app.cli import main
+
+    cfg = tmp_path / "perception.yaml"
+    cfg.write_text(f"weights_dir: {tmp_path / 'none'}\n")
+    out = tmp_path / "b.json"
+    assert main(["bench", "perception", "--out", str(out), "--config", str(cfg), "--iterations", "1",
+                 "--paper-iterations", "0"]) == 0
+    assert "lite: median" in capsys.readouterr().out
+    assert __import__("json").loads(out.read_text())["camera_px"] == [640, 480]
+    assert main(["bench", "perception", "--out", str(out), "--iterations", "0", "--paper-iterations", "0"]) == 2
+    assert "nothing to time" in capsys.readouterr().err
+    cfg.write_text("torch_thread: 2\n")
+    assert main(["bench", "perception", "--out", str(out), "--config", str(cfg)]) == 2
+    assert "torch_thread: unknown key" in capsys.readouterr().err
