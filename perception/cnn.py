@@ -15,7 +15,9 @@ DESIGN.md Perception and the paper's sec. 5.1 and 7.1, per frame:
 6. classes split into instances by connected components and keypoints (``instances``);
    the instance image is scaled to the frame with nearest-neighbour sampling.
 
-``timings_ms`` holds each stage (names above) and ``total``. ``torch.set_num_threads``
+Keypoints are the heatmap peaks in frame pixels whatever their confidence (NaN only when
+no car was found); ``keypoint_conf`` says which to trust. ``car_box_px`` is the box of
+the final car mask. ``timings_ms`` holds each stage (names above) and ``total``. ``torch.set_num_threads``
 is set to ``torch_threads`` of the configuration: the process is the perception worker
 and owns that many cores.
 """
