@@ -117,12 +117,13 @@ def tick_record(t_s: float, out: MissionOutput, pose: PoseNed, cmd: VelocityBody
 @dataclass(frozen=True)
 class PlannedPart:
     name: str
+    side: str
     area_target_pct: float
 
 
 def planned_parts(plan) -> list[PlannedPart]:
     """Every part of the mission plan, in side order."""
-    return [PlannedPart(p.name, float(p.area_pct)) for s in plan.sides for p in s.parts]
+    return [PlannedPart(p.name, s.name, float(p.area_pct)) for s in plan.sides for p in s.parts]
 
 
 def part_entries(plan, captures: list[dict]) -> list[dict]:
@@ -130,24 +131,27 @@ def part_entries(plan, captures: list[dict]) -> list[dict]:
 
     A capture record carries the mission's own measurement (``area_pct``, ``centroid_offset``)
     and, in simulation, the ground truth under ``truth`` (app.scoring.PartScore.as_dict()):
-    ``converged`` comes from the truth when present, else from the measurement.
+    ``converged`` comes from the truth when present (``converged_source`` "simulator", as the
+    lockstep runner), else from the measurement ("measured"); never captured: "not_captured".
     """
     by_part = {c["part"]: c for c in captures}
     out = []
     for p in planned_parts(plan):
         c = by_part.get(p.name)
+        entry = {"name": p.name, "side": p.side, "area_target_pct": p.area_target_pct, "captured": c is not None}
         if c is None:
-            out.append({"name": p.name, "converged": False, "converged_source": "not_captured", "area_pct": None,
-                        "area_target_pct": p.area_target_pct, "centroid_offset": None, "image": None})
+            out.append({**entry, "converged": False, "converged_source": "not_captured", "area_pct": None,
+                        "area_error_pct": None, "centroid_offset": None, "image": None})
             continue
         truth = c.get("truth")
         src = truth if truth else c
         area, offset = src.get("area_pct"), src.get("centroid_offset")
         converged = bool(truth["converged"]) if truth else (
             area is not None and is_converged(area, p.area_target_pct, offset))
-        out.append({"name": p.name, "converged": converged, "converged_source": "truth" if truth else "measured",
-                    "area_pct": area, "area_target_pct": p.area_target_pct, "centroid_offset": offset,
-                    "image": c.get("image")})
+        out.append({**entry, "converged": converged, "converged_source": "simulator" if truth else "measured",
+                    "area_pct": area, "area_error_pct": None if area is None else abs(area - p.area_target_pct),
+                    "centroid_offset": offset, "image": c.get("image"),
+                    "measured_area_pct": c.get("area_pct"), "measured_centroid_offset": c.get("centroid_offset")})
     return out
 
 

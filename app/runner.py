@@ -172,7 +172,7 @@ class RealtimeRunner:
         self.outcome = f"aborted: {reason}"
         tel = self.link.telemetry()
         if self.streamer.streaming:
-            self.streamer.hover(self.now())
+            self.streamer.hover()
         if tel.link_alive and tel.in_air:
             if tel.flight_mode == LinkFlightMode.OFFBOARD:
                 await asyncio.sleep(self.cfg.hover_s)  # hover on the zero setpoints first
@@ -387,6 +387,9 @@ class RealtimeRunner:
             "perception_latency_p50_ms": percentile_ms(self.latencies_s, 50.0),
             "perception_latency_p99_ms": percentile_ms(self.latencies_s, 99.0),
             "video_frames_recorded": getattr(self.run.video, "frames_written", 0),
+            "final_state": None if self.last_out is None else self.last_out.state,
+            "captured": list(getattr(getattr(self.mission, "progress", None), "captured", [])),
+            "skipped": list(getattr(getattr(self.mission, "progress", None), "skipped", [])),
         }
 
 

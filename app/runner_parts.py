@@ -142,9 +142,9 @@ class SetpointStreamer:
     def set(self, cmd: VelocityBodyFrd | None, t_s: float) -> None:
         self._cmd, self._cmd_t = cmd, t_s
 
-    def hover(self, t_s: float) -> None:
-        """Zero velocity from now on (an emergency stop of the mission's commands)."""
-        self.set(VelocityBodyFrd.zero(), t_s)
+    def hover(self) -> None:
+        """Zero velocity from now on, never stale (the runner's own emergency hover)."""
+        self.set(VelocityBodyFrd.zero(), math.inf)
 
     def command_now(self, now_s: float) -> VelocityBodyFrd | None:
         """What to send now (the watchdog applied), raising its events on a change."""

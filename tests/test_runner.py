@@ -132,7 +132,7 @@ def test_summary_parts_prefer_the_truth_and_list_every_planned_part():
             {"part": "mirror_l", "area_pct": 1.1, "centroid_offset": 0.03, "image": "captures/02_mirror_l.png"}]
     parts = {p["name"]: p for p in part_entries(plan, caps)}
     assert len(parts) == 8
-    assert parts["wheel_lf"]["converged"] is False and parts["wheel_lf"]["converged_source"] == "truth"
+    assert parts["wheel_lf"]["converged"] is False and parts["wheel_lf"]["converged_source"] == "simulator"
     assert parts["mirror_l"]["converged"] is True and parts["mirror_l"]["converged_source"] == "measured"
     assert parts["headlight_l"]["converged_source"] == "not_captured"
 

@@ -1,6 +1,6 @@
 """``mavinspect sim`` end to end, as a user runs it: a simulator child process, MAVSDK over UDP,
 the MJPEG stream, oracle perception in the worker, the run folder. The front side only (two
-headlights, ~40 s of flight) keeps it short; the whole car is the same code for longer.
+headlights; seed 6 starts in front of the car) keeps it short; the whole car is the same code for longer.
 Also: the clear refusals (CNN without weights, the oracle on a real drone) and Ctrl-C mid-flight.
 """
 
@@ -49,7 +49,7 @@ def no_child_left(run_dir: Path) -> bool:
 def front_run(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("sim")
     run_dir = tmp / "run"
-    p = mavinspect("sim", "--car", "suv_a", "--seed", "3", "--mission", str(front_only_mission(tmp)),
+    p = mavinspect("sim", "--car", "suv_a", "--seed", "6", "--mission", str(front_only_mission(tmp)),
                    "--out", str(run_dir))
     out, _ = p.communicate(timeout=240)
     return p.returncode, out, run_dir
@@ -63,7 +63,7 @@ def test_the_front_of_a_car_is_inspected_in_real_time_and_the_run_folder_is_comp
     assert summary["outcome"] == "completed" and code == 0, out
     parts = {p["name"]: p for p in summary["parts"]}
     assert len(parts) == 2 and all(p["image"] and (run_dir / p["image"]).is_file() for p in parts.values()), out
-    assert all(p["converged_source"] == "truth" for p in parts.values())
+    assert all(p["converged_source"] == "simulator" for p in parts.values())
     assert sum(p["converged"] for p in parts.values()) >= 1, parts  # oracle, real time, a shared machine
     assert summary["collisions"] == 0 and summary["min_clearance_m"] > 0.0
     assert summary["setpoint_gap_p99_ms"] is not None and summary["setpoint_gap_p99_ms"] < 1000.0
