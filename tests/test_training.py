@@ -77,7 +77,7 @@ def test_resume_continues_from_latest_and_a_used_folder_is_not_overwritten(tiny_
         train(_cfg(tiny_set, out, kind="keypoints", max_steps_per_epoch=1))
     with pytest.raises(ValueError, match="not the"):
         train(_cfg(tiny_set, out, kind="segmentation", resume=True, epochs=2, max_steps_per_epoch=1))
-    summary = train(_cfg(tiny_set, out, kind="keypoints", resume=True, epochs=2, max_steps_per_epoch=1))
+    summary = train(_cfg(tiny_set, out, kind="keypoints", resume=True, epochs=2, max_steps_per_epoch=1, workers=1))
     assert summary["epoch"] == 2 and summary["step"] == 2
     assert [r["event"] for r in _log(out)] == ["start", "epoch", "resume", "epoch"]
     second = load_checkpoint(out / "latest.pt")
@@ -113,6 +113,10 @@ def test_cli_errors_name_the_option(tiny_set, tmp_path, capsys):
     assert cli_main(["train", "keypoints", "--data", str(tiny_set), "--out", str(tmp_path / "o"),
                      "--stage", "1"]) == 2
     assert "--stage" in capsys.readouterr().err
+    if not torch.cuda.is_available():
+        assert cli_main(["train", "keypoints", "--data", str(tiny_set), "--out", str(tmp_path / "o"),
+                         "--device", "cuda"]) == 2
+        assert "--device cuda: no CUDA GPU" in capsys.readouterr().err
 
 
 def test_torchrun_two_processes_train_with_ddp_and_rank0_writes(tiny_set, tmp_path):

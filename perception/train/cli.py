@@ -34,6 +34,8 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
                    help="stage-1 targets: car vs background (default) or all classes")
     p.add_argument("--no-augment", action="store_true", help="train without augmentation")
     p.add_argument("--steps-per-epoch", type=int, default=None, help="stop each epoch after N steps (smoke runs)")
+    p.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto",
+                   help="auto (default): a CUDA GPU if there is one (DDP over nccl), else the CPU (gloo)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -45,7 +47,7 @@ def config_from_args(args):
                        seed=args.seed, threads=args.threads, val_fraction=args.val_fraction,
                        input_size=parse_size(args.size) if args.size else None, augment=not args.no_augment,
                        class_weighting=args.class_weighting, stage1_classes=args.stage1_classes,
-                       max_steps_per_epoch=args.steps_per_epoch, progress=not args.quiet,
+                       max_steps_per_epoch=args.steps_per_epoch, progress=not args.quiet, device=args.device,
                        command=" ".join(["mavinspect", *map(shlex.quote, sys.argv[1:])]))
 
 

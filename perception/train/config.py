@@ -36,6 +36,7 @@ class TrainConfig:
     max_steps_per_epoch: int | None = None  # smoke runs: stop each epoch after this many steps
     progress: bool = True
     command: str = ""  # the command line, recorded in the checkpoints and the log
+    device: str = "auto"  # "auto" (a CUDA GPU if there is one), "cpu" or "cuda"
 
     def __post_init__(self):
         def bad(option, msg):
@@ -71,6 +72,8 @@ class TrainConfig:
                 bad("--size", f"the car crop is square; got {w}x{h}")
             if self.kind == "keypoints" and w % 4:
                 bad("--size", f"keypoint crops must be a multiple of 4 (heatmaps at 1/4), got {w}")
+        if self.device not in ("auto", "cpu", "cuda"):
+            bad("--device", f"must be auto, cpu or cuda, got {self.device!r}")
         if self.max_steps_per_epoch is not None and self.max_steps_per_epoch < 1:
             bad("--steps-per-epoch", f"must be >= 1, got {self.max_steps_per_epoch!r}")
 

@@ -1,4 +1,4 @@
-"""One process or ``torchrun``: DistributedDataParallel with the gloo backend (the CPU's).
+"""One process or ``torchrun``: DistributedDataParallel, gloo on the CPU (nccl on CUDA GPUs).
 
 ``torchrun --nproc-per-node N -m app.cli train ...`` sets ``RANK``, ``WORLD_SIZE``,
 ``MASTER_ADDR`` and ``MASTER_PORT``; with ``WORLD_SIZE`` > 1 the process group is
@@ -19,6 +19,7 @@ import torch.distributed as dist
 class World:
     rank: int
     size: int
+    device: torch.device = torch.device("cpu")
 
     @property
     def is_main(self) -> bool:
@@ -29,14 +30,30 @@ class World:
         return self.size > 1
 
 
-def start() -> World:
-    """Join the process group when launched by torchrun (WORLD_SIZE > 1); else a world of one."""
+def resolve_device(name: str) -> torch.device:
+    """``auto``: a CUDA GPU when there is one, else the CPU; ``cuda`` without a GPU is an error."""
+    if name not in ("auto", "cpu", "cuda"):
+        raise ValueError(f"--device must be auto, cpu or cuda, got {name!r}")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ValueError("--device cuda: no CUDA GPU is available to this torch build")
+    return torch.device("cuda" if name == "cuda" or (name == "auto" and torch.cuda.is_available()) else "cpu")
+
+
+def start(device: str = "cpu") -> World:
+    """Join the process group when launched by torchrun (WORLD_SIZE > 1); else a world of one.
+
+    On CUDA each rank takes the GPU ``LOCAL_RANK`` and the backend is nccl; on the CPU gloo.
+    """
+    dev = resolve_device(device)
+    if dev.type == "cuda":
+        dev = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
+        torch.cuda.set_device(dev)
     size = int(os.environ.get("WORLD_SIZE", "1"))
     if size <= 1:
-        return World(0, 1)
+        return World(0, 1, dev)
     if not dist.is_initialized():
-        dist.init_process_group(backend="gloo")
-    return World(dist.get_rank(), dist.get_world_size())
+        dist.init_process_group(backend="nccl" if dev.type == "cuda" else "gloo")
+    return World(dist.get_rank(), dist.get_world_size(), dev)
 
 
 def stop(world: World) -> None:
@@ -50,11 +67,11 @@ def barrier(world: World) -> None:
 
 
 def all_sum(world: World, values: torch.Tensor) -> torch.Tensor:
-    """The element-wise sum of ``values`` over all ranks (float64 on the CPU)."""
-    values = values.detach().to(torch.float64).clone()
+    """The element-wise sum of ``values`` over all ranks (returned as float64 on the CPU)."""
+    values = values.detach().to(world.device, torch.float64).clone()
     if world.distributed:
         dist.all_reduce(values, op=dist.ReduceOp.SUM)
-    return values
+    return values.cpu()
 
 
 def default_threads(world: World) -> int:

@@ -60,7 +60,7 @@ class JsonLog:
 
 def train(cfg: TrainConfig) -> dict:
     """Train the network ``cfg`` names; returns the last epoch's summary (on every rank)."""
-    world = dist.start()
+    world = dist.start(cfg.device)
     try:
         return _train(cfg, world)
     finally:
@@ -77,20 +77,23 @@ def _train(cfg: TrainConfig, world: dist.World) -> dict:
     names = tuple(train_view.class_names)
     model = (build_keypoint_net if cfg.kind == "keypoints" else build_segmenter)(cfg.arch, len(names))
     weights = _class_weights(cfg, train_view, len(names))
+    model.to(world.device)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.epochs, eta_min=cfg.lr * 0.01)
     state = {"epoch": 0, "step": 0, "best_score": -math.inf, "best_epoch": None}
     if cfg.resume:
         state = _resume(cfg, out / "latest.pt", model, opt, sched, names)
-    net = DistributedDataParallel(model) if world.distributed else model
+    gpu = world.device.type == "cuda"
+    net = (DistributedDataParallel(model, device_ids=[world.device.index] if gpu else None)
+           if world.distributed else model)
     sampler = DistributedSampler(train_view, num_replicas=world.size, rank=world.rank, shuffle=True, seed=cfg.seed)
     loader = DataLoader(train_view, batch_size=cfg.batch, sampler=sampler, num_workers=cfg.workers,
-                        collate_fn=collate, persistent_workers=False)
+                        collate_fn=collate, persistent_workers=False, pin_memory=gpu)
     if world.is_main:
         out.mkdir(parents=True, exist_ok=True)
     log = JsonLog(out / "log.jsonl", world.is_main)
     log.write(event="resume" if cfg.resume else "start", network=cfg.network, arch=cfg.arch, world_size=world.size,
-              threads=threads, input_size=list(input_size(cfg)), names=list(names), **split,
+              threads=threads, device=str(world.device), input_size=list(input_size(cfg)), names=list(names), **split,
               class_weights=None if weights is None else weights.tolist(), command=cfg.command,
               epoch=state["epoch"])
     summary = {}
@@ -140,7 +143,7 @@ def _class_weights(cfg: TrainConfig, view, num_classes: int) -> np.ndarray | Non
 def loss_of(cfg: TrainConfig, output, batch: dict, weights: np.ndarray | None) -> torch.Tensor:
     """Eq. 5-6 (weighted cross entropy) or the heatmap MSE summed over the stacks."""
     if cfg.kind == "segmentation":
-        w = None if weights is None else torch.as_tensor(weights, dtype=torch.float32)
+        w = None if weights is None else torch.as_tensor(weights, dtype=torch.float32, device=output.device)
         return F.cross_entropy(output, batch["target"], weight=w)
     target, kw = batch["heatmaps"], batch["weights"][:, :, None, None]
     return sum((kw * (o - target) ** 2).mean() for o in output)
@@ -156,6 +159,7 @@ def _train_epoch(cfg, net, loader, opt, weights, world, epoch):
         for batch in loader:
             if steps >= total:
                 break
+            batch = _to(batch, world.device)
             output = net(batch["image"])
             loss = loss_of(cfg, output, batch, weights)
             opt.zero_grad(set_to_none=True)
@@ -177,7 +181,7 @@ def evaluate(cfg: TrainConfig, model, view, names, weights, world: dist.World) -
     mine = list(range(world.rank, len(view), world.size))
     acc = torch.zeros(n * n + 2 if cfg.kind == "segmentation" else 2 * n + 2, dtype=torch.float64)
     for start in range(0, len(mine), cfg.batch):
-        batch = collate([view[i] for i in mine[start:start + cfg.batch]])
+        batch = _to(collate([view[i] for i in mine[start:start + cfg.batch]]), world.device)
         output = model(batch["image"])
         acc[-2] += float(loss_of(cfg, output, batch, weights)) * len(batch["image"])
         acc[-1] += len(batch["image"])
@@ -199,16 +203,23 @@ def evaluate(cfg: TrainConfig, model, view, names, weights, world: dist.World) -
 def _counts(cfg: TrainConfig, output, batch: dict, n: int) -> torch.Tensor:
     if cfg.kind == "segmentation":
         pred, truth = output.argmax(1).ravel(), batch["target"].ravel()
-        return torch.bincount(truth * n + pred, minlength=n * n).to(torch.float64)
+        return torch.bincount(truth * n + pred, minlength=n * n).to("cpu", torch.float64)
     counts = torch.zeros(2 * n, dtype=torch.float64)
+    visible, truth, box = (batch[k].cpu().numpy() for k in ("visible", "keypoints", "box_size_px"))
     for j, heat in enumerate(output[-1]):
         uv, _ = decode_heatmaps(heat)
-        vis = batch["visible"][j].numpy()
-        dist_px = np.linalg.norm(uv - batch["keypoints"][j].numpy(), axis=1)
-        ok = vis & (dist_px <= PCK_ALPHA * float(batch["box_size_px"][j]))
+        vis = visible[j]
+        dist_px = np.linalg.norm(uv - truth[j], axis=1)
+        ok = vis & (dist_px <= PCK_ALPHA * float(box[j]))
         counts[:n] += torch.from_numpy(ok.astype(np.float64))
         counts[n:] += torch.from_numpy(vis.astype(np.float64))
     return counts
+
+
+def _to(batch: dict, device: torch.device) -> dict:
+    if device.type == "cpu":
+        return batch
+    return {k: v.to(device, non_blocking=True) for k, v in batch.items()}
 
 
 def _meta(cfg: TrainConfig, weights, state: dict, summary: dict, split: dict) -> dict:
