@@ -276,3 +276,19 @@ def test_pascal3d_keypoints_map_to_ours_with_visibility(tmp_path):
     assert ds.record(0)["viewpoint"] == {"azimuth": 30.0, "elevation": 10.0, "distance": 5.0}
     item = KeypointView(ds, 32, NO_AUGMENT)[0]
     assert item["visible"].sum() == 2 and item["heatmaps"].shape == (14, 8, 8)
+
+
+def test_a_synthetic_set_and_pascal_part_train_together(tmp_path, synth_set):
+    from perception.datasets.views import ConcatView
+
+    _pascal_part(tmp_path)
+    synth, pascal = Stage2View(SyntheticSet(synth_set), 32, stream=0), Stage2View(PascalPartSet(tmp_path), 32,
+                                                                                     stream=1)
+    both = ConcatView([synth, pascal])
+    assert len(both) == len(synth) + 1 and both.class_names == car_category().classes
+    assert np.array_equal(both[len(synth)]["target"], pascal[0]["target"])
+    assert np.array_equal(both[0]["image"], synth[0]["image"])
+    with pytest.raises(IndexError):
+        both[len(both)]
+    with pytest.raises(ValueError, match="names differ"):
+        ConcatView([synth, KeypointView(SyntheticSet(synth_set), 32)])

@@ -95,6 +95,14 @@ def test_training_lowers_the_loss_on_a_fixed_set(tiny_set, tmp_path):
     assert summary["best_epoch"] is not None and "mean_iou" not in summary  # no held-out cars asked for
 
 
+def test_two_sets_train_together_each_split_by_car(tiny_set, tmp_path):
+    one = train(_cfg(tiny_set, tmp_path / "one", stage=1, max_steps_per_epoch=1))
+    two = train(_cfg((tiny_set, tiny_set), tmp_path / "two", stage=1, max_steps_per_epoch=1))
+    log1, log2 = _log(tmp_path / "one")[0], _log(tmp_path / "two")[0]
+    assert log2["train_samples"] == 2 * log1["train_samples"] and len(log2["val_cars"]) == 2 * len(log1["val_cars"])
+    assert all(c.startswith("set/") for c in log2["val_cars"]) and one["epoch"] == two["epoch"] == 1
+
+
 def test_class_weights_by_hand():
     freq = np.array([0.7, 0.2, 0.1, 0.0])
     w = class_weights(freq, "median_frequency")  # median of present = 0.2 -> 0.2/f, then mean 1 over pixels

@@ -41,8 +41,10 @@ class CropConfig:
 class _View:
     """Common plumbing: the source set, augmentation, seed, epoch and left/right permutations."""
 
-    def __init__(self, source, out_size: tuple[int, int], augment: AugmentConfig = NO_AUGMENT, seed: int = 0):
+    def __init__(self, source, out_size: tuple[int, int], augment: AugmentConfig = NO_AUGMENT, seed: int = 0,
+                 stream: int = 0):
         self.source, self.out_size, self.augment, self.seed = source, tuple(out_size), augment, seed
+        self.stream = stream  # tells sets apart when several are trained on together
         self.category: Category = source.category
         self.instance_perm = mirror_permutation(self.category.instance_names)
         self.keypoint_perm = mirror_permutation(self.category.keypoint_names)
@@ -60,17 +62,17 @@ class _View:
         return len(self.positions)
 
     def rng(self, i: int) -> np.random.Generator:
-        return np.random.default_rng([self.seed, self.epoch, self.positions[i]])
+        return np.random.default_rng([self.seed, self.stream, self.epoch, self.positions[i]])
 
 
 class Stage1View(_View):
     """Full frame -> (car vs background | semantic classes) at ``out_size`` (width_px, height_px)."""
 
-    def __init__(self, source, out_size, augment=NO_AUGMENT, seed=0, classes: str = "car"):
+    def __init__(self, source, out_size, augment=NO_AUGMENT, seed=0, classes: str = "car", stream: int = 0):
         if classes not in ("car", "parts"):
             raise ValueError(f"stage-1 classes must be 'car' or 'parts', got {classes!r}")
         self.classes = classes
-        super().__init__(source, out_size, augment, seed)
+        super().__init__(source, out_size, augment, seed, stream)
 
     @property
     def class_names(self) -> tuple[str, ...]:
@@ -88,9 +90,10 @@ class Stage1View(_View):
 
 
 class _CropView(_View):
-    def __init__(self, source, out_px: int, augment=NO_AUGMENT, seed=0, crop: CropConfig = CropConfig()):
+    def __init__(self, source, out_px: int, augment=NO_AUGMENT, seed=0, crop: CropConfig = CropConfig(),
+                 stream: int = 0):
         self.crop = crop
-        super().__init__(source, (int(out_px), int(out_px)), augment, seed)
+        super().__init__(source, (int(out_px), int(out_px)), augment, seed, stream)
 
     def _usable(self) -> list[int]:
         keep = []
@@ -132,9 +135,9 @@ class KeypointView(_CropView):
     """
 
     def __init__(self, source, out_px, augment=NO_AUGMENT, seed=0, crop: CropConfig = CropConfig(),
-                 sigma_cells: float = 1.0, invisible_weight: float = 1.0):
+                 sigma_cells: float = 1.0, invisible_weight: float = 1.0, stream: int = 0):
         self.sigma_cells, self.invisible_weight = sigma_cells, invisible_weight
-        super().__init__(source, out_px, augment, seed, crop)
+        super().__init__(source, out_px, augment, seed, crop, stream)
 
     @property
     def class_names(self) -> tuple[str, ...]:
@@ -152,3 +155,33 @@ class KeypointView(_CropView):
         box_side = max(x1 - x0, y1 - y0) * float(np.sqrt(abs(np.linalg.det(draw.M[:, :2]))))
         return {"image": img, "heatmaps": heat, "weights": weights, "keypoints": np.nan_to_num(kp).astype(np.float32),
                 "visible": visible, "box_size_px": np.float32(box_side)}
+
+
+class ConcatView:
+    """Several views of one kind as one (e.g. a synthetic set and PASCAL-Part, as the paper trained)."""
+
+    def __init__(self, views: list):
+        if not views:
+            raise ValueError("ConcatView: no views")
+        names = [tuple(v.class_names) for v in views]
+        if any(n != names[0] for n in names):
+            raise ValueError(f"the sets' class or keypoint names differ: {[list(n) for n in names]}")
+        self.views = list(views)
+        self.offsets = np.cumsum([0] + [len(v) for v in views])
+
+    @property
+    def class_names(self) -> tuple[str, ...]:
+        return tuple(self.views[0].class_names)
+
+    def set_epoch(self, epoch: int) -> None:
+        for v in self.views:
+            v.set_epoch(epoch)
+
+    def __len__(self) -> int:
+        return int(self.offsets[-1])
+
+    def __getitem__(self, i: int) -> dict:
+        if not 0 <= i < len(self):
+            raise IndexError(i)
+        j = int(np.searchsorted(self.offsets, i, side="right") - 1)
+        return self.views[j][i - int(self.offsets[j])]

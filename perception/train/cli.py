@@ -12,8 +12,9 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
     """The options of ``mavinspect train`` (app/cli.py adds the subcommand)."""
     p.add_argument("kind", choices=("keypoints", "segmentation"), help="which network to train")
     p.add_argument("--arch", choices=("lite", "paper"), default="lite", help="network size (default lite)")
-    p.add_argument("--data", required=True, type=Path, metavar="DIR",
-                   help="a `mavinspect dataset synth` set, a PASCAL-Part root or a PASCAL3D+ root")
+    p.add_argument("--data", required=True, type=Path, nargs="+", metavar="DIR",
+                   help="one or more sets trained on together: `mavinspect dataset synth` sets, "
+                        "PASCAL-Part roots, PASCAL3D+ roots")
     p.add_argument("--stage", type=int, choices=(1, 2), default=2,
                    help="segmentation: 1 = car on the full frame, 2 = parts on the car crop (default 2)")
     p.add_argument("--out", required=True, type=Path, metavar="DIR", help="checkpoints and log.jsonl go here")
@@ -42,7 +43,7 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
 def config_from_args(args):
     from .config import TrainConfig, parse_size
 
-    return TrainConfig(kind=args.kind, arch=args.arch, data=args.data, out=args.out, stage=args.stage,
+    return TrainConfig(kind=args.kind, arch=args.arch, data=tuple(args.data), out=args.out, stage=args.stage,
                        epochs=args.epochs, batch=args.batch, lr=args.lr, resume=args.resume, workers=args.workers,
                        seed=args.seed, threads=args.threads, val_fraction=args.val_fraction,
                        input_size=parse_size(args.size) if args.size else None, augment=not args.no_augment,

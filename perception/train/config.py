@@ -15,7 +15,7 @@ class TrainConfig:
 
     kind: str  # "keypoints" | "segmentation"
     arch: str  # "lite" | "paper"
-    data: Path
+    data: tuple[Path, ...]  # one or more sets, trained on together (a single Path is accepted)
     out: Path
     stage: int = 2  # segmentation: 1 = car on the full frame, 2 = parts on the car crop
     epochs: int = 10
@@ -41,6 +41,11 @@ class TrainConfig:
     def __post_init__(self):
         def bad(option, msg):
             raise ValueError(f"{option}: {msg}")
+
+        data = (self.data,) if isinstance(self.data, (str, Path)) else tuple(self.data)
+        object.__setattr__(self, "data", tuple(Path(d) for d in data))
+        if not self.data:
+            bad("--data", "give at least one dataset folder")
 
         if self.kind not in KINDS:
             bad("train KIND", f"must be one of {', '.join(KINDS)}, got {self.kind!r}")

@@ -14,7 +14,7 @@ import torch
 
 from perception.datasets.augment import NO_AUGMENT, AugmentConfig
 from perception.datasets.synthetic import SyntheticSet, split_by_car
-from perception.datasets.views import CropConfig, KeypointView, Stage1View, Stage2View
+from perception.datasets.views import ConcatView, CropConfig, KeypointView, Stage1View, Stage2View
 from perception.models.common import preprocess
 from perception.models.factory import default_input_size
 
@@ -45,35 +45,46 @@ def input_size(cfg: TrainConfig) -> tuple[int, int]:
     return cfg.input_size or default_input_size(cfg.kind, cfg.arch, cfg.stage)
 
 
-def make_view(cfg: TrainConfig, source, augment: bool):
+def make_view(cfg: TrainConfig, source, augment: bool, stream: int = 0):
     """The training view of ``source`` this run trains on (stage 1, stage 2 or keypoints)."""
     aug = AugmentConfig() if (augment and cfg.augment) else NO_AUGMENT
     w, h = input_size(cfg)
     crop = CropConfig(pad_frac=cfg.pad_frac)
     if cfg.kind == "keypoints":
-        return KeypointView(source, w, aug, cfg.seed, crop, sigma_cells=cfg.sigma_cells)
+        return KeypointView(source, w, aug, cfg.seed, crop, sigma_cells=cfg.sigma_cells, stream=stream)
     if cfg.stage == 1:
-        return Stage1View(source, (w, h), aug, cfg.seed, classes=cfg.stage1_classes)
-    return Stage2View(source, w, aug, cfg.seed, crop)
+        return Stage1View(source, (w, h), aug, cfg.seed, classes=cfg.stage1_classes, stream=stream)
+    return Stage2View(source, w, aug, cfg.seed, crop, stream=stream)
+
+
+def _open_checked(cfg: TrainConfig, folder: Path):
+    source = open_set(folder)
+    if cfg.kind == "segmentation" and not source.has_masks:
+        raise ValueError(f"--data {folder}: this set has no part masks; it can train keypoints only")
+    if cfg.kind == "keypoints" and not source.has_keypoints:
+        raise ValueError(f"--data {folder}: this set has no keypoints (PASCAL-Part); "
+                         "use PASCAL3D+ or a synthetic set")
+    return source
 
 
 def split_views(cfg: TrainConfig):
-    """(train view, held-out view or None, split description) for ``cfg``."""
-    source = open_set(cfg.data)
-    if cfg.kind == "segmentation" and not source.has_masks:
-        raise ValueError(f"--data {cfg.data}: this set has no part masks; it can train keypoints only")
-    if cfg.kind == "keypoints" and not source.has_keypoints:
-        raise ValueError(f"--data {cfg.data}: this set has no keypoints (PASCAL-Part); "
-                         "use PASCAL3D+ or a synthetic set")
-    cars = source.car_names()
-    train_idx, val_idx = split_by_car(cars, cfg.val_fraction, cfg.seed)
-    train = make_view(cfg, source.subset(train_idx), augment=True)
-    val = make_view(cfg, source.subset(val_idx), augment=False) if val_idx else None
+    """(train view, held-out view or None, split description) for ``cfg``; each set is split by car."""
+    trains, vals, held = [], [], []
+    for stream, folder in enumerate(cfg.data):
+        source = _open_checked(cfg, folder)
+        cars = source.car_names()
+        train_idx, val_idx = split_by_car(cars, cfg.val_fraction, cfg.seed)
+        trains.append(make_view(cfg, source.subset(train_idx), augment=True, stream=stream))
+        if val_idx:
+            vals.append(make_view(cfg, source.subset(val_idx), augment=False, stream=stream))
+        prefix = f"{folder.name}/" if len(cfg.data) > 1 else ""
+        held += sorted({prefix + cars[i] for i in val_idx})
+    train = trains[0] if len(trains) == 1 else ConcatView(trains)
+    val = None if not vals else vals[0] if len(vals) == 1 else ConcatView(vals)
     if len(train) == 0:
-        raise ValueError(f"--data {cfg.data}: no usable training samples (every car box under "
-                         f"{CropConfig().min_box_px} px, or no car in view)")
-    split = {"train_samples": len(train), "val_samples": len(val) if val else 0,
-             "val_cars": sorted({cars[i] for i in val_idx})}
+        raise ValueError(f"--data {' '.join(map(str, cfg.data))}: no usable training samples (every car box "
+                         f"under {CropConfig().min_box_px} px, or no car in view)")
+    split = {"train_samples": len(train), "val_samples": len(val) if val else 0, "val_cars": held}
     return train, (val if val is not None and len(val) else None), split
 
 

@@ -225,8 +225,8 @@ def _to(batch: dict, device: torch.device) -> dict:
 def _meta(cfg: TrainConfig, weights, state: dict, summary: dict, split: dict) -> dict:
     meta = {"stage": cfg.stage if cfg.kind == "segmentation" else 2, "epoch": state["epoch"],
             "step": state["step"], "metrics": summary, "best_epoch": state["best_epoch"],
-            "command": cfg.command, "data": str(cfg.data), "pad_frac": cfg.pad_frac, "split": split,
-            "train_config": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(cfg).items()}}
+            "command": cfg.command, "data": [str(d) for d in cfg.data], "pad_frac": cfg.pad_frac, "split": split,
+            "train_config": asdict(cfg)}
     if cfg.kind == "keypoints":
         meta["sigma_cells"] = cfg.sigma_cells
     else:
