@@ -48,7 +48,7 @@ from sitl.world import SimWorld
 from fake_autopilot import RealtimeLoop
 
 START = (-6.0, 0.0, 0.0)  # 6 m south of the car, facing it (north)
-ALT_M = 1.5
+ALT_M = 1.0
 
 
 # --- unit tests of the pieces --------------------------------------------------------------
@@ -231,7 +231,8 @@ class Flight:
                              tel.landed_state == LandedState.ON_GROUND))
         return w.time_s
 
-    def fly(self, mission, factory=None, safety=None, runner_cfg=RunnerConfig(), during=None, timeout_s=45.0):
+    def fly(self, mission, factory=None, safety=None, runner_cfg=RunnerConfig(hover_s=0.5), during=None,
+            timeout_s=45.0):
         run = RunFolder(self.tmp_path / "run", mode="realtime", car="sedan", seed=0, perception="test")
         safety = SafetyFilter(safety or SafetyConfig(drone_radius_m=0.3, min_clearance_m=0.3, min_height_m=0.3))
         camera = PinholeCamera.from_config(self.sim.camera)
@@ -269,7 +270,7 @@ class Flight:
 def real_mission(sim, **cfg_changes):
     plan, cfg = load_mission()
     cfg = dataclasses.replace(cfg, takeoff=dataclasses.replace(cfg.takeoff, altitude_m=ALT_M),
-                              abort=dataclasses.replace(cfg.abort, hold_s=1.0), **cfg_changes)
+                              abort=dataclasses.replace(cfg.abort, hold_s=0.5), **cfg_changes)
     camera = PinholeCamera.from_config(sim.camera)
     return Mission(plan, cfg, camera, controllers_from_control(camera, sim.camera), seed=0)
 
@@ -292,7 +293,7 @@ def assert_landed_safely(flight: Flight):
 def test_perception_lost_the_mission_hovers_in_place_then_gives_up_and_lands(tmp_path):
     f = Flight(tmp_path)
     _, cfg = load_mission()
-    mission = real_mission(f.sim, stereo=dataclasses.replace(cfg.stereo, timeout_s=1.5, baselines_m=(0.6, 1.0)))
+    mission = real_mission(f.sim, stereo=dataclasses.replace(cfg.stereo, timeout_s=1.2, baselines_m=(0.6, 1.0)))
     summary, runner = f.fly(mission, factory=blind_oracle)
     assert summary["outcome"] == "aborted: stereo initialisation failed with every baseline"
     assert summary["frames_processed"] > 20  # the worker ran and saw nothing
@@ -314,7 +315,7 @@ def test_link_lost_the_runner_lands_and_ends(tmp_path):
         await asyncio.sleep(0.5)
         flight.face.mute = True
 
-    summary, _ = f.fly(real_mission(f.sim), during=cut, runner_cfg=RunnerConfig(link_end_s=2.0))
+    summary, _ = f.fly(real_mission(f.sim), during=cut, runner_cfg=RunnerConfig(link_end_s=2.0, hover_s=0.5))
     assert summary["outcome"].startswith("aborted: link lost")
     assert f.kinds("link_lost")
     assert f.final_mode in (FlightMode.HOLD, FlightMode.LAND)  # the vehicle was told to hold, then land
@@ -367,7 +368,7 @@ def test_stale_controller_the_watchdog_sends_zero_within_0_3_s(tmp_path):
         script.hang.set()
 
     try:
-        summary, runner = f.fly(script, during=hang, runner_cfg=RunnerConfig(stall_s=2.0))
+        summary, runner = f.fly(script, during=hang, runner_cfg=RunnerConfig(stall_s=1.5, hover_s=0.5))
     finally:
         script.released.set()
     assert summary["outcome"].startswith("aborted: mission stalled")
@@ -420,8 +421,8 @@ def test_geofence_and_clearance_limits_hold_and_are_logged(tmp_path):
     f = Flight(tmp_path)
     origin = np.array([START[0], START[1], 0.0])
     hull = f.world.car.hull_points_car_m - origin  # the true hull, in the odometry's frame
-    script = Script(lambda t: VelocityBodyFrd(1.0, 0, 0, 0) if t < 4.5 else VelocityBodyFrd(0, 1.0, 0, 0),
-                    flight_s=7.5, hull_world_m=hull)
+    script = Script(lambda t: VelocityBodyFrd(1.0, 0, 0, 0) if t < 4.0 else VelocityBodyFrd(0, 1.0, 0, 0),
+                    flight_s=6.5, hull_world_m=hull)
     fence = SafetyConfig(drone_radius_m=0.3, min_clearance_m=0.5, min_height_m=0.3,
                          geofence_box_ned_m=(-10.0, 10.0, -10.0, 2.0))
     summary, _ = f.fly(script, safety=fence)

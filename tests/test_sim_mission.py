@@ -113,3 +113,19 @@ def test_ctrl_c_mid_flight_lands_and_closes_the_run(tmp_path):
     modes = [e["mode"] for e in events[emergency:] if e["kind"] == "flight_mode"]
     assert "land" in modes and "offboard" not in modes[modes.index("land"):], modes
     assert no_child_left(run_dir)
+
+
+def test_fly_config_is_typed_and_a_bad_key_names_the_file(tmp_path):
+    from app.mission_cmd import load_fly_config
+    from config import ConfigError
+
+    good = tmp_path / "drone.yaml"
+    good.write_text("camera: {width_px: 1280, height_px: 720, fx_px: 900.0, fy_px: 900.0, cx_px: 640.0,"
+                    " cy_px: 360.0, tilt_deg: 15.0}\nsafety: {drone_radius_m: 0.25, min_clearance_m: 0.3}\n"
+                    "runner: {setpoint_hz: 30.0}\n")
+    cfg = load_fly_config(good)
+    assert cfg.camera.width_px == 1280 and cfg.safety.drone_radius_m == 0.25 and cfg.runner.setpoint_hz == 30.0
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("safety: {min_clearence_m: 0.3}\n")
+    with pytest.raises(ConfigError, match="bad.yaml.*min_clearence_m"):
+        load_fly_config(bad)
