@@ -130,7 +130,7 @@ class Controllers:
 # stretched so that the face keeps the template's offset from them.
 FACE_KEYPOINTS = {(0, +1.0): ("headlight_l", "headlight_r"), (0, -1.0): ("taillight_l", "taillight_r"),
                   (1, -1.0): ("mirror_l", "wheel_lf", "wheel_lb"), (1, +1.0): ("mirror_r", "wheel_rf", "wheel_rb")}
-FACE_STRETCH_LIMITS = (1.0, 1.4)
+FACE_STRETCH_LIMITS = (0.7, 1.4)
 
 
 def face_corrected_hull_world(induction: Any, points_world: dict[str, np.ndarray],
@@ -138,10 +138,9 @@ def face_corrected_hull_world(induction: Any, points_world: dict[str, np.ndarray
     """The induced hull with each face (front, back, left, right) moved to its keypoints.
 
     In the induced car frame (x forward, y right), for a face with reconstructed keypoints K,
-    the face's new position is ``f' = max(f, f + mean_K(q_k - p_k))`` along its axis (``q`` the
-    reconstructed keypoint, ``p`` the placed template's): faces only move outward, so the
-    estimate stays at least the placed template. The hull points on that side of the centre
-    are stretched by ``f' / f`` (at most ``FACE_STRETCH_LIMITS[1]``).
+    the face's new position is ``f' = f + mean_K(q_k - p_k)`` along its axis (``q`` the
+    reconstructed keypoint, ``p`` the placed template's); the hull points on that side of the
+    centre are stretched by ``f' / f`` (bounded by ``FACE_STRETCH_LIMITS``).
     """
     hull = np.asarray(induction.hull_world_m, dtype=float)
     T_inv = induction.T_world_template.inverse()
@@ -160,9 +159,10 @@ def face_corrected_hull_world(induction: Any, points_world: dict[str, np.ndarray
         face = float(np.max(sign * rel))
         if face <= 1e-6:
             continue
-        # Outward only: a keypoint triangulated along the face's normal (a face seen head-on)
-        # errs most along it; moving the face inward on such a point let the drone hit a mirror.
-        ratio = float(np.clip((face + sign * np.mean(shifts)) / face, 1.0, FACE_STRETCH_LIMITS[1]))
+        # Both ways: outward only left scale errors of the fit (x1.2 measured) blocking every
+        # part of a side. A keypoint triangulated along the face's normal errs most along it, so
+        # the part approach does not rely on this hull alone (mission.behaviours.approach_capped).
+        ratio = float(np.clip((face + sign * np.mean(shifts)) / face, *FACE_STRETCH_LIMITS))
         side = sign * rel > 0
         out[side, axis] = centre[axis] + rel[side] * ratio
     return induction.T_world_template.apply(out)

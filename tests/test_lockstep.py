@@ -1,6 +1,6 @@
 """The lockstep runner and `mavinspect eval` on one side of one unseen car, and random start poses.
 
-One short evaluation (suv_a, front side: its two headlights; 320x240 camera at 10 Hz) is
+One short evaluation (suv_a, front side: its two headlights; 160x120 camera at 10 Hz) is
 flown once for the module; the tests read its run folder and the evaluation summary.
 """
 
@@ -11,7 +11,7 @@ import json
 import numpy as np
 import pytest
 
-from app.eval import camera_overrides, format_table, run_eval
+from app.eval import format_table, run_eval
 from app.lockstep import PoseHistory, SetpointStreamer
 from app.runlog import RunFolder, read_jsonl, read_run
 from app.start_pose import _car_model, car_in_view, draw_start
@@ -89,8 +89,10 @@ def test_the_watchdog_hovers_on_a_stale_command_and_says_so(tmp_path):
 @pytest.fixture(scope="module")
 def front_eval(tmp_path_factory):
     out = tmp_path_factory.mktemp("eval")
-    summary = run_eval(out, cars=["suv_a"], seeds=[0], jobs=1, sides=("front",),
-                       camera=camera_overrides("small", 10.0), max_time_s=120.0, echo=lambda s: None)
+    tiny = {"width_px": 160, "height_px": 120, "fx_px": 80.0, "fy_px": 80.0, "cx_px": 80.0, "cy_px": 60.0,
+            "rate_hz": 10.0}  # the default field of view; 2 % headlights are ~380 px
+    summary = run_eval(out, cars=["suv_a"], seeds=[0], jobs=1, sides=("front",), camera=tiny,
+                       max_time_s=120.0, echo=lambda s: None)
     return out, summary
 
 
