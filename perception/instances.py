@@ -7,7 +7,8 @@ instance. For every class:
 
 - one instance (``body``, ``window``, ``mirror_left`` of the car): all its pixels are it;
 - several instances (``wheel`` -> lf, rf, lb, rb): the class mask is split into
-  8-connected components; components under ``min_component_px`` are noise. Each
+  8-connected components; components under ``min_component_px``, and all but the largest
+  two per instance of the class, are noise. Each
   instance with a confident keypoint (``min_keypoint_conf``) is a candidate; the cost of
   giving a component to an instance is the distance from the instance's keypoint to the
   component's nearest pixel (0 when the keypoint lies on it) plus a tenth of the distance
@@ -88,7 +89,7 @@ class InstanceResolver:
         cands = [(i, uv[ks[kconf[ks] >= self.config.min_keypoint_conf]], kconf[ks].max(initial=0.0))
                  for i in members if len(ks := self.keypoints_of_instance[i])]
         cands = [(i, pts, kc) for i, pts, kc in cands if len(pts) and np.isfinite(pts).all()]
-        comps = _components(mask, self.config.min_component_px)
+        comps = _components(mask, self.config.min_component_px, 2 * len(members))
         small = mask.copy()
         for comp in comps:
             small[comp.pixels] = False
@@ -111,10 +112,12 @@ class InstanceResolver:
         return unresolved
 
 
-def _components(mask: np.ndarray, min_px: int) -> list[_Component]:
+def _components(mask: np.ndarray, min_px: int, max_count: int) -> list[_Component]:
+    """The ``max_count`` largest 8-connected components of at least ``min_px`` pixels."""
     n, lab, stats, cents = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    order = 1 + np.argsort(-stats[1:, cv2.CC_STAT_AREA], kind="stable")[:max_count]
     out = []
-    for j in range(1, n):
+    for j in order:
         x, y, w, h, area = stats[j]
         if area >= min_px:  # search only the component's bounding box
             rows, cols = np.nonzero(lab[y:y + h, x:x + w] == j)
