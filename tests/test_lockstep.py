@@ -144,3 +144,53 @@ def test_the_evaluation_summary_has_the_tables_numbers(front_eval):
         run_eval(out, cars=["suv_a"], jobs=1)
     with pytest.raises(ValueError, match="unknown car"):
         run_eval(out / "x", cars=["tractor"], jobs=1)
+
+
+# --- the mission pieces tuned for issue 3 --------------------------------------------------
+
+
+def test_hull_faces_move_to_their_keypoints_on_every_evaluation_car():
+    """With every keypoint reconstructed (3 cm noise), each face of the corrected hull lies within
+    0.15 m of the true car's; the uniformly scaled template was off by up to 1.1 m (van_b's rear)."""
+    from control.pose_induction import TemplateModel, induce_vantage_poses
+    from mission.controllers import face_corrected_hull_world
+    from sitl.car import build_car, evaluation_car_names, load_car
+
+    template, rng = TemplateModel.load(), np.random.default_rng(0)
+
+    def keypoint_world(induction, name):
+        return induction.template_to_world(template.keypoints[name])
+
+    worst_before, worst_after = 0.0, 0.0
+    for car in evaluation_car_names():
+        model = build_car(load_car(car))  # the car at the origin: car frame = world
+        points = {k: v + rng.normal(0, 0.03, 3) for k, v in model.keypoints_car_m.items()}
+        ind = induce_vantage_poses(points, template, None, rng=rng)
+        true_lo, true_hi = model.hull_points_car_m.min(0)[:2], model.hull_points_car_m.max(0)[:2]
+        hull = face_corrected_hull_world(ind, points, keypoint_world)
+        before = np.abs(np.r_[ind.hull_world_m.min(0)[:2] - true_lo, ind.hull_world_m.max(0)[:2] - true_hi])
+        after = np.abs(np.r_[hull.min(0)[:2] - true_lo, hull.max(0)[:2] - true_hi])
+        worst_before, worst_after = max(worst_before, before.max()), max(worst_after, after.max())
+    assert worst_after <= 0.15 and worst_before > 0.5
+
+
+def test_the_part_approach_slows_with_the_distance_left():
+    from mission.behaviours import approach_capped
+    from mission.observation import MaskMeasurement
+    from mission.plan import ImageServoConfig, MaskTarget
+
+    c = ImageServoConfig(approach_gain_per_s=0.8, approach_min_speed_m_s=0.1)
+    target = MaskTarget(0.0, 0.0, 1.0)
+    fast = VelocityBodyFrd(0.9, 0.3, 0.1, 0.2)
+
+    def capped(area_pct, depth_m):
+        return approach_capped(fast, MaskMeasurement(0, 0, area_pct, 100, 0.0), target, depth_m, c)
+
+    far = capped(0.04, 3.0)  # A = A*/25: 4/5 of the 3 m left -> 2.4 m -> 1.92 m/s, no cap
+    assert far == fast
+    near = capped(0.64, 0.5)  # 0.5 (1 - 0.8) = 0.1 m left -> 0.08 m/s, floored at 0.1
+    v = near.as_array()
+    assert np.linalg.norm(v[:3]) == pytest.approx(0.1) and v[3] == pytest.approx(0.2)
+    assert v[0] / v[1] == pytest.approx(3.0)  # direction kept
+    off = approach_capped(fast, MaskMeasurement(0, 0, 0.64, 100, 0.0), target, 0.5, ImageServoConfig())
+    assert off == fast
