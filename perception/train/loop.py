@@ -68,62 +68,86 @@ def train(cfg: TrainConfig) -> dict:
 
 
 def _train(cfg: TrainConfig, world: dist.World) -> dict:
-    threads = cfg.threads or dist.default_threads(world)
-    torch.set_num_threads(threads)
-    torch.manual_seed(cfg.seed)
-    out = Path(cfg.out)
-    _check_out(out, cfg.resume)
-    train_view, val_view, split = split_views(cfg)
-    names = tuple(train_view.class_names)
-    model = (build_keypoint_net if cfg.kind == "keypoints" else build_segmenter)(cfg.arch, len(names))
-    weights = _class_weights(cfg, train_view, len(names))
-    model.to(world.device)
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.epochs, eta_min=cfg.lr * 0.01)
-    state = {"epoch": 0, "step": 0, "best_score": -math.inf, "best_epoch": None}
-    if cfg.resume:
-        state = _resume(cfg, out / "latest.pt", model, opt, sched, names)
-    gpu = world.device.type == "cuda"
-    net = (DistributedDataParallel(model, device_ids=[world.device.index] if gpu else None)
-           if world.distributed else model)
-    sampler = DistributedSampler(train_view, num_replicas=world.size, rank=world.rank, shuffle=True, seed=cfg.seed)
-    loader = DataLoader(train_view, batch_size=cfg.batch, sampler=sampler, num_workers=cfg.workers,
-                        collate_fn=collate, persistent_workers=False, pin_memory=gpu)
-    if world.is_main:
-        out.mkdir(parents=True, exist_ok=True)
-    log = JsonLog(out / "log.jsonl", world.is_main)
-    log.write(event="resume" if cfg.resume else "start", network=cfg.network, arch=cfg.arch, world_size=world.size,
-              threads=threads, device=str(world.device), input_size=list(input_size(cfg)), names=list(names), **split,
-              class_weights=None if weights is None else weights.tolist(), command=cfg.command,
-              epoch=state["epoch"])
+    run = _Run(cfg, world)
     summary = {}
     try:
-        for epoch in range(state["epoch"], cfg.epochs):
-            t0 = time.perf_counter()
-            train_view.set_epoch(epoch)
-            sampler.set_epoch(epoch)
-            loss, steps, images = _train_epoch(cfg, net, loader, opt, weights, world, epoch)
-            metrics = evaluate(cfg, model, val_view, names, weights, world) if val_view is not None else {}
-            lr = opt.param_groups[0]["lr"]
-            sched.step()
-            state["step"] += steps
-            score = metrics.get("score", -loss)
-            improved = score > state["best_score"]
-            if improved:
-                state["best_score"], state["best_epoch"] = score, epoch + 1
-            state["epoch"] = epoch + 1
-            summary = {"event": "epoch", "epoch": epoch + 1, "step": state["step"], "train_loss": loss,
-                       "lr": lr, "seconds": round(time.perf_counter() - t0, 3),
-                       "images_per_s": round(images * world.size / max(time.perf_counter() - t0, 1e-9), 2),
-                       **{k: v for k, v in metrics.items() if k != "score"},
-                       "best_epoch": state["best_epoch"]}
-            if world.is_main:
-                _save(cfg, out, model, names, weights, state, summary, opt, sched, split, improved)
-            log.write(**summary)
-            dist.barrier(world)
+        for epoch in range(run.state["epoch"], cfg.epochs):
+            summary = run.epoch(epoch)
     finally:
-        log.close()
+        run.log.close()
     return summary
+
+
+class _Run:
+    """The pieces of one training run (views, network, optimiser, loader, log) and one epoch of it."""
+
+    def __init__(self, cfg: TrainConfig, world: dist.World):
+        self.cfg, self.world = cfg, world
+        self.threads = cfg.threads or dist.default_threads(world)
+        torch.set_num_threads(self.threads)
+        torch.manual_seed(cfg.seed)
+        self.out = Path(cfg.out)
+        _check_out(self.out, cfg.resume)
+        self.train_view, self.val_view, self.split = split_views(cfg)
+        self.names = tuple(self.train_view.class_names)
+        build = build_keypoint_net if cfg.kind == "keypoints" else build_segmenter
+        self.model = build(cfg.arch, len(self.names)).to(world.device)
+        self.weights = _class_weights(cfg, self.train_view, len(self.names))
+        self.opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        self.sched = torch.optim.lr_scheduler.CosineAnnealingLR(self.opt, T_max=cfg.epochs, eta_min=cfg.lr * 0.01)
+        self.state = {"epoch": 0, "step": 0, "best_score": -math.inf, "best_epoch": None}
+        if cfg.resume:
+            self.state = _resume(cfg, self.out / "latest.pt", self.model, self.opt, self.sched, self.names)
+        self._loader()
+        self._open_log()
+
+    def _loader(self) -> None:
+        cfg, world = self.cfg, self.world
+        gpu = world.device.type == "cuda"
+        self.net = (DistributedDataParallel(self.model, device_ids=[world.device.index] if gpu else None)
+                    if world.distributed else self.model)
+        self.sampler = DistributedSampler(self.train_view, num_replicas=world.size, rank=world.rank, shuffle=True,
+                                          seed=cfg.seed)
+        self.loader = DataLoader(self.train_view, batch_size=cfg.batch, sampler=self.sampler,
+                                 num_workers=cfg.workers, collate_fn=collate, pin_memory=gpu)
+
+    def _open_log(self) -> None:
+        cfg, world = self.cfg, self.world
+        if world.is_main:
+            self.out.mkdir(parents=True, exist_ok=True)
+        self.log = JsonLog(self.out / "log.jsonl", world.is_main)
+        self.log.write(event="resume" if cfg.resume else "start", network=cfg.network, arch=cfg.arch,
+                       world_size=world.size, threads=self.threads, device=str(world.device),
+                       input_size=list(input_size(cfg)), names=list(self.names), **self.split,
+                       class_weights=None if self.weights is None else self.weights.tolist(),
+                       command=cfg.command, epoch=self.state["epoch"])
+
+    def epoch(self, epoch: int) -> dict:
+        """Train one epoch, score the held-out set, checkpoint (rank 0), log; the epoch's summary."""
+        cfg, world, state = self.cfg, self.world, self.state
+        t0 = time.perf_counter()
+        self.train_view.set_epoch(epoch)
+        self.sampler.set_epoch(epoch)
+        loss, steps, images = _train_epoch(cfg, self.net, self.loader, self.opt, self.weights, world, epoch)
+        metrics = (evaluate(cfg, self.model, self.val_view, self.names, self.weights, world)
+                   if self.val_view is not None else {})
+        lr = self.opt.param_groups[0]["lr"]
+        self.sched.step()
+        score = metrics.get("score", -loss)  # no held-out set: the training loss decides "best"
+        improved = score > state["best_score"]
+        if improved:
+            state["best_score"], state["best_epoch"] = score, epoch + 1
+        state["epoch"], state["step"] = epoch + 1, state["step"] + steps
+        seconds = time.perf_counter() - t0
+        summary = {"event": "epoch", "epoch": epoch + 1, "step": state["step"], "train_loss": loss, "lr": lr,
+                   "seconds": round(seconds, 3), "images_per_s": round(images * world.size / max(seconds, 1e-9), 2),
+                   **{k: v for k, v in metrics.items() if k != "score"}, "best_epoch": state["best_epoch"]}
+        if world.is_main:
+            _save(cfg, self.out, self.model, self.names, self.weights, state, summary, self.opt, self.sched,
+                  self.split, improved)
+        self.log.write(**summary)
+        dist.barrier(world)
+        return summary
 
 
 def _check_out(out: Path, resume: bool) -> None:
