@@ -30,7 +30,6 @@ from __future__ import annotations
 import asyncio
 import dataclasses
 import json
-import os
 import tempfile
 from pathlib import Path
 
@@ -86,15 +85,13 @@ def mission_of(cfg: dict, source: str):
         doc = {k: plan[k] for k in ("category_file", "template_file", "sides") if k in plan}
         if mcfg is not None:
             doc["config"] = mcfg
-        fd, tmp = tempfile.mkstemp(suffix=".yaml", prefix="replay-mission-")
-        try:
-            with os.fdopen(fd, "w") as fh:
-                yaml.safe_dump(doc, fh, sort_keys=False)
-            return load_mission(tmp)
-        except ValueError as exc:
-            raise RunFolderError(source, f"mission: {exc}") from None
-        finally:
-            os.unlink(tmp)
+        with tempfile.TemporaryDirectory(prefix="replay-mission-") as tmp:  # nothing beside it to resolve
+            path = Path(tmp) / "mission.yaml"
+            path.write_text(yaml.safe_dump(doc, sort_keys=False))
+            try:
+                return load_mission(path)
+            except ValueError as exc:
+                raise RunFolderError(source, f"mission: {exc}") from None
     m = cfg.get("mission")
     if isinstance(m, dict) and m.get("file"):
         return load_mission(m["file"])

@@ -153,10 +153,24 @@ def record_flight(out: Path, car: str = "suv_a", sides=("front",), max_s: float 
     return out
 
 
+_RECORDED: dict[tuple, Path] = {}
+
+
+def recorded_copy(out: Path, **kwargs) -> Path:
+    """``record_flight(out, **kwargs)``, flown once per test process and copied after (lockstep runs are
+    deterministic, so a copy is the same run; test_report.py and this file share it)."""
+    key = tuple(sorted(kwargs.items()))
+    if key not in _RECORDED or not _RECORDED[key].is_dir():
+        _RECORDED[key] = record_flight(out, **kwargs)
+        return out
+    shutil.copytree(_RECORDED[key], out)
+    return out
+
+
 @pytest.fixture(scope="session")
 def recorded_front(tmp_path_factory) -> Path:
     """suv_a's front (two headlights) flown to the landing, with video."""
-    return record_flight(tmp_path_factory.mktemp("runs") / "front")
+    return recorded_copy(tmp_path_factory.mktemp("runs") / "front")
 
 
 def _copy(src: Path, dst: Path, strip=()) -> Path:

@@ -26,7 +26,7 @@ from app.plots import Series, nice_ticks, state_bands, time_plot, top_view
 from app.report import write_report
 from app.report_data import RunFolderError, convex_hull_2d, load_run, truth_in_odometry_frame
 from app.runlog import RunFolder
-from test_replay import record_flight
+from test_replay import record_flight, recorded_copy
 
 SVG_NS = "{http://www.w3.org/2000/svg}"
 
@@ -71,7 +71,7 @@ def decode(uri: str) -> np.ndarray:
 @pytest.fixture(scope="module")
 def flights(tmp_path_factory):
     root = tmp_path_factory.mktemp("report_runs")
-    return {"full": record_flight(root / "full"), "cut": record_flight(root / "cut", cut_at_s=25.0)}
+    return {"full": recorded_copy(root / "full"), "cut": record_flight(root / "cut", cut_at_s=25.0)}
 
 
 def test_report_of_a_completed_flight_has_every_section(flights):
