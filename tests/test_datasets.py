@@ -292,3 +292,29 @@ def test_a_synthetic_set_and_pascal_part_train_together(tmp_path, synth_set):
         both[len(both)]
     with pytest.raises(ValueError, match="names differ"):
         ConcatView([synth, KeypointView(SyntheticSet(synth_set), 32)])
+
+
+def test_unaugmented_views_see_what_inference_feeds_the_networks(synth_set):
+    from perception.models.common import crop_image, resize_frame, square_box
+
+    ds = SyntheticSet(synth_set)
+    i = next(j for j in range(len(ds)) if ds.record(j)["bbox_px"])
+    s = ds[i]
+    frame = Stage1View(ds, (80, 60), NO_AUGMENT)[i]["image"]  # a 2x shrink: the area filter, as resize_frame
+    assert np.abs(frame.astype(int) - resize_frame(s.image_rgb, (80, 60)).astype(int)).mean() < 1.0
+    view = Stage2View(ds, 24, NO_AUGMENT)
+    crop = view[view.positions.index(i)]["image"]
+    ref = crop_image(s.image_rgb, square_box(s.bbox_px, 0.1), 24)
+    assert np.array_equal(crop, ref)  # the very crop inference cuts
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_keypoints_stay_on_their_parts_under_random_zoom_shift_rotation_and_flip(seed):
+    src, cat = _OneCar(), car_category()
+    aug = AugmentConfig(flip_p=0.5, scale_range=(0.8, 1.2), rotation_deg=15.0, shift_frac=0.1)
+    seg, kps = Stage2View(src, 64, aug, seed=seed)[0], KeypointView(src, 64, aug, seed=seed)[0]
+    on_mirror = [k for k in ("mirror_l", "mirror_r") if kps["visible"][cat.keypoint_id(k)]]
+    assert len(on_mirror) == 1
+    u, v = np.rint(kps["keypoints"][cat.keypoint_id(on_mirror[0])]).astype(int)
+    want = "mirror_left" if on_mirror[0] == "mirror_l" else "mirror_right"
+    assert seg["target"][v, u] == cat.class_id(want)

@@ -1,8 +1,11 @@
 """Training-time augmentation: spatial (flip, scale, rotation, crop jitter) and photometric.
 
-Spatial changes are one 2x3 affine map per sample, applied once to the image
-(bilinear), the instance labels (nearest) and the keypoints, so the three stay
-consistent. A horizontal flip also swaps left and right: the instance ids
+Spatial changes are 2x3 affine maps applied alike to the image (bilinear, with
+an area pre-filter when shrinking, as inference resizes), the instance labels
+(nearest) and the keypoints, so the three stay consistent. Car crops are cut
+from a jittered box exactly as inference cuts them, then flipped and rotated
+(:func:`jitter_crop`, :func:`flip_rotate`); full frames take one affine map
+(:func:`draw_spatial`). A horizontal flip also swaps left and right: the instance ids
 (``wheel_lf`` <-> ``wheel_rf``) and the keypoint order, from the category's
 names (:func:`mirror_name`), so it works for any category file. Photometric
 changes (Oliveira et al. 2018's colour augmentation, the paper's sec. 7.1.2):
@@ -17,6 +20,8 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+
+from perception.models.common import CropBox
 
 # Token swaps that mirror a name left <-> right ("wheel_lf" -> "wheel_rf", "mirror_left" -> "mirror_right").
 _MIRROR_TOKENS = {"l": "r", "r": "l", "left": "right", "right": "left", "lf": "rf", "rf": "lf",
@@ -94,6 +99,42 @@ def draw_spatial(rng: np.random.Generator, cfg: AugmentConfig, base: np.ndarray,
     M[:, :2] = A @ B
     M[:, 2] = A @ (base[:, 2] - c) + c + shift
     return SpatialDraw(M=M, flipped=flipped)
+
+
+def jitter_crop(rng: np.random.Generator, cfg: AugmentConfig, box: CropBox) -> tuple[CropBox, bool, float]:
+    """A randomly zoomed and shifted copy of the square crop ``box``, a flip and a rotation (degrees).
+
+    The crop itself is then cut exactly as inference cuts it (``crop_image``), so an
+    unrotated sample is what the network sees at run time, only from a moved box.
+    """
+    flipped = bool(rng.random() < cfg.flip_p)
+    scale = float(rng.uniform(*cfg.scale_range))
+    angle_deg = float(rng.uniform(-cfg.rotation_deg, cfg.rotation_deg))
+    shift = rng.uniform(-cfg.shift_frac, cfg.shift_frac, size=2)
+    side = box.side_px / scale
+    cx, cy = box.x0_px + box.side_px / 2 + shift[0] * side, box.y0_px + box.side_px / 2 + shift[1] * side
+    return CropBox(cx - side / 2, cy - side / 2, side), flipped, angle_deg
+
+
+def flip_rotate(image: np.ndarray, labels: np.ndarray | None, out_px: int, flipped: bool, angle_deg: float,
+                instance_perm: np.ndarray | None):
+    """Mirror (exactly) and rotate a square crop about its centre; returns (image, labels, 2x3 map)."""
+    M = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    if flipped:
+        image = np.ascontiguousarray(image[:, ::-1])
+        M = np.array([[-1.0, 0.0, out_px - 1.0], [0.0, 1.0, 0.0]])
+        if labels is not None:
+            labels = np.ascontiguousarray(labels[:, ::-1])
+            labels = labels if instance_perm is None else instance_perm.astype(labels.dtype)[labels]
+    if angle_deg:
+        c = (out_px - 1) / 2.0
+        R = cv2.getRotationMatrix2D((c, c), angle_deg, 1.0)
+        image = cv2.warpAffine(image, R, (out_px, out_px), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+        if labels is not None:
+            labels = cv2.warpAffine(labels, R, (out_px, out_px), flags=cv2.INTER_NEAREST,
+                                    borderMode=cv2.BORDER_CONSTANT)
+        M = np.hstack([R[:, :2] @ M[:, :2], (R[:, :2] @ M[:, 2] + R[:, 2])[:, None]])
+    return image, labels, M
 
 
 def warp_sample(image_rgb: np.ndarray, labels: np.ndarray | None, keypoints_px: np.ndarray | None,

@@ -9,10 +9,11 @@
   per-keypoint weights and visibility.
 
 The crop is inference's (``perception.models.common.square_box`` and
-``crop_affine``: a square around the box, padded by ``pad_frac``), then jittered
-by the augmentation. Each item is a dict of numpy arrays; the image stays uint8
-RGB (the collate function applies ``preprocess``). Sample ``i`` of epoch ``e``
-draws from ``np.random.default_rng([seed, e, i])``: reproducible with any
+``crop_image``: a square around the box, padded by ``pad_frac``), cut from a box
+the augmentation zoomed and shifted, then flipped and rotated. Each item is a
+dict of numpy arrays; the image stays uint8 RGB (the collate function applies
+``preprocess``). Sample ``i`` of epoch ``e`` of set ``stream`` draws from
+``np.random.default_rng([seed, stream, e, i])``: reproducible with any
 number of loader workers or DDP ranks.
 """
 
@@ -23,11 +24,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from config.category import Category
-from perception.models.common import crop_affine, square_box
+from perception.models.common import crop_affine, crop_image, square_box
 from perception.models.hourglass import heatmap_targets
 
-from .augment import (NO_AUGMENT, AugmentConfig, box_to_output, draw_spatial, mirror_permutation, photometric,
-                      warp_sample)
+from .augment import (NO_AUGMENT, AugmentConfig, SpatialDraw, box_to_output, draw_spatial, flip_rotate, jitter_crop,
+                      mirror_permutation, photometric, warp_sample)
 
 
 @dataclass(frozen=True)
@@ -104,13 +105,19 @@ class _CropView(_View):
         return keep
 
     def _warped(self, i: int):
-        s, rng = self.source[self.positions[i]], self.rng(i)
-        base = crop_affine(square_box(s.bbox_px, self.crop.pad_frac), self.out_size[0])
-        draw = draw_spatial(rng, self.augment, base, self.out_size)
-        img, lab, kp = warp_sample(s.image_rgb, s.instance_labels, s.keypoints_px, draw, self.out_size,
-                                   self.instance_perm, self.keypoint_perm)
-        visible = s.keypoints_visible[self.keypoint_perm] if draw.flipped else s.keypoints_visible
-        return s, draw, photometric(img, rng, self.augment), lab, kp, visible
+        """The sample cut, jittered, flipped and rotated: (sample, draw, image, labels, keypoints, visible)."""
+        s, rng, n = self.source[self.positions[i]], self.rng(i), self.out_size[0]
+        box, flipped, angle_deg = jitter_crop(rng, self.augment, square_box(s.bbox_px, self.crop.pad_frac))
+        img = crop_image(s.image_rgb, box, n)
+        lab = None if s.instance_labels is None else crop_image(s.instance_labels, box, n, labels=True)
+        img, lab, post = flip_rotate(img, lab, n, flipped, angle_deg, self.instance_perm)
+        base = crop_affine(box, n)
+        M = np.hstack([post[:, :2] @ base[:, :2], (post[:, :2] @ base[:, 2] + post[:, 2])[:, None]])
+        kp = s.keypoints_px @ M[:, :2].T + M[:, 2]
+        visible = s.keypoints_visible
+        if flipped:
+            kp, visible = kp[self.keypoint_perm], visible[self.keypoint_perm]
+        return s, SpatialDraw(M, flipped), photometric(img, rng, self.augment), lab, kp, visible
 
 
 class Stage2View(_CropView):
