@@ -56,11 +56,14 @@ KEEP_FRAMES = 90  # recent frames kept for captures (3 s at 30 Hz)
 # The safety filter of simulated flights: clearance of the drone's collision sphere (the sim's
 # drone radius) to the mission's hull estimate. 10 % wheels, 2 % headlights and 1 % mirrors are
 # taken 0.5-1.3 m from the part's face (camera 0.12 m ahead of the centre), so the sphere may
-# come within ~0.3 m of the hull: the margin is 0.12 m, for the hull estimate's error.
-SPHERE_CLEARANCE_M = 0.12
+# come within ~0.2-0.3 m of the hull. The hull estimate itself errs by 0.1-0.6 m in flight
+# (fit scale, depth of keypoints triangulated head-on, odometry drift), mostly outward, so
+# the margin beyond the sphere is small: 0.05 m (0.12 m blocked ~4 % of the parts).
+SPHERE_CLEARANCE_M = 0.05
 # Height above home (the drone's resting position, its centre 0.3 m above the ground): a 10 %
-# wheel is taken with the camera ~0.5 m above the ground, i.e. ~0.15-0.2 m above home.
-MIN_HEIGHT_ABOVE_HOME_M = 0.1
+# wheel is taken with the camera ~0.5 m above the ground, i.e. ~0.15-0.2 m above home, and
+# odometry drifts ~0.1 m in height over a mission.
+MIN_HEIGHT_ABOVE_HOME_M = 0.05
 
 
 def default_safety(sim_cfg: SimConfig, **overrides) -> SafetyConfig:
