@@ -201,7 +201,7 @@ def _legend(f: _Frame, entries: list[tuple[str, str, str]]) -> list[str]:
 
 
 def time_plot(series: list[Series], title: str, y_label: str, bands: list[Band] = (),
-              x_label: str = "time [s]", width_px: int = 760, height_px: int = 230,
+              x_label: str = "time [s]", width_px: int = 1000, height_px: int = 230,
               y_range: tuple[float, float] | None = None) -> str:
     """Lines against time over state bands; an explanatory placeholder when nothing is finite."""
     xr = _finite_range([v for s in series for v in s.x] + [b.x0 for b in bands] + [b.x1 for b in bands],
@@ -212,12 +212,17 @@ def time_plot(series: list[Series], title: str, y_label: str, bands: list[Band] 
     f = _Frame(width_px, height_px + 14, xr, yr)
     f.y0 += 14  # room for the legend row
     out = _open(width_px, height_px + 14, title)
+    labelled = ""
     for b in bands:
         x0, x1 = f.px(max(b.x0, xr[0])), f.px(min(b.x1, xr[1]))
         tip = b.label + (f" ({b.note})" if b.note else "")
         out.append(f'<rect x="{x0:.1f}" y="{f.y0}" width="{max(x1 - x0, 0.5):.1f}" '
                    f'height="{f.y1 - f.y0}" fill="{b.colour}" fill-opacity="0.55">'
                    f'<title>{escape(tip)}</title></rect>')
+        if b.note and b.note != labelled and x1 - x0 >= 4.5 * len(b.note):  # name each part once
+            labelled = b.note
+            out.append(f'<text x="{x0 + 2:.1f}" y="{f.y0 + 9}" font-size="8" fill="#444444">'
+                       f'{escape(b.note)}</text>')
     out += _axes(f, x_label, y_label)
     if yr[0] < 0.0 < yr[1]:
         out.append(f'<line x1="{f.x0}" y1="{f.py(0.0):.1f}" x2="{f.x1}" y2="{f.py(0.0):.1f}" '
@@ -253,12 +258,13 @@ def top_view(paths: list[Series], polygons: list[Polygon] = (), markers: list[Ma
                    f'stroke-width="1.5"><title>{escape(g.label)}</title></polygon>')
     for s in paths:
         out += _polyline(f, s.x, s.y, s.colour, s.width_px, s.dash, s.label)
-    for m in markers:
+    for i, m in enumerate(markers):
         x, y = f.px(m.x), f.py(m.y)
+        left = i % 2 == 0  # alternate sides, so neighbouring captures' labels do not overlap
         out.append(f'<circle cx="{x:.1f}" cy="{y:.1f}" r="4" fill="none" stroke="{m.colour}" '
                    f'stroke-width="2"><title>{escape(m.label)}</title></circle>'
-                   f'<text x="{x + 6:.1f}" y="{y - 5:.1f}" font-size="9" fill="{m.colour}">'
-                   f'{escape(m.label)}</text>')
+                   f'<text x="{x - 6 if left else x + 6:.1f}" y="{y - 5:.1f}" font-size="9" fill="{m.colour}" '
+                   f'text-anchor="{"end" if left else "start"}">{escape(m.label)}</text>')
     entries = [(s.label, s.colour, "line") for s in paths] + [(g.label, g.colour, "box") for g in polygons]
     if markers:
         entries.append(("captures", markers[0].colour, "line"))
