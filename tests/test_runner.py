@@ -152,11 +152,17 @@ class FaultyPort:
     def __init__(self, port, refuse_offboard: bool = False):
         self._port, self.refuse_offboard = port, refuse_offboard
         self.setpoints: list[tuple[float, tuple]] = []
+        self.commands: list[str] = []  # modes asked for, and "land"
+
+    def land(self, now_s):
+        self.commands.append("land")
+        return self._port.land(now_s)
 
     def __getattr__(self, name):
         return getattr(self._port, name)
 
     def set_mode(self, now_s, mode):
+        self.commands.append(mode.name)
         if mode == FlightMode.OFFBOARD and self.refuse_offboard:
             return CommandReply(CommandResult.DENIED, "Offboard denied: test refuses it")
         return self._port.set_mode(now_s, mode)
@@ -397,13 +403,17 @@ def test_operator_abort_by_sigint_hovers_stops_offboard_and_lands(tmp_path):
     async def interrupt(runner, flight):
         await wait_state(runner, "STEREO_INIT")
         await asyncio.sleep(0.3)
+        flight.sigint_at = time.monotonic()
         os.kill(os.getpid(), signal.SIGINT)
 
     summary, _ = f.fly(real_mission(f.sim), during=interrupt)
     assert summary["outcome"] == "aborted: operator abort (SIGINT)"
+    assert f.port.commands[-2:] == ["HOLD", "land"], f.port.commands  # stop offboard (PX4: Hold), then land
     modes = [m for _, _, m, _, _ in f.samples]
     i_off = max(i for i, m in enumerate(modes) if m == FlightMode.OFFBOARD)
-    assert FlightMode.HOLD in modes[i_off:] and FlightMode.LAND in modes[i_off:]  # offboard -> hold -> land
+    assert set(modes[i_off + 1:]) <= {FlightMode.HOLD, FlightMode.LAND}  # never back to offboard
+    hover = [v for t, v in f.port.setpoints if t > f.sigint_at + 0.1]
+    assert hover and all(abs(x) < 1e-9 for v in hover for x in v)  # hovered on zero setpoints before
     assert f.samples[-1][4]  # on the ground when the runner ended
     assert_landed_safely(f)
 
