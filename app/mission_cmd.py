@@ -291,7 +291,7 @@ def cmd_sim(args) -> int:
     start = draw_start(car_model, args.seed, sim_cfg.camera, altitude_m=mission.cfg.takeoff.altitude_m)
     child_cfg = child_sim_config(sim_cfg, ports)
     safety_cfg = default_safety(sim_cfg)  # the simulated drone's collision sphere, as the lockstep runner
-    runner_cfg = RunnerConfig(video_fps=sim_cfg.camera.rate_hz)
+    runner_cfg = RunnerConfig(video_fps=sim_cfg.camera.rate_hz, video_latency_s=sim_cfg.camera.latency_s)
     car_name = Path(args.car).stem if args.car.endswith((".yaml", ".yml")) else args.car
     out = Path(args.out) if args.out else default_run_dir(car_name, args.seed)
     run = RunFolder(out, mode="realtime", car=car_name, seed=args.seed, perception=args.perception,

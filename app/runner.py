@@ -64,6 +64,7 @@ class RunnerConfig:
     keep_frames: int = 45  # recent frames kept for captures
     record_video: bool = True
     video_fps: float = 30.0  # frame rate written into video.avi (the camera's)
+    video_latency_s: float = 0.0  # known capture-to-send delay of the camera (the simulator's camera.latency_s)
 
 
 class TruthMonitor(Protocol):
@@ -86,7 +87,7 @@ class RealtimeRunner:
         self._clock = clock
         self.t0 = clock()
         self.history = PoseHistory()
-        self.clock_map = ClockMap()
+        self.clock_map = ClockMap(min_latency_s=cfg.video_latency_s)
         self.streamer = SetpointStreamer(link.send_velocity_body, self.now, cfg.setpoint_hz, cfg.watchdog_s,
                                          on_event=self.event)
         self.reasons = ReasonLog()

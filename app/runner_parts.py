@@ -73,11 +73,13 @@ class ClockMap:
     frame to frame. The offset also drifts: the simulator's clock falls behind the wall clock
     when the machine is overloaded. So the offsets of the window are detrended by their
     least-squares slope, brought to the newest receipt, and the smallest is taken (the frame
-    that travelled fastest bounds the true offset best).
+    that travelled fastest bounds the true offset best). ``min_latency_s`` is the part of every
+    frame's delay known in advance (the camera's own latency: a frame is sent that long after
+    its capture), subtracted so that ``local`` is the capture time, not the fastest receipt.
     """
 
-    def __init__(self, window_s: float = 1.0):
-        self.window_s = window_s
+    def __init__(self, window_s: float = 1.0, min_latency_s: float = 0.0):
+        self.window_s, self.min_latency_s = window_s, min_latency_s
         self._seen: collections.deque[tuple[float, float]] = collections.deque()  # (received_s, offset_s)
         self._offset = math.inf
         self.drift = 0.0  # d(offset)/d(receipt): 0 for a source on our clock, > 0 for a lagging simulator
@@ -103,7 +105,7 @@ class ClockMap:
     def local(self, stamp_s: float) -> float:
         if not self._seen:
             raise ValueError("ClockMap.local: no frame observed yet")
-        return stamp_s + self._offset
+        return stamp_s + self._offset - self.min_latency_s
 
 
 GAP_EVENT_S = 0.1  # a setpoint gap longer than this is logged (DESIGN: keep p99 < 100 ms)

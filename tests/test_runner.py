@@ -12,9 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
-import functools
 import io
-import json
 import math
 import os
 import signal
@@ -78,6 +76,9 @@ def test_clock_map_takes_the_fastest_frame_as_the_offset_and_follows_a_drifting_
     true_offset = wall - stamp
     assert m.drift == pytest.approx(0.5, abs=0.05)
     assert abs(m.offset_s - (true_offset + 0.02)) < 0.015  # within the transport jitter, not the drift
+    known = ClockMap(min_latency_s=0.04)  # a camera that sends each frame 40 ms after its capture
+    known.observe(5.0, 5.0 + 0.04 + 0.003)
+    assert known.local(5.0) == pytest.approx(5.003)
 
 
 def test_watchdog_replaces_a_stale_command_by_zero_and_says_so_once():
