@@ -23,6 +23,13 @@ keypoints are re-rendered on the simulator's car at the camera pose of the
 recorded ``truth_ned`` at each frame's stamp (the camera mount of the run's
 sim config). A run without ``truth_ned`` (a real flight) cannot be replayed
 with the oracle, and says so.
+
+Fidelity: a lockstep run (app/lockstep.py) replays exactly (measured: every
+state and command equal). A real-time run replays exactly only when its ticks
+log ``frame_index`` and ``frame_stamp_s`` (which frame the mission was given,
+and its stamp on the runner's clock) and ideally ``vehicle``; without them the
+frames are paired by their source stamps, which are on another clock and
+arrive after a variable inference time, and ``replay.json`` notes that.
 """
 
 from __future__ import annotations
@@ -223,17 +230,18 @@ async def _replay_ticks(run, mission, perception, latency_s: float, odometry: Po
     for e in run.events:
         if e.get("kind") == "abort" and isinstance(e.get("reason"), str):
             aborts.setdefault(e["reason"], float(e["t_s"]))
+    runner_stamps = {int(t["frame_index"]): float(t["frame_stamp_s"]) for t in run.ticks
+                     if isinstance(t.get("frame_index"), int) and isinstance(t.get("frame_stamp_s"), (int, float))}
     previous_state = None
     for tick in run.ticks:
         t_s = float(tick["t_s"])
         want = tick.get("frame_index") if by_index else None
         while pending is not None and ((by_index and want is not None and pending.index <= want)
                                        or (not by_index and pending.stamp_s + latency_s <= t_s + 1e-9)):
-            det = perception.process(pending.image, pending.stamp_s, pending.index)
+            stamp_s = runner_stamps.get(pending.index, pending.stamp_s)  # on the runner's clock if logged
+            det = perception.process(pending.image, stamp_s, pending.index)
             pending = await anext(frames, None)
         use = det if (not by_index or (want is not None and det is not None and det.frame_index == want)) else None
-        if use is not None and isinstance(tick.get("frame_stamp_s"), (int, float)):
-            use = dataclasses.replace(use, stamp_s=float(tick["frame_stamp_s"]))  # on the runner's clock
         at_capture = None
         if use is not None:
             at_capture = _pose(tick["pose_at_capture"]) if tick.get("pose_at_capture") else odometry.at(use.stamp_s)

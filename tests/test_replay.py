@@ -135,6 +135,7 @@ def record_flight(out: Path, car: str = "suv_a", sides=("front",), max_s: float 
                   "truth_ned": [*tr.position_m, yaw_of(tr.R_world_body)], "cmd": cmd, "cmd_raw": cmd,
                   "feature_error": out_.feature_error, "clearance_m": world.clearance_m(), "safety": [],
                   "frame_index": None if det is None else det.frame_index,
+                  "frame_stamp_s": None if det is None else det.stamp_s,
                   "vehicle": dataclasses.asdict(vehicle)})
         _act(port, out_.action, now, cfg.takeoff.altitude_m, out_.command)
         offboard = tel.mode == FlightMode.OFFBOARD or out_.action is Action.START_OFFBOARD
@@ -214,6 +215,18 @@ def test_a_perturbed_recording_is_reported_as_divergent(recorded_front, tmp_path
     assert result["first_divergence"] is not None
     assert result["first_divergence"]["t_s"] > t_induced
     assert result["command_max_abs_diff"][1] > 0.1
+
+
+def test_frames_on_another_clock_replay_by_index_and_recorded_stamp(recorded_front, tmp_path):
+    """A real-time runner maps the source's stamps onto its own clock: with each tick's frame_index and
+    frame_stamp_s the replay does not depend on the video's clock; without frame_stamp_s it does."""
+    run = _copy(recorded_front, tmp_path / "run")
+    sidecar = run / "video.frames.jsonl"
+    frames = [json.loads(line) for line in sidecar.read_text().splitlines()]
+    sidecar.write_text("".join(json.dumps({**f, "stamp_s": f["stamp_s"] + 100.0}) + "\n" for f in frames))
+    assert replay_run(run, perception="oracle")["state_agreement"] == 1.0
+    run2 = _copy(run, tmp_path / "run2", strip=("frame_stamp_s",))
+    assert replay_run(run2, perception="oracle")["state_agreement"] < 0.9
 
 
 def test_oracle_replay_needs_recorded_truth(recorded_front, tmp_path):
