@@ -198,7 +198,7 @@ def test_replay_without_pairing_fields_infers_them_and_still_agrees(recorded_fro
     run = _copy(recorded_front, tmp_path / "run", strip=("frame_index", "vehicle"))
     result = replay_run(run, perception="oracle")
     assert result["frame_source"] == "stamps" and result["vehicle_source"] == "inferred"
-    assert result["state_agreement"] >= 0.8
+    assert result["state_agreement"] >= 0.95
     assert (run / "replay.json").is_file()
 
 
