@@ -258,7 +258,7 @@ class RealtimeRunner:
             return
         if self.emergency_reason is not None:  # the step outlived an emergency: ignore it
             return
-        now = self.now()
+        t_obs, now = now, self.now()  # the log keeps the observation's time; command age counts from now
         self.mission_start_s = now if self.mission_start_s is None else self.mission_start_s
         if self.last_out is not None:
             self.time_per_state[self.last_out.state] = self.time_per_state.get(self.last_out.state, 0.0) + dt_s
@@ -266,14 +266,14 @@ class RealtimeRunner:
         cmd, reasons = safe_command(self.safety, out, tel.pose, max(dt_s, 1e-3), self.home_down_m or 0.0)
         self.streamer.set(cmd, now)
         for e in out.events:
-            self.event({"t_s": now, **e.as_dict(), "mission_time_s": e.time_s})
+            self.event({"t_s": t_obs, **e.as_dict(), "mission_time_s": e.time_s})
             if e.kind == "part_captured":
-                await self._capture(e, now)
-        safety_event = self.reasons.update(now, reasons)
+                await self._capture(e, t_obs)
+        safety_event = self.reasons.update(t_obs, reasons)
         if safety_event is not None:
             self.event(safety_event)
         truth_ned, clearance = self._truth(det)
-        self.run.tick(tick_record(now, out, tel.pose, cmd, reasons, truth_ned, clearance))
+        self.run.tick(tick_record(t_obs, out, tel.pose, cmd, reasons, truth_ned, clearance, obs))
         if out.action is not Action.NONE:
             asyncio.get_running_loop().create_task(self._act(out.action))
         speed = float(np.linalg.norm(tel.velocity_ned)) if tel.has_position else 0.0

@@ -74,7 +74,8 @@ def test_the_front_of_a_car_is_inspected_in_real_time_and_the_run_folder_is_comp
     assert any(e.get("source") == "simulator" and e["kind"] == "armed" for e in events)  # the child's truth events
     assert [e["part"] for e in events if e["kind"] == "part_captured"] == ["headlight_l", "headlight_r"]
     ticks = read_jsonl(run_dir / "ticks.jsonl")
-    assert ticks and {"t_s", "state", "pose_ned", "truth_ned", "cmd", "cmd_raw", "safety"} <= set(ticks[0])
+    assert ticks and {"t_s", "state", "pose_ned", "truth_ned", "cmd", "cmd_raw", "safety",
+                      "frame_index", "frame_stamp_s", "pose_at_capture", "vehicle"} <= set(ticks[0])
     assert any(t["truth_ned"] is not None and t["clearance_m"] is not None for t in ticks)
     assert "parts converged" in out and no_child_left(run_dir)
 
