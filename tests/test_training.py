@@ -135,6 +135,7 @@ def test_torchrun_two_processes_train_with_ddp_and_rank0_writes(tiny_set, tmp_pa
     env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
     proc = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stderr[-3000:]
+    assert proc.stderr.count("trained segmentation-stage1") == 1  # rank 0 reports for both
     log = _log(out)
     assert [r["event"] for r in log] == ["start", "epoch"]  # rank 0 alone writes
     per_rank = -(-log[0]["train_samples"] // 2)  # DistributedSampler: each rank gets half, rounded up

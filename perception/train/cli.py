@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import shlex
 import sys
 from pathlib import Path
@@ -57,6 +58,8 @@ def train_main(args) -> int:
 
     cfg = config_from_args(args)
     summary = train(cfg)
+    if int(os.environ.get("RANK", "0")) != 0:  # under torchrun, rank 0 speaks for all
+        return 0
     if summary and summary.get("epoch") is not None:
         score = {k: summary[k] for k in ("mean_iou", "pixel_accuracy", "pck") if summary.get(k) is not None}
         print(f"trained {cfg.network} ({cfg.arch}) to epoch {summary['epoch']}: train loss "
