@@ -23,6 +23,14 @@ from .states import identify_side, side_route
 HOVER = VelocityBodyFrd.zero()
 
 
+def parallax_deg(point, centre_a, centre_b) -> float:
+    """Angle between the two rays to a triangulated point: flying toward a point gives a wide
+    baseline but no parallax, and a depth error along the ray (the face's normal)."""
+    a, b = np.asarray(point) - np.asarray(centre_a), np.asarray(point) - np.asarray(centre_b)
+    cos = float(a @ b / max(np.linalg.norm(a) * np.linalg.norm(b), 1e-12))
+    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+
+
 def approach_capped(cmd: VelocityBodyFrd, m: MaskMeasurement, target: MaskTarget, depth_m: float,
                     c: ImageServoConfig) -> VelocityBodyFrd:
     """Cap the translational speed at ``gain * |Z (1 - sqrt(A / A*))|`` (at least the floor).
@@ -237,8 +245,9 @@ class Behaviours:
             area_err = m.area_error_pct_of_desired(target.area_pct)
             s["error"] = float(np.linalg.norm([m.x_g - target.x_g, m.y_g - target.y_g,
                                                area_err / 100.0]))
-            if self._count(offset < c.centroid_tol_pct and area_err < c.area_tol_pct,
-                           c.converged_frames):
+            relaxed = c.relax_after_s is not None and obs.time_s - self.entered_s >= c.relax_after_s
+            area_tol = max(c.area_tol_pct, c.relaxed_area_tol_pct) if relaxed else c.area_tol_pct
+            if self._count(offset < c.centroid_tol_pct and area_err < area_tol, c.converged_frames):
                 self.scratch_error = s["error"]
                 return HOVER, "success"
         elif d is not None:
@@ -354,7 +363,8 @@ class Behaviours:
             if np.linalg.norm(T.t - T0.t) < c.reestimate_min_baseline_m:
                 continue
             tri = self.ctl.triangulate(self.camera, T0, T, uv0[None], np.asarray(d.keypoints_px[k])[None])
-            if bool(tri.ok[0]) and float(tri.reprojection_px[0]) <= c.max_reprojection_px:
+            if (bool(tri.ok[0]) and float(tri.reprojection_px[0]) <= c.max_reprojection_px
+                    and parallax_deg(tri.points_world[0], T0.t, T.t) >= c.reestimate_min_parallax_deg):
                 added[name] = np.asarray(tri.points_world[0])
         if added:
             induction = self._induce({**self.points_world, **added})

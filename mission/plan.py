@@ -118,6 +118,8 @@ class InductionConfig:
     # Re-induce as more keypoints are triangulated in flight (optional, sec. 5.3's partial model).
     reestimate: bool = False
     reestimate_min_baseline_m: float = bounded(0.5, lo=0.01)
+    # ... and with rays at least this far apart at the point (0: no check).
+    reestimate_min_parallax_deg: float = bounded(0.0, lo=0.0, hi=90.0)
 
 
 @dataclass(frozen=True)
@@ -144,6 +146,11 @@ class ImageServoConfig:
     # left to the depth where the area is A* (Z the reconstruction's depth). 0 disables it.
     approach_gain_per_s: float = bounded(0.0, lo=0.0, hi=100.0)
     approach_min_speed_m_s: float = bounded(0.1, lo=0.0, hi=10.0)
+    # After this long in the state (None: never) the area band widens to relaxed_area_tol_pct:
+    # a capture a little off its area beats a skipped part (the hull estimate may block the
+    # last decimetres).
+    relax_after_s: float | None = None
+    relaxed_area_tol_pct: float = bounded(15.0, lo=0.0, lo_open=True, hi=100.0)
 
 
 @dataclass(frozen=True)

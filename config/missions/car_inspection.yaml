@@ -36,7 +36,7 @@ config:
   stereo: {baselines_m: [0.6, 1.0, 0.4], speed_m_s: 0.3, baseline_tol_m: 0.05, settle_s: 0.8,
            min_conf: 0.5, min_keypoints: 3, timeout_s: 30.0}
   induction: {method: similarity, min_points: 3, max_reprojection_px: 4.0, max_residual_m: 0.3,
-              reestimate: true, reestimate_min_baseline_m: 0.5}
+              reestimate: true, reestimate_min_baseline_m: 0.5, reestimate_min_parallax_deg: 6.0}
   side_pbvs: {position_tol_m: 0.25, yaw_tol_deg: 8.0, waypoint_tol_m: 0.5, converged_frames: 5,
               ellipse_margin_m: 2.0, timeout_s: 60.0}
   side_ibvs: {enabled: true, centroid_tol_pct: 10.0, area_tol_pct: 20.0, converged_frames: 5,
@@ -46,7 +46,8 @@ config:
   # approach fast and settle from above, so a loose band captures them ~5 % too big).
   # min_mask_px 5: a mirror seen from its side's vantage is ~7 px at 320x240 (~27 at 640x480).
   part_ibvs: {enabled: true, centroid_tol_pct: 5.0, area_tol_pct: 4.0, converged_frames: 5,
-              min_mask_px: 5, timeout_s: 40.0, approach_gain_per_s: 0.8, approach_min_speed_m_s: 0.1}
+              min_mask_px: 5, timeout_s: 40.0, approach_gain_per_s: 0.8, approach_min_speed_m_s: 0.1,
+              relax_after_s: 25.0, relaxed_area_tol_pct: 15.0}
   capture: {hold_s: 0.5, timeout_s: 5.0}
   reverse_pbvs: {position_tol_m: 0.3, yaw_tol_deg: 10.0, waypoint_tol_m: 0.5, converged_frames: 3,
                  ellipse_margin_m: 2.0, timeout_s: 40.0}
