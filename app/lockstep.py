@@ -42,6 +42,7 @@ from perception.oracle import OracleNoise, OraclePerception
 from sitl.types import FlightMode, LandedState, OffboardSetpoint, SetpointFrame
 from sitl.world import SimWorld
 
+from .mission_tick import tick_record
 from .oracle_truth import SimWorldTruth
 from .runlog import RunFolder, default_run_dir, to_jsonable
 from .scoring import not_captured, score_capture
@@ -253,7 +254,8 @@ class _Flight:
     def _tick(self, now, tel, pose, det, det_pose):
         vehicle = VehicleStatus(tel.armed, tel.landed_state not in (LandedState.ON_GROUND, LandedState.UNDEFINED),
                                 tel.mode == FlightMode.OFFBOARD, tel.battery_remaining_pct)
-        out = self.mission.step(Observation(now, pose, det, det_pose if det is not None else None, vehicle))
+        obs = Observation(now, pose, det, det_pose if det is not None else None, vehicle)
+        out = self.mission.step(obs)
         self.time_per_state_s[out.state] += self.dt_s
         for e in out.events:
             self.log.event({"t_s": e.time_s, "source": "mission", **to_jsonable(e.as_dict())})
@@ -272,12 +274,9 @@ class _Flight:
         clearance = self.world.clearance_m()
         self.min_clearance_m = min(self.min_clearance_m, clearance)
         truth = self.world.vehicle.truth()
-        self.log.tick({"t_s": now, "state": out.state, "part": out.part,
-                       "pose_ned": [*pose.position_m, pose.yaw_rad],
-                       "truth_ned": [*truth.position_m, yaw_of(truth.R_world_body)],
-                       "cmd": None if cmd is None else cmd.as_array(),
-                       "cmd_raw": None if out.command is None else out.command.as_array(),
-                       "feature_error": out.feature_error, "clearance_m": clearance, "safety": reasons})
+        truth_ned = PoseNed(*truth.position_m, yaw_of(truth.R_world_body))
+        # the same line as the real-time runner's, with what the mission was given (for replay)
+        self.log.tick(tick_record(now, out, pose, cmd, reasons, truth_ned, clearance, obs))
         return out
 
     def _hull(self, hull_world_m):
