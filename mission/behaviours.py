@@ -23,11 +23,6 @@ from .states import identify_side, side_route
 HOVER = VelocityBodyFrd.zero()
 
 
-def _unit(v) -> np.ndarray:
-    v = np.asarray(v, dtype=float)
-    return v / max(float(np.linalg.norm(v)), 1e-12)
-
-
 def parallax_deg(point, centre_a, centre_b) -> float:
     """Angle between the two rays to a triangulated point: flying toward a point gives a wide
     baseline but no parallax, and a depth error along the ray (the face's normal)."""
@@ -170,8 +165,6 @@ class Behaviours:
         if induction is None:
             return HOVER, "failure"
         self.points_world, self.induction = points, induction
-        # the direction each point was seen along: its depth error lies along it
-        self.point_rays = {n: _unit(p - 0.5 * (a["T"].t + b["T"].t)) for n, p in points.items()}
         T_cam = self.ctl.camera_pose(obs.pose)
         start = identify_side(induction, T_cam.t, self.plan.side_names)
         self.progress.route = side_route(self.plan, start)
@@ -373,7 +366,6 @@ class Behaviours:
             if (bool(tri.ok[0]) and float(tri.reprojection_px[0]) <= c.max_reprojection_px
                     and parallax_deg(tri.points_world[0], T0.t, T.t) >= c.reestimate_min_parallax_deg):
                 added[name] = np.asarray(tri.points_world[0])
-                self.point_rays[name] = _unit(added[name] - 0.5 * (T0.t + T.t))
         if added:
             induction = self._induce({**self.points_world, **added})
             if induction is not None:

@@ -133,23 +133,14 @@ FACE_KEYPOINTS = {(0, +1.0): ("headlight_l", "headlight_r"), (0, -1.0): ("tailli
 FACE_STRETCH_LIMITS = (0.7, 1.4)
 
 
-# A keypoint moves a face only if it was seen at least this obliquely to the face's normal: a
-# stereo pair 0.6 m apart at 7 m errs by up to ~1 m in depth, along the ray (measured: a side
-# seen abeam put its face 1.1 m out and blocked all its parts).
-FACE_MAX_RAY_COS = float(np.cos(np.radians(50.0)))
-
-
 def face_corrected_hull_world(induction: Any, points_world: dict[str, np.ndarray],
-                              keypoint_world: Callable[[Any, str], np.ndarray | None],
-                              rays: dict[str, np.ndarray] | None = None) -> np.ndarray:
+                              keypoint_world: Callable[[Any, str], np.ndarray | None]) -> np.ndarray:
     """The induced hull with each face (front, back, left, right) moved to its keypoints.
 
     In the induced car frame (x forward, y right), for a face with reconstructed keypoints K,
     the face's new position is ``f' = f + mean_K(q_k - p_k)`` along its axis (``q`` the
     reconstructed keypoint, ``p`` the placed template's); the hull points on that side of the
-    centre are stretched by ``f' / f`` (bounded by ``FACE_STRETCH_LIMITS``). With ``rays`` (the
-    unit direction each keypoint was triangulated along), keypoints seen within 50 deg of the
-    face's normal are not used for that face.
+    centre are stretched by ``f' / f`` (bounded by ``FACE_STRETCH_LIMITS``).
     """
     hull = np.asarray(induction.hull_world_m, dtype=float)
     T_inv = induction.T_world_template.inverse()
@@ -158,12 +149,8 @@ def face_corrected_hull_world(induction: Any, points_world: dict[str, np.ndarray
     out = h.copy()
     for (axis, sign), names in FACE_KEYPOINTS.items():
         shifts = []
-        normal_world = induction.T_world_template.R @ (sign * np.eye(3)[axis])
         for name in names:
             p, q = keypoint_world(induction, name), points_world.get(name)
-            ray = None if rays is None else rays.get(name)
-            if ray is not None and abs(float(ray @ normal_world)) > FACE_MAX_RAY_COS:
-                continue  # seen along the normal: its depth error is the face's
             if p is not None and q is not None:
                 shifts.append(float(T_inv.apply(np.asarray(q, float))[axis] - T_inv.apply(np.asarray(p, float))[axis]))
         if not shifts:

@@ -72,7 +72,6 @@ class Mission(Behaviours):
         self._events: list[MissionEvent] = []
         self._action = Action.NONE
         self._hull_key, self._hull = None, None
-        self.point_rays: dict[str, np.ndarray] = {}  # keypoint -> unit direction it was seen along
 
     # --- public ----------------------------------------------------------------------------
 
@@ -128,8 +127,7 @@ class Mission(Behaviours):
         key = (id(self.induction), tuple(sorted(self.points_world)))
         if self._hull_key != key:
             self._hull_key = key
-            self._hull = face_corrected_hull_world(self.induction, self.points_world, self.ctl.keypoint_world,
-                                                   self.point_rays)
+            self._hull = face_corrected_hull_world(self.induction, self.points_world, self.ctl.keypoint_world)
         return self._hull
 
     # --- transitions -----------------------------------------------------------------------
