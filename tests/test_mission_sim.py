@@ -14,6 +14,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from app.lockstep import act, velocity_setpoint
 from app.oracle_truth import SimWorldTruth
 from config import load_sim_config, replace_from_dict
 from control.geometry import PinholeCamera, quat_to_R, yaw_of
@@ -24,32 +25,12 @@ from mission.plan import load_mission
 from mission.wiring import controllers_from_control
 from perception.oracle import OraclePerception
 from config.category import car_category
-from sitl.types import FlightMode, LandedState, OffboardSetpoint, SetpointFrame
+from sitl.types import FlightMode, LandedState
 from sitl.world import SimWorld
 
 MISSION_DT_S = 0.05
 SMALL_CAMERA = {"width_px": 320, "height_px": 240, "fx_px": 160.0, "fy_px": 160.0,
                 "cx_px": 160.0, "cy_px": 120.0, "rate_hz": 10.0}
-
-
-def velocity_setpoint(c) -> OffboardSetpoint:
-    return OffboardSetpoint(SetpointFrame.BODY_NED, velocity_m_s=(c.forward_m_s, c.right_m_s, c.down_m_s),
-                            yaw_rate_rad_s=c.yaw_rate_rad_s)
-
-
-def act(port, action: Action, now_s: float, altitude_m: float, command) -> None:
-    if action is Action.TAKEOFF:
-        port.arm(now_s)
-        port.takeoff(now_s, altitude_m)
-    elif action is Action.START_OFFBOARD:
-        port.offboard_setpoint(now_s, velocity_setpoint(command))
-        port.set_mode(now_s, FlightMode.OFFBOARD)
-    elif action is Action.HOLD:
-        port.set_mode(now_s, FlightMode.HOLD)
-    elif action is Action.LAND:
-        port.land(now_s)
-    elif action is Action.RETURN:
-        port.return_to_launch(now_s)
 
 
 def fly(car: str, sides: tuple[str, ...], max_s: float, seed: int = 1):

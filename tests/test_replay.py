@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from app.cli import main
+from app.lockstep import act, velocity_setpoint
 from app.oracle_truth import SimWorldTruth
 from app.report_data import RunFolderError
 from app.replay import replay_run
@@ -33,31 +34,13 @@ from mission.plan import load_mission
 from mission.wiring import controllers_from_control
 from perception.oracle import OraclePerception
 from sitl.truth_stream import render_truth
-from sitl.types import FlightMode, LandedState, OffboardSetpoint, SetpointFrame
+from sitl.types import FlightMode, LandedState
 from sitl.world import SimWorld
 
 MISSION_DT_S = 0.05
 SMALL_CAMERA = {"width_px": 320, "height_px": 240, "fx_px": 160.0, "fy_px": 160.0,
                 "cx_px": 160.0, "cy_px": 120.0, "rate_hz": 10.0}
 START = (7.0, 0.5, float(np.pi))
-
-
-def _setpoint(c) -> OffboardSetpoint:
-    return OffboardSetpoint(SetpointFrame.BODY_NED, velocity_m_s=(c.forward_m_s, c.right_m_s, c.down_m_s),
-                            yaw_rate_rad_s=c.yaw_rate_rad_s)
-
-
-def _act(port, action, now_s, altitude_m, command) -> None:
-    if action is Action.TAKEOFF:
-        port.arm(now_s)
-        port.takeoff(now_s, altitude_m)
-    elif action is Action.START_OFFBOARD:
-        port.offboard_setpoint(now_s, _setpoint(command))
-        port.set_mode(now_s, FlightMode.OFFBOARD)
-    elif action is Action.HOLD:
-        port.set_mode(now_s, FlightMode.HOLD)
-    elif action is Action.LAND:
-        port.land(now_s)
 
 
 def _truth_score(world, frame, part: str, target_pct: float, camera) -> dict:
@@ -105,7 +88,7 @@ def record_flight(out: Path, car: str = "suv_a", sides=("front",), max_s: float 
         for e in world.pop_events():
             run.event({"t_s": e.time_s, "kind": e.kind, **e.detail})
         if command is not None:
-            port.offboard_setpoint(now, _setpoint(command))
+            port.offboard_setpoint(now, velocity_setpoint(command))
         if now + 1e-9 < next_s:
             continue
         if cut_at_s is not None and now >= cut_at_s:
@@ -137,7 +120,7 @@ def record_flight(out: Path, car: str = "suv_a", sides=("front",), max_s: float 
                   "frame_index": None if det is None else det.frame_index,
                   "frame_stamp_s": None if det is None else det.stamp_s,
                   "vehicle": dataclasses.asdict(vehicle)})
-        _act(port, out_.action, now, cfg.takeoff.altitude_m, out_.command)
+        act(port, out_.action, now, cfg.takeoff.altitude_m, out_.command)
         offboard = tel.mode == FlightMode.OFFBOARD or out_.action is Action.START_OFFBOARD
         command = out_.command if offboard and out_.command is not None else None
         if out_.finished:
