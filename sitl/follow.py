@@ -22,7 +22,6 @@ from __future__ import annotations
 import logging
 import math
 import os
-import signal
 import threading
 import time
 from dataclasses import dataclass, replace
@@ -39,6 +38,7 @@ from control.geometry import PinholeCamera, Pose, T_world_cam, euler_to_R, quat_
 
 from .car import build_car, load_car  # noqa: E402
 from .scene import build_scene  # noqa: E402
+from .signals import stop_on_signals  # noqa: E402
 from .types import SimEvent  # noqa: E402
 from .video_server import MjpegServer  # noqa: E402
 
@@ -280,22 +280,15 @@ def follow_main(mavlink_url: str, car: str, car_at, sim_cfg: SimConfig, args=Non
         video = replace(video, port=args.video_port)
     stop = threading.Event()
 
-    def _stop(signum, frame):
-        stop.set()
-
     def _ready(f: CameraFollower) -> None:
         print(f"mavinspect follow: listening for MAVLink on {mavlink_url}; car {car!r} at N {car_at[0]:g} "
               f"E {car_at[1]:g} yaw {car_at[2]:g} deg")
         print(f"  video (MJPEG over HTTP): {f.video_url}\n  Ctrl-C to stop", flush=True)
 
-    old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
+    with stop_on_signals(stop):
         result = run_follow(mavlink_url, car, car_at, video, sim_cfg.camera, stop, world=sim_cfg.world,
                             drone_radius_m=sim_cfg.drone.radius_m,
                             duration_s=getattr(args, "duration", None), on_ready=_ready)
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
     print(f"mavinspect follow: {result.frames_published} frames, {result.pose_messages} pose messages, "
           f"{len(result.collisions)} collisions, min clearance {result.min_clearance_m:.2f} m", flush=True)
     return 0

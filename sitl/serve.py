@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import json
 import logging
-import signal
 import threading
 import time
 from dataclasses import replace
 from pathlib import Path
 
 from config import SimConfig
+
+from .signals import stop_on_signals
 
 log = logging.getLogger(__name__)
 
@@ -134,15 +135,8 @@ def serve(car: str, start, seed: int, sim_cfg: SimConfig, args=None) -> int:
         print(f"  ground truth (labels PNG + keypoints JSON): {sim.truth.url}")
     print("  Ctrl-C to stop", flush=True)
 
-    def _stop(signum, frame):
-        sim.stop_event.set()
-
-    old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
+    with stop_on_signals(sim.stop_event):
         sim.run(duration_s=getattr(args, "duration", None))
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
     print(f"mavinspect sim: stopped at t={sim.world.time_s:.1f} s, collisions {sim.world.collision_count}, "
           f"worst lag {sim.lag_s * 1000:.0f} ms", flush=True)
     return 0

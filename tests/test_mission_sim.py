@@ -9,12 +9,10 @@ actions and body-velocity setpoints to the simulator's autopilot port.
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import pytest
 
-from app.lockstep import act, velocity_setpoint
+from app.lockstep import act, restrict_sides, velocity_setpoint
 from app.oracle_truth import SimWorldTruth
 from config import load_sim_config, replace_from_dict
 from control.geometry import PinholeCamera, quat_to_R, yaw_of
@@ -40,8 +38,7 @@ def fly(car: str, sides: tuple[str, ...], max_s: float, seed: int = 1):
     oracle = OraclePerception(truth, car_category())
     camera = PinholeCamera.from_config(sim.camera)
     plan, cfg = load_mission()
-    plan = dataclasses.replace(plan, sides=tuple(
-        s if s.name in sides else dataclasses.replace(s, parts=()) for s in plan.sides))
+    plan = restrict_sides(plan, sides)
     mission = Mission(plan, cfg, camera, controllers_from_control(camera, sim.camera), seed=seed)
     port, history, det, det_pose, command, next_s = world.port, {}, None, None, None, 0.0
     outputs, clearance = [], np.inf

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from app.cli import main
-from app.lockstep import act, velocity_setpoint
+from app.lockstep import act, restrict_sides, velocity_setpoint
 from app.oracle_truth import SimWorldTruth
 from app.report_data import RunFolderError
 from app.replay import replay_run
@@ -62,8 +62,7 @@ def record_flight(out: Path, car: str = "suv_a", sides=("front",), max_s: float 
     oracle = OraclePerception(truth, car_category())
     camera = PinholeCamera.from_config(sim.camera)
     plan, cfg = load_mission()
-    plan = dataclasses.replace(plan, sides=tuple(
-        s if s.name in sides else dataclasses.replace(s, parts=()) for s in plan.sides))
+    plan = restrict_sides(plan, sides)
     mission = Mission(plan, cfg, camera, controllers_from_control(camera, sim.camera), seed=seed)
     config = {"sim": sim, "start": START, "mission_dt_s": MISSION_DT_S,
               "mission": {"plan": {"category_file": plan.category_file, "template_file": plan.template_file,
