@@ -10,11 +10,17 @@ cameras). A point is rejected (``ok`` False) when its pixels are not finite,
 it lies behind (or too near) either camera, the two rays meet at too small an
 angle (parallax: a short baseline makes depth meaningless) or it reprojects
 worse than ``max_reprojection_px`` in either view.
+
+:func:`triangulate_views` solves one point from any number of views (the same
+DLT with two rows per view, H&Z sec. 12.2, then Gauss-Newton over all views):
+the re-estimation in flight, where a keypoint is seen from many places and the
+widest-parallax views fix the depth that a short first baseline got wrong.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Sequence
 
 import cv2
 import numpy as np
@@ -42,6 +48,18 @@ class Triangulation:
         if len(names) != len(self.ok):
             raise ValueError(f"Triangulation.as_dict: {len(names)} names for {len(self.ok)} points")
         return {n: self.points_world[i] for i, n in enumerate(names) if self.ok[i]}
+
+
+@dataclass(frozen=True, eq=False)
+class ViewsTriangulation:
+    """One point from V views; ``point_world`` is NaN when not ``ok``."""
+
+    point_world: np.ndarray  # (3,) metres, world (odometry) frame
+    ok: bool
+    used: np.ndarray  # (V,) bool: views kept (finite, in front, reprojecting within the limit)
+    reprojection_px: np.ndarray  # (V,) per-view reprojection error of the final point
+    parallax_deg: float  # widest angle between two used rays at the point
+    n_views: int  # number of used views
 
 
 def normalised_points(camera: PinholeCamera, uv) -> np.ndarray:
@@ -84,6 +102,82 @@ def triangulate(camera: PinholeCamera, T_world_cam_a: Pose, T_world_cam_b: Pose,
         ok = finite & depth_ok & (parallax >= min_parallax_deg) & (reproj <= max_reprojection_px)
     X[~ok] = np.nan
     return Triangulation(X, ok, reproj, parallax)
+
+
+def triangulate_views(camera: PinholeCamera, T_world_cams: Sequence[Pose], uv,
+                      max_reprojection_px: float = MAX_REPROJECTION_PX,
+                      min_parallax_deg: float = MIN_PARALLAX_DEG,
+                      min_depth_m: float = MIN_DEPTH_M) -> ViewsTriangulation:
+    """Triangulate one point seen in V >= 2 views (``uv`` (V, 2) pixels, NaN = not seen).
+
+    Linear DLT over all finite views, Gauss-Newton on the summed squared
+    reprojection error (H&Z sec. 12.2-12.3); while a view reprojects worse than
+    ``max_reprojection_px`` (or has the point behind it), the worst one is
+    dropped and the point solved again on the rest. ``ok`` needs two used views,
+    a positive depth in each and the widest ray angle >= ``min_parallax_deg``.
+    """
+    uv = np.atleast_2d(np.asarray(uv, dtype=float))
+    if uv.shape != (len(T_world_cams), 2):
+        raise ValueError(f"triangulate_views: uv {uv.shape} must be ({len(T_world_cams)}, 2), one row per view")
+    x = normalised_points(camera, uv)
+    T_cw = [T.inverse() for T in T_world_cams]
+    used = np.isfinite(x).all(axis=1)
+    X = np.full(3, np.nan)
+    while used.sum() >= 2:
+        X = _solve_views([T_cw[i] for i in np.flatnonzero(used)], x[used])
+        reproj, depth = _view_errors(camera, T_cw, X, uv)
+        bad = np.where(used, np.where(depth > min_depth_m, np.nan_to_num(reproj, nan=np.inf), np.inf), -1.0)
+        if bad.max() <= max_reprojection_px:
+            break
+        used[int(np.argmax(bad))] = False  # the worst view out, solve again
+    reproj, depth = _view_errors(camera, T_cw, X, uv)
+    centres = np.array([T.t for T in T_world_cams]).reshape(-1, 3)[used]
+    parallax = _widest_angle_deg(centres, X) if used.sum() >= 2 else 0.0
+    ok = bool(used.sum() >= 2 and np.isfinite(X).all() and parallax >= min_parallax_deg)
+    return ViewsTriangulation(X if ok else np.full(3, np.nan), ok, used, reproj, parallax,
+                              int(used.sum()))
+
+
+def _solve_views(T_cw: list[Pose], x: np.ndarray) -> np.ndarray:
+    """DLT with two rows per view, then Gauss-Newton on the normalised reprojection error."""
+    P = np.array([T.as_matrix()[:3] for T in T_cw])  # (V, 3, 4)
+    A = np.concatenate([x[:, :1] * P[:, 2] - P[:, 0], x[:, 1:] * P[:, 2] - P[:, 1]])  # (2V, 4)
+    A /= np.linalg.norm(A, axis=1, keepdims=True)
+    h = np.linalg.svd(A)[2][-1]
+    if abs(h[3]) < 1e-12:
+        return np.full(3, np.nan)
+    X = h[:3] / h[3]
+    R = np.array([T.R for T in T_cw])
+    t = np.array([T.t for T in T_cw])
+    for _ in range(GAUSS_NEWTON_ITERATIONS):
+        p = np.einsum("vij,j->vi", R, X) + t
+        z = np.where(np.abs(p[:, 2]) < 1e-9, 1e-9, p[:, 2])
+        r = (p[:, :2] / z[:, None] - x).ravel()
+        d = np.zeros((len(p), 2, 3))
+        d[:, 0, 0] = d[:, 1, 1] = 1 / z
+        d[:, :, 2] = -p[:, :2] / z[:, None] ** 2
+        J = (d @ R).reshape(-1, 3)
+        step = np.linalg.lstsq(J, r, rcond=None)[0]
+        if not np.isfinite(step).all():
+            break
+        X = X - step
+    return X
+
+
+def _view_errors(camera: PinholeCamera, T_cw: list[Pose], X: np.ndarray, uv: np.ndarray):
+    """Per-view reprojection error (px) and depth (m) of one point."""
+    Xs = np.tile(X, (len(T_cw), 1))
+    reproj = np.array([_reprojection_px(camera, T, Xs[:1], uv[i:i + 1])[0] for i, T in enumerate(T_cw)])
+    depth = np.array([T.apply(X[None])[0, 2] for T in T_cw])
+    return reproj, depth
+
+
+def _widest_angle_deg(centres: np.ndarray, X: np.ndarray) -> float:
+    """The largest angle between two rays from the camera centres to the point."""
+    rays = X - centres
+    rays = rays / np.linalg.norm(rays, axis=1, keepdims=True)
+    cos = np.clip(rays @ rays.T, -1.0, 1.0)
+    return float(np.degrees(np.arccos(cos.min())))
 
 
 def _dlt(T_ca: Pose, T_cb: Pose, xa: np.ndarray, xb: np.ndarray) -> np.ndarray:

@@ -99,3 +99,58 @@ def test_distorted_camera_round_trip():
 def test_shape_mismatch_is_an_error():
     with pytest.raises(ValueError, match="uv_a"):
         triangulate(CAM, Pose.identity(), Pose.identity(), np.zeros((3, 2)), np.zeros((4, 2)))
+
+
+def test_many_views_round_trip_is_exact_and_reports_the_widest_parallax():
+    from control.triangulation import triangulate_views
+    rng = np.random.default_rng(3)
+    T_a, T_b, X = stereo_rig(rng, baseline_m=0.5, n=1)
+    T_c = Pose(T_a.R, T_a.t + 3.0 * T_a.R[:, 0])
+    views = [T_a, T_b, T_c]
+    uv = np.vstack([pixels(T, X) for T in views])
+    res = triangulate_views(CAM, views, uv)
+    assert res.ok and res.n_views == 3
+    np.testing.assert_allclose(res.point_world, X[0], atol=1e-8)
+    rays = [X[0] - T.t for T in (T_a, T_c)]
+    widest = np.degrees(np.arccos(rays[0] @ rays[1] / np.linalg.norm(rays[0]) / np.linalg.norm(rays[1])))
+    assert res.parallax_deg == pytest.approx(widest, abs=1e-6)
+
+
+def test_many_views_with_pose_noise_beat_the_first_short_baseline():
+    # What the mission's re-estimation relies on: a keypoint triangulated from a 0.5 m
+    # baseline at 6 m, then seen from 20 more places along 3 m, with noisy poses (0.02 m,
+    # 0.3 deg yaw: the simulator's default odometry noise) and 0.5 px pixel noise.
+    from control.triangulation import triangulate_views
+    errs_two, errs_many = [], []
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        T_a, _, X = stereo_rig(rng, baseline_m=0.5, n=1)
+        truth = [Pose(T_a.R, T_a.t + s * T_a.R[:, 0]) for s in np.r_[0.0, 0.5, np.linspace(0.6, 3.0, 20)]]
+        noisy = [Pose(rot_z(np.radians(rng.normal(0, 0.3))) @ T.R, T.t + rng.normal(0, 0.02, 3)) for T in truth]
+        uv = np.vstack([pixels(T, X) for T in truth]) + rng.normal(0, 0.5, (len(truth), 2))
+        two = triangulate(CAM, noisy[0], noisy[1], uv[:1], uv[1:2], max_reprojection_px=50)
+        many = triangulate_views(CAM, noisy, uv, max_reprojection_px=50)
+        assert many.ok
+        errs_two.append(np.linalg.norm(two.points_world[0] - X[0]))
+        errs_many.append(np.linalg.norm(many.point_world - X[0]))
+    assert np.median(errs_many) < 0.4 * np.median(errs_two)
+    assert max(errs_many) < 0.3
+
+
+def test_many_views_drop_a_wrong_view_and_reject_too_little_parallax():
+    from control.triangulation import triangulate_views
+    rng = np.random.default_rng(5)
+    T_a, T_b, X = stereo_rig(rng, baseline_m=1.0, n=1)
+    views = [T_a, T_b, Pose(T_a.R, T_a.t + 2.0 * T_a.R[:, 0]), Pose(T_a.R, T_a.t + 0.3 * T_a.R[:, 0])]
+    uv = np.vstack([pixels(T, X) for T in views])
+    uv[3] += [40.0, -30.0]  # a wrong detection in one view
+    res = triangulate_views(CAM, views, uv)
+    assert res.ok and res.used.tolist() == [True, True, True, False]
+    np.testing.assert_allclose(res.point_world, X[0], atol=1e-6)
+    same_place = [T_a, Pose(T_a.R, T_a.t + 0.01 * T_a.R[:, 0])]
+    flat = triangulate_views(CAM, same_place, np.vstack([pixels(T, X) for T in same_place]))
+    assert not flat.ok and np.isnan(flat.point_world).all()
+    uv[1] = np.nan
+    assert triangulate_views(CAM, views, uv).used[1] == False  # noqa: E712
+    with pytest.raises(ValueError, match="one row per view"):
+        triangulate_views(CAM, views, uv[:2])
