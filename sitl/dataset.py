@@ -28,17 +28,16 @@ import time  # noqa: E402
 from dataclasses import dataclass  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-import cv2  # noqa: E402
 import numpy as np  # noqa: E402
-import yaml  # noqa: E402
 
 from config import SimConfig, load_sim_config  # noqa: E402
 from control.geometry import PinholeCamera, Pose  # noqa: E402
 
-from .car import (TEMPLATE_CAR, CarSpec, build_car, evaluation_car_names, load_car,  # noqa: E402
+from .car import (TEMPLATE_CAR, CarModel, CarSpec, build_car, evaluation_car_names, load_car,  # noqa: E402
                   random_car, shipped_car_names)
+from .dataset_io import JPEG_QUALITY, DatasetWriter, Progress, read_info, read_samples  # noqa: E402
 from .render import SceneRenderer, project_keypoints  # noqa: E402
-from .scene import Lighting, build_scene, random_lighting  # noqa: E402
+from .scene import Lighting, Scene, build_scene, random_lighting  # noqa: E402
 from .viewpoints import (CarExtent, RandomViewRanges, ViewGrid, ViewRequest, ViewSampler,  # noqa: E402
                          plan_views, view_proportions)
 
@@ -50,7 +49,6 @@ VIEWS_PER_CAR = 16
 TEMPLATE_EVERY = 10  # by default, every 10th car block is the template car (``--exclude template``)
 CLUTTER_FRACTION = 0.3  # of car blocks (scenes) with clutter on the ground
 CLUTTER_MARGIN_M = 1.5  # clutter stands this much beyond the farthest view from the car
-JPEG_QUALITY = 95
 SIZE_RANGE_PX = (16, 4096)
 STREAM_PLAN, STREAM_CAR, STREAM_VIEW = 0, 1, 2
 # PyOpenGL logs "No OpenGL_accelerate module loaded" at INFO when the renderer starts; it is not news.
@@ -242,78 +240,7 @@ def equivalent_command(count, seed, cars, exclude, size, grid) -> str:
     return " ".join(parts)
 
 
-# --- rendering and writing ----------------------------------------------------------------
-
-
-class DatasetWriter:
-    """The output folder: ``dataset.json`` first (``complete: false``), then images and lines.
-
-    Each sample's image and label files are written before its JSON line, and
-    the line is flushed at once, so whatever a crash leaves is a valid prefix.
-    """
-
-    def __init__(self, out_dir: Path, info: dict):
-        if out_dir.exists() and (not out_dir.is_dir() or any(out_dir.iterdir())):
-            raise ValueError(f"--out {out_dir}: exists and is not an empty folder; choose a new one")
-        (out_dir / "images").mkdir(parents=True, exist_ok=True)
-        (out_dir / "labels").mkdir(exist_ok=True)
-        (out_dir / "cars").mkdir(exist_ok=True)
-        self.out_dir, self.info = out_dir, info
-        self.written, self._cars = 0, set()
-        self._write_info()
-        self._lines = open(out_dir / "samples.jsonl", "w", encoding="utf-8")
-
-    @property
-    def car_count(self) -> int:
-        return len(self._cars)
-
-    def add_car(self, choice: CarChoice) -> None:
-        if choice.file in self._cars:
-            return
-        path = self.out_dir / choice.file
-        path.write_text(yaml.safe_dump(_plain(dataclasses.asdict(choice.spec)), sort_keys=False))
-        self._cars.add(choice.file)
-
-    def add_sample(self, index: int, rgb: np.ndarray, labels: np.ndarray, record: dict) -> None:
-        name = f"{index:06d}"
-        _imwrite(self.out_dir / "images" / f"{name}.jpg", rgb[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
-        _imwrite(self.out_dir / "labels" / f"{name}.png", labels, [cv2.IMWRITE_PNG_COMPRESSION, 3])
-        line = {"index": index, "image": f"images/{name}.jpg", "labels": f"labels/{name}.png", **record}
-        self._lines.write(json.dumps(line, separators=(",", ":")) + "\n")
-        self._lines.flush()
-        self.written += 1
-
-    def finish(self) -> None:
-        self._lines.close()
-        self.info["complete"] = self.written == self.info["count"]
-        self._write_info()
-
-    def close_incomplete(self) -> None:
-        """After a failure: the lines so far stay valid; ``dataset.json`` says how many."""
-        self._lines.close()
-        self._write_info()
-
-    def _write_info(self) -> None:
-        self.info["written"] = self.written
-        tmp = self.out_dir / "dataset.json.tmp"
-        tmp.write_text(json.dumps(self.info, indent=1) + "\n")
-        os.replace(tmp, self.out_dir / "dataset.json")
-
-
-def _imwrite(path: Path, image: np.ndarray, params: list[int]) -> None:
-    if not cv2.imwrite(str(path), np.ascontiguousarray(image), params):
-        raise OSError(f"cannot write {path}")
-
-
-def _plain(value):
-    """Tuples to lists, numpy scalars to floats: YAML that ``load_car`` reads back."""
-    if isinstance(value, dict):
-        return {k: _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    if isinstance(value, np.generic):
-        return value.item()
-    return value
+# --- rendering --------------------------------------------------------------------------
 
 
 @dataclass(frozen=True)
@@ -334,6 +261,49 @@ def random_setup(rng: np.random.Generator) -> SceneSetup:
                       bool(rng.random() < CLUTTER_FRACTION))
 
 
+@dataclass(frozen=True, eq=False)
+class BlockScene:
+    """One car block's world: the car, its box, the randomised setup, the MuJoCo scene and its data."""
+
+    choice: CarChoice
+    block: int
+    car: CarModel
+    extent: CarExtent
+    setup: SceneSetup
+    scene: Scene
+    data: object  # the scene's mujoco.MjData
+
+    def car_info(self) -> dict:
+        c = self.choice
+        return {"name": c.name, "file": c.file, "style": c.spec.style, "block": self.block}
+
+
+def open_block(choice: CarChoice, block: int, car: CarModel, extent: CarExtent, setup: SceneSetup,
+               rng: np.random.Generator, camera: PinholeCamera, sim_cfg: SimConfig, keepout_m: float,
+               writer: DatasetWriter) -> BlockScene:
+    """Build the block's scene (clutter beyond ``keepout_m`` from the hull) and write its car's spec."""
+    scene = build_scene(car, (0.0, 0.0, setup.car_yaw_rad), sim_cfg.world, camera, rng, clutter=setup.clutter,
+                        lighting=setup.lighting, clutter_keepout_m=keepout_m)
+    writer.add_car(choice)
+    return BlockScene(choice, block, car, extent, setup, scene, scene.make_data())
+
+
+def render_sample(bs: BlockScene, renderer: SceneRenderer, T_car_cam: Pose, index: int, view_info: dict,
+                  writer: DatasetWriter, timings: dict, lead: dict | None = None) -> None:
+    """Render, label and write one view of the block; ``lead`` keys go first in its line."""
+    t1 = time.perf_counter()
+    T_world_cam = bs.scene.T_world_car @ T_car_cam
+    frame = renderer.render(bs.data, T_world_cam)  # depth comes with the labels' pass
+    uv, visible = project_keypoints(bs.scene, T_world_cam, renderer.camera, depth=frame.depth)
+    t2 = time.perf_counter()
+    record = {**(lead or {}), "car": bs.car_info(), "scene": bs.setup.describe(), "view": view_info,
+              "T_world_cam": _matrix(T_world_cam), "T_world_car": _matrix(bs.scene.T_world_car),
+              **label_summary(frame.labels, uv, visible, bs.car.category)}
+    writer.add_sample(index, frame.rgb, frame.labels, record)
+    timings["render_s"] += t2 - t1
+    timings["write_s"] += time.perf_counter() - t2
+
+
 def render_block(choice: CarChoice, block: int, start: int, requests: list[ViewRequest],
                  rng: np.random.Generator, camera: PinholeCamera, sim_cfg: SimConfig, seed: int,
                  writer: DatasetWriter, timings: dict):
@@ -344,31 +314,16 @@ def render_block(choice: CarChoice, block: int, start: int, requests: list[ViewR
     extent = CarExtent.of(car)
     ranges = RandomViewRanges()
     keepout_m = ranges.oblique_distance_half_lengths[1] * extent.half_length_m + CLUTTER_MARGIN_M
-    scene = build_scene(car, (0.0, 0.0, setup.car_yaw_rad), sim_cfg.world, camera, rng, clutter=setup.clutter,
-                        lighting=setup.lighting, clutter_keepout_m=keepout_m)
-    data = scene.make_data()
+    bs = open_block(choice, block, car, extent, setup, rng, camera, sim_cfg, keepout_m, writer)
     sampler = ViewSampler(extent, math.radians(sim_cfg.camera.tilt_deg), camera.hfov_rad, camera.vfov_rad,
                           ranges=ranges)
-    writer.add_car(choice)
-    car_info = {"name": choice.name, "file": choice.file, "style": choice.spec.style, "block": block}
-    scene_info = setup.describe()
-    renderer = SceneRenderer(scene, camera)
+    renderer = SceneRenderer(bs.scene, camera)
     timings["build_s"] += time.perf_counter() - t0
     with renderer:
         for k, request in enumerate(requests):
             index = start + k
             view = sampler.sample(request, np.random.default_rng([seed, STREAM_VIEW, index]))
-            t1 = time.perf_counter()
-            T_world_cam = scene.T_world_car @ view.T_car_cam
-            frame = renderer.render(data, T_world_cam)  # depth comes with the labels' pass
-            uv, visible = project_keypoints(scene, T_world_cam, camera, depth=frame.depth)
-            t2 = time.perf_counter()
-            record = {"car": car_info, "scene": scene_info, "view": view.describe(sampler.grid, extent),
-                      "T_world_cam": _matrix(T_world_cam), "T_world_car": _matrix(scene.T_world_car),
-                      **label_summary(frame.labels, uv, visible, car.category)}
-            writer.add_sample(index, frame.rgb, frame.labels, record)
-            timings["render_s"] += t2 - t1
-            timings["write_s"] += time.perf_counter() - t2
+            render_sample(bs, renderer, view.T_car_cam, index, view.describe(sampler.grid, extent), writer, timings)
             yield index
 
 
@@ -387,62 +342,6 @@ def label_summary(labels: np.ndarray, uv: np.ndarray, visible: np.ndarray, categ
 
 def _matrix(T: Pose) -> list[list[float]]:
     return [[round(float(x), 7) for x in row] for row in T.as_matrix()]
-
-
-# --- reading a set back --------------------------------------------------------------------
-
-
-def read_info(out_dir: str | Path) -> dict:
-    return json.loads((Path(out_dir) / "dataset.json").read_text())
-
-
-def read_samples(out_dir: str | Path) -> list[dict]:
-    """The samples of a set, in order; a last line cut short by a crash is ignored."""
-    text = (Path(out_dir) / "samples.jsonl").read_text()
-    lines = text.split("\n")
-    return [json.loads(line) for line in lines[:-1] if line]  # the part after the last newline is unfinished
-
-
-# --- progress ------------------------------------------------------------------------------
-
-
-class Progress:
-    """A small progress bar on stderr: redrawn in place on a terminal, every 10 % otherwise."""
-
-    def __init__(self, total: int, enabled: bool = True, stream=None, width: int = 30):
-        self.total, self.enabled, self.width = total, enabled, width
-        self.stream = sys.stderr if stream is None else stream
-        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
-        self.done, self.t0, self._last_draw, self._last_decile = 0, time.perf_counter(), 0.0, -1
-
-    def update(self, n: int = 1) -> None:
-        self.done += n
-        if not self.enabled:
-            return
-        now = time.perf_counter()
-        decile = 10 * self.done // self.total
-        if self.tty and (now - self._last_draw > 0.1 or self.done == self.total):
-            self.stream.write("\r" + self.line(now))
-            self._last_draw = now
-        elif not self.tty and decile != self._last_decile:
-            self.stream.write(self.line(now) + "\n")
-            self._last_decile = decile
-        self.stream.flush()
-
-    def line(self, now: float) -> str:
-        frac = self.done / self.total
-        filled = int(self.width * frac)
-        elapsed = now - self.t0
-        rate = self.done / elapsed if elapsed > 0 else 0.0
-        eta = (self.total - self.done) / rate if rate > 0 else math.inf
-        eta_s = f"{eta:.0f}s" if math.isfinite(eta) else "?"
-        return (f"synth {100 * frac:3.0f}% |{'#' * filled}{' ' * (self.width - filled)}| "
-                f"{self.done}/{self.total} {rate:.1f} img/s eta {eta_s}")
-
-    def close(self) -> None:
-        if self.enabled and self.tty:
-            self.stream.write("\n")
-            self.stream.flush()
 
 
 # --- command line --------------------------------------------------------------------------
