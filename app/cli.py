@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import sys
 from pathlib import Path
 
@@ -29,6 +30,49 @@ def parse_floats(text: str, count: int, option: str) -> tuple[float, ...]:
     if len(values) != count or not all(v == v and abs(v) != float("inf") for v in values):
         raise UsageError(f"{option}: expected {count} comma-separated finite numbers, got {text!r}")
     return values
+
+
+# The oracle's noise from the command line: option -> (OracleNoise field, metavar, lower, upper, help).
+ORACLE_OPTIONS = {
+    "--oracle-noise": ("keypoint_px_std", "PX", 0.0, None, "oracle keypoint pixel noise, std per axis (default 0)"),
+    "--oracle-drop": ("drop_prob", "P", 0.0, 1.0, "probability that the oracle detects nothing in a frame (default 0)"),
+    "--oracle-latency": ("latency_s", "S", 0.0, None,
+                         "oracle latency: its result reaches the mission S s after the frame arrives (default 0)"),
+}
+
+
+def _add_oracle_options(p: argparse.ArgumentParser, options=tuple(ORACLE_OPTIONS)) -> None:
+    for option in options:
+        _, metavar, _, _, text = ORACLE_OPTIONS[option]
+        p.add_argument(option, metavar=metavar, default=None, help=text)
+
+
+def oracle_overrides(args) -> dict[str, float]:
+    """``perception.oracle.OracleNoise`` fields given by the ``--oracle-*`` options (parsed here, so that
+    a bad value is one line naming the option); {} when none was given."""
+    out = {}
+    for option, (field, _, lo, hi, _) in ORACLE_OPTIONS.items():
+        text = getattr(args, option[2:].replace("-", "_"), None)
+        if text is None:
+            continue
+        try:
+            value = float(text)
+        except ValueError:
+            raise UsageError(f"{option}: expected a number, got {text!r}") from None
+        if not math.isfinite(value) or value < lo or (hi is not None and value > hi):
+            bounds = f"in [{lo:g}, {hi:g}]" if hi is not None else f">= {lo:g}"
+            raise UsageError(f"{option}: expected a finite number {bounds}, got {text!r}")
+        out[field] = value
+    if out and getattr(args, "perception", "oracle") != "oracle":
+        given = [o for o, spec in ORACLE_OPTIONS.items() if spec[0] in out]
+        raise UsageError(f"{given[0]}: applies only to --perception oracle, not {args.perception!r}")
+    return out
+
+
+def _oracle_noise(args):
+    from perception.oracle import OracleNoise
+
+    return OracleNoise(**oracle_overrides(args))
 
 
 def _sim_config(args):
@@ -72,9 +116,16 @@ def cmd_sim_bench(args) -> int:
 
 
 def cmd_sim_mission(args) -> int:
-    from app.mission_cmd import cmd_sim
+    import inspect
 
-    return cmd_sim(args)
+    from app import mission_cmd
+
+    args.oracle_noise = _oracle_noise(args) if oracle_overrides(args) else None
+    if args.oracle_noise is not None and "noise" not in inspect.signature(mission_cmd.perception_factory).parameters:
+        given = next(o for o in ORACLE_OPTIONS if getattr(args, o[2:].replace("-", "_")) is not None)
+        raise UsageError(f"{given}: the real-time `mavinspect sim` does not pass the oracle's noise on yet "
+                         "(app/mission_cmd.py); `mavinspect eval` takes it")
+    return mission_cmd.cmd_sim(args)
 
 
 def cmd_fly(args) -> int:
@@ -93,7 +144,8 @@ def cmd_report(args) -> int:
 def cmd_replay(args) -> int:
     from app.replay import format_summary, replay_run
 
-    result = replay_run(Path(args.run_dir), perception=args.perception, out_dir=args.out)
+    result = replay_run(Path(args.run_dir), perception=args.perception, out_dir=args.out,
+                        noise_overrides=oracle_overrides(args))
     print(format_summary(result))
     return 0
 
@@ -115,7 +167,8 @@ def cmd_eval(args) -> int:
 
     sides = tuple(args.sides.split(",")) if args.sides else None
     summary = run_eval(Path(args.out), cars=args.cars, seeds=args.seed, jobs=args.jobs, sides=sides,
-                       camera=camera_overrides(args.camera_size, args.camera_rate), max_time_s=args.max_time)
+                       camera=camera_overrides(args.camera_size, args.camera_rate), max_time_s=args.max_time,
+                       noise=_oracle_noise(args))
     return 0 if summary["completed_runs"] == len(summary["runs"]) else 1
 
 
@@ -152,6 +205,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--out", metavar="DIR", help="run folder (default runs/YYYYmmdd-HHMMSS-<car>-s<seed>/)")
     sim.add_argument("--config", metavar="FILE", help="simulator YAML (default: config/sim.yaml)")
     sim.add_argument("--mission", metavar="FILE", help="mission YAML (default: config/missions/car_inspection.yaml)")
+    _add_oracle_options(sim)
     simsub = sim.add_subparsers(dest="sim_command", metavar="SUBCOMMAND")
 
     p = simsub.add_parser("snapshot", help="write what the drone's camera sees at a pose")
@@ -209,6 +263,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="DIR", default=None, help="where replay.json goes (default: RUN_DIR)")
     p.add_argument("--perception", default="oracle", choices=("oracle", "cnn"),
                    help="oracle: re-render the truth at the recorded true poses (simulated runs only)")
+    _add_oracle_options(p, ("--oracle-noise", "--oracle-drop"))  # the frames the runner gave are replayed as given
     p.set_defaults(func=cmd_replay)
 
     p = sub.add_parser("fly", help="fly the inspection on a real drone or PX4 SITL (MAVLink + video)")
@@ -254,6 +309,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="small: 320x240 with the same field of view (faster)")
     p.add_argument("--camera-rate", type=float, default=None, metavar="HZ", help="camera rate (default 30)")
     p.add_argument("--max-time", type=float, default=400.0, metavar="S", help="simulated seconds per run")
+    _add_oracle_options(p)
     p.set_defaults(func=cmd_eval)
 
     p = sub.add_parser("eval-perception", help="score the CNN perception on a held-out set (PCK, IoU)")

@@ -11,6 +11,7 @@ parts, percent of the image; a part never captured counts A = 0), ``collisions``
 
 from __future__ import annotations
 
+import dataclasses
 import multiprocessing as mp
 import time
 import traceback
@@ -18,6 +19,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from perception.oracle import OracleNoise
 
 from .runlog import utc_now, write_json_atomic
 
@@ -34,6 +37,7 @@ class EvalJob:
     camera: dict | None = None
     max_time_s: float = 400.0
     mission_file: str | None = None
+    noise: OracleNoise = OracleNoise()  # the oracle's (``--oracle-noise/-drop/-latency``); seeded per run
 
 
 def camera_overrides(size: str | None, rate_hz: float | None) -> dict | None:
@@ -56,7 +60,7 @@ def run_job(job: EvalJob) -> dict:
 
     try:
         return run_lockstep(job.car, job.seed, mission_file=job.mission_file, out_dir=job.out_dir,
-                            max_time_s=job.max_time_s, sides=job.sides, camera=job.camera,
+                            max_time_s=job.max_time_s, sides=job.sides, camera=job.camera, noise=job.noise,
                             argv=["mavinspect", "eval"])
     except Exception as exc:  # noqa: BLE001 - one bad run must not lose the others
         return {"outcome": f"aborted: {type(exc).__name__}: {exc}", "car": job.car, "seed": job.seed,
@@ -66,8 +70,10 @@ def run_job(job: EvalJob) -> dict:
 
 def run_eval(out_dir: str | Path, cars: list[str] | None = None, seeds: list[int] = (0,), jobs: int = 2,
              sides: tuple[str, ...] | None = None, camera: dict | None = None,
-             max_time_s: float = 400.0, mission_file: str | None = None, echo=print) -> dict:
-    """Run the evaluation and write ``out_dir/summary.json``; returns that summary."""
+             max_time_s: float = 400.0, mission_file: str | None = None, noise: OracleNoise = OracleNoise(),
+             echo=print) -> dict:
+    """Run the evaluation and write ``out_dir/summary.json``; returns that summary. ``noise``: the
+    oracle's noise of every run (app.lockstep.run_lockstep seeds it with the run's seed)."""
     from sitl.car import evaluation_car_names
 
     out = Path(out_dir)
@@ -80,7 +86,7 @@ def run_eval(out_dir: str | Path, cars: list[str] | None = None, seeds: list[int
     if jobs < 1:
         raise ValueError(f"--jobs: must be >= 1, got {jobs}")
     out.mkdir(parents=True, exist_ok=True)
-    work = [EvalJob(c, int(s), str(out / f"{c}-s{s}"), sides, camera, max_time_s, mission_file)
+    work = [EvalJob(c, int(s), str(out / f"{c}-s{s}"), sides, camera, max_time_s, mission_file, noise)
             for s in seeds for c in names]
     t0, started = time.perf_counter(), utc_now()
     if jobs == 1:
@@ -93,7 +99,8 @@ def run_eval(out_dir: str | Path, cars: list[str] | None = None, seeds: list[int
                 echo(f"  {r.get('car')}: {r['outcome']} ({len(runs)}/{len(work)})")
     summary = aggregate(runs)
     summary.update(started_utc=started, finished_utc=utc_now(), wall_time_s=time.perf_counter() - t0,
-                   cars=names, seeds=list(seeds), camera=camera, sides=sides, perception="oracle")
+                   cars=names, seeds=list(seeds), camera=camera, sides=sides, perception="oracle",
+                   oracle_noise={k: v for k, v in dataclasses.asdict(noise).items() if k != "seed"})
     write_json_atomic(out / "summary.json", summary)
     echo(format_table(summary))
     return summary

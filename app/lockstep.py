@@ -6,7 +6,8 @@ in order (DESIGN "Data flow": lockstep mode). Per control step (``world.control_
 
 1. the world steps; odometry joins a short pose history;
 2. frames whose latency elapsed are perceived and each is paired with the odometry at its
-   capture time (DESIGN "Pitfalls": frames arrive late);
+   capture time (DESIGN "Pitfalls": frames arrive late); the mission gets each result once the
+   oracle's own latency (``OracleNoise.latency_s``) has passed too, as app/replay.py assumes;
 3. the setpoint streamer sends the latest filtered command at the control rate; a command
    older than ``watchdog_s`` is replaced by hover and raises a ``watchdog`` event;
 4. every ``mission_dt_s`` the mission ticks (mission/machine.py, the same code the
@@ -42,7 +43,7 @@ from perception.oracle import OracleNoise, OraclePerception
 from sitl.types import FlightMode, LandedState, OffboardSetpoint, SetpointFrame
 from sitl.world import SimWorld
 
-from .mission_tick import tick_record
+from .mission_tick import HullLog, tick_record
 from .oracle_truth import SimWorldTruth
 from .runlog import RunFolder, default_run_dir, to_jsonable
 from .scoring import not_captured, score_capture
@@ -218,6 +219,9 @@ class _Flight:
         self.streamer = SetpointStreamer(self.port, log)
         self.history = PoseHistory()
         self.frames: collections.OrderedDict[int, tuple] = collections.OrderedDict()  # index -> (frame, det)
+        self.pending: collections.deque[tuple] = collections.deque()  # (available_s, det, det_pose), in order
+        self.camera_latency_s = float(sim_cfg.camera.latency_s)
+        self.hulls = HullLog()
         self.scores: dict[str, dict] = {}
         self.hull_key, self.hull = None, None
         self.min_clearance_m = np.inf
@@ -234,12 +238,15 @@ class _Flight:
             pose = pose_of(tel)
             self.history.add(now, pose)
             for f in self.truth.poll_frames():
-                det = self.oracle.process(f.rgb, f.stamp_s, f.index)
-                det_pose = self.history.at(f.stamp_s)
-                self.frames[f.index] = (f, det)
+                perceived = self.oracle.process(f.rgb, f.stamp_s, f.index)
+                self.pending.append((self.oracle.available_at_s(f.stamp_s) + self.camera_latency_s, perceived,
+                                     self.history.at(f.stamp_s)))
+                self.frames[f.index] = (f, perceived)
                 while len(self.frames) > KEEP_FRAMES:
                     self.frames.popitem(last=False)
                 self.log.video.write(_video_frame(f))
+            while self.pending and self.pending[0][0] <= now + 1e-9:
+                _, det, det_pose = self.pending.popleft()
             for e in world.pop_events():
                 self.log.event({"t_s": e.time_s, "kind": e.kind, "source": "sim", **to_jsonable(e.detail)})
             self.streamer.send(now)
@@ -259,6 +266,9 @@ class _Flight:
         self.time_per_state_s[out.state] += self.dt_s
         for e in out.events:
             self.log.event({"t_s": e.time_s, "source": "mission", **to_jsonable(e.as_dict())})
+        hull_event = self.hulls.update(now, out)
+        if hull_event is not None:
+            self.log.event({**hull_event, "source": "mission"})
         cmd, reasons = out.command, []
         if cmd is not None:
             cmd, reasons = self.safety.apply(cmd, pose, self._hull(out.hull_world_m), self.dt_s,

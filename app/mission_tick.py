@@ -7,6 +7,7 @@ and real time must run the same mission code; only the clock, the link and the v
 - :func:`perform_action`: a one-shot ``mission.Action`` on any ``VehicleLink`` (async: MavsdkLink
   and SimLink alike), returning the run-log events it caused (a refusal is an event, not a crash);
 - :class:`ReasonLog`: safety reasons logged on change only (rate-limited to state changes);
+- :class:`HullLog`: a ``hull`` event (the mission's hull estimate in world NED) each time it changes;
 - :func:`tick_record`: one ``ticks.jsonl`` line of the run-folder contract;
 - :func:`part_entries`: the ``parts`` of ``summary.json`` from the captures.
 """
@@ -64,6 +65,37 @@ class ReasonLog:
             return None
         self._active = kinds
         return {"t_s": t_s, "kind": "safety", "limits": list(kinds), "reasons": list(reasons)}
+
+
+INDUCTION_EVENTS = ("induced", "reinduced")  # mission/behaviours.py: the induction (and its hull) changed
+
+
+class HullLog:
+    """A ``hull`` event each time the mission's hull estimate (``MissionOutput.hull_world_m``, (M, 3)
+    world NED, the one the safety filter uses) changes, so that report.html draws it.
+
+    The mission changes it when its induction changes (events ``induced`` and ``reinduced``,
+    mission/behaviours.py); ``cause`` names that event ("changed" for a change without one).
+    The event: ``{"t_s", "kind": "hull", "cause", "points", "hull_world_m": [[n, e, d], ...]}``
+    (metres, rounded to the millimetre).
+    """
+
+    def __init__(self):
+        self._key: tuple | None = None
+
+    def update(self, t_s: float, out: MissionOutput) -> dict | None:
+        if out.hull_world_m is None:
+            return None
+        hull = np.round(np.asarray(out.hull_world_m, dtype=float), 3)
+        if hull.ndim != 2 or hull.shape[1] != 3 or not np.all(np.isfinite(hull)):
+            return None
+        key = (hull.shape, hull.tobytes())
+        if key == self._key:
+            return None
+        self._key = key
+        causes = [e.kind for e in out.events if e.kind in INDUCTION_EVENTS]
+        return {"t_s": t_s, "kind": "hull", "cause": causes[-1] if causes else "changed", "points": len(hull),
+                "hull_world_m": hull.tolist()}
 
 
 async def perform_action(link, action: Action, t_s: float, altitude_m: float) -> list[dict]:

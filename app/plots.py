@@ -73,6 +73,8 @@ class Polygon:
     points: tuple[tuple[float, float], ...]
     label: str
     colour: str = "#555555"
+    dash: str | None = None  # SVG stroke-dasharray of the outline
+    fill_opacity: float = 0.25
 
 
 def nice_ticks(lo: float, hi: float, count: int = 5) -> list[float]:
@@ -254,8 +256,9 @@ def top_view(paths: list[Series], polygons: list[Polygon] = (), markers: list[Ma
     out = _open(width_px, height_px, title) + _axes(f, x_label, y_label, equal=True)
     for g in polygons:
         pts = " ".join(f"{f.px(x):.1f},{f.py(y):.1f}" for x, y in g.points)
-        out.append(f'<polygon points="{pts}" fill="{g.colour}" fill-opacity="0.25" stroke="{g.colour}" '
-                   f'stroke-width="1.5"><title>{escape(g.label)}</title></polygon>')
+        dash = f' stroke-dasharray="{g.dash}"' if g.dash else ""
+        out.append(f'<polygon points="{pts}" fill="{g.colour}" fill-opacity="{g.fill_opacity:g}" stroke="{g.colour}" '
+                   f'stroke-width="1.5"{dash}><title>{escape(g.label)}</title></polygon>')
     for s in paths:
         out += _polyline(f, s.x, s.y, s.colour, s.width_px, s.dash, s.label)
     for i, m in enumerate(markers):

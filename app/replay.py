@@ -300,8 +300,16 @@ def _captured(events) -> list[str]:
     return [e.get("part") for e in events if e.get("kind") == "part_captured"]
 
 
-def replay_run(run_dir: str | Path, perception: str = "oracle", out_dir: str | Path | None = None) -> dict:
-    """Replay ``run_dir`` (see the module docstring); writes ``replay.json`` in ``out_dir`` (default: the run)."""
+def replay_run(run_dir: str | Path, perception: str = "oracle", out_dir: str | Path | None = None,
+               noise_overrides: dict | None = None) -> dict:
+    """Replay ``run_dir`` (see the module docstring); writes ``replay.json`` in ``out_dir`` (default: the run).
+
+    ``noise_overrides``: ``OracleNoise`` fields replacing the logged noise (``--oracle-noise``,
+    ``--oracle-drop``): the same frames and odometry with other oracle noise, a what-if whose
+    divergence from the recording is the point; oracle perception only."""
+    if noise_overrides and perception != "oracle":
+        raise ValueError(f"--perception {perception}: the oracle's noise ({', '.join(sorted(noise_overrides))}) "
+                         "applies only to --perception oracle")
     run = load_run(run_dir)
     if not run.ticks:
         raise RunFolderError(run.path / "ticks.jsonl", "no tick recorded: nothing to replay")
@@ -314,6 +322,7 @@ def replay_run(run_dir: str | Path, perception: str = "oracle", out_dir: str | P
     sim_cfg = sim_config_of(cfg, source)
     plan, mcfg = mission_of(cfg, source)
     noise = noise_of(cfg, run.run, source)
+    noise = dataclasses.replace(noise, **noise_overrides) if noise_overrides else noise
     odometry = _track(run.ticks, "pose_ned")
     if odometry is None:
         raise RunFolderError(run.path / "ticks.jsonl", "fewer than two ticks with pose_ned")
@@ -326,6 +335,7 @@ def replay_run(run_dir: str | Path, perception: str = "oracle", out_dir: str | P
     percept.close()
     replayed_events = [e.as_dict() for _, out in rows for e in out.events]
     result = {"run_dir": str(run.path), "perception": perception, "cut_short": run.cut_short,
+              "noise_overrides": dict(noise_overrides or {}),
               "frame_source": "ticks.frame_index" if all("frame_index" in t for t in run.ticks) else "stamps",
               "vehicle_source": "ticks.vehicle" if all("vehicle" in t for t in run.ticks) else "inferred",
               "pose_at_capture_source": ("ticks.pose_at_capture" if all("pose_at_capture" in t for t in run.ticks)
@@ -344,6 +354,9 @@ def replay_run(run_dir: str | Path, perception: str = "oracle", out_dir: str | P
 def replay_notes(run, result: dict) -> list[str]:
     """What limits the replay's fidelity for this run."""
     notes = []
+    if result.get("noise_overrides"):
+        notes.append(f"the oracle's noise was changed from the recording's ({result['noise_overrides']}): "
+                     "divergence is expected")
     if run.run.get("mode") == "realtime" and result["frame_source"] == "stamps":
         notes.append("real-time run whose ticks do not record frame_index (and frame_stamp_s): frames are "
                      "paired by their video stamps with a fixed latency, not as the runner delivered them "

@@ -8,7 +8,8 @@ and a loud banner when ``run.json`` says ``complete: false``), a table like the
 paper's table 7 (desired vs achieved area per part, centroid error, converged,
 and where that verdict came from), the part gallery with each part's mask
 outlined, the flight seen from above (odometry, truth when simulated, the
-induced hull when logged, the captures), and time plots like the paper's
+mission's hull estimates when logged: the ``hull`` events of app/mission_tick.py,
+first and last, beside the true car's footprint, the captures), and time plots like the paper's
 figure 15 (feature error, commanded velocities, altitude and clearance, over
 the mission states). Missing pieces (no captures, no summary of an aborted or
 cut-short run) become notes on the page, not errors; a folder without
@@ -27,8 +28,8 @@ import numpy as np
 
 from .plots import (PALETTE, Marker, Polygon, Series, state_bands, state_colour, time_plot,
                     top_view)
-from .report_data import (RunData, RunFolderError, capture_ne, column, convex_hull_2d, load_run,
-                          logged_hull, part_rows, true_car_outline, truth_in_odometry_frame,
+from .report_data import (LoggedHull, RunData, RunFolderError, capture_ne, column, load_run, logged_hulls,
+                          part_rows, polygon_area_centroid, true_car_outline, truth_in_odometry_frame,
                           truth_to_odometry)
 
 __all__ = ["REPORT_HTML", "RunFolderError", "load_run", "render_report", "write_report"]
@@ -165,6 +166,27 @@ def _gallery(run: RunData) -> str:
     return "\n".join(out)
 
 
+def _hull_polygons(hulls: list[LoggedHull], outline) -> tuple[list[Polygon], str]:
+    """The first and last logged hull estimates (x = east, y = north) and a line comparing the last
+    with the true car's footprint (when the run was simulated)."""
+    if not hulls:
+        return [], "<p class='empty'>No hull estimate was logged.</p>"
+    last = hulls[-1]
+    polygons = [Polygon(tuple(map(tuple, last.outline_ne_m[:, [1, 0]])),
+                        f"hull estimate ({last.cause}, t {last.t_s:.1f} s)", "#555555")]
+    if len(hulls) > 1:
+        first = hulls[0]
+        polygons.append(Polygon(tuple(map(tuple, first.outline_ne_m[:, [1, 0]])),
+                                f"first hull estimate ({first.cause}, t {first.t_s:.1f} s)", "#555555", "4 3", 0.0))
+    area, centre = polygon_area_centroid(last.outline_ne_m)
+    text = f"{len(hulls)} hull estimate(s) logged; the last covers {area:.2f} m&sup2;"
+    if outline is not None:
+        true_area, true_centre = polygon_area_centroid(outline)
+        text += (f", the true car {true_area:.2f} m&sup2;; centres {np.linalg.norm(centre - true_centre):.2f} m "
+                 "apart (top view, odometry frame)")
+    return polygons, f"<p class='hull' id='hull-summary'>{text}.</p>"
+
+
 def _trajectory(run: RunData) -> str:
     ticks = run.ticks
     paths = [Series(tuple(column(ticks, "pose_ned", 1)), tuple(column(ticks, "pose_ned", 0)),
@@ -173,12 +195,8 @@ def _trajectory(run: RunData) -> str:
     if truth is not None:
         paths.append(Series(tuple(truth[:, 1]), tuple(truth[:, 0]), "truth (aligned at the first tick)",
                             PALETTE[2], 1.4, "5 3"))
-    polygons = []
-    hull = logged_hull(run.events)
-    if hull is not None:
-        ring = convex_hull_2d(hull[:, [1, 0]])
-        polygons.append(Polygon(tuple(map(tuple, ring)), "induced hull", "#555555"))
     outline = None if to_odometry is None else true_car_outline(run, to_odometry)
+    polygons, note = _hull_polygons(logged_hulls(run.events), outline)
     if outline is not None:
         polygons.append(Polygon(tuple(map(tuple, outline[:, [1, 0]])), "car (truth, aligned)", PALETTE[2]))
     markers = []
@@ -187,7 +205,6 @@ def _trajectory(run: RunData) -> str:
         if ne is not None:
             markers.append(Marker(ne[1], ne[0], f"{i + 1} {cap.get('part')}", PALETTE[1]))
     svg = top_view(paths, polygons, markers, title="flight seen from above (north up)")
-    note = "" if hull is not None else "<p class='empty'>No hull estimate was logged.</p>"
     return f'<h2 id="trajectory">Trajectory</h2><div class="plot">{svg}</div>{note}'
 
 

@@ -126,16 +126,53 @@ def convex_hull_2d(points: np.ndarray) -> np.ndarray:
     return np.asarray(lower[:-1] + upper[:-1])
 
 
+@dataclass(frozen=True, eq=False)
+class LoggedHull:
+    """One hull estimate the runner logged (app/mission_tick.py ``HullLog``): its time, what changed
+    it (``induced``, ``reinduced``), its points (M, 3) world NED and their top-view outline (K, 2) (n, e)."""
+
+    t_s: float
+    cause: str
+    points_ned_m: np.ndarray
+    outline_ne_m: np.ndarray
+
+
+def _hull_points(h) -> np.ndarray | None:
+    if not isinstance(h, list) or len(h) < 3:
+        return None
+    try:
+        pts = np.asarray(h, float)[:, :3]
+    except (ValueError, IndexError, TypeError):
+        return None
+    return pts if pts.ndim == 2 and pts.shape[1] == 3 and np.all(np.isfinite(pts)) else None
+
+
+def logged_hulls(events: list[dict]) -> list[LoggedHull]:
+    """Every hull estimate in the events (``hull_world_m``, (M, 3) NED), in log order; malformed ones skipped."""
+    out = []
+    for e in events:
+        pts = _hull_points(e.get("hull_world_m"))
+        if pts is not None:
+            out.append(LoggedHull(float(e.get("t_s") or 0.0), str(e.get("cause") or e.get("kind")), pts,
+                                  convex_hull_2d(pts[:, :2])))
+    return out
+
+
 def logged_hull(events: list[dict]) -> np.ndarray | None:
     """The last hull estimate logged by the runner (``hull_world_m``, (M, 3) NED), if any."""
-    for e in reversed(events):
-        h = e.get("hull_world_m")
-        if isinstance(h, list) and len(h) >= 3:
-            try:
-                return np.asarray(h, float)[:, :3]
-            except (ValueError, IndexError):
-                continue
-    return None
+    hulls = logged_hulls(events)
+    return hulls[-1].points_ned_m if hulls else None
+
+
+def polygon_area_centroid(ring: np.ndarray) -> tuple[float, np.ndarray]:
+    """Area (m^2) and centroid of a simple polygon (K, 2), by the shoelace formula."""
+    x, y = np.asarray(ring, float).T
+    cross = x * np.roll(y, -1) - np.roll(x, -1) * y
+    area = 0.5 * float(np.sum(cross))
+    if abs(area) < 1e-12:
+        return 0.0, np.asarray(ring, float).mean(axis=0)
+    c = np.array([np.sum((x + np.roll(x, -1)) * cross), np.sum((y + np.roll(y, -1)) * cross)]) / (6.0 * area)
+    return abs(area), c
 
 
 def truth_to_odometry(ticks: list[dict]):

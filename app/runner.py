@@ -27,7 +27,6 @@ import asyncio
 import dataclasses
 import logging
 import math
-import signal
 import time
 from dataclasses import dataclass
 from typing import Callable, Protocol
@@ -39,10 +38,11 @@ from control.safety import SafetyFilter
 from control.types import PoseNed
 from mission.observation import Action, MaskMeasurement
 
-from .mission_tick import (ReasonLog, build_observation, part_entries, percentile_ms, perform_action, safe_command,
-                           tick_record)
+from .mission_tick import (HullLog, ReasonLog, build_observation, part_entries, percentile_ms, perform_action,
+                           safe_command, tick_record)
 from .perception_worker import PerceptionUnavailable, PerceptionWorker
-from .runner_parts import ClockMap, FrameRecorderThread, MissionThread, PoseHistory, SetpointStreamer
+from .runner_parts import (ClockMap, FrameRecorderThread, MissionThread, PoseHistory, SetpointStreamer, SignalAborts,
+                           TelemetryWatch)
 from .status import StatusLine, status_text
 from .telemetry import LinkFlightMode
 
@@ -109,9 +109,9 @@ class RealtimeRunner:
         self.min_clearance_m = math.inf
         self.collisions = 0
         self.home_down_m: float | None = None
-        self._mode: LinkFlightMode | None = None
-        self._link_alive = True
-        self._battery_logged = False
+        self.watch = TelemetryWatch(cfg.link_end_s, cfg.stall_s, cfg.max_duration_s, mission.cfg.abort.low_battery_pct)
+        self.signals = SignalAborts(self.request_abort)
+        self.hulls = HullLog()
 
     # --- clock and log ------------------------------------------------------------------------
 
@@ -126,7 +126,7 @@ class RealtimeRunner:
     # --- the run ------------------------------------------------------------------------------
 
     async def run_mission(self) -> dict:
-        self._install_sigint()
+        self.signals.install()
         self.mission_thread = MissionThread(self._clock)
         try:
             if self.factory is not None:
@@ -148,7 +148,7 @@ class RealtimeRunner:
                 self.event({"t_s": self.now(), "kind": "runner_error", "error": f"{type(error).__name__}: {error}"})
                 await self._emergency_now(f"runner error: {type(error).__name__}: {error}")
         finally:
-            self._remove_sigint()
+            self.signals.remove()
             self.mission_thread.close()
             self.status.done()
             if self.worker is not None:
@@ -269,6 +269,9 @@ class RealtimeRunner:
             self.event({"t_s": t_obs, **e.as_dict(), "mission_time_s": e.time_s})
             if e.kind == "part_captured":
                 await self._capture(e, t_obs)
+        hull_event = self.hulls.update(t_obs, out)
+        if hull_event is not None:
+            self.event(hull_event)
         safety_event = self.reasons.update(t_obs, reasons)
         if safety_event is not None:
             self.event(safety_event)
@@ -319,49 +322,19 @@ class RealtimeRunner:
 
     async def _watch(self) -> None:
         period = 1.0 / self.cfg.watch_hz
-        silent_since = None
         while not self.done.is_set():
             now = self.now()
             tel = self.link.telemetry()
             if tel.has_position and tel.link_alive:
                 self.history.add(tel.stamp_s - self.t0, tel.pose)  # the link stamps on time.monotonic
-            if tel.flight_mode != self._mode:
-                self.event({"t_s": now, "kind": "flight_mode", "mode": tel.flight_mode.value,
-                            "previous": None if self._mode is None else self._mode.value,
-                            "state": None if self.last_out is None else self.last_out.state})
-                self._mode = tel.flight_mode
-            if tel.link_alive != self._link_alive:
-                self._link_alive = tel.link_alive
-                self.event({"t_s": now, "kind": "link_regained" if tel.link_alive else "link_lost"})
-                silent_since = None if tel.link_alive else now
-            if silent_since is not None and now - silent_since >= self.cfg.link_end_s:
-                self.emergency(f"link lost for {now - silent_since:.1f} s")
-            low = self.mission.cfg.abort.low_battery_pct
-            if not self._battery_logged and math.isfinite(tel.battery_pct) and tel.battery_pct < low:
-                self._battery_logged = True
-                self.event({"t_s": now, "kind": "battery_low", "battery_pct": tel.battery_pct, "threshold_pct": low})
             busy = self.mission_thread.busy_since_s
-            if busy is not None and self._clock() - busy > self.cfg.stall_s:
-                self.emergency(f"mission stalled for {self._clock() - busy:.1f} s")
-            if now > self.cfg.max_duration_s:
-                self.emergency(f"time limit {self.cfg.max_duration_s:g} s")
+            events, reason = self.watch.step(now, tel, None if self.last_out is None else self.last_out.state,
+                                             None if busy is None else self._clock() - busy)
+            for e in events:
+                self.event(e)
+            if reason is not None:
+                self.emergency(reason)
             await asyncio.sleep(period)
-
-    # --- SIGINT --------------------------------------------------------------------------------
-
-    def _install_sigint(self) -> None:
-        """SIGINT (Ctrl-C) and SIGTERM are operator aborts: the drone lands before the process ends."""
-        self._signals = []
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            try:
-                asyncio.get_running_loop().add_signal_handler(sig, self.request_abort, f"operator abort ({sig.name})")
-                self._signals.append(sig)
-            except (RuntimeError, ValueError, NotImplementedError):  # not the main thread
-                pass
-
-    def _remove_sigint(self) -> None:
-        for sig in self._signals:
-            asyncio.get_running_loop().remove_signal_handler(sig)
 
     # --- the end ------------------------------------------------------------------------------
 

@@ -13,6 +13,10 @@
   stalls only its own tick task, never the event loop (the streamer and watchdog keep running).
 - :class:`FrameRecorderThread`: writes video frames off the event loop (drops, counted, when
   the disk cannot keep up).
+- :class:`TelemetryWatch`: what the runner's watcher sees in each telemetry sample (flight-mode
+  changes, link loss and regain, low battery; a link silent too long, a stalled mission, the
+  time limit), as events and the reason for an emergency.
+- :class:`SignalAborts`: SIGINT and SIGTERM as operator aborts while a run flies.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ import asyncio
 import collections
 import math
 import queue
+import signal
 import threading
 import time
 from typing import Callable
@@ -29,6 +34,8 @@ import numpy as np
 
 from control.geometry import wrap_angle
 from control.types import PoseNed, VelocityBodyFrd
+
+from .telemetry import LinkFlightMode, VehicleTelemetry
 
 
 class PoseHistory:
@@ -275,3 +282,72 @@ class FrameRecorderThread:
     def close(self, timeout_s: float = 5.0) -> None:
         self._queue.put(None)
         self._thread.join(timeout_s)
+
+
+class TelemetryWatch:
+    """The watcher's checks of one telemetry sample: ``step(now_s, tel, state, busy_s) -> (events, reason)``.
+
+    Events: ``flight_mode`` on a change (with the mission ``state`` then), ``link_lost`` /
+    ``link_regained``, ``battery_low`` once below ``low_battery_pct``. ``reason`` (else None)
+    asks for the runner's emergency: telemetry silent for ``link_end_s``, one mission step busy
+    for ``stall_s`` (``busy_s``: how long the current step has run, None when idle), the run
+    past ``max_duration_s``. The first reason that applies wins, as in that order.
+    """
+
+    def __init__(self, link_end_s: float, stall_s: float, max_duration_s: float, low_battery_pct: float):
+        self.link_end_s, self.stall_s, self.max_duration_s = link_end_s, stall_s, max_duration_s
+        self.low_battery_pct = low_battery_pct
+        self.mode: LinkFlightMode | None = None
+        self.link_alive = True
+        self.silent_since_s: float | None = None
+        self.battery_logged = False
+
+    def step(self, now_s: float, tel: VehicleTelemetry, state: str | None,
+             busy_s: float | None) -> tuple[list[dict], str | None]:
+        events: list[dict] = []
+        if tel.flight_mode != self.mode:
+            events.append({"t_s": now_s, "kind": "flight_mode", "mode": tel.flight_mode.value,
+                           "previous": None if self.mode is None else self.mode.value, "state": state})
+            self.mode = tel.flight_mode
+        if tel.link_alive != self.link_alive:
+            self.link_alive = tel.link_alive
+            events.append({"t_s": now_s, "kind": "link_regained" if tel.link_alive else "link_lost"})
+            self.silent_since_s = None if tel.link_alive else now_s
+        if not self.battery_logged and math.isfinite(tel.battery_pct) and tel.battery_pct < self.low_battery_pct:
+            self.battery_logged = True
+            events.append({"t_s": now_s, "kind": "battery_low", "battery_pct": tel.battery_pct,
+                           "threshold_pct": self.low_battery_pct})
+        reasons = []
+        if self.silent_since_s is not None and now_s - self.silent_since_s >= self.link_end_s:
+            reasons.append(f"link lost for {now_s - self.silent_since_s:.1f} s")
+        if busy_s is not None and busy_s > self.stall_s:
+            reasons.append(f"mission stalled for {busy_s:.1f} s")
+        if now_s > self.max_duration_s:
+            reasons.append(f"time limit {self.max_duration_s:g} s")
+        return events, (reasons[0] if reasons else None)
+
+
+class SignalAborts:
+    """SIGINT (Ctrl-C) and SIGTERM call ``on_abort(reason)`` while installed, so that the drone lands
+    before the process ends; ``install()`` / ``remove()`` on the running loop (a no-op off the main
+    thread, where signal handlers cannot be set)."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self, on_abort: Callable[[str], None]):
+        self.on_abort = on_abort
+        self._installed: list[signal.Signals] = []
+
+    def install(self) -> None:
+        loop = asyncio.get_running_loop()
+        for sig in self.SIGNALS:
+            try:
+                loop.add_signal_handler(sig, self.on_abort, f"operator abort ({sig.name})")
+                self._installed.append(sig)
+            except (RuntimeError, ValueError, NotImplementedError):  # not the main thread
+                pass
+
+    def remove(self) -> None:
+        loop = asyncio.get_running_loop()
+        while self._installed:
+            loop.remove_signal_handler(self._installed.pop())

@@ -19,6 +19,7 @@ import pytest
 
 from app.cli import main
 from app.lockstep import act, restrict_sides, velocity_setpoint
+from app.mission_tick import HullLog
 from app.oracle_truth import SimWorldTruth
 from app.report_data import RunFolderError
 from app.replay import replay_run
@@ -71,7 +72,7 @@ def record_flight(out: Path, car: str = "suv_a", sides=("front",), max_s: float 
     run = RunFolder(out, mode="lockstep", car=car, seed=seed, perception="oracle", config=config, argv=["test"])
     run.open_video(sim.camera.rate_hz, (camera.width_px, camera.height_px))
     port, history, det, det_frame, det_pose, command, next_s = world.port, {}, None, None, None, None, 0.0
-    clearance, hull_logged, targets = np.inf, None, {p.name: p.area_pct for s in plan.sides for p in s.parts}
+    clearance, hulls, targets = np.inf, HullLog(), {p.name: p.area_pct for s in plan.sides for p in s.parts}
     scores: dict[str, dict] = {}
     while world.time_s < max_s:
         world.step()
@@ -99,9 +100,9 @@ def record_flight(out: Path, car: str = "suv_a", sides=("front",), max_s: float 
         clearance = min(clearance, world.clearance_m())
         for e in out_.events:
             run.event({"t_s": e.time_s, **e.as_dict()})
-        if out_.hull_world_m is not None and hull_logged is not mission.induction:
-            hull_logged = mission.induction
-            run.event({"t_s": now, "kind": "hull", "hull_world_m": out_.hull_world_m})
+        hull_event = hulls.update(now, out_)  # the runners' own hull log (app/mission_tick.py)
+        if hull_event is not None:
+            run.event(hull_event)
         if out_.action is Action.CAPTURE:
             part = out_.part
             m = mission.last_part_measurement
