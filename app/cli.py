@@ -282,7 +282,11 @@ def build_parser() -> argparse.ArgumentParser:
     dssub = ds.add_subparsers(dest="dataset_command", metavar="SUBCOMMAND", required=True)
     p = dssub.add_parser("synth", help="render a synthetic training set")
     p.add_argument("--out", required=True, metavar="DIR")
-    p.add_argument("--count", type=int, default=1000)
+    p.add_argument("--count", type=int, default=None, help="independent views (default 1000)")
+    p.add_argument("--sequences", type=int, default=None, metavar="N",
+                   help="instead: N image sequences, one car each (docs/dataset-format.md)")
+    p.add_argument("--frames", type=int, default=None, metavar="F", help="frames per sequence (default 20)")
+    p.add_argument("--frame-period-s", type=float, default=None, help="between frames (default 1 / camera rate_hz)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--cars", nargs="*", metavar="CAR", help="use these cars (names or YAML paths)")
     p.add_argument("--exclude", nargs="*", metavar="CAR", default=[], help="leave these cars out")

@@ -43,6 +43,7 @@ from .viewpoints import (CarExtent, RandomViewRanges, ViewGrid, ViewRequest, Vie
 
 FORMAT_VERSION = 1
 MAX_COUNT = 999_999  # six-digit file names
+DEFAULT_COUNT = 1000  # --count
 # A new car (MuJoCo model and renderer) every this many images: a new renderer costs ~0.15-0.3 s here
 # (its GL context), as much as ~10 renders at 320x240; see docs/dataset-format.md for the measurements.
 VIEWS_PER_CAR = 16
@@ -170,15 +171,30 @@ def synthesize(out_dir: str | Path, count: int, seed: int, cars: list[str] | Non
     command = command or equivalent_command(count, seed, cars, exclude, size, grid)
     writer = DatasetWriter(Path(out_dir), info_header(camera, sim_cfg, count, seed, command, grid, pool,
                                                       views_per_car))
-    bar = Progress(count, enabled=progress)
     timings = {"build_s": 0.0, "render_s": 0.0, "write_s": 0.0}
-    t0 = time.perf_counter()
-    try:
+
+    def blocks():
         for block, start in enumerate(range(0, count, views_per_car)):
             rng = np.random.default_rng([seed, STREAM_CAR, block])
             choice = pool.choose(block, rng)
-            for _ in render_block(choice, block, start, plan[start:start + views_per_car], rng, camera,
-                                  sim_cfg, seed, writer, timings):
+            yield render_block(choice, block, start, plan[start:start + views_per_car], rng, camera,
+                               sim_cfg, seed, writer, timings)
+
+    return write_blocks(writer, blocks(), timings, progress)
+
+
+def write_blocks(writer: DatasetWriter, blocks, timings: dict, progress: bool) -> dict:
+    """Run every block (each a generator yielding the indices it wrote) with a progress bar, then finish.
+
+    A failure leaves the lines written so far and ``dataset.json`` saying how
+    many (``complete: false``). Returns counts, seconds, the rate and ``timings``.
+    """
+    out_dir = writer.out_dir
+    bar = Progress(writer.info["count"], enabled=progress)
+    t0 = time.perf_counter()
+    try:
+        for block in blocks:
+            for _ in block:
                 bar.update(1)
     except BaseException:
         writer.close_incomplete()
@@ -348,14 +364,22 @@ def _matrix(T: Pose) -> list[list[float]]:
 
 
 def synth_main(args) -> int:
-    """``mavinspect dataset synth`` (options as in ``app/cli.py``)."""
+    """``mavinspect dataset synth`` (options as in ``app/cli.py``); ``--sequences`` writes image sequences."""
     sim_cfg = load_sim_config(getattr(args, "config", None))
     size = resolve_size(sim_cfg.camera.width_px, sim_cfg.camera.height_px, args.width, args.height)
     cars, exclude = args.cars or None, tuple(args.exclude or ())
-    command = equivalent_command(args.count, args.seed, cars, exclude, size, not args.no_grid)
+    if getattr(args, "sequences", None) is not None:
+        from .dataset_sequences import sequences_main
+
+        return sequences_main(args, sim_cfg, size, cars, exclude)
+    for option in ("frames", "frame_period_s"):
+        if getattr(args, option, None) is not None:
+            raise ValueError(f"--{option.replace('_', '-')} needs --sequences")
+    count = DEFAULT_COUNT if args.count is None else args.count
+    command = equivalent_command(count, args.seed, cars, exclude, size, not args.no_grid)
     if getattr(args, "config", None):
         command += f" --config {args.config}"
-    result = synthesize(args.out, args.count, args.seed, cars=cars, exclude=exclude, size=size,
+    result = synthesize(args.out, count, args.seed, cars=cars, exclude=exclude, size=size,
                         grid=not args.no_grid, sim_cfg=sim_cfg, progress=True, command=command)
     print(json.dumps(result))
     return 0

@@ -290,20 +290,35 @@ class ViewSampler:
         p = np.asarray(p_car_m, dtype=float) + j.position_m * u[:3]
         yaw = math.atan2(aim_car_m[1] - p[1], aim_car_m[0] - p[0]) + math.radians(j.yaw_deg) * u[3]
         tilt = self.tilt_rad + math.radians(j.tilt_deg) * u[4]
-        R_car_body = euler_to_R(math.radians(j.roll_deg) * u[5], 0.0, yaw)
-        return Viewpoint(kind, Pose(R_car_body @ R_body_cam(tilt), p), np.asarray(aim_car_m, float), **extra)
+        T_car_cam = camera_pose_car(p, yaw, tilt, math.radians(j.roll_deg) * u[5])
+        return Viewpoint(kind, T_car_cam, np.asarray(aim_car_m, float), **extra)
 
     def _valid_position(self, p_car_m: np.ndarray) -> bool:
-        return bool(-p_car_m[2] >= MIN_HEIGHT_M
-                    and float(self.extent.distance_to_hull_m(p_car_m)) >= MIN_CLEARANCE_M)
+        return clear_of_car(self.extent, p_car_m)
 
     def _aim_in_image(self, view: Viewpoint) -> bool:
-        p_cam = view.T_car_cam.inverse() @ view.aim_car_m
-        if p_cam[2] <= 0.05:
-            return False
-        f = self.ranges.aim_in_image_frac
-        return bool(abs(p_cam[0] / p_cam[2]) <= f * math.tan(self.hfov_rad / 2)
-                    and abs(p_cam[1] / p_cam[2]) <= f * math.tan(self.vfov_rad / 2))
+        return aim_in_image(view.T_car_cam, view.aim_car_m, self.hfov_rad, self.vfov_rad,
+                            self.ranges.aim_in_image_frac)
+
+
+def camera_pose_car(p_car_m: np.ndarray, yaw_rad: float, tilt_rad: float, roll_rad: float = 0.0) -> Pose:
+    """``T_car_cam`` of a drone at ``p`` with heading ``yaw`` and roll; the mount tilts the camera down."""
+    R_car_body = euler_to_R(roll_rad, 0.0, yaw_rad)
+    return Pose(R_car_body @ R_body_cam(tilt_rad), np.asarray(p_car_m, dtype=float))
+
+
+def clear_of_car(extent: CarExtent, p_car_m: np.ndarray) -> bool:
+    """At least ``MIN_HEIGHT_M`` above the ground and ``MIN_CLEARANCE_M`` from the car's hull."""
+    return bool(-p_car_m[2] >= MIN_HEIGHT_M and float(extent.distance_to_hull_m(p_car_m)) >= MIN_CLEARANCE_M)
+
+
+def aim_in_image(T_car_cam: Pose, aim_car_m: np.ndarray, hfov_rad: float, vfov_rad: float, frac: float) -> bool:
+    """Whether ``aim`` is in front of the camera and projects inside the central ``frac`` of the image."""
+    p_cam = T_car_cam.inverse() @ np.asarray(aim_car_m, dtype=float)
+    if p_cam[2] <= 0.05:
+        return False
+    return bool(abs(p_cam[0] / p_cam[2]) <= frac * math.tan(hfov_rad / 2)
+                and abs(p_cam[1] / p_cam[2]) <= frac * math.tan(vfov_rad / 2))
 
 
 def footprint_distance_m(x: float, y: float, half_length_m: float, half_width_m: float) -> float:
