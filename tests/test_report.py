@@ -24,7 +24,8 @@ import pytest
 from app.cli import main
 from app.plots import Series, nice_ticks, state_bands, time_plot, top_view
 from app.report import write_report
-from app.report_data import RunFolderError, convex_hull_2d, load_run, truth_in_odometry_frame
+from app.report_data import (RunFolderError, convex_hull_2d, load_run, logged_hulls, polygon_area_centroid,
+                             true_car_outline, truth_in_odometry_frame, truth_to_odometry)
 from app.runlog import RunFolder
 from test_replay import record_flight, recorded_copy
 
@@ -144,6 +145,62 @@ def test_truth_is_aligned_to_odometry_at_the_first_tick(flights):
     assert np.allclose(aligned[0], odo[0])
     drift = np.linalg.norm(aligned - odo, axis=1)
     assert drift.max() < 1.0  # default odometry drift over 40 s, not the 7 m between the frames
+
+
+def _polygons(top: ET.Element) -> dict[str, np.ndarray]:
+    """The top view's polygons by title: their SVG points (K, 2) in pixels."""
+    return {g.findtext(SVG_NS + "title"): np.array([list(map(float, pt.split(","))) for pt in g.get("points").split()])
+            for g in top.iter(SVG_NS + "polygon")}
+
+
+def test_the_hull_estimate_is_logged_at_each_induction_and_drawn_beside_the_true_car(flights):
+    run = load_run(flights["full"])
+    inductions = [e["kind"] for e in run.events if e["kind"] in ("induced", "reinduced")]
+    hulls = logged_hulls(run.events)
+    assert inductions[0] == "induced" and [h.cause for h in hulls] == inductions  # one hull per induction
+    assert all(h.points_ned_m.shape == (36, 3) for h in hulls)  # the template's hull points, in world NED
+    truth = true_car_outline(run, truth_to_odometry(run.ticks))
+    true_area, true_centre = polygon_area_centroid(truth)
+    area, centre = polygon_area_centroid(hulls[-1].outline_ne_m)
+    assert abs(area - true_area) < 0.2 * true_area and np.linalg.norm(centre - true_centre) < 0.4
+    html = write_report(run.path).read_text()
+    polygons = _polygons(svgs(html)[0])
+    last = next(v for k, v in polygons.items() if k.startswith("hull estimate (reinduced"))
+    first = next(v for k, v in polygons.items() if k.startswith("first hull estimate (induced"))
+    car = polygons["car (truth, aligned)"]
+    assert len(last) == len(hulls[-1].outline_ne_m) and len(first) == len(hulls[0].outline_ne_m)
+    # drawn at one scale on both axes: the areas on the page keep their ratio, the centres their distance
+    px_area, px_centre = polygon_area_centroid(last)
+    car_px_area, car_px_centre = polygon_area_centroid(car)
+    assert px_area / car_px_area == pytest.approx(area / true_area, rel=0.02)
+    px_per_m = np.sqrt(car_px_area / true_area)
+    assert np.linalg.norm(px_centre - car_px_centre) / px_per_m == pytest.approx(
+        np.linalg.norm(centre - true_centre), abs=0.02)
+    assert 'id="hull-summary"' in html.replace("id='hull-summary'", 'id="hull-summary"')
+    assert "[[" not in html  # the events table leaves the points out
+
+
+def test_hull_events_of_a_hand_made_run(tmp_path):
+    square = [[-2.0, -1.0, 0.0], [2.0, -1.0, 0.0], [2.0, 1.0, -1.5], [-2.0, 1.0, -1.5], [0.0, 0.0, -0.5]]
+    with RunFolder(tmp_path / "h", mode="realtime", car="unknown", seed=0, perception="cnn") as run:
+        run.event({"t_s": 1.0, "kind": "hull", "cause": "induced", "hull_world_m": square})
+        run.event({"t_s": 1.5, "kind": "hull", "cause": "reinduced", "hull_world_m": [[0, 0, 0], [1, float("nan"), 0],
+                                                                                     [1, 1, 0]]})
+        run.event({"t_s": 2.0, "kind": "hull", "cause": "reinduced", "hull_world_m": [[0, 0, 0], [1, 0, 0]]})
+        run.event({"t_s": 3.0, "kind": "hull", "cause": "reinduced",
+                   "hull_world_m": [[n + 1.0, e, d] for n, e, d in square]})
+        for i in range(3):
+            run.tick({"t_s": float(i), "state": "SIDE_PBVS", "part": None, "pose_ned": [-5.0 + i, 0, -1, 0]})
+    hulls = logged_hulls(load_run(tmp_path / "h").events)
+    assert [h.t_s for h in hulls] == [1.0, 3.0]  # the NaN one and the two-point one are skipped
+    assert polygon_area_centroid(hulls[0].outline_ne_m)[0] == pytest.approx(8.0)  # 4 m x 2 m seen from above
+    html = write_report(tmp_path / "h").read_text()
+    top = svgs(html)[0]
+    styles = {g.findtext(SVG_NS + "title"): (g.get("stroke-dasharray"), g.get("fill-opacity"))
+              for g in top.iter(SVG_NS + "polygon")}
+    assert styles == {"hull estimate (reinduced, t 3.0 s)": (None, "0.25"),
+                      "first hull estimate (induced, t 1.0 s)": ("4 3", "0")}  # no truth: a real flight
+    assert "2 hull estimate(s) logged; the last covers 8.00 m&sup2;." in html
 
 
 def test_a_folder_with_only_run_json_still_reports(tmp_path):

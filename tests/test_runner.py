@@ -24,11 +24,12 @@ import numpy as np
 import pytest
 
 from app.link_mavsdk import MavsdkLink
-from app.mission_tick import ReasonLog, part_entries
+from app.mission_tick import HullLog, ReasonLog, part_entries
 from app.runlog import RunFolder, read_jsonl
 from app.runner import RealtimeRunner, RunnerConfig
-from app.runner_parts import ClockMap, MissionThread, PoseHistory, SetpointStreamer
+from app.runner_parts import ClockMap, MissionThread, PoseHistory, SetpointStreamer, TelemetryWatch
 from app.status import StatusLine
+from app.telemetry import LinkFlightMode, VehicleTelemetry
 from app.video import Frame
 from config import load_sim_config, replace_from_dict
 from config.schema import MavlinkConfig
@@ -36,7 +37,7 @@ from control.geometry import PinholeCamera
 from control.safety import SafetyConfig, SafetyFilter
 from control.types import PoseNed, VelocityBodyFrd
 from mission.machine import Mission
-from mission.observation import Action, MissionOutput
+from mission.observation import Action, MissionEvent, MissionOutput
 from mission.plan import load_mission
 from mission.wiring import controllers_from_control
 from sitl.mavlink_face import MavlinkFace
@@ -124,6 +125,46 @@ def test_safety_reasons_are_logged_on_change_only():
     assert log.update(0.0, r1)["limits"] == ["clearance"]
     assert log.update(0.1, ["clearance: 0.8 m to the hull"]) is None
     assert log.update(0.2, [])["limits"] == []
+
+
+def _output(hull, *kinds):
+    return MissionOutput(None, Action.NONE, [MissionEvent(1.0, k, "POSE_INDUCTION") for k in kinds], "POSE_INDUCTION",
+                         hull_world_m=hull)
+
+
+def test_the_hull_is_logged_once_per_change_with_the_induction_that_changed_it():
+    rng = np.random.default_rng(3)
+    hull = rng.uniform(-2.0, 2.0, (36, 3))
+    log = HullLog()
+    assert log.update(0.0, _output(None)) is None  # before the induction
+    first = log.update(1.0, _output(hull, "state", "induced"))
+    assert first["kind"] == "hull" and first["cause"] == "induced" and first["points"] == 36
+    np.testing.assert_allclose(first["hull_world_m"], hull, atol=5e-4)  # NED metres, to the millimetre
+    assert log.update(1.05, _output(hull.copy())) is None  # the same estimate again
+    moved = hull + [0.3, 0.0, 0.0]
+    assert log.update(2.0, _output(moved, "reinduced"))["cause"] == "reinduced"
+    assert log.update(3.0, _output(moved + 0.01))["cause"] == "changed"
+    assert log.update(4.0, _output(np.full((36, 3), np.nan))) is None
+
+
+def _tel(mode=LinkFlightMode.HOLD, link_alive=True, battery_pct=80.0) -> VehicleTelemetry:
+    return VehicleTelemetry(0.0, PoseNed(0, 0, -1, 0), (0, 0, 0), True, True, False, mode, battery_pct, link_alive)
+
+
+def test_the_watcher_logs_changes_once_and_asks_for_an_emergency_in_order():
+    w = TelemetryWatch(link_end_s=3.0, stall_s=2.0, max_duration_s=100.0, low_battery_pct=25.0)
+    events, reason = w.step(0.0, _tel(), "TAKEOFF", None)
+    assert [e["kind"] for e in events] == ["flight_mode"] and events[0]["previous"] is None and reason is None
+    events, reason = w.step(1.0, _tel(LinkFlightMode.OFFBOARD, battery_pct=24.0), "SIDE_PBVS", None)
+    assert [e["kind"] for e in events] == ["flight_mode", "battery_low"] and events[0]["previous"] == "hold"
+    assert w.step(1.1, _tel(LinkFlightMode.OFFBOARD, battery_pct=20.0), "SIDE_PBVS", None) == ([], None)
+    events, reason = w.step(2.0, _tel(LinkFlightMode.OFFBOARD, link_alive=False), "SIDE_PBVS", 2.5)
+    assert [e["kind"] for e in events] == ["link_lost"] and reason == "mission stalled for 2.5 s"
+    _, reason = w.step(5.0, _tel(LinkFlightMode.OFFBOARD, link_alive=False), "SIDE_PBVS", 2.5)
+    assert reason == "link lost for 3.0 s"  # the link's reason comes first
+    events, reason = w.step(5.5, _tel(LinkFlightMode.OFFBOARD), "SIDE_PBVS", None)
+    assert [e["kind"] for e in events] == ["link_regained"] and reason is None
+    assert w.step(100.5, _tel(LinkFlightMode.OFFBOARD), "SIDE_PBVS", None)[1] == "time limit 100 s"
 
 
 def test_summary_parts_prefer_the_truth_and_list_every_planned_part():
@@ -443,5 +484,8 @@ def test_geofence_and_clearance_limits_hold_and_are_logged(tmp_path):
     flown = f.positions_in(FlightMode.OFFBOARD)
     assert (flown[:, 1] - START[1]).max() < 2.0 + 0.25  # east fence in the odometry frame, small overshoot
     assert min(s[3] for s in f.samples) > 0.15  # never near the car's true hull
+    hulls = f.kinds("hull")  # the mission's hull, logged once: it never changed
+    assert len(hulls) == 1 and hulls[0]["cause"] == "changed"
+    np.testing.assert_allclose(hulls[0]["hull_world_m"], hull, atol=5e-4)
     assert summary["outcome"] == "completed"
     assert_landed_safely(f)
