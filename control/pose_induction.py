@@ -159,7 +159,8 @@ def induce_vantage_poses(points_world: dict[str, np.ndarray], template: Template
                          camera: PinholeCamera | None = None,
                          method: Literal["similarity", "axis"] = "similarity",
                          rng: np.random.Generator | None = None, protocol=DEFAULT_PROTOCOL,
-                         threshold_m: float = RANSAC_THRESHOLD_M, views=None) -> Induction:
+                         threshold_m: float = RANSAC_THRESHOLD_M, views=None,
+                         weights: dict[str, float] | None = None) -> Induction:
     """Vantage camera poses ``F*_X`` in the world from reconstructed keypoints (sec. 5.4, eq. 2).
 
     ``points_world`` maps keypoint names to triangulated world points (pass
@@ -171,7 +172,10 @@ def induce_vantage_poses(points_world: dict[str, np.ndarray], template: Template
     the template's, undistorted); the similarity is then refined on their
     pixels (:func:`control.alignment.refine_similarity_on_views`). The desired
     views are always solved in the template's own camera, the one they were
-    annotated in. Raises ValueError when the points cannot place the template.
+    annotated in. ``weights``: optionally ``{name: weight >= 0}`` of the similarity
+    fit (missing names weigh 1), e.g. by triangulation parallax so that points
+    from a short baseline count less. Raises ValueError when the points cannot
+    place the template.
     """
     unknown = set(points_world) - set(template.keypoint_names)
     if unknown:
@@ -180,7 +184,8 @@ def induce_vantage_poses(points_world: dict[str, np.ndarray], template: Template
     src = np.array([template.keypoints[n] for n in names]).reshape(-1, 3)
     dst = np.array([points_world[n] for n in names], dtype=float).reshape(-1, 3)
     if method == "similarity":
-        sim = fit_similarity_yaw(src, dst, ransac=True, rng=rng, threshold_m=threshold_m)
+        w = None if weights is None else np.array([float(weights.get(n, 1.0)) for n in names])
+        sim = fit_similarity_yaw(src, dst, weights=w, ransac=True, rng=rng, threshold_m=threshold_m)
         if views:
             uvs = [(T, np.array([uv.get(n, (np.nan, np.nan)) for n in names], dtype=float))
                    for T, uv in views]

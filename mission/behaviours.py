@@ -18,17 +18,10 @@ from perception.types import Detections
 from .controllers import optical_heading_rad
 from .observation import MaskMeasurement, Observation
 from .plan import ImageServoConfig, MaskTarget, PbvsConfig
+from .reestimate import Reestimation, parallax_deg, parallax_weights  # noqa: F401  (parallax_deg: re-exported)
 from .states import identify_side, side_route
 
 HOVER = VelocityBodyFrd.zero()
-
-
-def parallax_deg(point, centre_a, centre_b) -> float:
-    """Angle between the two rays to a triangulated point: flying toward a point gives a wide
-    baseline but no parallax, and a depth error along the ray (the face's normal)."""
-    a, b = np.asarray(point) - np.asarray(centre_a), np.asarray(point) - np.asarray(centre_b)
-    cos = float(a @ b / max(np.linalg.norm(a) * np.linalg.norm(b), 1e-12))
-    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
 
 
 def approach_capped(cmd: VelocityBodyFrd, m: MaskMeasurement, target: MaskTarget, depth_m: float,
@@ -53,7 +46,7 @@ def approach_capped(cmd: VelocityBodyFrd, m: MaskMeasurement, target: MaskTarget
     return VelocityBodyFrd.from_array(v)
 
 
-class Behaviours:
+class Behaviours(Reestimation):
     """State behaviours; attributes (plan, cfg, ctl, progress, scratch, ...) belong to Mission."""
 
     scratch_error: float | None = None
@@ -161,10 +154,15 @@ class Behaviours:
         if len(points) < c.min_points:
             self._emit("induction_failed", reason=f"{len(points)} triangulated points < {c.min_points}")
             return HOVER, "failure"
-        induction = self._induce(points)
+        parallax = getattr(tri, "parallax_deg", None)
+        quality = {names[k]: (float(parallax[i]) if parallax is not None
+                              else parallax_deg(tri.points_world[i], a["T"].t, b["T"].t))
+                   for i, k in enumerate(idx) if good[i]}
+        induction = self._induce(points, quality)
         if induction is None:
             return HOVER, "failure"
         self.points_world, self.induction = points, induction
+        self._start_tracks((a, b), quality, obs.time_s)
         T_cam = self.ctl.camera_pose(obs.pose)
         start = identify_side(induction, T_cam.t, self.plan.side_names)
         self.progress.route = side_route(self.plan, start)
@@ -173,10 +171,18 @@ class Behaviours:
                    scale=float(induction.scale), start_side=start, route=list(self.progress.route))
         return HOVER, "success"
 
-    def _induce(self, points: dict):
-        """Induction from points, or None (with an event) if it fails or fits badly."""
+    def _induce(self, points: dict, quality: dict[str, float] | None = None):
+        """Induction from points, or None (with an event) if it fails or fits badly.
+
+        With ``induction.weight_parallax_deg`` the fit weighs each point by its
+        triangulation quality (``quality``, else the tracks'; mission/reestimate.py)."""
+        c = self.cfg.induction
+        if quality is None:
+            quality = {} if self.tracks is None else self.tracks.quality
+        weights = parallax_weights(points, quality, c.weight_parallax_deg)
+        extra = {} if weights is None else {"weights": weights}
         try:
-            induction = self.ctl.induce(points, method=self.cfg.induction.method, rng=self.rng)
+            induction = self.ctl.induce(points, method=c.method, rng=self.rng, **extra)
         except ValueError as exc:
             self._emit("induction_failed", reason=str(exc))
             return None
@@ -264,6 +270,7 @@ class Behaviours:
         centre = self.induction.T_world_template.t
         cmd, outcome = self._servo_mask(obs, lambda d: d.car_mask, target, self.cfg.side_ibvs,
                                         lambda T: self._depth_to(centre, T))
+        self._reestimate(obs)
         if outcome == "failure":
             self._emit("side_ibvs_lost", side=self.side)
         return cmd, outcome
@@ -277,6 +284,7 @@ class Behaviours:
         iid = self.plan.category.instance_id(part)
         cmd, outcome = self._servo_mask(obs, lambda d: d.mask_of(iid), self._part_target(),
                                         self.cfg.part_ibvs, lambda T: self._part_depth_m(part, T))
+        self._reestimate(obs)
         if outcome == "success":
             self.last_part_measurement = self.scratch.get("measurement")
         return cmd, outcome
@@ -340,35 +348,3 @@ class Behaviours:
 
     def tick_return(self, obs: Observation):
         return None, None
-
-    # --- optional re-estimation ------------------------------------------------------------
-
-    def _reestimate(self, obs: Observation) -> None:
-        """Triangulate keypoints first seen earlier from far enough away, then re-induce."""
-        c = self.cfg.induction
-        d = obs.detections
-        if not c.reestimate or d is None or obs.pose_at_capture is None:
-            return
-        T = self.ctl.camera_pose(obs.pose_at_capture)
-        first = self.first_sightings
-        names, added = self.plan.category.keypoint_names, {}
-        for k in np.flatnonzero(np.asarray(d.keypoint_conf) >= self.cfg.stereo.min_conf):
-            name = names[k]
-            if name in self.points_world:
-                continue
-            if name not in first:
-                first[name] = (np.asarray(d.keypoints_px[k], float), T)
-                continue
-            uv0, T0 = first[name]
-            if np.linalg.norm(T.t - T0.t) < c.reestimate_min_baseline_m:
-                continue
-            tri = self.ctl.triangulate(self.camera, T0, T, uv0[None], np.asarray(d.keypoints_px[k])[None])
-            if (bool(tri.ok[0]) and float(tri.reprojection_px[0]) <= c.max_reprojection_px
-                    and parallax_deg(tri.points_world[0], T0.t, T.t) >= c.reestimate_min_parallax_deg):
-                added[name] = np.asarray(tri.points_world[0])
-        if added:
-            induction = self._induce({**self.points_world, **added})
-            if induction is not None:
-                self.points_world.update(added)
-                self.induction = induction
-                self._emit("reinduced", added=sorted(added), residual_m=float(induction.residual_m))

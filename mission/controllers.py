@@ -120,6 +120,9 @@ class Controllers:
     corner_waypoints: CornerFn = ellipse_corner_waypoints
     # (induction, keypoint name) -> the keypoint of the placed template in the world, or None
     keypoint_world: Callable[[Any, str], np.ndarray | None] = lambda induction, name: None
+    # (camera, [T_world_cam] * V, uv (V, 2)) -> one point from all its sightings
+    # (``control.triangulation.triangulate_views``); None: keypoints keep their first triangulation
+    triangulate_views: Callable[[PinholeCamera, list, np.ndarray], Any] | None = None
 
 
 

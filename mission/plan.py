@@ -120,6 +120,18 @@ class InductionConfig:
     reestimate_min_baseline_m: float = bounded(0.5, lo=0.01)
     # ... and with rays at least this far apart at the point (0: no check).
     reestimate_min_parallax_deg: float = bounded(0.0, lo=0.0, hi=90.0)
+    # Every refine_every_s, re-triangulate each keypoint from all its sightings (mission/reestimate.py;
+    # 0: a keypoint keeps its first triangulation). A sighting is kept when the camera moved
+    # refine_spacing_m from every kept one (at most refine_max_views per keypoint, newest kept);
+    # a point is replaced when its quality (widest parallax x sqrt(views / 2)) grows refine_gain-fold.
+    refine_every_s: float = bounded(0.0, lo=0.0)
+    refine_min_views: int = bounded(3, lo=2)
+    refine_spacing_m: float = bounded(0.15, lo=0.0)
+    refine_max_views: int = bounded(60, lo=2)
+    refine_gain: float = bounded(1.2, lo=1.0)
+    # The similarity fit weights a point by min(1, (quality / weight_parallax_deg)^2), depth's
+    # inverse variance (0: equal weights).
+    weight_parallax_deg: float = bounded(0.0, lo=0.0)
 
 
 @dataclass(frozen=True)

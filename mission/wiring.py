@@ -22,7 +22,7 @@ from control.ibvs import AdaptiveGain, J_cam_body4, Limits4, servo_command
 from control.moments import MomentFeatures, pct_to_area
 from control.pbvs import PbvsGains, ellipse_waypoints, pbvs_velocity
 from control.pose_induction import TemplateModel, induce_vantage_poses
-from control.triangulation import triangulate
+from control.triangulation import triangulate, triangulate_views
 from control.types import PoseNed, VelocityBodyFrd
 
 from .controllers import Controllers
@@ -107,4 +107,5 @@ def controllers_from_control(camera: PinholeCamera, camera_cfg: CameraConfig,
         image_servo=image_servo_fn(camera, J, tuning),
         corner_waypoints=corner_waypoints_fn(camera_pose, tuning.corner_step_rad),
         keypoint_world=keypoint_world,
+        triangulate_views=triangulate_views,
     )

@@ -1,0 +1,120 @@
+"""Re-estimation in flight: sighting tracks, refinement from all views, parallax weights, the mission's use."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from control.geometry import PinholeCamera, Pose, R_body_cam, rot_z
+from control.pose_induction import TemplateModel, induce_vantage_poses
+from control.triangulation import triangulate, triangulate_views
+from mission.reestimate import KeypointTracks, parallax_weights, quality_of, refine_points
+from sitl.car import build_car, load_car
+
+CAM = PinholeCamera.from_intrinsics(320, 320, 320, 240, 640, 480)
+TILT = np.radians(15.0)
+T_WORLD_CAR = Pose(rot_z(0.3), np.array([2.0, -1.0, 0.0]))
+SIDE = ("wheel_rf", "wheel_rb", "mirror_r")  # what a start straight abeam on the right sees
+
+
+@pytest.fixture(scope="module")
+def template():
+    return TemplateModel.load()
+
+
+def abeam_camera(along_m: float, range_m: float, height_m: float = 2.5) -> Pose:
+    """A camera on the car's right at ``along_m`` (car x) and ``range_m`` out, looking at the car (-y)."""
+    p = T_WORLD_CAR.apply(np.array([along_m, range_m, -height_m]))
+    yaw = T_WORLD_CAR.yaw - np.pi / 2
+    return Pose(rot_z(yaw) @ R_body_cam(TILT), p)
+
+
+def noisy(T: Pose, rng) -> Pose:
+    """The simulator's default odometry noise: 0.02 m per axis, 0.3 deg of yaw."""
+    return Pose(rot_z(np.radians(rng.normal(0.0, 0.3))) @ T.R, T.t + rng.normal(0.0, 0.02, 3))
+
+
+def uv_of(T: Pose, X) -> np.ndarray:
+    return CAM.project(T.inverse().apply(np.atleast_2d(X)))[0]
+
+
+def fly(car_name: str, seed: int):
+    """Stereo pair (0.6 m) then 24 views over 3 m along the side, nearing from 6 m to 4 m."""
+    rng = np.random.default_rng(seed)
+    car = build_car(load_car(car_name))
+    truth = {n: T_WORLD_CAR.apply(np.asarray(car.keypoints_car_m[n], float)) for n in SIDE}
+    stereo = [abeam_camera(0.0, 6.0), abeam_camera(0.6, 6.0)]
+    later = [abeam_camera(a, r) for a, r in zip(np.linspace(0.8, 3.0, 24), np.linspace(6.0, 4.0, 24))]
+    poses = [noisy(T, rng) for T in stereo + later]
+    uv = {n: np.vstack([uv_of(T, truth[n]) for T in stereo + later]) + rng.normal(0, 0.5, (26, 2))
+          for n in SIDE}
+    return truth, poses, uv
+
+
+def test_tracks_thin_by_camera_motion_keep_the_newest_and_see_each_frame_once():
+    tracks = KeypointTracks(spacing_m=0.5, max_views=3)
+    T = [Pose(np.eye(3), np.array([x, 0.0, 0.0])) for x in (0.0, 0.2, 0.6, 1.2, 1.8)]
+    kept = [tracks.add("wheel_rf", (10.0, 20.0), t, i) for i, t in enumerate(T)]
+    assert kept == [True, False, True, True, True]
+    Ts, uv = tracks.views("wheel_rf")
+    assert [t.t[0] for t in Ts] == [0.6, 1.2, 1.8] and uv.shape == (3, 2)
+    assert not tracks.add("wheel_rf", (np.nan, 1.0), Pose(np.eye(3), np.array([5.0, 0, 0])), 9)
+    tracks.add_frame(7, ["mirror_r"], [(1.0, 2.0)], T[0], 0.0)
+    tracks.add_frame(7, ["mirror_r"], [(1.0, 2.0)], T[4], 0.1)  # the same frame again: ignored
+    assert len(tracks.views("mirror_r")[0]) == 1 and tracks.views("nothing")[1].shape == (0, 2)
+
+
+@pytest.mark.parametrize("car", ["suv_b", "coupe"])
+def test_refined_points_place_the_template_better_than_the_first_stereo_pair(template, car):
+    before, after = [], []
+    for seed in range(6):
+        truth, poses, uv = fly(car, seed)
+        tri = triangulate(CAM, poses[0], poses[1], np.vstack([uv[n][0] for n in SIDE]),
+                          np.vstack([uv[n][1] for n in SIDE]), max_reprojection_px=50)
+        first = {n: tri.points_world[i] for i, n in enumerate(SIDE)}
+        tracks = KeypointTracks(spacing_m=0.15, max_views=60)
+        for i, T in enumerate(poses):
+            tracks.add_frame(i, SIDE, [uv[n][i] for n in SIDE], T, 0.1 * i)
+        tracks.quality.update({n: float(tri.parallax_deg[i]) for i, n in enumerate(SIDE)})
+        refined = refine_points(tracks, first, CAM, triangulate_views, min_views=3,
+                                min_parallax_deg=6.0, gain=1.2)
+        assert set(refined) == set(SIDE)
+        assert all(q > 1.2 * tracks.quality[n] for n, (_, q) in refined.items())
+        for points, out in ((first, before), (dict((n, p) for n, (p, _) in refined.items()), after)):
+            err = max(np.linalg.norm(points[n] - truth[n]) for n in SIDE)
+            ind = induce_vantage_poses(points, template, rng=np.random.default_rng(seed))
+            out.append((err, np.linalg.norm(ind.T_world_template.t[:2] - T_WORLD_CAR.t[:2])))
+    before, after = np.array(before), np.array(after)
+    assert np.median(after[:, 0]) < 0.35 * np.median(before[:, 0])  # keypoint error
+    assert after[:, 0].max() < 0.25
+    assert np.median(after[:, 1]) < np.median(before[:, 1])  # the car's placement
+
+
+def test_refinement_keeps_a_point_whose_new_views_add_no_quality():
+    truth, poses, uv = fly("suv_b", 0)
+    tracks = KeypointTracks(spacing_m=0.15, max_views=60)
+    for i, T in enumerate(poses[:4]):
+        tracks.add_frame(i, SIDE, [uv[n][i] for n in SIDE], T, 0.1 * i)
+    tracks.quality.update({n: 1e3 for n in SIDE})  # already better than anything four views give
+    assert refine_points(tracks, dict(truth), CAM, triangulate_views, 3, 0.0, 1.2) == {}
+    tracks.quality.clear()
+    assert refine_points(tracks, {"wheel_rf": truth["wheel_rf"]}, CAM, triangulate_views, 5, 0.0, 1.2) == {}
+
+
+def test_parallax_weights_and_quality():
+    assert parallax_weights(["a"], {"a": 5.0}, 0.0) is None
+    w = parallax_weights(["a", "b", "c"], {"a": 5.0, "b": 40.0}, 20.0)
+    assert w == {"a": pytest.approx(1 / 16), "b": 1.0, "c": 1.0}
+    assert quality_of(10.0, 2) == 10.0 and quality_of(10.0, 8) == pytest.approx(20.0)
+
+
+def test_induction_weights_let_good_points_outvote_a_bad_one(template):
+    car_kp = template.keypoints
+    names = ["wheel_rf", "wheel_rb", "mirror_r", "wheel_lf"]
+    points = {n: T_WORLD_CAR.apply(np.asarray(car_kp[n], float)) for n in names}
+    points["mirror_r"] = points["mirror_r"] + np.array([0.0, 0.0, -0.25])  # within RANSAC's 0.3 m
+    plain = induce_vantage_poses(points, template, rng=np.random.default_rng(0))
+    weighted = induce_vantage_poses(points, template, rng=np.random.default_rng(0),
+                                    weights={"mirror_r": 1e-3})
+    err = [np.linalg.norm(i.T_world_template.t - T_WORLD_CAR.t) for i in (plain, weighted)]
+    assert err[1] < 0.01 < err[0]
