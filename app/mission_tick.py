@@ -75,7 +75,8 @@ class HullLog:
     world NED, the one the safety filter uses) changes, so that report.html draws it.
 
     The mission changes it when its induction changes (events ``induced`` and ``reinduced``,
-    mission/behaviours.py); ``cause`` names that event ("changed" for a change without one).
+    mission/behaviours.py); ``cause`` names that event ("changed" for a change without one). A
+    re-induction that leaves it as it was (a keypoint the hull's faces do not use) logs nothing.
     The event: ``{"t_s", "kind": "hull", "cause", "points", "hull_world_m": [[n, e, d], ...]}``
     (metres, rounded to the millimetre).
     """

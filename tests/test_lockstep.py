@@ -106,6 +106,11 @@ def test_the_run_folder_follows_the_contract(front_eval):
     assert all(isinstance(e["t_s"], float) and isinstance(e["kind"], str) for e in events)
     kinds = {e["kind"] for e in events}
     assert {"state", "induced", "part_captured", "armed", "mode", "mission_complete"} <= kinds
+    hulls = [e for e in events if e["kind"] == "hull"]  # the hull estimate when a (re)induction changed it
+    inductions = {(e["t_s"], e["kind"]) for e in events if e["kind"] in ("induced", "reinduced")}
+    assert hulls[0]["cause"] == "induced" and len(hulls) >= 2
+    assert all((h["t_s"], h["cause"]) in inductions for h in hulls)
+    assert all(h["source"] == "mission" and np.shape(h["hull_world_m"]) == (h["points"], 3) for h in hulls)
     ticks = read_jsonl(run / "ticks.jsonl")
     assert ticks and all(TICK_KEYS <= set(t) for t in ticks)
     assert [t["t_s"] for t in ticks] == sorted(t["t_s"] for t in ticks)

@@ -235,6 +235,16 @@ def test_cli_replay_prints_a_summary_and_names_bad_folders(recorded_front, tmp_p
     assert "issue 4" in capsys.readouterr().err
 
 
+def test_replay_with_other_oracle_noise_says_so_and_diverges(recorded_front, tmp_path, capsys):
+    """--oracle-drop 1: the same frames, but the oracle detects nothing, so nothing is captured."""
+    assert main(["replay", str(recorded_front), "--out", str(tmp_path), "--oracle-drop", "1"]) == 0
+    assert "the oracle's noise was changed" in capsys.readouterr().out
+    result = json.loads((tmp_path / "replay.json").read_text())
+    assert result["noise_overrides"] == {"drop_prob": 1.0}
+    assert result["recorded_captures"] == ["headlight_l", "headlight_r"] and result["replayed_captures"] == []
+    assert result["first_divergence"] is not None
+
+
 def _logged(plan, cfg) -> dict:
     from app.runlog import to_jsonable
 
