@@ -37,7 +37,7 @@ from control.geometry import PinholeCamera, rot_z
 from control.safety import SafetyConfig, SafetyFilter
 from control.types import PoseNed
 
-from .perception_worker import CNN_UNAVAILABLE, PerceptionUnavailable, cnn_perception, stream_oracle
+from .perception_worker import PerceptionUnavailable, check_cnn_weights, cnn_perception, stream_oracle
 from .runner import RunnerConfig, run_realtime
 from .status import summary_text
 
@@ -55,7 +55,13 @@ class MissionCommandError(ValueError):
 # --- perception choice (the same for sim and fly) ------------------------------------------
 
 
-def perception_factory(name: str, truth_url: str | None):
+def fusion_choice(args) -> bool | None:
+    """``--fusion on|off`` as a bool; None (not given) keeps config/perception.yaml's choice."""
+    value = getattr(args, "fusion", None)
+    return None if value is None else value == "on"
+
+
+def perception_factory(name: str, truth_url: str | None, fusion: bool | None = None):
     """The picklable factory of the worker's perception; a clear error when it is not available."""
     if name == "oracle":
         if truth_url is None:
@@ -64,10 +70,10 @@ def perception_factory(name: str, truth_url: str | None):
         return functools.partial(stream_oracle, truth_url)
     if name == "cnn":
         try:
-            cnn_perception()  # builds nothing today: there are no trained weights yet
+            check_cnn_weights()  # the networks themselves load in the worker process
         except PerceptionUnavailable as exc:
             raise MissionCommandError(str(exc)) from None
-        return cnn_perception
+        return functools.partial(cnn_perception, fusion)
     raise MissionCommandError(f"--perception: expected oracle or cnn, got {name!r}")
 
 
@@ -285,7 +291,7 @@ def cmd_sim(args) -> int:
     sim_cfg = load_sim_config(getattr(args, "config", None))
     ports = SimPorts.free()
     truth_url = f"http://127.0.0.1:{ports.truth}/truth" if args.perception == "oracle" else None
-    factory = perception_factory(args.perception, truth_url)  # fails fast, before the simulator starts
+    factory = perception_factory(args.perception, truth_url, fusion_choice(args))  # fails fast, before the simulator starts
     car_model = build_car(load_car(args.car))
     mission, camera = _mission(sim_cfg.camera, args.seed, getattr(args, "mission", None))
     start = draw_start(car_model, args.seed, sim_cfg.camera, altitude_m=mission.cfg.takeoff.altitude_m)
@@ -339,7 +345,7 @@ def cmd_fly(args) -> int:
     from .video import MjpegVideoSource, OpenCvVideoSource
 
     cfg = load_fly_config(args.config)
-    factory = perception_factory(args.perception, None)  # no oracle outside the simulator
+    factory = perception_factory(args.perception, None, fusion_choice(args))  # no oracle outside the simulator
     mission, camera = _mission(cfg.camera, args.seed, cfg.mission_file)
     out = Path(args.out) if args.out else default_run_dir("drone", args.seed)
     run = RunFolder(out, mode="realtime", car="unknown", seed=args.seed, perception=args.perception,
@@ -355,4 +361,4 @@ def cmd_fly(args) -> int:
     return _finish(run, summary)
 
 
-__all__ = ["cmd_sim", "cmd_fly", "perception_factory", "MissionCommandError", "CNN_UNAVAILABLE", "ConfigError"]
+__all__ = ["cmd_sim", "cmd_fly", "perception_factory", "MissionCommandError", "ConfigError"]

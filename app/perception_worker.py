@@ -227,9 +227,33 @@ def stream_oracle(truth_url: str, noise=None, wait_s: float = 0.25):
     return perception
 
 
-CNN_UNAVAILABLE = "not available yet: the CNN weights are not trained (issue 4)"
+def cnn_perception(fusion: bool | None = None, config_file: str | None = None):
+    """The CNN perception (perception.cnn.CnnPerception with config/perception.yaml or ``config_file``).
+
+    ``fusion`` None keeps the configuration's choice. Missing trained weights or a bad
+    configuration raise PerceptionUnavailable with the file and how to make it.
+    """
+    from config.loader import ConfigError
+    from perception.cnn import CnnPerception
+    from perception.config import load_perception_config
+    from perception.models.bundle import MissingWeightsError
+
+    try:
+        return CnnPerception(load_perception_config(config_file), fusion=fusion)
+    except (MissingWeightsError, ConfigError) as exc:
+        raise PerceptionUnavailable(f"--perception cnn: {exc}") from None
+    except ValueError as exc:  # weights of another arch, category or stage
+        raise PerceptionUnavailable(f"--perception cnn: {exc}") from None
 
 
-def cnn_perception():
-    """The CNN perception (keypoints + part segmentation); it needs trained weights."""
-    raise PerceptionUnavailable(f"--perception cnn: {CNN_UNAVAILABLE}")
+def check_cnn_weights(config_file: str | None = None) -> None:
+    """Fail early, without loading any network: PerceptionUnavailable when a weights file is missing."""
+    from config.loader import ConfigError
+    from perception.config import load_perception_config
+    from perception.models.bundle import MissingWeightsError, check_weights
+
+    try:
+        cfg = load_perception_config(config_file)
+        check_weights(cfg.weights_path(), cfg.arch)
+    except (MissingWeightsError, ConfigError) as exc:
+        raise PerceptionUnavailable(f"--perception cnn: {exc}") from None

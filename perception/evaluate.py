@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from perception.datasets.synthetic import SyntheticSet
-from perception.metrics import KeypointScore, SegmentationScore, mean_iou, per_class_iou
+from perception.metrics import KeypointScore, SegmentationScore, mean_iou, merge_classes, per_class_iou
 from perception.types import Perception
 
 PCK_ALPHA = 0.1
@@ -81,6 +81,11 @@ class _Scores:
 
     def summary(self) -> dict:
         out = {**self.keypoints.summary(), **self.classes.summary()}
+        # The part kinds (issue 4's wheel, headlight, mirror, taillight, window, body): a left mirror
+        # labelled right is still a mirror; the sides are scored by per_instance_iou.
+        kinds_conf, kinds = merge_classes(self.classes.conf, self.category.classes)
+        out["per_part_iou"] = dict(zip(kinds, per_class_iou(kinds_conf)))
+        out["mean_part_iou"] = mean_iou(kinds_conf)
         out["per_instance_iou"] = dict(zip(self.category.instance_names, per_class_iou(self.instances.conf)))
         out["mean_instance_iou"] = mean_iou(self.instances.conf)
         out["timings_ms"] = {k: {"median": statistics.median(v), "p90": float(np.percentile(v, 90))}
@@ -120,7 +125,8 @@ def evaluate_set(data: str | Path, make_perception: Callable[[bool], Perception]
     main = by_fusion["on" if fusion == "on" else "off"]
     n_seq = sum(1 for g in groups if "sequence" in ds.record(g[0]))
     return {"data": str(data), "samples": len(ds), "sequences": n_seq, "alpha": PCK_ALPHA,
-            **{k: main[k] for k in ("pck", "mean_iou", "pixel_accuracy", "per_class_iou", "per_keypoint_pck",
+            **{k: main[k] for k in ("pck", "mean_iou", "mean_part_iou", "pixel_accuracy", "per_class_iou", "per_part_iou",
+                                    "per_keypoint_pck",
                                     "per_instance_iou", "mean_instance_iou", "timings_ms")},
             "by_fusion": by_fusion}
 
@@ -163,6 +169,7 @@ def eval_main(args) -> int:
     result = evaluate_set(args.data, factory, fusion=args.fusion, limit=args.limit, progress=True)
     write_json(args.out, {**result, **info})
     fmt = lambda v: "n/a" if v is None else f"{v:.3f}"  # noqa: E731
-    print(f"PCK@{PCK_ALPHA} {fmt(result['pck'])}, mean part IoU {fmt(result['mean_iou'])}, pixel accuracy "
+    print(f"PCK@{PCK_ALPHA} {fmt(result['pck'])}, mean part IoU {fmt(result['mean_part_iou'])} (left/right "
+          f"merged; {fmt(result['mean_iou'])} per class), pixel accuracy "
           f"{fmt(result['pixel_accuracy'])} over {result['samples']} images -> {args.out}", file=sys.stderr)
     return 0

@@ -124,3 +124,23 @@ class KeypointScore:
                 "visible_keypoints": total,
                 "per_keypoint_pck": {n: (float(c / t) if t else None)
                                      for n, c, t in zip(self.names, self.correct, self.total)}}
+
+
+SIDE_SUFFIXES = ("_left", "_right")
+
+
+def side_free_name(name: str) -> str:
+    """``mirror_left`` -> ``mirror``: the part kind, whichever side of the car it is on."""
+    for suffix in SIDE_SUFFIXES:
+        if name.endswith(suffix):
+            return name[: -len(suffix)]
+    return name
+
+
+def merge_classes(conf: np.ndarray, names: tuple[str, ...], group_of=side_free_name) -> tuple[np.ndarray, tuple]:
+    """The confusion matrix with the classes of one group (default: left/right of a part) summed."""
+    groups = list(dict.fromkeys(group_of(n) for n in names))
+    index = np.array([groups.index(group_of(n)) for n in names])
+    merged = np.zeros((len(groups), len(groups)), np.int64)
+    np.add.at(merged, (index[:, None], index[None, :]), np.asarray(conf, np.int64))
+    return merged, tuple(groups)

@@ -77,3 +77,17 @@ def test_scores_accumulate_over_images():
     kp.add(np.array([[0.0, 0.0], [5.0, 0.0]]), np.zeros((2, 2)), np.array([True, True]), 10.0)
     assert kp.summary()["pck"] == pytest.approx(0.5)
     assert kp.summary()["per_keypoint_pck"] == {"a": 1.0, "b": 0.0}
+
+
+def test_left_and_right_of_a_part_merge_into_one_kind_for_the_part_iou():
+    from perception.metrics import merge_classes, side_free_name
+
+    names = ("background", "body", "mirror_left", "mirror_right")
+    truth = np.array([0, 1, 2, 2, 3, 3])
+    pred = np.array([0, 1, 3, 2, 2, 1])  # one mirror swapped for the other, one read as body
+    conf = confusion_matrix(truth, pred, 4)
+    merged, kinds = merge_classes(conf, names)
+    assert kinds == ("background", "body", "mirror") and side_free_name("wheel") == "wheel"
+    assert merged.sum() == conf.sum() and merged[2, 2] == 3 and merged[2, 1] == 1
+    iou = per_class_iou(merged)
+    assert iou[2] == 3 / 4 and per_class_iou(conf)[2] == 1 / 3

@@ -14,7 +14,7 @@ import time
 import numpy as np
 import pytest
 
-from app.perception_worker import CNN_UNAVAILABLE, PerceptionUnavailable, PerceptionWorker, cnn_perception
+from app.perception_worker import PerceptionUnavailable, PerceptionWorker, check_cnn_weights, cnn_perception
 from perception.types import Detections
 
 K = 14
@@ -107,14 +107,28 @@ def test_a_frame_that_fails_is_reported_and_the_worker_goes_on():
     assert "cannot see frame 1" in results[1].error and failed == 1
 
 
-@pytest.mark.parametrize("factory, message", [(broken_factory, "FileNotFoundError: weights/seg.pt"),
-                                              (cnn_perception, CNN_UNAVAILABLE)])
-def test_a_perception_that_cannot_be_built_is_a_clear_error(factory, message):
+def test_a_perception_that_cannot_be_built_is_a_clear_error():
     async def main():
-        await PerceptionWorker(factory).start()
+        await PerceptionWorker(broken_factory).start()
 
-    with pytest.raises(PerceptionUnavailable, match=message.replace("(", r"\(").replace(")", r"\)")):
+    with pytest.raises(PerceptionUnavailable, match="FileNotFoundError: weights/seg.pt"):
         asyncio.run(main())
+
+
+def test_cnn_without_weights_names_the_missing_file_and_how_to_train_it(tmp_path):
+    cfg = tmp_path / "perception.yaml"
+    cfg.write_text(f"weights_dir: {tmp_path / 'nowhere'}\n")
+    missing = str(tmp_path / "nowhere" / "keypoints" / "best.pt")
+    with pytest.raises(PerceptionUnavailable, match="mavinspect train keypoints") as early:
+        check_cnn_weights(str(cfg))
+    assert missing in str(early.value)
+
+    async def main():
+        await PerceptionWorker(functools.partial(cnn_perception, None, str(cfg))).start()
+
+    with pytest.raises(PerceptionUnavailable, match="no trained weights") as late:
+        asyncio.run(main())
+    assert missing in str(late.value)
 
 
 def test_inference_does_not_block_the_event_loop():

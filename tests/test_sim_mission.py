@@ -81,8 +81,8 @@ def test_the_front_of_a_car_is_inspected_in_real_time_and_the_run_folder_is_comp
 
 
 @pytest.mark.parametrize("args, message", [
-    (("sim", "--perception", "cnn"), "not available yet: the CNN weights are not trained (issue 4)"),
-    (("fly", "--video", "udp://127.0.0.1:5600"), "not available yet: the CNN weights are not trained (issue 4)"),
+    (("sim", "--perception", "cnn"), "no trained weights"),
+    (("fly", "--video", "udp://127.0.0.1:5600"), "no trained weights"),
     (("fly", "--video", "udp://127.0.0.1:5600", "--perception", "oracle"), "exists only under `mavinspect sim`"),
 ])
 def test_unavailable_perception_is_refused_clearly_before_anything_starts(tmp_path, args, message):

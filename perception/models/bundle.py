@@ -53,10 +53,10 @@ class NetworkBundle:
     extra: dict = field(default_factory=dict)
 
 
-def load_bundle(weights_dir: str | Path, arch: str) -> NetworkBundle:
-    """The three trained networks under ``weights_dir``; a missing one raises MissingWeightsError."""
+def check_weights(weights_dir: str | Path, arch: str) -> dict[str, Path]:
+    """The checkpoint path of each network under ``weights_dir``; MissingWeightsError names a missing one."""
     weights_dir = Path(weights_dir)
-    nets = {}
+    paths = {}
     for sub, (kind, stage, what) in NETWORKS.items():
         path = weights_dir / sub / CHECKPOINT_NAME
         if not path.is_file():
@@ -65,6 +65,15 @@ def load_bundle(weights_dir: str | Path, arch: str) -> NetworkBundle:
                 f"{path}: no trained weights for {what} ({arch}); train them with `mavinspect train {kind}"
                 f"{stage_opt} --arch {arch} --data DATASET_DIR --out {weights_dir / sub}` (a dataset comes from "
                 f"`mavinspect dataset synth --out DATASET_DIR`), or set weights_dir in config/perception.yaml")
+        paths[sub] = path
+    return paths
+
+
+def load_bundle(weights_dir: str | Path, arch: str) -> NetworkBundle:
+    """The three trained networks under ``weights_dir``; a missing one raises MissingWeightsError."""
+    nets = {}
+    for sub, path in check_weights(weights_dir, arch).items():
+        kind, stage, what = NETWORKS[sub]
         ckpt = load_checkpoint(path)
         if ckpt["kind"] != kind or ckpt["meta"].get("stage", stage) != stage or ckpt["arch"] != arch:
             raise ValueError(f"{path}: holds a {ckpt['arch']} {ckpt['kind']} network of stage "

@@ -1,0 +1,126 @@
+"""The model card of a shipped weights folder, written from what training and evaluation recorded.
+
+``python -m perception.train.card weights/lite [--eval FILE.json ...] [--bench FILE.json]``
+reads, for each network sub-folder (``keypoints``, ``segmentation-stage1``,
+``segmentation-stage2``), its ``best.pt`` (command, data, epoch, held-out metrics)
+and ``log.jsonl`` (seed, threads, seconds per epoch), the ``dataset.json`` of the
+data it was trained on when that folder still exists, and any
+``mavinspect eval-perception`` / ``mavinspect bench perception`` results given, and
+writes ``MODEL_CARD.md`` next to them. Nothing in the card is typed by hand.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+NETWORKS = ("keypoints", "segmentation-stage1", "segmentation-stage2")
+
+
+def read_log(path: Path) -> list[dict]:
+    if not path.is_file():
+        return []
+    return [json.loads(line) for line in path.read_text(encoding="utf-8").splitlines() if line.strip()]
+
+
+def network_section(folder: Path) -> list[str]:
+    """The card's lines for one trained network."""
+    import torch  # noqa: F401  (the checkpoint reader needs it)
+
+    from perception.models.checkpoint import load_checkpoint
+
+    ckpt = load_checkpoint(folder / "best.pt")
+    meta, log = ckpt["meta"], read_log(folder / "log.jsonl")
+    start = next((r for r in log if r.get("event") == "start"), {})
+    epochs = [r for r in log if r.get("event") == "epoch"]
+    params = sum(v.numel() for k, v in ckpt["state_dict"].items() if not k.endswith(("running_mean", "running_var",
+                                                                                     "num_batches_tracked")))
+    size_kb = (folder / "best.pt").stat().st_size / 1024
+    lines = [f"### {folder.name}", "",
+             f"- command: `{meta.get('command') or start.get('command', '?')}`",
+             f"- architecture: {ckpt['arch']} {ckpt['kind']}, {params:,} parameters, input "
+             f"{ckpt['input_size'][0]}x{ckpt['input_size'][1]} px, file {size_kb:.0f} KiB",
+             f"- outputs: {', '.join(ckpt['names'])}",
+             f"- seed {start.get('seed', '?')}, {start.get('threads', '?')} torch thread(s), device "
+             f"{start.get('device', '?')}, world size {start.get('world_size', '?')}",
+             f"- training time: {sum(r.get('seconds', 0.0) for r in epochs) / 60:.1f} min over {len(epochs)} "
+             f"epoch(s) (sum of the epochs' wall time in log.jsonl, on a shared 2-core CPU)",
+             f"- best epoch {meta.get('epoch')}: {held_out_line(meta)}"]
+    split = meta.get("split") or {}
+    if split:
+        lines.append(f"- split: {split.get('train_samples')} training samples, {split.get('val_samples')} held-out "
+                     f"samples of {len(split.get('val_cars', []))} held-out random cars")
+    for data in meta.get("data", []):
+        lines.append(f"- data: {dataset_line(Path(data))}")
+    return lines + [""]
+
+
+def held_out_line(meta: dict) -> str:
+    metrics = meta.get("metrics") or {}
+    shown = {k: v for k, v in metrics.items() if isinstance(v, (int, float))}
+    return ", ".join(f"{k} {v:.3f}" for k, v in shown.items()) or "(no metrics recorded)"
+
+
+def dataset_line(folder: Path) -> str:
+    info_path = folder / "dataset.json"
+    if not info_path.is_file():
+        return f"{folder} (no longer on this machine)"
+    info = json.loads(info_path.read_text(encoding="utf-8"))
+    return (f"`{info.get('command', '?')}` ({info.get('written', info.get('count'))} images, seed "
+            f"{info.get('seed')}; the 12 evaluation cars are never in it)")
+
+
+def results_section(title: str, path: Path, keys: tuple[str, ...]) -> list[str]:
+    result = json.loads(path.read_text(encoding="utf-8"))
+    lines = [f"### {title}: `{path.name}`", ""]
+    if result.get("command"):
+        lines.append(f"- command: `{result['command']}`")
+    for key in keys:
+        if key in result:
+            lines.append(f"- {key}: {json.dumps(result[key], default=str)}")
+    return lines + [""]
+
+
+def write_card(weights: Path, evals: list[Path], bench: Path | None) -> Path:
+    lines = [f"# Model card: `{weights}`", "",
+             "The CNN perception's trained networks (issue 4). Written by "
+             f"`python -m perception.train.card {weights}` from the checkpoints and logs; do not edit.", "",
+             "## Networks", ""]
+    for name in NETWORKS:
+        if (weights / name / "best.pt").is_file():
+            lines += network_section(weights / name)
+        else:
+            lines += [f"### {name}", "", "- not trained", ""]
+    if evals or bench:
+        lines += ["## Results", ""]
+    for path in evals:
+        lines += results_section("held-out evaluation", path, ("pck", "mean_iou", "pixel_accuracy",
+                                                               "per_class_iou", "acceptance", "by_fusion", "data"))
+    if bench:
+        lines += results_section("speed", bench, ("lite", "paper", "machine"))
+    out = weights / "MODEL_CARD.md"
+    out.write_text("\n".join(lines), encoding="utf-8")
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m perception.train.card", description=__doc__.split("\n")[0])
+    ap.add_argument("weights", type=Path, help="the weights folder, e.g. weights/lite")
+    ap.add_argument("--eval", type=Path, nargs="*", default=[], help="mavinspect eval-perception results")
+    ap.add_argument("--bench", type=Path, help="mavinspect bench perception results")
+    args = ap.parse_args(argv)
+    for path in [*args.eval, *([args.bench] if args.bench else [])]:
+        if not path.is_file():
+            print(f"{path}: no such file", file=sys.stderr)
+            return 2
+    if not args.weights.is_dir():
+        print(f"{args.weights}: no such folder", file=sys.stderr)
+        return 2
+    print(write_card(args.weights, args.eval, args.bench))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
