@@ -5,9 +5,10 @@ image sequences reports mean IoU with and without fusion." Each sequence is one
 car in one scene, seen in ``F`` consecutive frames (at the camera rate, 30 Hz, or
 ``--frame-period-s``) by a camera moving like the drone's during servoing:
 
-- start: a random azimuth, a height of 0.5-3.5 m and 1-5 car half-lengths from
-  the footprint (inside ``sitl.viewpoints``' oblique ranges), the camera yawed at
-  an aim point in the central half of the car's box;
+- start: a random azimuth, a height of 0.5-3.5 m and 0.4-2.5 car half-lengths
+  (~1-6 m) from the footprint (the mission's ellipse is 2 m out; inside
+  ``sitl.viewpoints``' oblique ranges), the camera yawed at an aim point in the
+  central half of the car's box;
 - travel: a constant speed of 0.2-1.0 m/s (at most 30 % of it vertical), the
   direction of travel turning at up to 30 deg/s (an arc);
 - heading: the drone re-aims its yaw at the car's bearing plus a slow wander of
@@ -56,7 +57,7 @@ class PathRanges:
     """How a sequence's camera moves (module docstring); units in the names."""
 
     start_height_m: tuple[float, float] = (0.5, 3.5)
-    start_distance_half_lengths: tuple[float, float] = (1.0, 5.0)
+    start_distance_half_lengths: tuple[float, float] = (0.4, 2.5)  # ~1-6 m: the mission flies 2 m out
     speed_m_s: tuple[float, float] = (0.2, 1.0)
     vertical_fraction: float = 0.3  # |vertical speed| <= this fraction of the speed
     turn_rate_deg_s: float = 30.0  # of the direction of travel
