@@ -286,7 +286,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sequences", type=int, default=None, metavar="N",
                    help="instead: N image sequences, one car each (docs/dataset-format.md)")
     p.add_argument("--frames", type=int, default=None, metavar="F", help="frames per sequence (default 20)")
-    p.add_argument("--frame-period-s", type=float, default=None, help="between frames (default 1 / camera rate_hz)")
+    p.add_argument("--frame-period-s", type=float, default=None, metavar="P",
+                   help="seconds between frames (default 1 / camera rate_hz)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--cars", nargs="*", metavar="CAR", help="use these cars (names or YAML paths)")
     p.add_argument("--exclude", nargs="*", metavar="CAR", default=[], help="leave these cars out")

@@ -5,7 +5,10 @@ every ``views_per_car`` images; clutter in some scenes) from the paper's
 viewpoint grid plus oblique and close-up views (sec. 7.1.2, ``sitl.viewpoints``),
 and writes RGB images, instance-label PNGs and one JSON line per image. The
 format is documented in ``docs/dataset-format.md``; :func:`read_samples` and
-:func:`read_info` read it back.
+:func:`read_info` (``sitl.dataset_io``) read it back. Image sequences
+(``--sequences``) are ``sitl.dataset_sequences``; they share this module's car
+pool, scene building (:func:`open_block`) and per-sample rendering
+(:func:`render_sample`).
 
 Deterministic for a seed: every car block and every view draws from its own
 stream ``np.random.default_rng([seed, stream, index])``, so the same command
