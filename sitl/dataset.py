@@ -388,5 +388,6 @@ def synth_main(args) -> int:
     return 0
 
 
-__all__ = ["CarPool", "FORMAT_VERSION", "MAX_COUNT", "Progress", "VIEWS_PER_CAR", "dataset_camera",
-           "read_info", "read_samples", "synth_main", "synthesize"]
+__all__ = ["BlockScene", "CarPool", "DEFAULT_COUNT", "FORMAT_VERSION", "MAX_COUNT", "Progress", "VIEWS_PER_CAR",
+           "dataset_camera", "open_block", "read_info", "read_samples", "render_sample", "synth_main", "synthesize",
+           "write_blocks"]
