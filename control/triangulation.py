@@ -140,15 +140,15 @@ def triangulate_views(camera: PinholeCamera, T_world_cams: Sequence[Pose], uv,
 
 def _solve_views(T_cw: list[Pose], x: np.ndarray) -> np.ndarray:
     """DLT with two rows per view, then Gauss-Newton on the normalised reprojection error."""
-    P = np.array([T.as_matrix()[:3] for T in T_cw])  # (V, 3, 4)
+    R = np.array([T.R for T in T_cw])
+    t = np.array([T.t for T in T_cw])
+    P = np.concatenate([R, t[:, :, None]], axis=2)  # (V, 3, 4)
     A = np.concatenate([x[:, :1] * P[:, 2] - P[:, 0], x[:, 1:] * P[:, 2] - P[:, 1]])  # (2V, 4)
     A /= np.linalg.norm(A, axis=1, keepdims=True)
-    h = np.linalg.svd(A)[2][-1]
+    h = np.linalg.svd(A, full_matrices=False)[2][-1]
     if abs(h[3]) < 1e-12:
         return np.full(3, np.nan)
     X = h[:3] / h[3]
-    R = np.array([T.R for T in T_cw])
-    t = np.array([T.t for T in T_cw])
     for _ in range(GAUSS_NEWTON_ITERATIONS):
         p = np.einsum("vij,j->vi", R, X) + t
         z = np.where(np.abs(p[:, 2]) < 1e-9, 1e-9, p[:, 2])
@@ -166,10 +166,15 @@ def _solve_views(T_cw: list[Pose], x: np.ndarray) -> np.ndarray:
 
 def _view_errors(camera: PinholeCamera, T_cw: list[Pose], X: np.ndarray, uv: np.ndarray):
     """Per-view reprojection error (px) and depth (m) of one point."""
-    Xs = np.tile(X, (len(T_cw), 1))
-    reproj = np.array([_reprojection_px(camera, T, Xs[:1], uv[i:i + 1])[0] for i, T in enumerate(T_cw)])
-    depth = np.array([T.apply(X[None])[0, 2] for T in T_cw])
-    return reproj, depth
+    R = np.array([T.R for T in T_cw])
+    p = np.einsum("vij,j->vi", R, X) + np.array([T.t for T in T_cw])  # (V, 3) in each camera
+    if np.any(camera.distortion):
+        reproj = np.array([_reprojection_px(camera, T, X[None], uv[i:i + 1])[0] for i, T in enumerate(T_cw)])
+    else:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            proj, _ = camera.project(p)
+        reproj = np.linalg.norm(proj - uv, axis=1)
+    return reproj, p[:, 2]
 
 
 def _widest_angle_deg(centres: np.ndarray, X: np.ndarray) -> float:
