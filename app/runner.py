@@ -8,11 +8,13 @@ Tasks of one ``asyncio.TaskGroup``:
   lower-priority process: app/perception_worker.py, where the newest frame wins again);
 - detections: each result's capture stamp is mapped onto the runner's clock
   (``runner_parts.ClockMap``) and paired with the odometry at that time (``PoseHistory``);
+  a simulated perception latency holds results back (``DelayLine``, ``perception_delay_s``);
 - ticks: the mission steps at ``tick_hz`` on its own thread (app/mission_tick.py: observation,
   safety filter, actions), so a hung mission never stops the setpoint stream;
 - setpoints: ``SetpointStreamer`` at >= 20 Hz with its watchdog (stale command -> zero, event);
-- watcher: telemetry into the pose history, flight-mode changes, battery, link loss, a stalled
-  mission, the run's time limit.
+- watcher: telemetry into the pose history, then ``runner_parts.TelemetryWatch``: flight-mode
+  changes, battery, link loss, a stalled mission, the run's time limit;
+- the mission's hull estimate is logged (a ``hull`` event) each time it changes (``HullLog``).
 
 Failures the mission handles itself (state ABORT, then land): vehicle left offboard, low
 battery, a short link drop. Failures the runner handles (:meth:`RealtimeRunner.emergency`:
@@ -29,7 +31,7 @@ import logging
 import math
 import time
 from dataclasses import dataclass
-from typing import Callable, Protocol
+from typing import Callable
 
 import numpy as np
 
@@ -39,10 +41,10 @@ from control.types import PoseNed
 from mission.observation import Action, MaskMeasurement
 
 from .mission_tick import (HullLog, ReasonLog, build_observation, part_entries, percentile_ms, perform_action,
-                           safe_command, tick_record)
+                           planned_parts, safe_command, tick_record)
 from .perception_worker import PerceptionUnavailable, PerceptionWorker
-from .runner_parts import (ClockMap, FrameRecorderThread, MissionThread, PoseHistory, SetpointStreamer, SignalAborts,
-                           TelemetryWatch)
+from .runner_parts import (ClockMap, DelayLine, FrameRecorderThread, MissionThread, PoseHistory, SetpointStreamer,
+                           SignalAborts, TelemetryWatch, TruthMonitor)
 from .status import StatusLine, status_text
 from .telemetry import LinkFlightMode
 
@@ -65,16 +67,8 @@ class RunnerConfig:
     record_video: bool = True
     video_fps: float = 30.0  # frame rate written into video.avi (the camera's)
     video_latency_s: float = 0.0  # known capture-to-send delay of the camera (the simulator's camera.latency_s)
-
-
-class TruthMonitor(Protocol):
-    """Ground truth a simulated run has (app/mission_cmd.py builds one from the simulator)."""
-
-    def score(self, frame_index: int, part: str, area_target_pct: float) -> dict | None: ...
-
-    def pose_and_clearance(self, frame_index: int | None) -> tuple[PoseNed | None, float | None]: ...
-
-    def pop_events(self) -> list[dict]: ...  # simulator events, ``time_s`` in simulation seconds
+    perception_delay_s: float = 0.0  # a latency to simulate: results reach the mission this long after the
+    #   frame's nominal arrival (capture + video_latency_s), as in lockstep (the oracle's latency_s)
 
 
 class RealtimeRunner:
@@ -97,6 +91,8 @@ class RealtimeRunner:
         self._emergency_task: asyncio.Task | None = None
         self.worker: PerceptionWorker | None = None
         self.detections = None  # newest, stamps on the runner clock
+        delay = cfg.video_latency_s + cfg.perception_delay_s if cfg.perception_delay_s > 0 else 0.0
+        self.delayed = DelayLine(delay)  # results not yet due for the mission
         self.det_by_index: dict[int, object] = {}
         self.frames: dict[int, object] = {}
         self.recorder: FrameRecorderThread | None = None
@@ -232,8 +228,14 @@ class RealtimeRunner:
             self.det_by_index[det.frame_index] = det
             while len(self.det_by_index) > self.cfg.keep_frames:
                 self.det_by_index.pop(next(iter(self.det_by_index)))
-            if self.detections is None or det.frame_index > self.detections.frame_index:
-                self.detections = det
+            self.delayed.push(det)
+            self._deliver()
+
+    def _deliver(self) -> None:
+        """The newest result now due becomes the mission's (an older frame never replaces a newer one)."""
+        det = self.delayed.ready(self.now())
+        if det is not None and (self.detections is None or det.frame_index > self.detections.frame_index):
+            self.detections = det
 
     async def _ticks(self) -> None:
         period, next_s, last_s = 1.0 / self.cfg.tick_hz, self.now(), None
@@ -246,6 +248,7 @@ class RealtimeRunner:
             await asyncio.sleep(max(0.0, next_s - self.now()))
 
     async def _tick(self, now: float, dt_s: float) -> None:
+        self._deliver()
         tel = self.link.telemetry()
         det = self.detections
         pose_cap = None if det is None else self.history.at(det.stamp_s)
@@ -307,7 +310,7 @@ class RealtimeRunner:
             self.event({"t_s": now, "kind": "capture_failed", "part": part, "frame_index": index,
                         "error": "the frame is no longer kept"})
             return
-        target = _target_area(self.mission.plan, part)
+        target = next(p.area_target_pct for p in planned_parts(self.mission.plan) if p.name == part)
         iid = self.mission.plan.category.instance_id(part)
         mask = None if det is None else det.mask_of(iid)
         m = None if mask is None else MaskMeasurement.of(mask, self.camera)
@@ -365,10 +368,6 @@ class RealtimeRunner:
             "captured": list(getattr(getattr(self.mission, "progress", None), "captured", [])),
             "skipped": list(getattr(getattr(self.mission, "progress", None), "skipped", [])),
         }
-
-
-def _target_area(plan, part: str) -> float:
-    return next(float(p.area_pct) for s in plan.sides for p in s.parts if p.name == part)
 
 
 def _outcome_of(mission) -> str:

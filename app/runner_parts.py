@@ -17,6 +17,8 @@
   changes, link loss and regain, low battery; a link silent too long, a stalled mission, the
   time limit), as events and the reason for an emergency.
 - :class:`SignalAborts`: SIGINT and SIGTERM as operator aborts while a run flies.
+- :class:`DelayLine`: perception results held back by a latency to simulate (the oracle's).
+- :class:`TruthMonitor`: the ground truth a simulated run gives the runner (a Protocol).
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ import queue
 import signal
 import threading
 import time
-from typing import Callable
+from typing import Callable, Protocol
 
 import numpy as np
 
@@ -36,6 +38,16 @@ from control.geometry import wrap_angle
 from control.types import PoseNed, VelocityBodyFrd
 
 from .telemetry import LinkFlightMode, VehicleTelemetry
+
+
+class TruthMonitor(Protocol):
+    """Ground truth a simulated run has (app/mission_cmd.py builds one from the simulator)."""
+
+    def score(self, frame_index: int, part: str, area_target_pct: float) -> dict | None: ...
+
+    def pose_and_clearance(self, frame_index: int | None) -> tuple[PoseNed | None, float | None]: ...
+
+    def pop_events(self) -> list[dict]: ...  # simulator events, ``time_s`` in simulation seconds
 
 
 class PoseHistory:
@@ -351,3 +363,30 @@ class SignalAborts:
         loop = asyncio.get_running_loop()
         while self._installed:
             loop.remove_signal_handler(self._installed.pop())
+
+
+class DelayLine:
+    """Results (anything with ``stamp_s``) held until ``delay_s`` after their stamp: a perception latency
+    to simulate on top of the real one (the oracle computes at once; ``OracleNoise.latency_s``).
+
+    ``push(item)`` in arrival order; ``ready(now_s)`` -> the newest item now due (None when none is).
+    With ``delay_s`` 0 an item is due as soon as it is pushed (its stamp is in the past).
+    """
+
+    def __init__(self, delay_s: float = 0.0):
+        if not (math.isfinite(delay_s) and delay_s >= 0.0):
+            raise ValueError(f"DelayLine: delay_s must be a finite number >= 0, got {delay_s!r}")
+        self.delay_s = float(delay_s)
+        self._items: collections.deque = collections.deque()
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def push(self, item) -> None:
+        self._items.append(item)
+
+    def ready(self, now_s: float):
+        out = None
+        while self._items and self._items[0].stamp_s + self.delay_s <= now_s:
+            out = self._items.popleft()
+        return out

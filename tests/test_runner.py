@@ -27,7 +27,7 @@ from app.link_mavsdk import MavsdkLink
 from app.mission_tick import HullLog, ReasonLog, part_entries
 from app.runlog import RunFolder, read_jsonl
 from app.runner import RealtimeRunner, RunnerConfig
-from app.runner_parts import ClockMap, MissionThread, PoseHistory, SetpointStreamer, TelemetryWatch
+from app.runner_parts import ClockMap, DelayLine, MissionThread, PoseHistory, SetpointStreamer, TelemetryWatch
 from app.status import StatusLine
 from app.telemetry import LinkFlightMode, VehicleTelemetry
 from app.video import Frame
@@ -165,6 +165,51 @@ def test_the_watcher_logs_changes_once_and_asks_for_an_emergency_in_order():
     events, reason = w.step(5.5, _tel(LinkFlightMode.OFFBOARD), "SIDE_PBVS", None)
     assert [e["kind"] for e in events] == ["link_regained"] and reason is None
     assert w.step(100.5, _tel(LinkFlightMode.OFFBOARD), "SIDE_PBVS", None)[1] == "time limit 100 s"
+
+
+@dataclasses.dataclass(frozen=True)
+class _Result:
+    frame_index: int
+    stamp_s: float
+
+
+def test_the_delay_line_holds_results_until_due_and_gives_the_newest():
+    line = DelayLine(0.2)
+    for i in range(4):
+        line.push(_Result(i, 0.1 * i))
+    assert line.ready(0.19) is None
+    assert line.ready(0.41) == _Result(2, 0.2)  # 0, 1 and 2 were due: the newest of them
+    assert len(line) == 1 and line.ready(1.0) == _Result(3, 0.30000000000000004) and line.ready(2.0) is None
+    assert DelayLine(0.0).ready(0.0) is None
+    with pytest.raises(ValueError, match="delay_s"):
+        DelayLine(-0.1)
+
+
+@pytest.mark.parametrize("delay_s, given_at", [(0.0, {0.01: 0, 0.11: 1, 0.21: 2, 0.5: 2}),
+                                                (0.2, {0.01: None, 0.11: None, 0.19: None, 0.21: 0, 0.31: 1,
+                                                       0.41: 2})])
+def test_the_runner_gives_the_mission_results_a_simulated_latency_later(delay_s, given_at):
+    """perception_delay_s (the oracle's latency) counts from the frame's nominal arrival (capture +
+    video_latency_s), as in lockstep; 0 gives each result the moment it comes. Frame i is captured at
+    0.1 i - 0.05 s and its result comes at 0.1 i s."""
+    class Link:
+        async def send_velocity_body(self, cmd):
+            pass
+
+    class Mission:
+        cfg = load_mission()[1]
+
+    clock = {"t": 0.0}
+    runner = RealtimeRunner(Link(), None, None, Mission(), None, None, None, clock=lambda: clock["t"],
+                            cfg=RunnerConfig(video_latency_s=0.05, perception_delay_s=delay_s))
+    pushed = 0
+    for t, expected in sorted(given_at.items()):
+        clock["t"] = t
+        while pushed <= 2 and 0.1 * pushed <= t:
+            runner.delayed.push(_Result(pushed, 0.1 * pushed - 0.05))
+            pushed += 1
+        runner._deliver()
+        assert (None if runner.detections is None else runner.detections.frame_index) == expected, t
 
 
 def test_summary_parts_prefer_the_truth_and_list_every_planned_part():
