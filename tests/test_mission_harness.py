@@ -75,8 +75,8 @@ class Doubles:
         n = len(uv_a)
         return FakeTriangulation(np.tile(T_WORLD_CAR.t, (n, 1)), np.full(n, self.tri_ok), np.zeros(n))
 
-    def induce(self, points, method, rng):
-        self.induce_calls.append({"points": dict(points), "method": method})
+    def induce(self, points, method, rng, weights=None):
+        self.induce_calls.append({"points": dict(points), "method": method, "weights": weights})
         if self.induce_error:
             raise ValueError(self.induce_error)
         return self.induction

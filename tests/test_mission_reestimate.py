@@ -118,3 +118,56 @@ def test_induction_weights_let_good_points_outvote_a_bad_one(template):
                                     weights={"mirror_r": 1e-3})
     err = [np.linalg.norm(i.T_world_template.t - T_WORLD_CAR.t) for i in (plain, weighted)]
     assert err[1] < 0.01 < err[0]
+
+
+# --- the mission's use of it (kinematic bench of tests/test_mission_harness.py) ----------------
+
+
+class ViewsDouble:
+    """A triangulate_views double: the scene's car centre, parallax growing with the views' spread."""
+
+    def __init__(self):
+        self.calls = []
+
+    def __call__(self, camera, Ts, uv):
+        from types import SimpleNamespace
+        from test_mission_harness import T_WORLD_CAR
+        self.calls.append(len(Ts))
+        spread = max(np.linalg.norm(a.t - b.t) for a in Ts for b in Ts)
+        return SimpleNamespace(point_world=T_WORLD_CAR.t.copy(), ok=True, n_views=len(Ts),
+                               parallax_deg=10.0 * spread)
+
+
+def bench_with_views(**induction):
+    import dataclasses
+    from test_mission_harness import Bench, Doubles
+    doubles, views = Doubles(), ViewsDouble()
+    controllers = doubles.controllers
+    doubles.controllers = lambda: dataclasses.replace(controllers(), triangulate_views=views)
+    return Bench(doubles=doubles, induction=induction), views
+
+
+def test_the_mission_refines_its_keypoints_from_their_sightings_and_reinduces():
+    b, views = bench_with_views(refine_every_s=1.0, refine_spacing_m=0.1, refine_min_views=3,
+                                reestimate_min_parallax_deg=0.0)
+    b.run_to_state("SIDE_PBVS")
+    first = set(b.doubles.induce_calls[0]["points"])
+    b.run_until(lambda o: any(e.kind == "reinduced" for e in o.events), max_s=60.0)
+    event = b.events("reinduced")[0]
+    assert event.data["refined"] and set(event.data["refined"]) <= first and event.data["added"] == []
+    assert min(views.calls) >= 3  # only keypoints with three sightings or more were solved
+    tracks = b.mission.tracks
+    assert all(tracks.quality[n] > 0 for n in event.data["refined"])
+    assert b.doubles.induce_calls[-1]["weights"] is None  # weight_parallax_deg 0: no weights
+
+
+def test_refinement_is_off_without_a_period_and_weights_follow_the_quality():
+    b, views = bench_with_views(refine_every_s=0.0)
+    b.run_to_state("PART_IBVS", max_s=120.0)
+    b.run_until(lambda o: b.time_s > 40.0, max_s=60.0)
+    assert views.calls == [] and not any(e.data.get("refined") for e in b.events("reinduced"))
+    b, _ = bench_with_views(weight_parallax_deg=20.0)
+    b.run_to_state("SIDE_PBVS")
+    w = b.doubles.induce_calls[0]["weights"]
+    assert w is not None and set(w) == set(b.doubles.induce_calls[0]["points"])
+    assert all(0.0 < v <= 1.0 for v in w.values())
