@@ -159,4 +159,6 @@ def format_table(summary: dict) -> str:
                  f"image, collisions {summary['collisions']}, min clearance "
                  f"{_fmt(summary['min_clearance_m'], '.2f')} m, completed runs {summary['completed_runs']}/"
                  f"{len(summary['runs'])}")
+    noise = {k: v for k, v in (summary.get("oracle_noise") or {}).items() if v}
+    lines.append("oracle noise: " + (", ".join(f"{k} {v:g}" for k, v in noise.items()) if noise else "none"))
     return "\n".join(lines)

@@ -74,11 +74,12 @@ def _stamp_delays_s(run: Path) -> list[float]:
     return [t["t_s"] - t["frame_stamp_s"] for t in ticks if t.get("frame_stamp_s") is not None]
 
 
-def test_eval_flies_every_run_with_the_noise_given(tmp_path):
+def test_eval_flies_every_run_with_the_noise_given(tmp_path, capsys):
     out = tmp_path / "eval"
     # 8 simulated seconds are not a whole mission: the run ends at max_time_s, so eval exits 1
     assert main(["eval", "--out", str(out), "--cars", "suv_a", "--jobs", "1", "--sides", "front", *TINY,
                  "--max-time", "8", "--oracle-noise", "1.5", "--oracle-drop", "0.1", "--oracle-latency", "0.2"]) == 1
+    assert "oracle noise: keypoint_px_std 1.5, drop_prob 0.1, latency_s 0.2" in capsys.readouterr().out
     summary = json.loads((out / "summary.json").read_text())
     assert summary["oracle_noise"] == {"keypoint_px_std": 1.5, "mask_erode_dilate_px": 0, "drop_prob": 0.1,
                                        "part_drop_prob": 0.0, "latency_s": 0.2}
