@@ -61,13 +61,13 @@ def fusion_choice(args) -> bool | None:
     return None if value is None else value == "on"
 
 
-def perception_factory(name: str, truth_url: str | None, fusion: bool | None = None):
+def perception_factory(name: str, truth_url: str | None, fusion: bool | None = None, noise=None):
     """The picklable factory of the worker's perception; a clear error when it is not available."""
     if name == "oracle":
         if truth_url is None:
             raise MissionCommandError("--perception oracle needs the simulator's ground truth: it exists only "
                                       "under `mavinspect sim` (use --perception cnn on a real drone)")
-        return functools.partial(stream_oracle, truth_url)
+        return functools.partial(stream_oracle, truth_url, noise)  # noise: OracleNoise or None
     if name == "cnn":
         try:
             check_cnn_weights()  # the networks themselves load in the worker process
@@ -291,19 +291,21 @@ def cmd_sim(args) -> int:
     sim_cfg = load_sim_config(getattr(args, "config", None))
     ports = SimPorts.free()
     truth_url = f"http://127.0.0.1:{ports.truth}/truth" if args.perception == "oracle" else None
-    factory = perception_factory(args.perception, truth_url, fusion_choice(args))  # fails fast, before the simulator starts
+    noise = getattr(args, "oracle_noise", None)  # app/cli.py: --oracle-noise/-drop/-latency (None: none given)
+    factory = perception_factory(args.perception, truth_url, fusion_choice(args), noise)  # fails fast, before the simulator starts
     car_model = build_car(load_car(args.car))
     mission, camera = _mission(sim_cfg.camera, args.seed, getattr(args, "mission", None))
     start = draw_start(car_model, args.seed, sim_cfg.camera, altitude_m=mission.cfg.takeoff.altitude_m)
     child_cfg = child_sim_config(sim_cfg, ports)
     safety_cfg = default_safety(sim_cfg)  # the simulated drone's collision sphere, as the lockstep runner
-    runner_cfg = RunnerConfig(video_fps=sim_cfg.camera.rate_hz, video_latency_s=sim_cfg.camera.latency_s)
+    runner_cfg = RunnerConfig(video_fps=sim_cfg.camera.rate_hz, video_latency_s=sim_cfg.camera.latency_s,
+                              perception_delay_s=0.0 if noise is None else noise.latency_s)
     car_name = Path(args.car).stem if args.car.endswith((".yaml", ".yml")) else args.car
     out = Path(args.out) if args.out else default_run_dir(car_name, args.seed)
     run = RunFolder(out, mode="realtime", car=car_name, seed=args.seed, perception=args.perception,
                     config=_config_record(args, sim=child_cfg, start_ned_yaw_rad=start, ports=ports,
                                           mission_plan=mission.plan, mission=mission.cfg, safety=safety_cfg,
-                                          runner=runner_cfg, perception={"name": args.perception}))
+                                          runner=runner_cfg, perception={"name": args.perception, "noise": noise}))
     (run.path / "sim_config.yaml").write_text(yaml.safe_dump(_config_record(args, sim=child_cfg)["sim"]))
     child = SimChild(args.car, start, args.seed, run.path / "sim_config.yaml", ports, run.path / "sim_events.jsonl",
                      run.path / "sim_serve.log", truth=truth_url is not None)

@@ -33,6 +33,10 @@ class TrainConfig:
     stage1_classes: str = "car"  # stage 1 targets: "car" (car vs background) or "parts"
     pad_frac: float = 0.1  # the crop's padding (as inference's perception.models.common.square_box)
     sigma_cells: float = 1.0  # keypoint heatmap Gaussian, in heatmap cells
+    # Keypoint loss: each heatmap cell's squared error weighs 1 + fg_weight x its target, so the few
+    # cells near a keypoint are not drowned by the zeros (measured here: with 0, one epoch of 11.8 k
+    # crops left the heatmap peaks at ~0.02 and PCK@0.1 at 0.15: the net had learnt "all zeros").
+    fg_weight: float = 10.0
     max_steps_per_epoch: int | None = None  # smoke runs: stop each epoch after this many steps
     progress: bool = True
     command: str = ""  # the command line, recorded in the checkpoints and the log
@@ -65,6 +69,8 @@ class TrainConfig:
             bad("--lr", f"must be in (0, 1), got {self.lr!r}")
         if not 0 <= self.val_fraction < 1:
             bad("--val-fraction", f"must be in [0, 1), got {self.val_fraction!r}")
+        if not 0 <= self.fg_weight <= 1000:
+            bad("--fg-weight", f"must be in [0, 1000], got {self.fg_weight!r}")
         if self.class_weighting not in CLASS_WEIGHTINGS:
             bad("--class-weighting", f"must be one of {', '.join(CLASS_WEIGHTINGS)}, got {self.class_weighting!r}")
         if self.stage1_classes not in ("car", "parts"):

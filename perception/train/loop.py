@@ -170,6 +170,7 @@ def loss_of(cfg: TrainConfig, output, batch: dict, weights: np.ndarray | None) -
         w = None if weights is None else torch.as_tensor(weights, dtype=torch.float32, device=output.device)
         return F.cross_entropy(output, batch["target"], weight=w)
     target, kw = batch["heatmaps"], batch["weights"][:, :, None, None]
+    kw = kw * (1.0 + cfg.fg_weight * target)  # the cells near a keypoint count more (TrainConfig.fg_weight)
     return sum((kw * (o - target) ** 2).mean() for o in output)
 
 
@@ -253,6 +254,7 @@ def _meta(cfg: TrainConfig, weights, state: dict, summary: dict, split: dict) ->
             "train_config": asdict(cfg)}
     if cfg.kind == "keypoints":
         meta["sigma_cells"] = cfg.sigma_cells
+        meta["fg_weight"] = cfg.fg_weight
     else:
         meta["stage1_classes"] = cfg.stage1_classes if cfg.stage == 1 else None
     if weights is not None:
