@@ -26,7 +26,7 @@ def test_shipped_plan_is_the_default_plan_of_the_design():
                      "right": {"wheel_rf": 10.0, "wheel_rb": 10.0, "mirror_r": 1.0}}
     assert [p.name for p in plan.side("back").available] == ["taillight_l", "taillight_r"]
     # tighter than the evaluation's 25 % A* so that the mean |A - A*| stays near 0.1 % (issue 3)
-    assert (cfg.part_ibvs.centroid_tol_pct, cfg.part_ibvs.area_tol_pct) == (5.0, 4.0)
+    assert (cfg.part_ibvs.centroid_tol_pct, cfg.part_ibvs.area_tol_pct) == (5.0, 3.0)
     assert cfg.landing.behaviour == "land" and cfg.stereo.baselines_m[0] > 0
     assert plan.neighbours("front") == ("right", "left")
     assert plan.template_file == "templates/car_template.yaml"

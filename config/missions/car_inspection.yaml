@@ -45,11 +45,12 @@ config:
               ellipse_margin_m: 2.0, timeout_s: 60.0}
   side_ibvs: {enabled: true, centroid_tol_pct: 10.0, area_tol_pct: 20.0, converged_frames: 5,
               min_mask_px: 200, timeout_s: 20.0}
-  # Part-IBVS converged: centroid within 5 % of the half-image, |A - A*| < 4 % A*, 5 frames running
-  # (the evaluation allows 25 %; 4 % keeps the mean |A - A*| near 0.1 % of the image: wheels
-  # approach fast and settle from above, so a loose band captures them ~5 % too big).
+  # Part-IBVS converged: centroid within 5 % of the half-image, |A - A*| < 3 % A*, 5 frames running
+  # (the evaluation allows 25 %; wheels approach fast and settle from above, so a loose band
+  # captures them too big: with 4 % they came at ~10.3 %, with 3 % at ~10.2 %, the same mission
+  # time; mean |A - A*| 0.150 -> 0.11 % of the image on suv_b, coupe, pickup_b).
   # min_mask_px 5: a mirror seen from its side's vantage is ~7 px at 320x240 (~27 at 640x480).
-  part_ibvs: {enabled: true, centroid_tol_pct: 5.0, area_tol_pct: 4.0, converged_frames: 5,
+  part_ibvs: {enabled: true, centroid_tol_pct: 5.0, area_tol_pct: 3.0, converged_frames: 5,
               min_mask_px: 5, timeout_s: 40.0, approach_gain_per_s: 0.8, approach_min_speed_m_s: 0.1,
               relax_after_s: 25.0, relaxed_area_tol_pct: 15.0}
   capture: {hold_s: 0.5, timeout_s: 5.0}
