@@ -145,7 +145,8 @@ def cmd_replay(args) -> int:
     from app.replay import format_summary, replay_run
 
     result = replay_run(Path(args.run_dir), perception=args.perception, out_dir=args.out,
-                        noise_overrides=oracle_overrides(args))
+                        noise_overrides=oracle_overrides(args), fusion=args.fusion,
+                        perception_config=args.perception_config)
     print(format_summary(result))
     return 0
 
@@ -191,6 +192,13 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", metavar="FILE", help="simulator YAML (default: config/sim.yaml)")
 
 
+def _add_cnn_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--fusion", choices=("on", "off"), default=None,
+                   help="CNN perception: multiview fusion of the part probabilities (default: config/perception.yaml)")
+    p.add_argument("--perception-config", metavar="FILE", default=None,
+                   help="CNN perception YAML: arch, weights_dir, threads (default: config/perception.yaml)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="mavinspect", description=__doc__.splitlines()[0])
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
@@ -206,6 +214,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--config", metavar="FILE", help="simulator YAML (default: config/sim.yaml)")
     sim.add_argument("--mission", metavar="FILE", help="mission YAML (default: config/missions/car_inspection.yaml)")
     _add_oracle_options(sim)
+    _add_cnn_options(sim)
     simsub = sim.add_subparsers(dest="sim_command", metavar="SUBCOMMAND")
 
     p = simsub.add_parser("snapshot", help="write what the drone's camera sees at a pose")
@@ -264,6 +273,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--perception", default="oracle", choices=("oracle", "cnn"),
                    help="oracle: re-render the truth at the recorded true poses (simulated runs only)")
     _add_oracle_options(p, ("--oracle-noise", "--oracle-drop"))  # the frames the runner gave are replayed as given
+    _add_cnn_options(p)
     p.set_defaults(func=cmd_replay)
 
     p = sub.add_parser("fly", help="fly the inspection on a real drone or PX4 SITL (MAVLink + video)")
@@ -274,6 +284,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", metavar="FILE", help="fly YAML: camera, mission_file, safety, runner")
     p.add_argument("--perception", choices=("oracle", "cnn"), default="cnn",
                    help="the CNNs (the oracle exists only in the simulator)")
+    _add_cnn_options(p)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", metavar="DIR", help="run folder (default runs/YYYYmmdd-HHMMSS-drone-s<seed>/)")
     p.set_defaults(func=cmd_fly)

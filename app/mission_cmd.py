@@ -61,7 +61,8 @@ def fusion_choice(args) -> bool | None:
     return None if value is None else value == "on"
 
 
-def perception_factory(name: str, truth_url: str | None, fusion: bool | None = None, noise=None):
+def perception_factory(name: str, truth_url: str | None, fusion: bool | None = None, noise=None,
+                       cnn_config: str | None = None):
     """The picklable factory of the worker's perception; a clear error when it is not available."""
     if name == "oracle":
         if truth_url is None:
@@ -70,10 +71,10 @@ def perception_factory(name: str, truth_url: str | None, fusion: bool | None = N
         return functools.partial(stream_oracle, truth_url, noise)  # noise: OracleNoise or None
     if name == "cnn":
         try:
-            check_cnn_weights()  # the networks themselves load in the worker process
+            check_cnn_weights(cnn_config)  # the networks themselves load in the worker process
         except PerceptionUnavailable as exc:
             raise MissionCommandError(str(exc)) from None
-        return functools.partial(cnn_perception, fusion)
+        return functools.partial(cnn_perception, fusion, cnn_config)
     raise MissionCommandError(f"--perception: expected oracle or cnn, got {name!r}")
 
 
@@ -290,9 +291,12 @@ def cmd_sim(args) -> int:
 
     sim_cfg = load_sim_config(getattr(args, "config", None))
     ports = SimPorts.free()
-    truth_url = f"http://127.0.0.1:{ports.truth}/truth" if args.perception == "oracle" else None
+    # The truth stream always runs: the oracle sees through it, and every run is scored by it (collisions,
+    # clearance, which parts truly converged), whatever perception flies.
+    truth_url = f"http://127.0.0.1:{ports.truth}/truth"
     noise = getattr(args, "oracle_noise", None)  # app/cli.py: --oracle-noise/-drop/-latency (None: none given)
-    factory = perception_factory(args.perception, truth_url, fusion_choice(args), noise)  # fails fast, before the simulator starts
+    factory = perception_factory(args.perception, truth_url, fusion_choice(args), noise,
+                                 getattr(args, "perception_config", None))  # fails fast, before the simulator starts
     car_model = build_car(load_car(args.car))
     mission, camera = _mission(sim_cfg.camera, args.seed, getattr(args, "mission", None))
     start = draw_start(car_model, args.seed, sim_cfg.camera, altitude_m=mission.cfg.takeoff.altitude_m)
@@ -308,15 +312,14 @@ def cmd_sim(args) -> int:
                                           runner=runner_cfg, perception={"name": args.perception, "noise": noise}))
     (run.path / "sim_config.yaml").write_text(yaml.safe_dump(_config_record(args, sim=child_cfg)["sim"]))
     child = SimChild(args.car, start, args.seed, run.path / "sim_config.yaml", ports, run.path / "sim_events.jsonl",
-                     run.path / "sim_serve.log", truth=truth_url is not None)
+                     run.path / "sim_serve.log", truth=True)
     print(f"mavinspect sim: car {car_name!r}, seed {args.seed}, start N {start[0]:.2f} E {start[1]:.2f} "
           f"yaw {math.degrees(start[2]):.1f} deg; run folder {run.path}", file=sys.stderr)
     truth = None
     try:
         child.start()
-        if truth_url is not None:
-            truth = SimTruth(StreamTruth(truth_url, rate_hz=MONITOR_RATE_HZ), car_model, sim_cfg.camera, sim_cfg.drone.radius_m, camera,
-                             car_category(), run.path / "sim_events.jsonl")
+        truth = SimTruth(StreamTruth(truth_url, rate_hz=MONITOR_RATE_HZ), car_model, sim_cfg.camera,
+                         sim_cfg.drone.radius_m, camera, car_category(), run.path / "sim_events.jsonl")
         link = MavsdkLink(f"udpin://127.0.0.1:{ports.mavlink}")
         video = MjpegVideoSource(f"http://127.0.0.1:{ports.video}/video", realtime=True)
         summary = asyncio.run(_fly(link, video, factory, mission, camera, SafetyFilter(safety_cfg), run,
@@ -347,7 +350,8 @@ def cmd_fly(args) -> int:
     from .video import MjpegVideoSource, OpenCvVideoSource
 
     cfg = load_fly_config(args.config)
-    factory = perception_factory(args.perception, None, fusion_choice(args))  # no oracle outside the simulator
+    factory = perception_factory(args.perception, None, fusion_choice(args), None,
+                                 getattr(args, "perception_config", None))  # no oracle outside the simulator
     mission, camera = _mission(cfg.camera, args.seed, cfg.mission_file)
     out = Path(args.out) if args.out else default_run_dir("drone", args.seed)
     run = RunFolder(out, mode="realtime", car="unknown", seed=args.seed, perception=args.perception,

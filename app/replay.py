@@ -156,11 +156,18 @@ class RecordedTruth:
         return GroundTruth(labels, uv, visible)
 
 
-def make_perception(kind: str, run, cfg: dict, sim_cfg: SimConfig, noise: OracleNoise, category):
+def make_perception(kind: str, run, cfg: dict, sim_cfg: SimConfig, noise: OracleNoise, category,
+                    cnn: tuple = (None, None)):
+    """The replay's perception; ``cnn`` = (fusion on/off/None, perception YAML or None) for "cnn"."""
     if kind not in PERCEPTIONS:
         raise ValueError(f"--perception: expected one of {', '.join(PERCEPTIONS)}, got {kind!r}")
     if kind == "cnn":
-        raise ValueError("--perception cnn: not available yet: the CNN weights are not trained (issue 4)")
+        from app.perception_worker import PerceptionUnavailable, cnn_perception
+
+        try:
+            return cnn_perception(*cnn)
+        except PerceptionUnavailable as exc:
+            raise ValueError(str(exc)) from None
     truth = _track(run.ticks, "truth_ned")
     if truth is None:
         raise RunFolderError(run.path / "ticks.jsonl", "no recorded truth (truth_ned): --perception oracle "
@@ -301,12 +308,14 @@ def _captured(events) -> list[str]:
 
 
 def replay_run(run_dir: str | Path, perception: str = "oracle", out_dir: str | Path | None = None,
-               noise_overrides: dict | None = None) -> dict:
+               noise_overrides: dict | None = None, fusion: str | None = None,
+               perception_config: str | None = None) -> dict:
     """Replay ``run_dir`` (see the module docstring); writes ``replay.json`` in ``out_dir`` (default: the run).
 
     ``noise_overrides``: ``OracleNoise`` fields replacing the logged noise (``--oracle-noise``,
     ``--oracle-drop``): the same frames and odometry with other oracle noise, a what-if whose
-    divergence from the recording is the point; oracle perception only."""
+    divergence from the recording is the point; oracle perception only. ``fusion`` ("on"/"off",
+    None: the configuration's) and ``perception_config`` apply to ``perception="cnn"``."""
     if noise_overrides and perception != "oracle":
         raise ValueError(f"--perception {perception}: the oracle's noise ({', '.join(sorted(noise_overrides))}) "
                          "applies only to --perception oracle")
@@ -326,7 +335,8 @@ def replay_run(run_dir: str | Path, perception: str = "oracle", out_dir: str | P
     odometry = _track(run.ticks, "pose_ned")
     if odometry is None:
         raise RunFolderError(run.path / "ticks.jsonl", "fewer than two ticks with pose_ned")
-    percept = make_perception(perception, run, cfg, sim_cfg, noise, plan.category)
+    percept = make_perception(perception, run, cfg, sim_cfg, noise, plan.category,
+                              cnn=(None if fusion is None else fusion == "on", perception_config))
     camera = PinholeCamera.from_config(sim_cfg.camera)
     mission = Mission(plan, mcfg, camera, controllers_from_control(camera, sim_cfg.camera),
                       seed=int(run.run.get("seed", 0)))

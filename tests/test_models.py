@@ -205,3 +205,22 @@ def test_folding_batchnorm_keeps_the_outputs(build):
     assert any(isinstance(m, torch.nn.Identity) for m in net.modules())
     for b, a in zip(before if isinstance(before, list) else [before], after if isinstance(after, list) else [after]):
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-4)
+
+
+def test_a_fine_skip_segmenter_round_trips_through_its_checkpoint_options(tmp_path):
+    from perception.models.checkpoint import load_checkpoint, model_from_checkpoint, save_checkpoint
+    from perception.models.factory import build_segmenter
+
+    net = build_segmenter("lite", 5, fine_skip=True).eval()
+    x = torch.rand(1, 3, 64, 64)
+    path = tmp_path / "fine.pt"
+    save_checkpoint(path, net, arch="lite", kind="segmentation", names=["background", "a", "b", "c", "d"],
+                    input_size=(64, 64), meta={"stage": 2, "net_options": {"fine_skip": True}})
+    back = model_from_checkpoint(load_checkpoint(path))
+    assert back.fine is not None and torch.allclose(back(x), net(x))
+    plain = load_checkpoint(path)
+    plain["meta"] = {"stage": 2}  # the same weights without the option do not fit the coarse net
+    with pytest.raises(ValueError, match="do not fit"):
+        model_from_checkpoint(plain, "fine.pt")
+    with pytest.raises(ValueError, match="lite segmenter only"):
+        build_segmenter("paper", 5, fine_skip=True)

@@ -231,8 +231,12 @@ def test_cli_replay_prints_a_summary_and_names_bad_folders(recorded_front, tmp_p
     assert "state agreement" in out and (tmp_path / "replay.json").is_file()
     assert main(["replay", str(tmp_path / "nowhere")]) == 2
     assert "nowhere" in capsys.readouterr().err
-    assert main(["replay", str(recorded_front), "--perception", "cnn", "--out", str(tmp_path)]) == 2
-    assert "issue 4" in capsys.readouterr().err
+    cfg = tmp_path / "perception.yaml"
+    cfg.write_text(f"weights_dir: {tmp_path / 'untrained'}\n")
+    assert main(["replay", str(recorded_front), "--perception", "cnn", "--perception-config", str(cfg),
+                 "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "no trained weights" in err and str(tmp_path / "untrained") in err
 
 
 def test_replay_with_other_oracle_noise_says_so_and_diverges(recorded_front, tmp_path, capsys):

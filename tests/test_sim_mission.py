@@ -80,12 +80,19 @@ def test_the_front_of_a_car_is_inspected_in_real_time_and_the_run_folder_is_comp
     assert "parts converged" in out and no_child_left(run_dir)
 
 
+UNTRAINED = "config/does-not-exist.yaml"  # replaced per test by a perception YAML with no weights
+
+
 @pytest.mark.parametrize("args, message", [
-    (("sim", "--perception", "cnn"), "no trained weights"),
-    (("fly", "--video", "udp://127.0.0.1:5600"), "no trained weights"),
+    (("sim", "--perception", "cnn", "--perception-config", UNTRAINED), "no trained weights"),
+    (("fly", "--video", "udp://127.0.0.1:5600", "--perception-config", UNTRAINED), "no trained weights"),
+    (("sim", "--perception", "cnn", "--perception-config", "nowhere.yaml"), "nowhere.yaml"),
     (("fly", "--video", "udp://127.0.0.1:5600", "--perception", "oracle"), "exists only under `mavinspect sim`"),
 ])
 def test_unavailable_perception_is_refused_clearly_before_anything_starts(tmp_path, args, message):
+    cfg = tmp_path / "perception.yaml"
+    cfg.write_text(f"weights_dir: {tmp_path / 'untrained'}\n")
+    args = tuple(str(cfg) if a == UNTRAINED else a for a in args)
     p = mavinspect(*args, "--out", str(tmp_path / "run"))
     out, _ = p.communicate(timeout=60)
     assert p.returncode == 2 and message in out and "Traceback" not in out, out

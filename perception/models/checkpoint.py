@@ -59,7 +59,11 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
 def model_from_checkpoint(ckpt: dict[str, Any], source: str = "<checkpoint>") -> nn.Module:
     """The network a checkpoint describes, with its weights loaded, in eval mode."""
     build = build_keypoint_net if ckpt["kind"] == KIND_KEYPOINTS else build_segmenter
-    model = build(ckpt["arch"], ckpt["num_outputs"])
+    options = dict(ckpt["meta"].get("net_options") or {})  # e.g. {"fine_skip": True}; {} for older files
+    try:
+        model = build(ckpt["arch"], ckpt["num_outputs"], **options)
+    except TypeError as exc:
+        raise ValueError(f"{source}: meta.net_options {options} do not fit a {ckpt['kind']} network: {exc}") from None
     state = {k.removeprefix("module."): v for k, v in ckpt["state_dict"].items()}
     try:
         model.load_state_dict(state)

@@ -88,24 +88,40 @@ class SeparableConv(nn.Module):
 
 
 class LiteDilatedNet(nn.Module):
-    """The CPU segmenter: separable convs to 1/8, dilated context at 1/8, a 1/4 skip, bilinear up."""
+    """The CPU segmenter: separable convs to 1/8, dilated context at 1/8, a 1/4 skip, bilinear up.
 
-    def __init__(self, num_classes: int, width: int = 64, dilations: tuple[int, ...] = (1, 2, 4, 8, 1)):
+    ``fine_skip`` adds a second skip from the 1/2-resolution stem and classifies at 1/2
+    instead of 1/4: a headlight or a mirror is often only 2-3 cells wide at 1/4 of the
+    crop, so the coarse head cannot draw it (measured: IoU ~0.4 for lights, ~0.2 for
+    mirrors after two epochs, against ~0.85 for body and windows).
+    """
+
+    def __init__(self, num_classes: int, width: int = 64, dilations: tuple[int, ...] = (1, 2, 4, 8, 1),
+                 fine_skip: bool = False):
         super().__init__()
         w4 = width // 2
-        self.to_quarter = nn.Sequential(
+        self.to_quarter = nn.Sequential(  # [0:3] is the 1/2-resolution stem (the fine skip's input)
             nn.Conv2d(3, 16, 3, stride=2, padding=1, bias=False), nn.BatchNorm2d(16), nn.ReLU(inplace=True),
             SeparableConv(16, w4, stride=2), SeparableConv(w4, w4))
         self.to_eighth = SeparableConv(w4, width, stride=2)
         self.context = nn.Sequential(*(SeparableConv(width, width, dilation=d) for d in dilations))
         self.skip = nn.Sequential(nn.Conv2d(w4, w4, 1, bias=False), nn.BatchNorm2d(w4), nn.ReLU(inplace=True))
         self.fuse = SeparableConv(width + w4, w4)
-        self.classifier = nn.Conv2d(w4, num_classes, 1)
+        self.fine = None
+        if fine_skip:
+            self.fine = nn.ModuleDict({"skip": nn.Sequential(nn.Conv2d(16, 16, 1, bias=False), nn.BatchNorm2d(16),
+                                                             nn.ReLU(inplace=True)),
+                                       "fuse": SeparableConv(w4 + 16, 16)})
+        self.classifier = nn.Conv2d(16 if fine_skip else w4, num_classes, 1)
         self.num_classes = num_classes
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        quarter = self.to_quarter(x)
+        half = self.to_quarter[:3](x)
+        quarter = self.to_quarter[3:](half)
         ctx = self.context(self.to_eighth(quarter))
         ctx = F.interpolate(ctx, size=quarter.shape[-2:], mode="bilinear", align_corners=False)
-        y = self.classifier(self.fuse(torch.cat([ctx, self.skip(quarter)], dim=1)))
-        return F.interpolate(y, size=x.shape[-2:], mode="bilinear", align_corners=False)
+        y = self.fuse(torch.cat([ctx, self.skip(quarter)], dim=1))
+        if self.fine is not None:
+            y = F.interpolate(y, size=half.shape[-2:], mode="bilinear", align_corners=False)
+            y = self.fine["fuse"](torch.cat([y, self.fine["skip"](half)], dim=1))
+        return F.interpolate(self.classifier(y), size=x.shape[-2:], mode="bilinear", align_corners=False)

@@ -37,6 +37,8 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sigma-cells", type=float, default=1.0, help="keypoint heatmap Gaussian, in heatmap cells")
     p.add_argument("--fg-weight", type=float, default=10.0,
                    help="keypoint loss: a heatmap cell weighs 1 + FG_WEIGHT x its target (0: plain MSE)")
+    p.add_argument("--fine-skip", action="store_true",
+                   help="lite segmenter: classify at 1/2 resolution with a skip from the stem (small parts)")
     p.add_argument("--no-augment", action="store_true", help="train without augmentation")
     p.add_argument("--steps-per-epoch", type=int, default=None, help="stop each epoch after N steps (smoke runs)")
     p.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto",
@@ -52,7 +54,7 @@ def config_from_args(args):
                        seed=args.seed, threads=args.threads, val_fraction=args.val_fraction,
                        input_size=parse_size(args.size) if args.size else None, augment=not args.no_augment,
                        class_weighting=args.class_weighting, stage1_classes=args.stage1_classes,
-                       sigma_cells=args.sigma_cells, fg_weight=args.fg_weight,
+                       sigma_cells=args.sigma_cells, fg_weight=args.fg_weight, fine_skip=args.fine_skip,
                        max_steps_per_epoch=args.steps_per_epoch, progress=not args.quiet, device=args.device,
                        command=" ".join(["mavinspect", *map(shlex.quote, sys.argv[1:])]))
 

@@ -37,6 +37,7 @@ class TrainConfig:
     # cells near a keypoint are not drowned by the zeros (measured here: with 0, one epoch of 11.8 k
     # crops left the heatmap peaks at ~0.02 and PCK@0.1 at 0.15: the net had learnt "all zeros").
     fg_weight: float = 10.0
+    fine_skip: bool = False  # segmentation (lite): classify at 1/2 resolution (LiteDilatedNet.fine_skip)
     max_steps_per_epoch: int | None = None  # smoke runs: stop each epoch after this many steps
     progress: bool = True
     command: str = ""  # the command line, recorded in the checkpoints and the log
@@ -71,6 +72,8 @@ class TrainConfig:
             bad("--val-fraction", f"must be in [0, 1), got {self.val_fraction!r}")
         if not 0 <= self.fg_weight <= 1000:
             bad("--fg-weight", f"must be in [0, 1000], got {self.fg_weight!r}")
+        if self.fine_skip and (self.kind != "segmentation" or self.arch != "lite"):
+            bad("--fine-skip", "is an option of the lite segmenters only")
         if self.class_weighting not in CLASS_WEIGHTINGS:
             bad("--class-weighting", f"must be one of {', '.join(CLASS_WEIGHTINGS)}, got {self.class_weighting!r}")
         if self.stage1_classes not in ("car", "parts"):
@@ -87,6 +90,11 @@ class TrainConfig:
             bad("--device", f"must be auto, cpu or cuda, got {self.device!r}")
         if self.max_steps_per_epoch is not None and self.max_steps_per_epoch < 1:
             bad("--steps-per-epoch", f"must be >= 1, got {self.max_steps_per_epoch!r}")
+
+    @property
+    def net_options(self) -> dict:
+        """Keyword options of the network builder, recorded in the checkpoints (meta.net_options)."""
+        return {"fine_skip": True} if self.fine_skip else {}
 
     @property
     def crops(self) -> bool:

@@ -91,7 +91,7 @@ class _Run:
         self.train_view, self.val_view, self.split = split_views(cfg)
         self.names = tuple(self.train_view.class_names)
         build = build_keypoint_net if cfg.kind == "keypoints" else build_segmenter
-        self.model = build(cfg.arch, len(self.names)).to(world.device)
+        self.model = build(cfg.arch, len(self.names), **cfg.net_options).to(world.device)
         self.weights = _class_weights(cfg, self.train_view, len(self.names))
         self.opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         self.sched = torch.optim.lr_scheduler.CosineAnnealingLR(self.opt, T_max=cfg.epochs, eta_min=cfg.lr * 0.01)
@@ -260,6 +260,8 @@ def _meta(cfg: TrainConfig, weights, state: dict, summary: dict, split: dict) ->
     if weights is not None:
         meta["class_weights"] = weights.tolist()
         meta["logit_bias"] = (-np.log(weights)).tolist()  # add to the logits at inference
+    if cfg.net_options:
+        meta["net_options"] = cfg.net_options
     return json.loads(json.dumps(meta, default=str))  # plain data only (weights_only loading)
 
 
