@@ -50,8 +50,10 @@ config:
   # captures them too big: with 4 % they came at ~10.3 %, with 3 % at ~10.2 %, the same mission
   # time; mean |A - A*| 0.150 -> 0.11 % of the image on suv_b, coupe, pickup_b).
   # min_mask_px 5: a mirror seen from its side's vantage is ~7 px at 320x240 (~27 at 640x480).
+  # approach_gain_per_s 0.6 (was 0.8): with ~0.3 s of lag the 0.8 approach overshot a mirror by
+  # ~0.1 m (coupe: closest approach 0.15 -> 0.20 m; wheels then settle from below, 9.9-10.0 %).
   part_ibvs: {enabled: true, centroid_tol_pct: 5.0, area_tol_pct: 3.0, converged_frames: 5,
-              min_mask_px: 5, timeout_s: 40.0, approach_gain_per_s: 0.8, approach_min_speed_m_s: 0.1,
+              min_mask_px: 5, timeout_s: 40.0, approach_gain_per_s: 0.6, approach_min_speed_m_s: 0.1,
               relax_after_s: 25.0, relaxed_area_tol_pct: 15.0}
   capture: {hold_s: 0.5, timeout_s: 5.0}
   reverse_pbvs: {position_tol_m: 0.3, yaw_tol_deg: 10.0, waypoint_tol_m: 0.5, converged_frames: 3,
