@@ -13,6 +13,7 @@ instances:
   min_keypoint_conf: 0.3
   min_component_px: 12
   max_match_dist_frac: 0.25
+  conf_cost_frac: 0.25   # of two keypoints on one component the surer wins (perception/config.py)
 fusion:
   enabled: true
   size_px: [320, 240]

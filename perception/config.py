@@ -37,6 +37,10 @@ class InstanceConfig:
     # A component further than this (fraction of the car box diagonal) from every keypoint of its
     # class stays unresolved (read as body).
     max_match_dist_frac: float = bounded(0.25, lo=0.0, lo_open=True)
+    # Matching cost of an instance's keypoint: + (1 - confidence) x this x the car box diagonal, so of
+    # two keypoints on one component the surer wins (a far-side wheel, hidden, is often predicted on
+    # the near wheel at a lower confidence).
+    conf_cost_frac: float = bounded(0.25, lo=0.0)
 
 
 @dataclass(frozen=True)

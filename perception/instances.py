@@ -14,7 +14,9 @@ instance. For every class:
   component's nearest pixel (0 when the keypoint lies on it) plus a tenth of the distance
   to its centroid (ties between touching components). The Hungarian method
   (``scipy.optimize.linear_sum_assignment``) assigns components to instances one to one
-  within a gate of ``max_match_dist_frac`` of the car box diagonal; a further component
+  within a gate of ``max_match_dist_frac`` of the car box diagonal, each candidate's cost
+  raised by its keypoint's doubt (``conf_cost_frac`` x (1 - conf) x the diagonal: of two
+  keypoints on one component the surer wins); a further component
   (a wheel cut in two by the fender) joins the nearest candidate when its keypoint is
   within the size (square root of the area) of the component that candidate already has.
 
@@ -98,7 +100,8 @@ class InstanceResolver:
         if not comps:
             return unresolved
         gate = self.config.max_match_dist_frac * diag
-        owner = _assign(comps, [pts for _, pts, _ in cands], gate)
+        penalty = [(1.0 - kc) * self.config.conf_cost_frac * diag for _, _, kc in cands]
+        owner = _assign(comps, [pts for _, pts, _ in cands], gate, penalty)
         for comp, k in zip(comps, owner):
             if k < 0:
                 labels[comp.pixels] = self.fallback
@@ -125,16 +128,21 @@ def _components(mask: np.ndarray, min_px: int, max_count: int) -> list[_Componen
     return out
 
 
-def _assign(comps: list[_Component], points: list[np.ndarray], gate: float) -> list[int]:
-    """Index of the candidate owning each component (-1: none); one to one first, then nearest."""
+def _assign(comps: list[_Component], points: list[np.ndarray], gate: float,
+            penalty: list[float] | None = None) -> list[int]:
+    """Index of the candidate owning each component (-1: none); one to one first, then nearest.
+
+    The gate applies to the distance; ``penalty`` (per candidate: its keypoint's doubt) is added
+    to the cost of the one-to-one assignment only."""
     if not points:
         return [-1] * len(comps)
     cost = np.array([[_distance(comp, pts) for pts in points] for comp in comps])
     big = 1e9
     gated = np.where(cost <= gate, cost, big)
+    doubted = gated if penalty is None else np.where(gated < big, gated + np.asarray(penalty)[None, :], big)
     owner = [-1] * len(comps)
-    for r, k in zip(*linear_sum_assignment(gated)):
-        if gated[r, k] < big:
+    for r, k in zip(*linear_sum_assignment(doubted)):
+        if doubted[r, k] < big:
             owner[r] = int(k)
     size = np.zeros(len(points))  # side of the square of each candidate's matched component
     for r, k in enumerate(owner):

@@ -276,3 +276,18 @@ def test_bench_perception_command(tmp_path, capsys):
     cfg.write_text("torch_thread: 2\n")
     assert main(["bench", "perception", "--out", str(out), "--config", str(cfg)]) == 2
     assert "torch_thread: unknown key" in capsys.readouterr().err
+
+
+def test_of_two_keypoints_on_one_wheel_the_surer_takes_it():
+    """Seen from the left, the hidden right wheels' keypoints land on the left wheels, less sure."""
+    cls = np.zeros((120, 200), np.uint8)
+    cls[30:90, 20:180] = CAT.class_id("body")
+    for u in (40, 160):
+        cv2.circle(cls, (u, 85), 9, CAT.class_id("wheel"), -1)
+    uv, conf = np.full((14, 2), np.nan), np.zeros(14)
+    for name, u, c in (("wheel_lf", 40, 0.95), ("wheel_rf", 41, 0.8), ("wheel_lb", 162, 0.85), ("wheel_rb", 160, 0.4)):
+        uv[CAT.keypoint_id(name)], conf[CAT.keypoint_id(name)] = (u, 85), c
+    res = InstanceResolver(CAT).resolve(cls, uv, conf)
+    assert res.labels[85, 40] == CAT.instance_id("wheel_lf") and res.labels[85, 160] == CAT.instance_id("wheel_lb")
+    blind = InstanceResolver(CAT, InstanceConfig(conf_cost_frac=0.0)).resolve(cls, uv, conf)
+    assert blind.labels[85, 160] == CAT.instance_id("wheel_rb")  # distance alone picks the nearer, unsure one
