@@ -349,6 +349,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--paper-iterations", type=int, default=3, help="timed paper iterations (0: skip paper)")
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: the config's torch_threads)")
     p.add_argument("--no-fusion", action="store_true", help="time without the multiview fusion")
+    p.add_argument("--data", metavar="DIR", default=None,
+                   help="time on this `mavinspect dataset synth` set's images, in order (default: synthetic "
+                        "frames; trained networks may see no car in them and skip stage 2)")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_bench_perception)
     return parser

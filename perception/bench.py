@@ -43,13 +43,18 @@ from .models.common import count_parameters
 
 def bench_perception(out_path: str | Path | None = None, config: PerceptionConfig | None = None,
                      iterations: dict[str, int] | None = None, camera_wh: tuple[int, int] = (640, 480),
-                     warmup: int = 2, fusion: bool = True, seed: int = 0) -> dict:
-    """Time ``iterations[arch]`` frames per arch (default lite 30, paper 3); write JSON to ``out_path``."""
+                     warmup: int = 2, fusion: bool = True, seed: int = 0, data: str | Path | None = None) -> dict:
+    """Time ``iterations[arch]`` frames per arch (default lite 30, paper 3); write JSON to ``out_path``.
+
+    ``data``: a synthetic set whose images (in order, resized to ``camera_wh``) are the frames;
+    None: :func:`synthetic_frames`."""
     config = config or load_perception_config()
     iterations = iterations or {"lite": 30, "paper": 3}
     category = load_category(config.category_file)
-    frames = synthetic_frames(camera_wh, warmup + max(iterations.values()), seed)
+    count = warmup + max(iterations.values())
+    frames = synthetic_frames(camera_wh, count, seed) if data is None else dataset_frames(data, camera_wh, count)
     result = {"camera_px": list(camera_wh), "torch_threads": config.torch_threads, "fusion": fusion,
+              "frames": "synthetic" if data is None else str(data),
               "fusion_size_px": list(config.fusion.size_px), "machine": _machine(), "load_avg_start": _load()}
     for arch, n in iterations.items():
         bundle = _bundle(config, arch, category, seed)
@@ -77,6 +82,16 @@ def synthetic_frames(camera_wh: tuple[int, int], count: int, seed: int) -> list[
     big = cv2.normalize(big, None, 40, 220, cv2.NORM_MINMAX).astype(np.uint8)
     cv2.ellipse(big, (big.shape[1] // 2, big.shape[0] // 2), (w // 4, h // 6), 0, 0, 360, (30, 30, 60), -1)
     return [np.ascontiguousarray(big[i:i + h, 2 * i:2 * i + w]) for i in range(count)]
+
+
+def dataset_frames(data: str | Path, camera_wh: tuple[int, int], count: int) -> list[np.ndarray]:
+    """The first ``count`` images of a synthetic set (cycled if it has fewer), resized to ``camera_wh``."""
+    from .datasets.synthetic import SyntheticSet
+
+    ds = SyntheticSet(data)
+    if len(ds) == 0:
+        raise ValueError(f"--data {data}: the set has no images")
+    return [cv2.resize(ds[i % len(ds)].image_rgb, camera_wh, interpolation=cv2.INTER_LINEAR) for i in range(count)]
 
 
 def _bundle(config: PerceptionConfig, arch: str, category, seed: int) -> NetworkBundle:
@@ -142,7 +157,8 @@ def bench_main(args) -> int:
     if not iterations:
         raise ValueError("--iterations and --paper-iterations are both 0: nothing to time")
     t0 = time.perf_counter()
-    result = bench_perception(args.out, config, iterations, fusion=not args.no_fusion, seed=args.seed)
+    result = bench_perception(args.out, config, iterations, fusion=not args.no_fusion, seed=args.seed,
+                              data=getattr(args, "data", None))
     for arch in iterations:
         r = result[arch]
         stages = ", ".join(f"{k} {v['median_ms']:.1f}" for k, v in r["stages"].items())

@@ -291,3 +291,20 @@ def test_of_two_keypoints_on_one_wheel_the_surer_takes_it():
     assert res.labels[85, 40] == CAT.instance_id("wheel_lf") and res.labels[85, 160] == CAT.instance_id("wheel_lb")
     blind = InstanceResolver(CAT, InstanceConfig(conf_cost_frac=0.0)).resolve(cls, uv, conf)
     assert blind.labels[85, 160] == CAT.instance_id("wheel_rb")  # distance alone picks the nearer, unsure one
+
+
+def test_bench_on_a_labelled_set_with_the_shipped_weights_runs_every_stage(tmp_path):
+    """The shipped lite weights see the car in rendered frames, so stage 2 and the keypoints are timed."""
+    from perception.bench import bench_perception
+    from perception.config import load_perception_config
+    from sitl.dataset import synthesize
+
+    config = load_perception_config()
+    if not (config.weights_path() / "keypoints" / "best.pt").is_file():
+        pytest.fail(f"no shipped weights under {config.weights_path()} (issue 4 ships them)")
+    data = tmp_path / "set"
+    synthesize(data, 3, seed=5, cars=["sedan"], size=(320, 240), progress=False, views_per_car=3)
+    result = bench_perception(None, config, {"lite": 3}, camera_wh=(320, 240), warmup=1, data=data)
+    lite = result["lite"]
+    assert result["frames"] == str(data) and lite["weights"] == "trained"
+    assert {"part_segmenter", "keypoints"} <= set(lite["stages"]), lite["stages"]
