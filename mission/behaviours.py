@@ -17,6 +17,7 @@ from perception.types import Detections
 
 from .controllers import optical_heading_rad
 from .observation import MaskMeasurement, Observation
+from .part_track import PartTracker
 from .plan import ImageServoConfig, MaskTarget, PbvsConfig
 from .reestimate import Reestimation, parallax_deg, parallax_weights  # noqa: F401  (parallax_deg: re-exported)
 from .states import identify_side, side_route
@@ -279,10 +280,16 @@ class Behaviours(Reestimation):
         spec = next(p for p in self.plan.side(self.side).parts if p.name == self.part)
         return MaskTarget(0.0, 0.0, spec.area_pct)
 
+    def _part_tracker(self) -> PartTracker:
+        """The tracker of the current part (a new one when the part changes; kept through PERCEPTION_LOST)."""
+        if getattr(self, "_tracker", None) is None or self._tracker_part != self.part:
+            self._tracker, self._tracker_part = PartTracker(self.plan.category, self.part), self.part
+        return self._tracker
+
     def tick_part_ibvs(self, obs: Observation):
         part = self.part
-        iid = self.plan.category.instance_id(part)
-        cmd, outcome = self._servo_mask(obs, lambda d: d.mask_of(iid), self._part_target(),
+        tracker = self._part_tracker()
+        cmd, outcome = self._servo_mask(obs, tracker.mask, self._part_target(),
                                         self.cfg.part_ibvs, lambda T: self._part_depth_m(part, T))
         self._reestimate(obs)
         if outcome == "success":
@@ -312,8 +319,8 @@ class Behaviours(Reestimation):
         if s["phase"] == "wait":
             d = self._fresh(obs)
             if d is not None:
-                m = MaskMeasurement.of(d.mask_of(self.plan.category.instance_id(self.part)),
-                                       self.camera)
+                mask = self._part_tracker().mask(d)
+                m = None if mask is None else MaskMeasurement.of(mask, self.camera)
                 if m is not None and m.pixels >= self.cfg.part_ibvs.min_mask_px:
                     self._emit("perception_regained", part=self.part)
                     return HOVER, "success"
