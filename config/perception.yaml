@@ -14,6 +14,7 @@ instances:
   min_component_px: 12
   max_match_dist_frac: 0.25
   conf_cost_frac: 0.25   # of two keypoints on one component the surer wins (perception/config.py)
+  doubt_sibling_keypoints: true   # a keypoint on another instance of its part (a hidden wheel) -> conf 0
 fusion:
   enabled: true
   size_px: [320, 240]

@@ -36,7 +36,7 @@ from config.category import Category, load_category
 
 from .config import PerceptionConfig
 from .fusion import log_softmax, make_fusion
-from .instances import InstanceResolver
+from .instances import InstanceResolver, sibling_doubt
 from .models.bundle import Network, NetworkBundle, load_bundle
 from .models.common import (CropBox, crop_image, crop_to_frame_px, fold_batchnorm, frame_to_crop_px, preprocess,
                             resize_frame, square_box)
@@ -103,6 +103,8 @@ class CnnPerception:
         inst = self.resolver.resolve(fused.argmax(0).astype(np.uint8), _to_grid(uv, (w, h), grid), conf,
                                      np.exp(fused.max(0)))
         labels = cv2.resize(inst.labels, (w, h), interpolation=cv2.INTER_NEAREST)
+        if self.config.instances.doubt_sibling_keypoints:
+            conf = sibling_doubt(self.resolver, inst.labels, _to_grid(uv, (w, h), grid), conf)
         timer.lap("instances")
         return Detections(frame_index, stamp_s, (w, h), labels, uv, conf, car_box_px=_box_of(inst.labels, (w, h)),
                           instance_conf=inst.conf, timings_ms=timer.done())

@@ -41,6 +41,9 @@ class InstanceConfig:
     # two keypoints on one component the surer wins (a far-side wheel, hidden, is often predicted on
     # the near wheel at a lower confidence).
     conf_cost_frac: float = bounded(0.25, lo=0.0)
+    # A keypoint lying on another instance of its part (a hidden wheel's keypoint on the near wheel)
+    # gets confidence 0, so the mission does not triangulate it (perception.instances.sibling_doubt).
+    doubt_sibling_keypoints: bool = True
 
 
 @dataclass(frozen=True)

@@ -115,6 +115,31 @@ class InstanceResolver:
         return unresolved
 
 
+def sibling_doubt(resolver: "InstanceResolver", labels: np.ndarray, uv: np.ndarray, conf: np.ndarray,
+                  radius_px: int = 2) -> np.ndarray:
+    """``conf`` with 0 for each keypoint that sits on a sibling instance of its own part and not on it.
+
+    A hidden far-side wheel's keypoint is often predicted on the near wheel in front of it
+    (measured in a CNN flight: its triangulated point misplaced the car model and the drone
+    touched the car); once the components are resolved, a ``wheel_rb`` keypoint lying on
+    ``wheel_lb`` pixels only is that mistake. ``labels`` and ``uv`` are on the same grid."""
+    conf = np.asarray(conf, float).copy()
+    kp_inst = resolver.category.keypoint_instance_ids()
+    h, w = labels.shape
+    for k, i in enumerate(kp_inst):
+        if conf[k] <= 0 or i < 0 or not np.isfinite(uv[k]).all():
+            continue
+        cls = resolver.category.instances[i].class_name
+        siblings = [j for j in resolver.instances_of_class[resolver.category.classes.index(cls)] if j != i]
+        if not siblings:
+            continue
+        x, y = int(round(uv[k, 0])), int(round(uv[k, 1]))
+        patch = labels[max(y - radius_px, 0):min(y + radius_px + 1, h), max(x - radius_px, 0):min(x + radius_px + 1, w)]
+        if patch.size and np.isin(patch, siblings).any() and not (patch == i).any():
+            conf[k] = 0.0
+    return conf
+
+
 def _components(mask: np.ndarray, min_px: int, max_count: int) -> list[_Component]:
     """The ``max_count`` largest 8-connected components of at least ``min_px`` pixels."""
     n, lab, stats, cents = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)

@@ -308,3 +308,21 @@ def test_bench_on_a_labelled_set_with_the_shipped_weights_runs_every_stage(tmp_p
     lite = result["lite"]
     assert result["frames"] == str(data) and lite["weights"] == "trained"
     assert {"part_segmenter", "keypoints"} <= set(lite["stages"]), lite["stages"]
+
+
+def test_a_keypoint_on_a_sibling_instance_loses_its_confidence():
+    from perception.instances import sibling_doubt
+
+    cls = np.zeros((120, 200), np.uint8)
+    cls[30:90, 10:190] = CAT.class_id("body")
+    for u in (40, 160):
+        cv2.circle(cls, (u, 85), 9, CAT.class_id("wheel"), -1)
+    uv, conf = np.full((14, 2), np.nan), np.zeros(14)
+    for name, u, c in (("wheel_lf", 40, 0.95), ("wheel_rf", 42, 0.8), ("wheel_lb", 160, 0.9), ("mirror_l", 60, 0.7)):
+        uv[CAT.keypoint_id(name)], conf[CAT.keypoint_id(name)] = (u, 85 if "wheel" in name else 40), c
+    resolver = InstanceResolver(CAT)
+    res = resolver.resolve(cls, uv, conf)
+    out = sibling_doubt(resolver, res.labels, uv, conf)
+    assert out[CAT.keypoint_id("wheel_rf")] == 0.0  # on wheel_lf's pixels: a hidden wheel
+    for name in ("wheel_lf", "wheel_lb", "mirror_l"):  # on their own part, or a part without siblings
+        assert out[CAT.keypoint_id(name)] == conf[CAT.keypoint_id(name)]
