@@ -43,10 +43,12 @@ def network_section(folder: Path) -> list[str]:
              f"- architecture: {ckpt['arch']} {ckpt['kind']}, {params:,} parameters, input "
              f"{ckpt['input_size'][0]}x{ckpt['input_size'][1]} px, file {size_kb:.0f} KiB",
              f"- outputs: {', '.join(ckpt['names'])}",
-             f"- seed {start.get('seed', '?')}, {start.get('threads', '?')} torch thread(s), device "
+             f"- seed {(meta.get('train_config') or {}).get('seed', start.get('seed', '?'))}, "
+             f"{start.get('threads', '?')} torch thread(s), device "
              f"{start.get('device', '?')}, world size {start.get('world_size', '?')}",
              f"- training time: {sum(r.get('seconds', 0.0) for r in epochs) / 60:.1f} min over {len(epochs)} "
-             f"epoch(s) (sum of the epochs' wall time in log.jsonl, on a shared 2-core CPU)",
+             f"epoch(s) of the {(meta.get('train_config') or {}).get('epochs', '?')} planned (sum of the epochs' "
+             f"wall time in log.jsonl, on a shared 2-core CPU; best.pt is the best held-out epoch)",
              f"- best epoch {meta.get('epoch')}: {held_out_line(meta)}"]
     split = meta.get("split") or {}
     if split:
@@ -59,7 +61,8 @@ def network_section(folder: Path) -> list[str]:
 
 def held_out_line(meta: dict) -> str:
     metrics = meta.get("metrics") or {}
-    shown = {k: v for k, v in metrics.items() if isinstance(v, (int, float))}
+    keys = ("train_loss", "val_loss", "pck", "mean_iou", "pixel_accuracy")
+    shown = {k: metrics[k] for k in keys if isinstance(metrics.get(k), (int, float))}
     return ", ".join(f"{k} {v:.3f}" for k, v in shown.items()) or "(no metrics recorded)"
 
 
@@ -79,8 +82,25 @@ def results_section(title: str, path: Path, keys: tuple[str, ...]) -> list[str]:
         lines.append(f"- command: `{result['command']}`")
     for key in keys:
         if key in result:
-            lines.append(f"- {key}: {json.dumps(result[key], default=str)}")
+            lines.append(f"- {key}: {json.dumps(_rounded(result[key]), default=str)}")
     return lines + [""]
+
+
+def _rounded(value):
+    if isinstance(value, float):
+        return round(value, 4)
+    if isinstance(value, dict):
+        return {k: _rounded(v) for k, v in value.items()}
+    return value
+
+
+def fusion_lines(path: Path) -> list[str]:
+    """Mean part IoU with and without fusion, when the result has both."""
+    by = json.loads(path.read_text(encoding="utf-8")).get("by_fusion") or {}
+    if not {"on", "off"} <= set(by):
+        return []
+    return [f"- fusion {m}: mean part IoU {by[m]['mean_part_iou']:.4f}, per part "
+            f"{json.dumps(_rounded(by[m]['per_part_iou']))}" for m in ("off", "on")] + [""]
 
 
 def write_card(weights: Path, evals: list[Path], bench: Path | None) -> Path:
@@ -96,10 +116,21 @@ def write_card(weights: Path, evals: list[Path], bench: Path | None) -> Path:
     if evals or bench:
         lines += ["## Results", ""]
     for path in evals:
-        lines += results_section("held-out evaluation", path, ("pck", "mean_iou", "pixel_accuracy",
-                                                               "per_class_iou", "acceptance", "by_fusion", "data"))
+        lines += results_section("held-out evaluation", path, ("data", "samples", "sequences", "pck",
+                                                               "mean_part_iou", "per_part_iou", "mean_iou",
+                                                               "per_class_iou", "pixel_accuracy"))
+        lines += fusion_lines(path)
     if bench:
-        lines += results_section("speed", bench, ("lite", "paper", "machine"))
+        lines += results_section("speed", bench, ("frames", "camera_px", "torch_threads", "paper_over_lite",
+                                                  "machine", "load_avg_start"))
+        result = json.loads(bench.read_text(encoding="utf-8"))
+        for arch in ("lite", "paper"):
+            if arch in result:
+                r = result[arch]
+                stages = ", ".join(f"{k} {v['median_ms']:.1f}" for k, v in r["stages"].items())
+                lines.append(f"- {arch} ({r['weights']} weights): median {r['median_ms']:.1f} ms, p90 "
+                             f"{r['p90_ms']:.1f} ms per iteration ({stages})")
+        lines.append("")
     out = weights / "MODEL_CARD.md"
     out.write_text("\n".join(lines), encoding="utf-8")
     return out
