@@ -233,16 +233,13 @@ def cnn_perception(fusion: bool | None = None, config_file: str | None = None):
     ``fusion`` None keeps the configuration's choice. Missing trained weights or a bad
     configuration raise PerceptionUnavailable with the file and how to make it.
     """
-    from config.loader import ConfigError
     from perception.cnn import CnnPerception
     from perception.config import load_perception_config
     from perception.models.bundle import MissingWeightsError
 
     try:
         return CnnPerception(load_perception_config(config_file), fusion=fusion)
-    except (MissingWeightsError, ConfigError) as exc:
-        raise PerceptionUnavailable(f"--perception cnn: {exc}") from None
-    except ValueError as exc:  # weights of another arch, category or stage
+    except (MissingWeightsError, ValueError) as exc:  # ValueError: a ConfigError, or weights of another arch
         raise PerceptionUnavailable(f"--perception cnn: {exc}") from None
 
 

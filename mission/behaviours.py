@@ -282,9 +282,10 @@ class Behaviours(Reestimation):
 
     def _part_tracker(self) -> PartTracker:
         """The tracker of the current part (a new one when the part changes; kept through PERCEPTION_LOST)."""
-        if getattr(self, "_tracker", None) is None or self._tracker_part != self.part:
-            self._tracker, self._tracker_part = PartTracker(self.plan.category, self.part), self.part
-        return self._tracker
+        tracker = getattr(self, "_tracker", None)  # Behaviours is a mixin of Mission: no __init__ of its own
+        if tracker is None or tracker.instance_name != self.part:
+            tracker = self._tracker = PartTracker(self.plan.category, self.part)
+        return tracker
 
     def tick_part_ibvs(self, obs: Observation):
         part = self.part

@@ -27,6 +27,7 @@ class PartTracker:
     """The mask of one part instance across frames (see the module docstring)."""
 
     def __init__(self, category, instance_name: str):
+        self.instance_name = instance_name
         self.instance_id = category.instance_id(instance_name)
         class_name = category.instances[self.instance_id].class_name
         self.class_ids = np.array([i for i, inst in enumerate(category.instances) if inst.class_name == class_name])

@@ -100,11 +100,11 @@ class CnnPerception:
                 timer.lap("keypoints")
         fused = self.fusion.update(image_rgb, log_probs)
         timer.add(self.fusion.timings_ms)
-        inst = self.resolver.resolve(fused.argmax(0).astype(np.uint8), _to_grid(uv, (w, h), grid), conf,
-                                     np.exp(fused.max(0)))
+        uv_grid = _to_grid(uv, (w, h), grid)
+        inst = self.resolver.resolve(fused.argmax(0).astype(np.uint8), uv_grid, conf, np.exp(fused.max(0)))
         labels = cv2.resize(inst.labels, (w, h), interpolation=cv2.INTER_NEAREST)
         if self.config.instances.doubt_sibling_keypoints:
-            conf = sibling_doubt(self.resolver, inst.labels, _to_grid(uv, (w, h), grid), conf)
+            conf = sibling_doubt(self.resolver, inst.labels, uv_grid, conf)
         timer.lap("instances")
         return Detections(frame_index, stamp_s, (w, h), labels, uv, conf, car_box_px=_box_of(inst.labels, (w, h)),
                           instance_conf=inst.conf, timings_ms=timer.done())

@@ -64,6 +64,9 @@ class InstanceResolver:
                                    for c in category.classes]
         kp_inst = category.keypoint_instance_ids()
         self.keypoints_of_instance = {i: np.flatnonzero(kp_inst == i) for i in range(len(names))}
+        # Per keypoint: (its instance, the other instances of that instance's class) for sibling_doubt.
+        self.keypoint_siblings = [(int(i), [j for j in self.instances_of_class[category.class_id(
+            category.instances[i].class_name)] if j != i]) for i in kp_inst]
 
     def resolve(self, class_labels: np.ndarray, keypoints_px: np.ndarray, keypoint_conf: np.ndarray,
                 class_prob: np.ndarray | None = None) -> Instances:
@@ -124,14 +127,9 @@ def sibling_doubt(resolver: "InstanceResolver", labels: np.ndarray, uv: np.ndarr
     touched the car); once the components are resolved, a ``wheel_rb`` keypoint lying on
     ``wheel_lb`` pixels only is that mistake. ``labels`` and ``uv`` are on the same grid."""
     conf = np.asarray(conf, float).copy()
-    kp_inst = resolver.category.keypoint_instance_ids()
     h, w = labels.shape
-    for k, i in enumerate(kp_inst):
-        if conf[k] <= 0 or i < 0 or not np.isfinite(uv[k]).all():
-            continue
-        cls = resolver.category.instances[i].class_name
-        siblings = [j for j in resolver.instances_of_class[resolver.category.classes.index(cls)] if j != i]
-        if not siblings:
+    for k, (i, siblings) in enumerate(resolver.keypoint_siblings):
+        if conf[k] <= 0 or not siblings or not np.isfinite(uv[k]).all():
             continue
         x, y = int(round(uv[k, 0])), int(round(uv[k, 1]))
         patch = labels[max(y - radius_px, 0):min(y + radius_px + 1, h), max(x - radius_px, 0):min(x + radius_px + 1, w)]

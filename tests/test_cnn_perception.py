@@ -278,13 +278,18 @@ def test_bench_perception_command(tmp_path, capsys):
     assert "torch_thread: unknown key" in capsys.readouterr().err
 
 
-def test_of_two_keypoints_on_one_wheel_the_surer_takes_it():
-    """Seen from the left, the hidden right wheels' keypoints land on the left wheels, less sure."""
+def two_wheel_scene():
+    """A side view: body and two wheel discs at u = 40 and 160 px; no keypoints yet."""
     cls = np.zeros((120, 200), np.uint8)
     cls[30:90, 20:180] = CAT.class_id("body")
     for u in (40, 160):
         cv2.circle(cls, (u, 85), 9, CAT.class_id("wheel"), -1)
-    uv, conf = np.full((14, 2), np.nan), np.zeros(14)
+    return cls, np.full((14, 2), np.nan), np.zeros(14)
+
+
+def test_of_two_keypoints_on_one_wheel_the_surer_takes_it():
+    """Seen from the left, the hidden right wheels' keypoints land on the left wheels, less sure."""
+    cls, uv, conf = two_wheel_scene()
     for name, u, c in (("wheel_lf", 40, 0.95), ("wheel_rf", 41, 0.8), ("wheel_lb", 162, 0.85), ("wheel_rb", 160, 0.4)):
         uv[CAT.keypoint_id(name)], conf[CAT.keypoint_id(name)] = (u, 85), c
     res = InstanceResolver(CAT).resolve(cls, uv, conf)
@@ -313,11 +318,7 @@ def test_bench_on_a_labelled_set_with_the_shipped_weights_runs_every_stage(tmp_p
 def test_a_keypoint_on_a_sibling_instance_loses_its_confidence():
     from perception.instances import sibling_doubt
 
-    cls = np.zeros((120, 200), np.uint8)
-    cls[30:90, 10:190] = CAT.class_id("body")
-    for u in (40, 160):
-        cv2.circle(cls, (u, 85), 9, CAT.class_id("wheel"), -1)
-    uv, conf = np.full((14, 2), np.nan), np.zeros(14)
+    cls, uv, conf = two_wheel_scene()
     for name, u, c in (("wheel_lf", 40, 0.95), ("wheel_rf", 42, 0.8), ("wheel_lb", 160, 0.9), ("mirror_l", 60, 0.7)):
         uv[CAT.keypoint_id(name)], conf[CAT.keypoint_id(name)] = (u, 85 if "wheel" in name else 40), c
     resolver = InstanceResolver(CAT)

@@ -27,8 +27,6 @@ def read_log(path: Path) -> list[dict]:
 
 def network_section(folder: Path) -> list[str]:
     """The card's lines for one trained network."""
-    import torch  # noqa: F401  (the checkpoint reader needs it)
-
     from perception.models.checkpoint import load_checkpoint
 
     ckpt = load_checkpoint(folder / "best.pt")
