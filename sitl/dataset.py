@@ -245,15 +245,22 @@ def info_header(camera: PinholeCamera, sim_cfg: SimConfig, count: int, seed: int
     }
 
 
-def equivalent_command(count, seed, cars, exclude, size, grid) -> str:
-    """The ``mavinspect dataset synth`` line that rewrites this set (into any ``--out``)."""
-    parts = ["mavinspect", "dataset", "synth", "--count", str(count), "--seed", str(seed)]
+def car_and_size_options(cars, exclude, size) -> list[str]:
+    """``--cars``, ``--exclude``, ``--width``/``--height`` as given (the equivalent commands' shared part)."""
+    parts = []
     if cars:
         parts += ["--cars", *map(str, cars)]
     if exclude:
         parts += ["--exclude", *map(str, exclude)]
     if size:
         parts += ["--width", str(size[0]), "--height", str(size[1])]
+    return parts
+
+
+def equivalent_command(count, seed, cars, exclude, size, grid) -> str:
+    """The ``mavinspect dataset synth`` line that rewrites this set (into any ``--out``)."""
+    parts = ["mavinspect", "dataset", "synth", "--count", str(count), "--seed", str(seed),
+             *car_and_size_options(cars, exclude, size)]
     if not grid:
         parts.append("--no-grid")
     return " ".join(parts)
@@ -389,5 +396,5 @@ def synth_main(args) -> int:
 
 
 __all__ = ["BlockScene", "CarPool", "DEFAULT_COUNT", "FORMAT_VERSION", "MAX_COUNT", "Progress", "VIEWS_PER_CAR",
-           "dataset_camera", "open_block", "read_info", "read_samples", "render_sample", "synth_main", "synthesize",
+           "car_and_size_options", "dataset_camera", "open_block", "read_info", "read_samples", "render_sample", "synth_main", "synthesize",
            "write_blocks"]

@@ -40,8 +40,8 @@ from config import SimConfig, load_sim_config
 from control.geometry import PinholeCamera, Pose
 
 from .car import build_car
-from .dataset import (CLUTTER_MARGIN_M, MAX_COUNT, CarChoice, CarPool, DatasetWriter, dataset_camera,
-                      info_header, open_block, random_setup, render_sample, write_blocks)
+from .dataset import (CLUTTER_MARGIN_M, MAX_COUNT, CarChoice, CarPool, DatasetWriter, car_and_size_options,
+                      dataset_camera, info_header, open_block, random_setup, render_sample, write_blocks)
 from .render import SceneRenderer
 from .viewpoints import (MIN_CLEARANCE_M, MIN_HEIGHT_M, CarExtent, aim_in_image, camera_pose_car,
                          clear_of_car, ray_distance_for_clearance)
@@ -256,13 +256,7 @@ def sequence_command(sequences, frames, seed, cars, exclude, size, frame_period_
              "--seed", str(seed)]
     if frame_period_s is not None:
         parts += ["--frame-period-s", repr(float(frame_period_s))]
-    if cars:
-        parts += ["--cars", *map(str, cars)]
-    if exclude:
-        parts += ["--exclude", *map(str, exclude)]
-    if size:
-        parts += ["--width", str(size[0]), "--height", str(size[1])]
-    return " ".join(parts)
+    return " ".join(parts + car_and_size_options(cars, exclude, size))
 
 
 def sequences_main(args, sim_cfg: SimConfig, size, cars, exclude) -> int:
