@@ -17,6 +17,7 @@ from perception.types import Detections
 
 from .controllers import optical_heading_rad
 from .observation import MaskMeasurement, Observation
+from .keypoint_guide import KeypointGuide
 from .part_track import PartTracker
 from .plan import ImageServoConfig, MaskTarget, PbvsConfig
 from .reestimate import Reestimation, parallax_deg, parallax_weights  # noqa: F401  (parallax_deg: re-exported)
@@ -236,16 +237,19 @@ class Behaviours(Reestimation):
     # --- image servoing on masks (sec. 6.1, 7.2) -------------------------------------------
 
     def _servo_mask(self, obs: Observation, mask_of, target: MaskTarget, c: ImageServoConfig,
-                    depth_m) -> tuple[VelocityBodyFrd, str | None]:
-        """One IBVS tick on the mask ``mask_of(detections)``; failure when unseen for lost_after_s."""
+                    depth_m, guide=None) -> tuple[VelocityBodyFrd, str | None]:
+        """One IBVS tick on the mask ``mask_of(detections)``; failure when unseen for lost_after_s.
+
+        ``guide(detections, depth_m)``, when given, stands in for a missing mask (the keypoint
+        guide, mission/keypoint_guide.py); a guided frame never counts toward convergence."""
         s = self.scratch
         s.setdefault("last_seen_s", self.entered_s)
         d = self._fresh(obs)
-        mask = None if d is None else mask_of(d)
-        m = None if mask is None else MaskMeasurement.of(mask, self.camera)
+        T = None if d is None else self.ctl.camera_pose(obs.pose_at_capture)
+        mask, m, guided = (None, None, False) if d is None else self._mask_or_guide(d, mask_of, guide, c,
+                                                                                   lambda: depth_m(T))
         if m is not None and m.pixels >= c.min_mask_px:
             s["last_seen_s"], s["measurement"], s["visible"] = obs.time_s, m, True
-            T = self.ctl.camera_pose(obs.pose_at_capture)
             z_m = depth_m(T)
             s["command"] = approach_capped(self.ctl.image_servo(mask, target, z_m), m, target, z_m, c)
             offset = m.offset_from_pct(target.x_g, target.y_g, self.camera)
@@ -254,7 +258,8 @@ class Behaviours(Reestimation):
                                                area_err / 100.0]))
             relaxed = c.relax_after_s is not None and obs.time_s - self.entered_s >= c.relax_after_s
             area_tol = max(c.area_tol_pct, c.relaxed_area_tol_pct) if relaxed else c.area_tol_pct
-            if self._count(offset < c.centroid_tol_pct and area_err < area_tol, c.converged_frames):
+            if self._count(not guided and offset < c.centroid_tol_pct and area_err < area_tol,
+                           c.converged_frames):
                 self.scratch_error = s["error"]
                 return HOVER, "success"
         elif d is not None:
@@ -265,6 +270,20 @@ class Behaviours(Reestimation):
             return HOVER, "failure"
         # Between frames keep the last command while the target is in view; else hover.
         return (s["command"] if s.get("visible") else HOVER), None
+
+    def _mask_or_guide(self, d: Detections, mask_of, guide, c: ImageServoConfig, depth_now):
+        """(mask, measurement, guided): the part's mask, else the guide's disc when there is one."""
+        mask = mask_of(d)
+        m = None if mask is None else MaskMeasurement.of(mask, self.camera)
+        guided = False
+        if guide is not None and (m is None or m.pixels < c.min_mask_px):
+            disc = guide(d, depth_now())
+            if disc is not None:
+                mask, m, guided = disc, MaskMeasurement.of(disc, self.camera), True
+        if guided != self.scratch.get("guided", False):
+            self.scratch["guided"] = guided
+            self._emit("keypoint_guide", part=self.part, active=guided)
+        return mask, m, guided
 
     def tick_side_ibvs(self, obs: Observation):
         target = self.plan.side(self.side).car_mask_target
@@ -289,9 +308,11 @@ class Behaviours(Reestimation):
 
     def tick_part_ibvs(self, obs: Observation):
         part = self.part
-        tracker = self._part_tracker()
-        cmd, outcome = self._servo_mask(obs, tracker.mask, self._part_target(),
-                                        self.cfg.part_ibvs, lambda T: self._part_depth_m(part, T))
+        tracker, target = self._part_tracker(), self._part_target()
+        guide = KeypointGuide(self.plan.category, part, self.cfg.part_guide)
+        cmd, outcome = self._servo_mask(obs, tracker.mask, target, self.cfg.part_ibvs,
+                                        lambda T: self._part_depth_m(part, T),
+                                        guide=lambda d, z_m: guide.mask(d, z_m, target.area_pct))
         self._reestimate(obs)
         if outcome == "success":
             self.last_part_measurement = self.scratch.get("measurement")

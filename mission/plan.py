@@ -166,6 +166,16 @@ class ImageServoConfig:
 
 
 @dataclass(frozen=True)
+class KeypointGuideConfig:
+    """Part-IBVS toward the part's keypoint while its mask is missing (mission/keypoint_guide.py)."""
+
+    enabled: bool = False
+    min_conf: float = bounded(0.5, lo=0.0, hi=1.0)  # keypoint confidence needed to follow it
+    standoff_m: float = bounded(1.2, lo=0.2, hi=20.0)  # depth of the part where the guide stops
+    standoff_tol_m: float = bounded(0.1, lo=0.0, hi=5.0)
+
+
+@dataclass(frozen=True)
 class CaptureConfig:
     hold_s: float = bounded(0.5, lo=0.0)
     timeout_s: float = bounded(5.0, lo=0.1)
@@ -217,6 +227,7 @@ class MissionConfig:
     side_ibvs: ImageServoConfig = field(default_factory=lambda: ImageServoConfig(
         centroid_tol_pct=10.0, area_tol_pct=20.0, timeout_s=20.0))
     part_ibvs: ImageServoConfig = field(default_factory=ImageServoConfig)
+    part_guide: KeypointGuideConfig = field(default_factory=KeypointGuideConfig)
     capture: CaptureConfig = field(default_factory=CaptureConfig)
     reverse_pbvs: PbvsConfig = field(default_factory=lambda: PbvsConfig(
         position_tol_m=0.3, yaw_tol_deg=10.0, converged_frames=3, timeout_s=40.0))

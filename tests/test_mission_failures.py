@@ -127,8 +127,11 @@ def test_induction_is_asked_with_the_configured_method():
 
 
 def lose_part(b):
+    """The part's mask and its keypoint gone (a keypoint alone would guide the approach)."""
     b.run_to_state("PART_IBVS")
     b.part_area_pct = 0.0
+    cat = b.plan.category
+    b.keypoint_conf[cat.keypoint_id(cat.keypoint_of_instance(b.mission.part))] = 0.0
     return b.mission.part
 
 

@@ -1,0 +1,95 @@
+"""mission/keypoint_guide.py: Part-IBVS follows the part's keypoint until its mask appears."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from config.category import load_category
+from control.types import VelocityBodyFrd
+from mission.keypoint_guide import KeypointGuide
+from mission.plan import KeypointGuideConfig
+from perception.types import Detections
+from test_mission_harness import Bench, Doubles, camera_pose
+
+CAT = load_category()
+ON = KeypointGuideConfig(enabled=True, min_conf=0.5, standoff_m=1.2, standoff_tol_m=0.1)
+
+
+def detections(uv=(100.0, 60.0), conf=0.9, part="mirror_l", size=(160, 120)) -> Detections:
+    k = len(CAT.keypoints)
+    kp, kc = np.full((k, 2), np.nan), np.zeros(k)
+    i = CAT.keypoint_id(CAT.keypoint_of_instance(part))
+    kp[i], kc[i] = uv, conf
+    return Detections(1, 0.0, size, np.zeros(size[::-1], np.uint8), kp, kc)
+
+
+def test_the_disc_is_centred_on_the_keypoint_and_grows_as_the_part_nears_the_standoff():
+    g = KeypointGuide(CAT, "mirror_l", ON)
+    areas = []
+    for z_m in (4.8, 2.4):
+        disc = g.mask(detections(), z_m, area_pct=1.0)
+        v, u = np.nonzero(disc)
+        assert abs(u.mean() - 100.0) < 0.5 and abs(v.mean() - 60.0) < 0.5
+        areas.append(disc.sum())
+    expected = [1.0 / 100 * 160 * 120 * (1.2 / z) ** 2 for z in (4.8, 2.4)]
+    assert areas[0] == pytest.approx(expected[0], rel=0.35) and areas[1] == pytest.approx(expected[1], rel=0.1)
+    assert areas[1] > 3 * areas[0]
+
+
+@pytest.mark.parametrize("why, det, z_m, cfg", [
+    ("within the standoff", detections(), 1.25, ON),
+    ("keypoint not confident", detections(conf=0.3), 3.0, ON),
+    ("keypoint outside the image", detections(uv=(170.0, 60.0)), 3.0, ON),
+    ("keypoint not found", detections(uv=(np.nan, np.nan)), 3.0, ON),
+    ("guide off", detections(), 3.0, KeypointGuideConfig(enabled=False)),
+])
+def test_no_guide(why, det, z_m, cfg):
+    assert KeypointGuide(CAT, "mirror_l", cfg).mask(det, z_m, 1.0) is None, why
+
+
+def test_a_part_without_a_keypoint_has_no_guide():
+    assert KeypointGuide(CAT, "body", ON).mask(detections(), 3.0, 1.0) is None
+
+
+class Approaching(Doubles):
+    """Image servoing that flies forward at 0.5 m/s (the bench's default barely moves)."""
+
+    def image_servo(self, mask, target, depth_m) -> VelocityBodyFrd:
+        self.servo_calls.append((target, depth_m))
+        return VelocityBodyFrd(0.5, 0.0, 0.0, 0.0)
+
+
+def bench_without_the_part_mask(**guide) -> tuple[Bench, str]:
+    b = Bench(doubles=Approaching(), part_guide=dict(enabled=True, **guide))
+    b.run_to_state("PART_IBVS")
+    b.part_area_pct = 0.0  # the mask is gone; the part's keypoint (confidence 1 on the bench) stays
+    return b, b.mission.part
+
+
+def depth_m(b: Bench, part: str) -> float:
+    return b.mission._part_depth_m(part, camera_pose(b.pose))
+
+
+def test_without_its_mask_the_part_is_approached_by_its_keypoint_and_never_captured():
+    b, part = bench_without_the_part_mask(standoff_m=1.2)
+    z0 = depth_m(b, part)
+    for _ in range(int(2 * b.cfg.perception_lost.lost_after_s / b.dt_s)):  # past the lost timer
+        out = b.tick()
+        assert out.state == "PART_IBVS"
+    assert b.events("keypoint_guide")[0].data["active"] is True
+    assert out.command.forward_m_s > 0 and depth_m(b, part) < z0 - 0.5
+    b.part_area_pct = None  # the mask appears: it takes over and captures
+    assert b.run_to_state("CAPTURE", max_s=10.0).part == part
+    assert b.events("keypoint_guide")[-1].data["active"] is False
+
+
+def test_at_the_standoff_without_a_mask_the_part_is_lost_as_before():
+    b, part = bench_without_the_part_mask(standoff_m=1.2)
+    stop_m = depth_m(b, part) - 1.0
+    b.mission.cfg = dataclasses.replace(b.cfg, part_guide=dataclasses.replace(b.cfg.part_guide, standoff_m=stop_m))
+    out = b.run_to_state("PERCEPTION_LOST", max_s=20.0)
+    assert out.part == part and depth_m(b, part) <= stop_m + b.cfg.part_guide.standoff_tol_m + 0.1
+    assert "CAPTURE" not in b.states()
