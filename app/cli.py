@@ -305,6 +305,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--width", type=int, default=None, help="image width (default: camera config)")
     p.add_argument("--height", type=int, default=None)
     p.add_argument("--no-grid", action="store_true", help="random views only")
+    from sitl.dataset_closeups import add_closeup_arguments  # argparse only
+
+    add_closeup_arguments(p)
     _add_common(p)
     p.set_defaults(func=cmd_dataset_synth)
 

@@ -38,6 +38,7 @@ from control.geometry import PinholeCamera, Pose  # noqa: E402
 
 from .car import (TEMPLATE_CAR, CarModel, CarSpec, build_car, evaluation_car_names, load_car,  # noqa: E402
                   random_car, shipped_car_names)
+from .dataset_closeups import CloseupOptions  # noqa: E402
 from .dataset_io import JPEG_QUALITY, DatasetWriter, Progress, read_info, read_samples  # noqa: E402
 from .render import SceneRenderer, project_keypoints  # noqa: E402
 from .scene import Lighting, Scene, build_scene, random_lighting  # noqa: E402
@@ -154,10 +155,12 @@ def resolve_size(cfg_w: int, cfg_h: int, width: int | None, height: int | None) 
 def synthesize(out_dir: str | Path, count: int, seed: int, cars: list[str] | None = None,
                exclude: tuple[str, ...] | list[str] = (), size: tuple[int, int] | None = None,
                grid: bool = True, sim_cfg: SimConfig | None = None, progress: bool = True,
-               views_per_car: int = VIEWS_PER_CAR, command: str | None = None) -> dict:
+               views_per_car: int = VIEWS_PER_CAR, command: str | None = None,
+               closeups: CloseupOptions = CloseupOptions()) -> dict:
     """Render ``count`` labelled images into ``out_dir``; returns counts, timings and the rate.
 
-    ``size`` is (width_px, height_px) (default: the camera config's).
+    ``size`` is (width_px, height_px) (default: the camera config's);
+    ``closeups`` the part-focused options (``sitl.dataset_closeups``).
     ``command`` is recorded in ``dataset.json`` (default: the equivalent
     ``mavinspect dataset synth`` line without ``--out``).
     """
@@ -170,10 +173,11 @@ def synthesize(out_dir: str | Path, count: int, seed: int, cars: list[str] | Non
     sim_cfg = load_sim_config() if sim_cfg is None else sim_cfg
     camera = dataset_camera(sim_cfg, size)
     pool = CarPool(cars, exclude)
-    plan = plan_views(count, np.random.default_rng([seed, STREAM_PLAN]), ViewGrid(), use_grid=grid)
-    command = command or equivalent_command(count, seed, cars, exclude, size, grid)
+    plan = plan_views(count, np.random.default_rng([seed, STREAM_PLAN]), ViewGrid(), use_grid=grid,
+                      closeup_fraction=closeups.fraction)
+    command = command or equivalent_command(count, seed, cars, exclude, size, grid, closeups)
     writer = DatasetWriter(Path(out_dir), info_header(camera, sim_cfg, count, seed, command, grid, pool,
-                                                      views_per_car))
+                                                      views_per_car, closeups))
     timings = {"build_s": 0.0, "render_s": 0.0, "write_s": 0.0}
 
     def blocks():
@@ -181,7 +185,7 @@ def synthesize(out_dir: str | Path, count: int, seed: int, cars: list[str] | Non
             rng = np.random.default_rng([seed, STREAM_CAR, block])
             choice = pool.choose(block, rng)
             yield render_block(choice, block, start, plan[start:start + views_per_car], rng, camera,
-                               sim_cfg, seed, writer, timings)
+                               sim_cfg, seed, writer, timings, closeups.ranges())
 
     return write_blocks(writer, blocks(), timings, progress)
 
@@ -217,12 +221,17 @@ def write_blocks(writer: DatasetWriter, blocks, timings: dict, progress: bool) -
 
 
 def info_header(camera: PinholeCamera, sim_cfg: SimConfig, count: int, seed: int, command: str,
-                grid: bool, pool: CarPool, views_per_car: int) -> dict:
-    """``dataset.json`` (before ``complete`` and ``written`` are filled in)."""
+                grid: bool, pool: CarPool, views_per_car: int,
+                closeups: CloseupOptions = CloseupOptions()) -> dict:
+    """``dataset.json`` (before ``complete`` and ``written`` are filled in); default options add no keys."""
     from config.category import car_category
 
     cat = car_category()
+    closeups.check(cat.keypoint_names)  # before the folder is made
     g = ViewGrid()
+    ranges = dataclasses.asdict(closeups.ranges())
+    if ranges["closeup_keypoints"] is None:  # every keypoint: the same dataset.json as before the option
+        del ranges["closeup_keypoints"]
     return {
         "format_version": FORMAT_VERSION,
         "complete": False,
@@ -240,7 +249,7 @@ def info_header(camera: PinholeCamera, sim_cfg: SimConfig, count: int, seed: int
                    "tilt_deg": sim_cfg.camera.tilt_deg, "mount": sim_cfg.camera.mount},
         "views": {"grid": grid, "yaw_count": g.yaw_count, "heights_m": list(g.heights_m),
                   "distances_half_lengths": list(g.distances_half_lengths),
-                  "proportions": view_proportions(grid), "ranges": dataclasses.asdict(RandomViewRanges())},
+                  "proportions": view_proportions(grid, closeups.fraction), "ranges": ranges},
         "cars": {**pool.describe(), "views_per_car": views_per_car, "clutter_fraction": CLUTTER_FRACTION},
     }
 
@@ -257,12 +266,13 @@ def car_and_size_options(cars, exclude, size) -> list[str]:
     return parts
 
 
-def equivalent_command(count, seed, cars, exclude, size, grid) -> str:
+def equivalent_command(count, seed, cars, exclude, size, grid, closeups=CloseupOptions()) -> str:
     """The ``mavinspect dataset synth`` line that rewrites this set (into any ``--out``)."""
     parts = ["mavinspect", "dataset", "synth", "--count", str(count), "--seed", str(seed),
              *car_and_size_options(cars, exclude, size)]
     if not grid:
         parts.append("--no-grid")
+    parts += closeups.options()
     return " ".join(parts)
 
 
@@ -332,13 +342,12 @@ def render_sample(bs: BlockScene, renderer: SceneRenderer, T_car_cam: Pose, inde
 
 def render_block(choice: CarChoice, block: int, start: int, requests: list[ViewRequest],
                  rng: np.random.Generator, camera: PinholeCamera, sim_cfg: SimConfig, seed: int,
-                 writer: DatasetWriter, timings: dict):
+                 writer: DatasetWriter, timings: dict, ranges: RandomViewRanges = RandomViewRanges()):
     """Build one car's scene, then render, label and write its views (yields each index written)."""
     t0 = time.perf_counter()
     car = build_car(choice.spec)
     setup = random_setup(rng)
     extent = CarExtent.of(car)
-    ranges = RandomViewRanges()
     keepout_m = ranges.oblique_distance_half_lengths[1] * extent.half_length_m + CLUTTER_MARGIN_M
     bs = open_block(choice, block, car, extent, setup, rng, camera, sim_cfg, keepout_m, writer)
     sampler = ViewSampler(extent, math.radians(sim_cfg.camera.tilt_deg), camera.hfov_rad, camera.vfov_rad,
@@ -378,7 +387,11 @@ def synth_main(args) -> int:
     sim_cfg = load_sim_config(getattr(args, "config", None))
     size = resolve_size(sim_cfg.camera.width_px, sim_cfg.camera.height_px, args.width, args.height)
     cars, exclude = args.cars or None, tuple(args.exclude or ())
+    closeups = CloseupOptions.from_args(args)
     if getattr(args, "sequences", None) is not None:
+        if closeups != CloseupOptions():
+            raise ValueError(f"{' '.join(closeups.options()[:1])}: close-up options are for independent views, "
+                             "not --sequences")
         from .dataset_sequences import sequences_main
 
         return sequences_main(args, sim_cfg, size, cars, exclude)
@@ -386,11 +399,11 @@ def synth_main(args) -> int:
         if getattr(args, option, None) is not None:
             raise ValueError(f"--{option.replace('_', '-')} needs --sequences")
     count = DEFAULT_COUNT if args.count is None else args.count
-    command = equivalent_command(count, args.seed, cars, exclude, size, not args.no_grid)
+    command = equivalent_command(count, args.seed, cars, exclude, size, not args.no_grid, closeups)
     if getattr(args, "config", None):
         command += f" --config {args.config}"
-    result = synthesize(args.out, count, args.seed, cars=cars, exclude=exclude, size=size,
-                        grid=not args.no_grid, sim_cfg=sim_cfg, progress=True, command=command)
+    result = synthesize(args.out, count, args.seed, cars=cars, exclude=exclude, size=size, grid=not args.no_grid,
+                        sim_cfg=sim_cfg, progress=True, command=command, closeups=closeups)
     print(json.dumps(result))
     return 0
 

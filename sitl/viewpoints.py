@@ -12,7 +12,9 @@ stabilised mount), plus small random jitter of position, yaw and attitude.
   the camera yaws toward the car's centre.
 - ``oblique``: a random azimuth, height and distance, aimed at a random point
   of the car's box, so the car is off-centre or cut by the image border.
-- ``closeup``: aimed near a random keypoint (a part) from 0.5-1.5 m.
+- ``closeup``: aimed near a random keypoint (a part) from 0.5-1.5 m; part-focused
+  sets (``sitl.dataset_closeups``) take more of them, aim at named keypoints only
+  and choose the distance range.
 
 No view lies below ``MIN_HEIGHT_M`` or nearer than ``MIN_CLEARANCE_M`` to the
 car's hull (so never inside the car); random views whose aim point would fall
@@ -75,6 +77,7 @@ class RandomViewRanges:
     oblique_height_m: tuple[float, float] = (0.3, 4.5)
     oblique_distance_half_lengths: tuple[float, float] = (0.5, 6.0)
     closeup_distance_m: tuple[float, float] = (0.5, 1.5)
+    closeup_keypoints: tuple[str, ...] | None = None  # aim at these only (None: every keypoint)
     closeup_aim_offset_m: float = 0.08  # the aim point lies this close to the keypoint
     # Random aim points must project inside this central fraction of the image.
     aim_in_image_frac: float = 0.8
@@ -147,14 +150,21 @@ OBLIQUE_FRACTION = 0.2
 NO_GRID_OBLIQUE_FRACTION = 0.5
 
 
-def view_proportions(use_grid: bool = True) -> dict[str, float]:
-    """Fractions of grid, oblique and close-up views in a set."""
+def view_proportions(use_grid: bool = True, closeup_fraction: float | None = None) -> dict[str, float]:
+    """Fractions of grid, oblique and close-up views in a set.
+
+    ``closeup_fraction`` (part-focused sets) replaces the default close-up
+    share; the rest keeps the default ratio of grid to oblique views.
+    """
     grid, oblique = (GRID_FRACTION, OBLIQUE_FRACTION) if use_grid else (0.0, NO_GRID_OBLIQUE_FRACTION)
-    return {"grid": grid, "oblique": oblique, "closeup": round(1.0 - grid - oblique, 9)}
+    if closeup_fraction is None:
+        return {"grid": grid, "oblique": oblique, "closeup": round(1.0 - grid - oblique, 9)}
+    rest = (1.0 - closeup_fraction) / (grid + oblique)
+    return {"grid": round(grid * rest, 9), "oblique": round(oblique * rest, 9), "closeup": closeup_fraction}
 
 
 def plan_views(count: int, rng: np.random.Generator, grid: ViewGrid = ViewGrid(),
-               use_grid: bool = True) -> list[ViewRequest]:
+               use_grid: bool = True, closeup_fraction: float | None = None) -> list[ViewRequest]:
     """The kinds of ``count`` views in :func:`view_proportions`, shuffled (seeded).
 
     Grid views take whole passes over the grid (each pass in its own random
@@ -163,7 +173,7 @@ def plan_views(count: int, rng: np.random.Generator, grid: ViewGrid = ViewGrid()
     """
     if count < 1:
         raise ValueError(f"count must be at least 1, got {count}")
-    share = view_proportions(use_grid)
+    share = view_proportions(use_grid, closeup_fraction)
     n_grid, n_oblique = round(share["grid"] * count), round(share["oblique"] * count)
     n_close = count - n_grid - n_oblique
     requests = [ViewRequest("grid", int(i)) for i in grid_subsample(n_grid, rng, grid)]
@@ -223,6 +233,7 @@ class ViewSampler:
         self.extent, self.tilt_rad = extent, tilt_rad
         self.hfov_rad, self.vfov_rad = hfov_rad, vfov_rad
         self.grid, self.jitter, self.ranges = grid, jitter, ranges
+        self.closeup_indices = closeup_indices(extent.keypoint_names, ranges.closeup_keypoints)
 
     def sample(self, request: ViewRequest, rng: np.random.Generator) -> Viewpoint:
         if request.kind == "grid":
@@ -260,7 +271,7 @@ class ViewSampler:
 
     def _closeup_try(self, rng: np.random.Generator) -> Viewpoint:
         e, rg = self.extent, self.ranges
-        k = int(rng.integers(len(e.keypoint_names)))
+        k = self.closeup_indices[int(rng.integers(len(self.closeup_indices)))]  # all: the same draws as before
         kp = e.keypoints_car_m[k]
         aim = kp + rng.uniform(-rg.closeup_aim_offset_m, rg.closeup_aim_offset_m, 3)
         outward = math.atan2(kp[1] / e.half_width_m, kp[0] / e.half_length_m)
@@ -299,6 +310,17 @@ class ViewSampler:
     def _aim_in_image(self, view: Viewpoint) -> bool:
         return aim_in_image(view.T_car_cam, view.aim_car_m, self.hfov_rad, self.vfov_rad,
                             self.ranges.aim_in_image_frac)
+
+
+def closeup_indices(keypoint_names: tuple[str, ...], chosen: tuple[str, ...] | None) -> tuple[int, ...]:
+    """Indices of the close-ups' keypoints (``chosen``, or all); an unknown name is an error listing the known."""
+    if chosen is None:
+        return tuple(range(len(keypoint_names)))
+    unknown = [n for n in chosen if n not in keypoint_names]
+    if unknown or not chosen:
+        raise ValueError(f"--closeup-keypoints: unknown keypoint(s) {', '.join(unknown) or '(none given)'} "
+                         f"(known: {', '.join(keypoint_names)})")
+    return tuple(keypoint_names.index(n) for n in dict.fromkeys(chosen))
 
 
 def camera_pose_car(p_car_m: np.ndarray, yaw_rad: float, tilt_rad: float, roll_rad: float = 0.0) -> Pose:

@@ -324,3 +324,73 @@ def test_scene_randomisation_has_clutter_in_about_30_percent_and_varied_light():
     assert abs(clutter - CLUTTER_FRACTION) < 0.07
     azimuths = np.array([s.lighting.azimuth_deg for s in setups])
     assert azimuths.min() < 30 and azimuths.max() > 330 and np.std([s.car_yaw_rad for s in setups]) > 1.5
+
+
+# --- part-focused sets (--closeup-fraction, --closeup-keypoints, --closeup-distance-m) ----------
+
+from sitl.dataset_closeups import CloseupOptions  # noqa: E402
+from sitl.viewpoints import RandomViewRanges, view_proportions  # noqa: E402
+
+
+def test_close_ups_aim_only_at_the_named_keypoints_from_the_given_distances():
+    ext = box_extent()
+    ranges = RandomViewRanges(closeup_keypoints=("kp3", "kp8"), closeup_distance_m=(2.0, 2.5))
+    s = ViewSampler(ext, TILT_RAD, *FOV_RAD, ranges=ranges)
+    rng = np.random.default_rng(4)
+    views = [s.sample(ViewRequest("closeup"), rng) for _ in range(60)]
+    assert {v.keypoint for v in views} == {"kp3", "kp8"}
+    for v in views:
+        k = ext.keypoint_names.index(v.keypoint)
+        assert 1.8 < np.linalg.norm(v.T_car_cam.t - ext.keypoints_car_m[k]) < 2.75  # + aim offset and jitter
+    with pytest.raises(ValueError, match=r"--closeup-keypoints: unknown keypoint\(s\) kp99 \(known: kp0, kp1"):
+        ViewSampler(ext, TILT_RAD, *FOV_RAD, ranges=RandomViewRanges(closeup_keypoints=("kp1", "kp99")))
+
+
+def test_closeup_fraction_sets_the_plan_and_keeps_the_grid_to_oblique_ratio():
+    assert view_proportions(True, 0.5) == {"grid": 0.375, "oblique": 0.125, "closeup": 0.5}
+    assert view_proportions(False, 0.8) == {"grid": 0.0, "oblique": pytest.approx(0.2), "closeup": 0.8}
+    assert {r.kind for r in plan_views(40, np.random.default_rng(0), closeup_fraction=1.0)} == {"closeup"}
+    kinds = [r.kind for r in plan_views(100, np.random.default_rng(0), closeup_fraction=0.5)]
+    assert (kinds.count("grid"), kinds.count("oblique"), kinds.count("closeup")) == (38, 12, 50)
+    # no option: the very same plan as before it existed
+    assert plan_views(100, np.random.default_rng(3), closeup_fraction=None) == plan_views(100, np.random.default_rng(3))
+    for bad, match in (({"fraction": 1.5}, "--closeup-fraction must be in"),
+                       ({"distance_m": (0.1, 2.0)}, "--closeup-distance-m LO HI"),
+                       ({"distance_m": (2.0, 1.0)}, "--closeup-distance-m LO HI")):
+        with pytest.raises(ValueError, match=match):
+            CloseupOptions(**bad)
+
+
+def test_a_part_focused_set_records_its_options_and_only_shows_those_parts(small_set, tmp_path):
+    out = tmp_path / "parts"
+    opts = CloseupOptions(1.0, ("mirror_l", "mirror_r"), (0.6, 1.2))
+    synthesize(out, 10, seed=3, size=SIZE, progress=False, views_per_car=5, closeups=opts)
+    info, samples = read_info(out), read_samples(out)
+    assert info["command"] == ("mavinspect dataset synth --count 10 --seed 3 --width 160 --height 120 "
+                               "--closeup-fraction 1 --closeup-keypoints mirror_l mirror_r "
+                               "--closeup-distance-m 0.6 1.2")
+    assert info["views"]["proportions"] == {"grid": 0.0, "oblique": 0.0, "closeup": 1.0}
+    ranges = info["views"]["ranges"]
+    assert ranges["closeup_keypoints"] == ["mirror_l", "mirror_r"] and ranges["closeup_distance_m"] == [0.6, 1.2]
+    assert set(info["cars"]["never_used"]) == set(evaluation_car_names())
+    assert {s["view"]["kind"] for s in samples} == {"closeup"}
+    assert {s["view"]["keypoint"] for s in samples} <= {"mirror_l", "mirror_r"}
+    mirrors = [sum(n for p, n in s["visible_parts"].items() if p.startswith("mirror")) for s in samples]
+    assert np.median(mirrors) > 100  # the aimed-at mirror is large in a 160x120 close-up
+    # the default set's dataset.json has no trace of the options
+    default = read_info(small_set[0])
+    assert "closeup_keypoints" not in default["views"]["ranges"]
+    assert "--closeup" not in default["command"] and default["views"]["proportions"]["closeup"] == 0.2
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--closeup-keypoints", "mirror_l", "wing"], "--closeup-keypoints: unknown keypoint(s) wing (known: wheel_lf"),
+    (["--closeup-distance-m", "0.1", "1"], "--closeup-distance-m LO HI: need 0.25 <= LO <= HI <= 6.0 m"),
+    (["--closeup-fraction", "-0.1"], "--closeup-fraction must be in [0, 1], got -0.1"),
+    (["--sequences", "1", "--closeup-fraction", "1"], "close-up options are for independent views"),
+])
+def test_bad_closeup_options_give_one_clear_line_and_write_nothing(tmp_path, capsys, argv, message):
+    rc = cli_main(["dataset", "synth", "--out", str(tmp_path / "x"), "--count", "2", *argv])
+    err = capsys.readouterr().err
+    assert rc == 2 and message in err and "Traceback" not in err
+    assert not (tmp_path / "x").exists()

@@ -197,3 +197,50 @@ def test_cli_trains_the_three_networks_and_evaluates_the_cnn_perception(tiny_set
         assert v is None or 0.0 <= v <= 1.0
     assert set(result["per_class_iou"]) == set(SyntheticSet(tiny_set).category.classes)
     assert set(result["by_fusion"]) == {"off", "on"} and result["networks"]["parts"].endswith("best.pt")
+
+
+def _weights(ckpt) -> dict:
+    """The learnt weights (batch-norm running statistics move in training whatever the learning rate)."""
+    return {k: v for k, v in ckpt["state_dict"].items() if not k.endswith(("running_mean", "running_var",
+                                                                            "num_batches_tracked"))}
+
+
+def test_init_fine_tunes_from_a_checkpoint_with_a_fresh_optimiser(tiny_set, tmp_path):
+    base = tmp_path / "base"
+    train(_cfg(tiny_set, base, fine_skip=True, epochs=2, max_steps_per_epoch=2, lr=5e-3))
+    start = load_checkpoint(base / "latest.pt")
+    # A learning rate of 1e-8 barely moves the weights: the fine-tuned net must still be the base net
+    # (a freshly initialised one differs everywhere).
+    ft = tmp_path / "ft"
+    summary = train(_cfg(tiny_set, ft, fine_skip=True, init=base / "latest.pt", lr=1e-8, max_steps_per_epoch=1))
+    assert summary["epoch"] == 1 and summary["step"] == 1  # its own schedule, from epoch 0
+    after = load_checkpoint(ft / "latest.pt")
+    theirs, ours = _weights(start), _weights(after)
+    assert all(torch.allclose(theirs[k], ours[k], atol=1e-5) for k in theirs)
+    assert after["meta"]["init"]["path"] == str(base / "latest.pt") and after["meta"]["init"]["epoch"] == 2
+    assert after["meta"]["train_config"]["init"] == str(base / "latest.pt")
+    assert _log(ft)[0]["init"]["path"] == str(base / "latest.pt")
+    assert len(after["meta"]["resume"]["optimizer"]["state"]) > 0
+    fresh = tmp_path / "fresh"
+    train(_cfg(tiny_set, fresh, fine_skip=True, lr=1e-8, max_steps_per_epoch=1))
+    other = _weights(load_checkpoint(fresh / "latest.pt"))
+    assert not all(torch.allclose(theirs[k], other[k], atol=1e-5) for k in theirs)
+    # resuming the fine-tune keeps what it was fine-tuned from
+    train(_cfg(tiny_set, ft, fine_skip=True, init=base / "latest.pt", resume=True, epochs=2, max_steps_per_epoch=1))
+    assert load_checkpoint(ft / "latest.pt")["meta"]["init"]["path"] == str(base / "latest.pt")
+
+
+def test_init_refuses_a_checkpoint_of_another_network_naming_the_file(tiny_set, tmp_path, capsys):
+    base = tmp_path / "base"
+    train(_cfg(tiny_set, base, max_steps_per_epoch=1))  # lite stage 2, no fine skip
+    ckpt = base / "latest.pt"
+    with pytest.raises(ValueError, match=rf"--init {ckpt}: .*net_options {{}} \(this run: {{'fine_skip': True}}\)"):
+        train(_cfg(tiny_set, tmp_path / "a", fine_skip=True, init=ckpt, max_steps_per_epoch=1))
+    with pytest.raises(ValueError, match=r"kind 'segmentation' \(this run: 'keypoints'\)"):
+        train(_cfg(tiny_set, tmp_path / "b", kind="keypoints", init=ckpt, max_steps_per_epoch=1))
+    with pytest.raises(ValueError, match=r"stage 2 \(this run: 1\)"):
+        train(_cfg(tiny_set, tmp_path / "c", stage=1, init=ckpt, max_steps_per_epoch=1))
+    assert cli_main(["train", "segmentation", "--data", str(tiny_set), "--out", str(tmp_path / "d"),
+                     "--init", str(tmp_path / "none.pt")]) == 2
+    assert f"--init: {tmp_path / 'none.pt'}: checkpoint not found" in capsys.readouterr().err
+    assert not (tmp_path / "a" / "latest.pt").exists()

@@ -23,6 +23,9 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--batch", type=int, default=8, help="images per step per process")
     p.add_argument("--lr", type=float, default=1e-3, help="AdamW learning rate (cosine decay)")
     p.add_argument("--resume", action="store_true", help="continue from DIR/latest.pt")
+    p.add_argument("--init", type=Path, default=None, metavar="CKPT",
+                   help="fine-tune: start from this checkpoint's weights (same network; fresh optimiser "
+                        "and schedule)")
     p.add_argument("--workers", type=int, default=0, help="data-loader worker processes")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None,
@@ -50,7 +53,8 @@ def config_from_args(args):
     from .config import TrainConfig, parse_size
 
     return TrainConfig(kind=args.kind, arch=args.arch, data=tuple(args.data), out=args.out, stage=args.stage,
-                       epochs=args.epochs, batch=args.batch, lr=args.lr, resume=args.resume, workers=args.workers,
+                       epochs=args.epochs, batch=args.batch, lr=args.lr, resume=args.resume, init=args.init,
+                       workers=args.workers,
                        seed=args.seed, threads=args.threads, val_fraction=args.val_fraction,
                        input_size=parse_size(args.size) if args.size else None, augment=not args.no_augment,
                        class_weighting=args.class_weighting, stage1_classes=args.stage1_classes,

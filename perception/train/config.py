@@ -23,6 +23,7 @@ class TrainConfig:
     lr: float = 1e-3
     weight_decay: float = 1e-4
     resume: bool = False
+    init: Path | None = None  # fine-tuning: start from this checkpoint's weights (perception.train.loop)
     workers: int = 0
     seed: int = 0
     threads: int | None = None  # torch intra-op threads per process (default: cores / processes)
@@ -64,6 +65,10 @@ class TrainConfig:
                                   ("--workers", self.workers, 0), ("--seed", self.seed, 0)):
             if isinstance(value, bool) or not isinstance(value, int) or value < lo:
                 bad(option, f"must be an integer >= {lo}, got {value!r}")
+        if self.init is not None:
+            object.__setattr__(self, "init", Path(self.init))
+            if not self.init.is_file():
+                bad("--init", f"{self.init}: checkpoint not found")
         if self.threads is not None and self.threads < 1:
             bad("--threads", f"must be >= 1, got {self.threads!r}")
         if not (self.lr > 0 and self.lr < 1):

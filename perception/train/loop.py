@@ -9,7 +9,10 @@ for fine-tuning from pretrained weights; these nets start from scratch).
 
 Files in ``--out DIR``: ``latest.pt`` (every epoch, with the optimiser state for
 ``--resume``), ``best.pt`` (best held-out score: mean part IoU, or PCK@0.1),
-``log.jsonl`` (one JSON object per line, flushed). Checkpoints follow
+``log.jsonl`` (one JSON object per line, flushed). ``--init CKPT`` fine-tunes:
+the run starts from that checkpoint's weights (the same architecture, options
+and names, else an error naming the file) with a fresh optimiser and schedule;
+``meta.init`` and the log's start line say which. Checkpoints follow
 ``perception.models.checkpoint``; ``meta`` holds the stage, epoch, metrics, class
 weights and ``logit_bias`` (add it to the logits at inference to undo the class
 weighting's prior shift).
@@ -96,8 +99,10 @@ class _Run:
         self.opt = torch.optim.AdamW(self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         self.sched = torch.optim.lr_scheduler.CosineAnnealingLR(self.opt, T_max=cfg.epochs, eta_min=cfg.lr * 0.01)
         self.state = {"epoch": 0, "step": 0, "best_score": -math.inf, "best_epoch": None}
-        if cfg.resume:
+        self.init = None if cfg.init is None or cfg.resume else init_weights(cfg, self.model, self.names)
+        if cfg.resume:  # latest.pt holds the weights (and what they were fine-tuned from)
             self.state = _resume(cfg, self.out / "latest.pt", self.model, self.opt, self.sched, self.names)
+            self.init = self.state.pop("init")
         self._loader()
         self._open_log()
 
@@ -120,7 +125,7 @@ class _Run:
                        world_size=world.size, threads=self.threads, device=str(world.device),
                        input_size=list(input_size(cfg)), names=list(self.names), **self.split,
                        class_weights=None if self.weights is None else self.weights.tolist(),
-                       command=cfg.command, epoch=self.state["epoch"])
+                       command=cfg.command, epoch=self.state["epoch"], init=self.init)
 
     def epoch(self, epoch: int) -> dict:
         """Train one epoch, score the held-out set, checkpoint (rank 0), log; the epoch's summary."""
@@ -144,7 +149,7 @@ class _Run:
                    **{k: v for k, v in metrics.items() if k != "score"}, "best_epoch": state["best_epoch"]}
         if world.is_main:
             _save(cfg, self.out, self.model, self.names, self.weights, state, summary, self.opt, self.sched,
-                  self.split, improved)
+                  self.split, improved, self.init)
         self.log.write(**summary)
         dist.barrier(world)
         return summary
@@ -247,8 +252,8 @@ def _to(batch: dict, device: torch.device) -> dict:
     return {k: v.to(device, non_blocking=True) for k, v in batch.items()}
 
 
-def _meta(cfg: TrainConfig, weights, state: dict, summary: dict, split: dict) -> dict:
-    meta = {"stage": cfg.stage if cfg.kind == "segmentation" else 2, "epoch": state["epoch"],
+def _meta(cfg: TrainConfig, weights, state: dict, summary: dict, split: dict, init: dict | None) -> dict:
+    meta = {"init": init, "stage": cfg.stage if cfg.kind == "segmentation" else 2, "epoch": state["epoch"],
             "step": state["step"], "metrics": summary, "best_epoch": state["best_epoch"],
             "command": cfg.command, "data": [str(d) for d in cfg.data], "pad_frac": cfg.pad_frac, "split": split,
             "train_config": asdict(cfg)}
@@ -265,8 +270,8 @@ def _meta(cfg: TrainConfig, weights, state: dict, summary: dict, split: dict) ->
     return json.loads(json.dumps(meta, default=str))  # plain data only (weights_only loading)
 
 
-def _save(cfg, out, model, names, weights, state, summary, opt, sched, split, improved) -> None:
-    meta = _meta(cfg, weights, state, summary, split)
+def _save(cfg, out, model, names, weights, state, summary, opt, sched, split, improved, init) -> None:
+    meta = _meta(cfg, weights, state, summary, split, init)
     kw = dict(arch=cfg.arch, kind=cfg.kind, names=names, input_size=input_size(cfg))
     if improved:
         save_checkpoint(out / "best.pt", model, meta=meta, **kw)
@@ -286,5 +291,30 @@ def _resume(cfg: TrainConfig, path: Path, model, opt, sched, names) -> dict:
     model.load_state_dict({k.removeprefix("module."): v for k, v in ckpt["state_dict"].items()})
     opt.load_state_dict(meta["resume"]["optimizer"])
     sched.load_state_dict(meta["resume"]["scheduler"])
-    return {"epoch": int(meta["epoch"]), "step": int(meta["step"]),
+    return {"epoch": int(meta["epoch"]), "step": int(meta["step"]), "init": meta.get("init"),
             "best_score": float(meta["resume"]["best_score"]), "best_epoch": meta["resume"]["best_epoch"]}
+
+
+def init_weights(cfg: TrainConfig, model, names) -> dict:
+    """``--init``: load ``cfg.init``'s weights into ``model``; returns what they were (for meta and log).
+
+    The checkpoint must be the network this run trains: the same architecture,
+    kind, stage, ``net_options`` and output names (input size may differ: the
+    nets are fully convolutional). Errors name the file and what differs.
+    """
+    path = Path(cfg.init)
+    ckpt = load_checkpoint(path)
+    meta = ckpt["meta"]
+    theirs = {"arch": ckpt["arch"], "kind": ckpt["kind"], "stage": meta.get("stage"),
+              "net_options": dict(meta.get("net_options") or {}), "names": list(ckpt["names"])}
+    ours = {"arch": cfg.arch, "kind": cfg.kind, "stage": cfg.stage if cfg.kind == "segmentation" else 2,
+            "net_options": cfg.net_options, "names": list(names)}
+    wrong = [f"{k} {theirs[k]!r} (this run: {ours[k]!r})" for k in ours if theirs[k] != ours[k]]
+    if wrong:
+        raise ValueError(f"--init {path}: not the network this run trains: {'; '.join(wrong)}")
+    try:
+        model.load_state_dict({k.removeprefix("module."): v for k, v in ckpt["state_dict"].items()})
+    except RuntimeError as exc:
+        raise ValueError(f"--init {path}: weights do not fit: {str(exc).splitlines()[0]}") from None
+    return {"path": str(path), "epoch": meta.get("epoch"), "input_size": ckpt["input_size"],
+            "command": meta.get("command"), "data": meta.get("data")}
