@@ -35,6 +35,7 @@ from torch.nn import functional as F
 from config.category import Category, load_category
 
 from .config import PerceptionConfig
+from .focus import FocusPlanner
 from .fusion import log_softmax, make_fusion
 from .instances import InstanceResolver, sibling_doubt
 from .models.bundle import Network, NetworkBundle, load_bundle
@@ -63,6 +64,7 @@ class CnnPerception:
             fold_batchnorm(net.model.eval()).to(memory_format=torch.channels_last)
         self.fusion = make_fusion(config.fusion, fusion)
         self.resolver = InstanceResolver(self.category, config.instances)
+        self.focus = FocusPlanner(self.category, config.focus)
         classes = self.category.classes
         self.body_class = classes.index("body") if "body" in classes else 1
         self.stage1_has_parts = tuple(weights.car.names) == tuple(classes)
@@ -92,12 +94,10 @@ class CnnPerception:
             log_probs = self._stage1_log_probs(stage1, grid)
             timer.lap("car_segmenter")
             if box is not None:
-                part_box = square_box(box, _pad(self.nets.parts, self.config), 8.0)
-                crop = crop_image(image_rgb, part_box, self.nets.parts.input_size[0])
-                self._paste_parts(log_probs, self._run_segmenter(self.nets.parts, crop), part_box, (w, h))
-                timer.lap("part_segmenter")
                 uv, conf = self._keypoints(image_rgb, square_box(box, _pad(self.nets.keypoints, self.config), 8.0))
                 timer.lap("keypoints")
+                self._segment_parts(image_rgb, box, uv, conf, log_probs)
+                timer.lap("part_segmenter")
         fused = self.fusion.update(image_rgb, log_probs)
         timer.add(self.fusion.timings_ms)
         uv_grid = _to_grid(uv, (w, h), grid)
@@ -115,10 +115,26 @@ class CnnPerception:
     # --- stages ------------------------------------------------------------------------------
 
     def _run_segmenter(self, net: Network, image: np.ndarray) -> torch.Tensor:
-        """(C, h, w) logits (with the checkpoint's logit bias) of ``image`` at the network's input."""
+        """(C, h, w) logits (with the checkpoint's logit bias) of ``image`` at the network's input;
+        (N, C, h, w) for a batch (N, H, W, 3)."""
         x = preprocess(image).contiguous(memory_format=torch.channels_last)
-        logits = net.model(x)[0]
-        return logits if net.logit_bias is None else logits + net.logit_bias.view(-1, 1, 1)
+        logits = net.model(x)
+        if net.logit_bias is not None:
+            logits = logits + net.logit_bias.view(1, -1, 1, 1)
+        return logits if image.ndim == 4 else logits[0]
+
+    def _segment_parts(self, image_rgb: np.ndarray, box, uv: np.ndarray, conf: np.ndarray,
+                       log_probs: np.ndarray) -> None:
+        """Stage 2 on the car crop and, in the same batch, on the focus windows (perception/focus.py)."""
+        frame_wh = image_rgb.shape[1], image_rgb.shape[0]
+        n = self.nets.parts.input_size[0]
+        part_box = square_box(box, _pad(self.nets.parts, self.config), 8.0)
+        windows = self.focus.windows(uv, conf, part_box, n, frame_wh)
+        crops = np.stack([crop_image(image_rgb, b, n) for b in [part_box] + [b for b, _ in windows]])
+        logits = self._run_segmenter(self.nets.parts, crops)
+        self._paste_parts(log_probs, logits[0], part_box, frame_wh)
+        for (window, keypoint), window_logits in zip(windows, logits[1:]):
+            self._paste_parts(log_probs, window_logits, window, frame_wh, fold_keypoint=keypoint)
 
     def _car_box(self, logits: torch.Tensor, frame_wh: tuple[int, int]):
         """The frame box (x0, y0, x1, y1) of the stage-1 car mask, or None below ``min_car_px``."""
@@ -148,8 +164,10 @@ class CnnPerception:
         out[self.body_class] = np.log1p(-p_bg) - norm
         return out
 
-    def _paste_parts(self, log_probs: np.ndarray, logits: torch.Tensor, box: CropBox, frame_wh) -> None:
-        """Write stage 2's log-probabilities over the grid cells whose centres fall in the crop."""
+    def _paste_parts(self, log_probs: np.ndarray, logits: torch.Tensor, box: CropBox, frame_wh,
+                     fold_keypoint: int | None = None) -> None:
+        """Write stage 2's log-probabilities over the grid cells whose centres fall in the crop; a focus
+        window writes only the cells it gives to its keypoint's class (twin classes folded to that side)."""
         _, gh, gw = log_probs.shape
         size = logits.shape[-1]
         cols = frame_to_crop_px(np.stack([_grid_to_frame(np.arange(gw), frame_wh[0], gw), np.zeros(gw)], -1), box,
@@ -162,7 +180,14 @@ class CnnPerception:
             return
         sample = torch.from_numpy(np.stack(np.meshgrid(gx[ci], gy[ri]), -1).astype(np.float32))[None]
         part = F.grid_sample(logits[None].float(), sample, mode="bilinear", align_corners=False)[0].numpy()
-        log_probs[:, ri[0]:ri[-1] + 1, ci[0]:ci[-1] + 1] = log_softmax(part)
+        part = log_softmax(part)
+        region = log_probs[:, ri[0]:ri[-1] + 1, ci[0]:ci[-1] + 1]
+        if fold_keypoint is None:
+            region[:] = part
+        else:  # a focus window only adds its own part
+            part, keep = self.focus.fold_twins(part, fold_keypoint, float(np.log(_FLOOR_P)))
+            found = part.argmax(0) == keep
+            region[:, found] = part[:, found]
 
     def _keypoints(self, image_rgb: np.ndarray, box: CropBox) -> tuple[np.ndarray, np.ndarray]:
         size = self.nets.keypoints.input_size[0]

@@ -14,6 +14,8 @@ from typing import Literal
 
 from config.loader import bounded, load_file
 
+from .focus import FocusConfig
+
 REPO_ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_CONFIG = REPO_ROOT / "config" / "perception.yaml"
 
@@ -82,6 +84,7 @@ class PerceptionConfig:
     crop: CropConfig = field(default_factory=CropConfig)
     instances: InstanceConfig = field(default_factory=InstanceConfig)
     fusion: FusionConfig = field(default_factory=FusionConfig)
+    focus: FocusConfig = field(default_factory=FocusConfig)
 
     def weights_path(self, arch: str | None = None) -> Path:
         path = Path(self.weights_dir.replace("{arch}", arch or self.arch))

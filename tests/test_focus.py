@@ -1,0 +1,120 @@
+"""perception/focus.py: stage 2 at full resolution around small parts when the car crop shrinks them."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from config.category import car_category
+from perception.cnn import CnnPerception
+from perception.config import PerceptionConfig
+from perception.focus import FocusConfig, FocusPlanner
+from perception.models.bundle import Network, NetworkBundle
+from perception.models.common import CropBox
+from perception.models.hourglass import heatmap_targets
+from test_cnn_perception import CLASS_RGB, GREY, ColourSegmenter, _NotGrey, _rgb, iou
+
+CAT = car_category()
+W, H = 640, 480
+MIRROR = (300, 200, 307, 206)  # x0, y0, x1, y1 of the left mirror: 7 x 6 px on a frame-filling car
+
+
+def close_car() -> tuple[np.ndarray, np.ndarray]:
+    """A car filling the frame (the crop shrinks it ~4.6x for a 160 px stage 2) with a small left mirror."""
+    img = np.full((H, W, 3), GREY, np.uint8)
+    lab = np.zeros((H, W), np.uint8)
+    img[100:470, 10:630] = CLASS_RGB["body"]
+    lab[100:470, 10:630] = CAT.instance_id("body")
+    x0, y0, x1, y1 = MIRROR
+    img[y0:y1, x0:x1] = CLASS_RGB["mirror_left"]
+    lab[y0:y1, x0:x1] = CAT.instance_id("mirror_l")
+    return img, lab
+
+
+class YellowKeypoint(nn.Module):
+    """mirror_l's heatmap peak at the centroid of the yellowish pixels of the crop (it sees blends too)."""
+
+    def forward(self, x):
+        rgb = _rgb(x)[0]
+        size = x.shape[-1]
+        m = ((rgb[0] > 150) & (rgb[1] - rgb[2] > 40)).float()  # yellow, or yellow blended with red
+        uv, vis = np.zeros((len(CAT.keypoints), 2)), np.zeros(len(CAT.keypoints), bool)
+        if m.sum() > 0:
+            ys, xs = torch.meshgrid(torch.arange(size), torch.arange(size), indexing="ij")
+            k = CAT.keypoint_id("mirror_l")
+            uv[k], vis[k] = [(xs * m).sum() / m.sum(), (ys * m).sum() / m.sum()], True
+        return [torch.from_numpy(heatmap_targets(uv, vis, size))[None]]
+
+
+def bundle() -> NetworkBundle:
+    parts = [GREY] + [CLASS_RGB.get(c, (255, 0, 255)) for c in CAT.classes[1:]]
+    return NetworkBundle(Network(YellowKeypoint(), CAT.keypoint_names, (128, 128), 0.1),
+                         Network(_NotGrey(), ("background", "car"), (160, 120)),
+                         Network(ColourSegmenter(parts), CAT.classes, (160, 160), 0.1), "lite", "trained")
+
+
+@pytest.mark.parametrize("grid", [(640, 480), (320, 240)])
+def test_a_window_at_full_resolution_recovers_a_mirror_the_shrunk_crop_blurs_away(grid):
+    from perception.config import FusionConfig
+    img, truth = close_car()
+    mirror = truth == CAT.instance_id("mirror_l")
+    scores = {}
+    for on in (False, True):
+        cfg = PerceptionConfig(fusion=FusionConfig(size_px=grid), focus=FocusConfig(enabled=on, window_px=160))
+        d = CnnPerception(cfg, bundle(), CAT, fusion=False).process(img, 0.0, 0)
+        assert d.keypoint_conf[CAT.keypoint_id("mirror_l")] > 0.5
+        scores[on] = iou(d.instance_labels == CAT.instance_id("mirror_l"), mirror)
+        body = d.instance_labels == CAT.instance_id("body")
+        assert iou(body, truth == CAT.instance_id("body")) > 0.97  # the window adds the mirror, nothing else
+    assert scores[True] > 0.6 and scores[True] > scores[False] + 0.2, scores
+
+
+def planner(**kw) -> FocusPlanner:
+    return FocusPlanner(CAT, FocusConfig(**kw))
+
+
+def keypoints(**named) -> tuple[np.ndarray, np.ndarray]:
+    uv, conf = np.full((len(CAT.keypoints), 2), np.nan), np.zeros(len(CAT.keypoints))
+    for name, (u, v, c) in named.items():
+        uv[CAT.keypoint_id(name)], conf[CAT.keypoint_id(name)] = (u, v), c
+    return uv, conf
+
+
+BIG_CROP, SMALL_CROP = CropBox(0, -80, 640), CropBox(200, 100, 300)
+
+
+def test_windows_go_to_the_most_confident_small_parts_only_when_the_crop_shrinks_the_frame():
+    uv, conf = keypoints(mirror_l=(100, 200, 0.7), headlight_l=(500, 300, 0.9), taillight_r=(300, 100, 0.6),
+                         wheel_lf=(50, 400, 1.0), mirror_r=(400, 200, 0.3))
+    got = planner(max_windows=2, window_px=100).windows(uv, conf, BIG_CROP, 192, (W, H))
+    assert [CAT.keypoint_names[k] for _, k in got] == ["headlight_l", "mirror_l"]  # wheels are not small parts
+    box = got[0][0]
+    assert (box.x0_px, box.y0_px, box.side_px) == (450, 250, 100)
+    assert planner().windows(uv, conf, SMALL_CROP, 192, (W, H)) == []  # 300 px < 2 x 192
+    assert planner(enabled=False).windows(uv, conf, BIG_CROP, 192, (W, H)) == []
+
+
+def test_a_keypoint_inside_an_earlier_window_or_outside_the_frame_gets_none():
+    uv, conf = keypoints(headlight_l=(300, 300, 0.9), headlight_r=(320, 310, 0.8), mirror_l=(700, 100, 0.8))
+    got = planner(max_windows=3, window_px=192).windows(uv, conf, BIG_CROP, 192, (W, H))
+    assert [CAT.keypoint_names[k] for _, k in got] == ["headlight_l"]
+
+
+def test_twin_classes_fold_to_the_side_of_the_keypoint():
+    p = planner()
+    c = len(CAT.classes)
+    log_p = np.log(np.full((c, 2, 2), 1.0 / c, np.float32))
+    left, right = CAT.classes.index("mirror_left"), CAT.classes.index("mirror_right")
+    folded, keep = p.fold_twins(log_p, CAT.keypoint_id("mirror_r"), np.log(1e-4))
+    assert keep == right
+    assert np.allclose(np.exp(folded[right]), 2.0 / c) and np.allclose(np.exp(folded[left]), 1e-4)
+    same, keep = p.fold_twins(log_p, CAT.keypoint_id("headlight_l"), np.log(1e-4))
+    assert same is log_p and CAT.classes[keep] == "headlight"
+
+
+def test_an_unknown_keypoint_name_is_refused():
+    with pytest.raises(ValueError, match="focus.keypoints.*spoiler"):
+        planner(keypoints=("mirror_l", "spoiler"))
