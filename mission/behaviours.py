@@ -135,8 +135,12 @@ class Behaviours(Reestimation):
         d = self._fresh(obs, after_s=s["stopped_s"] + c.settle_s)
         if d is None:
             return HOVER, None
-        s["view_b"] = self._view(d, obs)
-        common = int(np.sum(s["view_a"]["ok"] & s["view_b"]["ok"]))
+        view = self._view(d, obs)
+        common = int(np.sum(s["view_a"]["ok"] & view["ok"]))
+        waiting = obs.time_s < s["stopped_s"] + c.settle_s + c.view_b_wait_s
+        if common < c.min_keypoints and waiting:
+            return HOVER, None  # another frame may label the car as view a did
+        s["view_b"] = view
         self._emit("stereo_view", view="b", frame_index=d.frame_index, common_keypoints=common)
         if common < c.min_keypoints:
             return HOVER, "failure"

@@ -102,6 +102,11 @@ class StereoConfig:
     settle_s: float = bounded(0.8, lo=0.0)
     min_conf: float = bounded(0.5, lo=0.0, hi=1.0)
     min_keypoints: int = bounded(4, lo=2)
+    # View b is the first settled frame with min_keypoints in common with view a, looked for this
+    # long (0: the first settled frame only). A CNN seeing a car side-on flickers between the left
+    # and right labelling (coupe, seed 2: wheel_rf/rb in one frame, wheel_lf/lb 3.5 s later), and one
+    # flipped frame failed the baseline.
+    view_b_wait_s: float = bounded(0.0, lo=0.0, hi=30.0)
     timeout_s: float = bounded(30.0, lo=0.1)
 
     def __post_init__(self):

@@ -90,6 +90,22 @@ def test_too_few_common_keypoints_retries_with_the_next_baseline_the_other_way()
     assert b.mission.scratch["sign"] == -1.0
 
 
+def test_view_b_waits_for_a_frame_that_labels_the_car_as_view_a_did():
+    b = Bench()
+    b.run_to_state("STEREO_INIT")
+    b.run_until(lambda o: bool(b.events("stereo_view")))  # view a taken
+    good = b.keypoint_conf.copy()
+    b.keypoint_conf = np.r_[np.zeros(6), np.ones(3), np.zeros(5)]  # flipped labelling: nothing in common
+    b.run_until(lambda o: b.mission.scratch.get("phase") == "view_b")
+    wait = b.cfg.stereo.settle_s + 0.5 * b.cfg.stereo.view_b_wait_s
+    b.run_until(lambda o: o.time_s >= b.mission.scratch["stopped_s"] + wait)
+    assert len(b.events("stereo_view")) == 1  # still looking
+    b.keypoint_conf = good
+    b.run_to_state("POSE_INDUCTION", max_s=2.0)
+    assert b.events("stereo_view")[-1].data["common_keypoints"] == 6
+    assert b.mission.progress.stereo_attempt == 0
+
+
 def test_stereo_fails_with_every_baseline_then_aborts():
     b = Bench()
     b.run_to_state("STEREO_INIT")

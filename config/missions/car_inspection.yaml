@@ -33,8 +33,10 @@ config:
   offboard: {timeout_s: 5.0}
   # Sec. 5.3: sideways by the first baseline; a failed initialisation retries with the next.
   # min_keypoints 3: from straight abeam only the two wheels and the mirror of that side are seen.
+  # view_b_wait_s: the CNN's left/right labelling of a side-on car flickers; wait for a frame that
+  # agrees with view a (mission/plan.py StereoConfig).
   stereo: {baselines_m: [0.6, 1.0, 0.4], speed_m_s: 0.3, baseline_tol_m: 0.05, settle_s: 0.8,
-           min_conf: 0.5, min_keypoints: 3, timeout_s: 30.0}
+           min_conf: 0.5, min_keypoints: 3, view_b_wait_s: 2.0, timeout_s: 30.0}
   # refine_every_s: each keypoint re-triangulated from all its sightings once a second
   # (mission/reestimate.py): the first short-baseline stereo depth can be off by a metre.
   induction: {method: similarity, min_points: 3, max_reprojection_px: 4.0, max_residual_m: 0.3,
