@@ -33,3 +33,12 @@ fusion:
   max_median_flow_frac: 0.15
   max_hole_frac: 0.5
   scene_change_grey: 20.0   # correct warps measured ~2-3, unrelated textures ~36
+  # The warped previous belief counts w = prior_weight x exp(-(e / photo_sigma)^2) in eq. 10
+  # (e: mean |RGB difference| of the warped previous image at the pixel). Measured (lite weights,
+  # 24 held-out sequences x 20 frames at 30 fps, mean part IoU fused - unfused, 95% bootstrap over
+  # sequences): 1.0 / 0 (eq. 10 as printed) -0.010 (taillight 0.644 -> 0.581: the misaligned,
+  # saturated body prior eats small parts); prior_weight 0.4 alone +0.002; 0.5 / 10 +0.005
+  # [+0.003, +0.008] on eval_seq (seed 7) and +0.004 [+0.001, +0.006] on a second set (seed 8);
+  # 0.5-0.8 with photo_sigma 5-15 all gave +0.005 on the first set.
+  prior_weight: 0.5
+  photo_sigma: 10.0

@@ -65,6 +65,13 @@ class FusionConfig:
     max_median_flow_frac: float = bounded(0.15, lo=0.0, lo_open=True)
     max_hole_frac: float = bounded(0.5, lo=0.0, hi=1.0)
     scene_change_grey: float = bounded(20.0, lo=0.0, lo_open=True)
+    # The warped previous belief enters eq. 10 tempered, ``w x log p(j | z_1:t-1)``, with
+    # ``w = prior_weight x exp(-(e / photo_sigma)^2)`` (``perception.fusion.prior_weight``):
+    # ``prior_weight`` is a forgetting factor (1: eq. 10 as printed, evidence piles up to the clamp;
+    # k frames back counts prior_weight^k); ``e`` the mean absolute RGB difference (0-255) between
+    # the warped previous image and the current one at the pixel (0 ``photo_sigma``: no check).
+    prior_weight: float = bounded(0.5, lo=0.0, hi=1.0)
+    photo_sigma: float = bounded(10.0, lo=0.0)
 
 
 @dataclass(frozen=True)

@@ -10,8 +10,22 @@ two images (small motion between iterations): DIS flow (OpenCV, ``ultrafast`` pr
 on the grey image at the fusion size, from the previous frame to the current one; the
 previous log-probabilities are *forward*-warped along it (each previous pixel is
 splatted to where the flow moves it, :func:`forward_warp`); pixels no previous pixel
-lands on (holes: disocclusions, the border) get the uniform prior, i.e. only the current frame counts there. The
-last term of eq. 10 is the normaliser: a log-softmax over the classes. The result is
+lands on (holes: disocclusions, the border) get the uniform prior, i.e. only the current frame counts there.
+
+The prior is tempered per pixel, ``w * log p(j | z_1:t-1)`` with ``w`` in [0, 1]
+(:func:`prior_weight`): ``w = prior_weight x exp(-(e / photo_sigma)^2)``, where
+``prior_weight`` is a forgetting factor (old evidence decays as ``prior_weight^k``, so
+consistent evidence saturates at ``1 / (1 - prior_weight)`` frames' worth instead of at
+the clamp) and ``e`` is the mean absolute RGB difference between the warped previous
+image and the current one at that pixel: where the warp put the wrong thing (the flow
+did not follow a small part, an occlusion) the previous frame is not evidence about
+this pixel and only the current frame counts. Without them (``prior_weight`` 1,
+``photo_sigma`` 0: eq. 10 as printed) fusion cost 0.01 mean part IoU on held-out
+30 fps sequences, because frames 33 ms apart make nearly the same errors while the
+misaligned, saturated body prior eroded lights and mirrors (config/perception.yaml
+has the measurements).
+
+The last term of eq. 10 is the normaliser: a log-softmax over the classes. The result is
 clamped to ``[log p_min, 0]`` so that no class is ever certain or impossible and new
 evidence can overturn old. On large motion (median flow), many holes, or a scene change
 (the warped previous image no longer matches the current one) the state is reset to
@@ -66,13 +80,14 @@ class LogOddsFusion:
         self.config = config
         self._dis = cv2.DISOpticalFlow_create(_PRESETS[config.dis_preset])
         self._grey: np.ndarray | None = None
+        self._rgb: np.ndarray | None = None
         self._state: np.ndarray | None = None
         self.resets = 0  # times the state restarted from a frame, after the first
         self.last_reset_reason: str | None = None
         self.timings_ms: dict[str, float] = {}
 
     def reset(self) -> None:
-        self._grey, self._state = None, None
+        self._grey, self._rgb, self._state = None, None, None
 
     def update(self, image_rgb: np.ndarray, log_probs: np.ndarray) -> np.ndarray:
         """Fuse the current ``log_probs`` (C, H, W), seen in ``image_rgb`` (any size), into the state."""
@@ -80,8 +95,9 @@ class LogOddsFusion:
         c, h, w = log_probs.shape
         t0 = time.perf_counter()
         grey = grey_at(image_rgb, (w, h))
-        prev, prev_grey = self._state, self._grey
-        self._grey = grey
+        rgb = rgb_at(image_rgb, (w, h))
+        prev, prev_grey, prev_rgb = self._state, self._grey, self._rgb
+        self._grey, self._rgb = grey, rgb
         if prev is None or prev.shape != log_probs.shape:
             return self._restart(log_probs, None if prev is None else "size changed", t0)
         flow = self._dis.calc(prev_grey, grey, None)
@@ -95,6 +111,7 @@ class LogOddsFusion:
         if reason:
             return self._restart(log_probs, reason, t0)
         prior = warp_planes(prev, map_x, map_y, hole, fill=float(-np.log(c)))  # holes: the uniform prior
+        prior *= prior_weight(prev_rgb, rgb, map_x, map_y, self.config.prior_weight, self.config.photo_sigma)
         prior += log_probs
         fused = clamp_log_probs(log_softmax(prior), self.config.p_min)
         self._state = fused
@@ -132,6 +149,32 @@ def grey_at(image_rgb: np.ndarray, size_wh: tuple[int, int]) -> np.ndarray:
     if grey.shape[::-1] != tuple(size_wh):
         grey = cv2.resize(grey, tuple(size_wh), interpolation=cv2.INTER_AREA)
     return grey
+
+
+def rgb_at(image_rgb: np.ndarray, size_wh: tuple[int, int]) -> np.ndarray:
+    """uint8 RGB (H, W, 3) image at ``size_wh`` (area filter); a grey image is repeated to three channels."""
+    rgb = np.ascontiguousarray(image_rgb if image_rgb.ndim == 3 else np.dstack([image_rgb] * 3))
+    if rgb.shape[1::-1] != tuple(size_wh):
+        rgb = cv2.resize(rgb, tuple(size_wh), interpolation=cv2.INTER_AREA)
+    return rgb
+
+
+def prior_weight(prev_rgb: np.ndarray, rgb: np.ndarray, map_x: np.ndarray, map_y: np.ndarray,
+                 forget: float, photo_sigma: float) -> np.ndarray:
+    """(H, W) float32 weight of the warped previous belief: ``forget x exp(-(e / photo_sigma)^2)``.
+
+    ``e`` is the mean absolute RGB difference (0-255) between ``prev_rgb`` read at
+    (map_x, map_y) (the previous image warped like the belief) and ``rgb``: a photometric
+    check of the warp, pixel by pixel. ``photo_sigma`` 0 leaves the check out (``forget``
+    everywhere)."""
+    h, w = rgb.shape[:2]
+    if photo_sigma <= 0:
+        return np.full((h, w), forget, np.float32)
+    warped = cv2.remap(prev_rgb, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    err = cv2.absdiff(warped, rgb).sum(axis=2, dtype=np.float32)
+    err *= np.float32(1.0 / (3.0 * photo_sigma))
+    np.square(err, out=err)
+    return np.multiply(np.exp(-err, out=err), np.float32(forget), out=err)
 
 
 def forward_warp(values: np.ndarray, flow: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
