@@ -171,10 +171,11 @@ def prior_weight(prev_rgb: np.ndarray, rgb: np.ndarray, map_x: np.ndarray, map_y
     if photo_sigma <= 0:
         return np.full((h, w), forget, np.float32)
     warped = cv2.remap(prev_rgb, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    err = cv2.absdiff(warped, rgb).sum(axis=2, dtype=np.float32)
-    err *= np.float32(1.0 / (3.0 * photo_sigma))
+    mean = np.full((1, 3), 1.0 / (3.0 * photo_sigma), np.float32)  # e / photo_sigma in one pass
+    err = cv2.transform(cv2.absdiff(warped, rgb).astype(np.float32), mean).reshape(h, w)
     np.square(err, out=err)
-    return np.multiply(np.exp(-err, out=err), np.float32(forget), out=err)
+    np.negative(err, out=err)
+    return np.multiply(np.exp(err, out=err), np.float32(forget), out=err)
 
 
 def forward_warp(values: np.ndarray, flow: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -196,7 +197,7 @@ def warp_planes(values: np.ndarray, map_x: np.ndarray, map_y: np.ndarray, hole: 
     for i, plane in enumerate(np.asarray(values, np.float32)):
         cv2.remap(plane, map_x, map_y, cv2.INTER_LINEAR, dst=warped[i], borderMode=cv2.BORDER_CONSTANT,
                   borderValue=fill)
-    warped[:, hole] = fill
+    np.copyto(warped, np.float32(fill), where=hole[None])
     return warped
 
 
@@ -234,8 +235,10 @@ def _pixel_grid(h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
 def log_softmax(x: np.ndarray, axis: int = 0) -> np.ndarray:
     """log-softmax over ``axis`` (the renormalising last term of eq. 10), float32."""
     x = np.asarray(x, np.float32)
-    m = x.max(axis=axis, keepdims=True)
-    return x - (m + np.log(np.exp(x - m).sum(axis=axis, keepdims=True)))
+    out = x - x.max(axis=axis, keepdims=True)
+    lse = np.exp(out).sum(axis=axis, keepdims=True)
+    out -= np.log(lse, out=lse)
+    return out
 
 
 def clamp_log_probs(log_probs: np.ndarray, p_min: float) -> np.ndarray:
