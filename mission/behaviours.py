@@ -48,6 +48,22 @@ def approach_capped(cmd: VelocityBodyFrd, m: MaskMeasurement, target: MaskTarget
     return VelocityBodyFrd.from_array(v)
 
 
+def depth_floored(cmd: VelocityBodyFrd, T_world_cam: Pose, yaw_rad: float, depth_m: float,
+                  c: ImageServoConfig) -> VelocityBodyFrd:
+    """Remove the approach along the optical axis beyond ``gain * (Z - min_depth_m)`` (none at or
+    inside the floor): the camera never closes on the target past ``min_depth_m``, whatever the
+    mask says. Centring (across the axis) and moving away are untouched."""
+    if c.min_depth_m <= 0:
+        return cmd
+    axis = T_world_cam.R[:, 2]
+    v = cmd.to_ned(yaw_rad)
+    toward = float(v @ axis)
+    allowed = max(0.0, max(c.approach_gain_per_s, 1.0) * (depth_m - c.min_depth_m))
+    if toward <= allowed:
+        return cmd
+    return VelocityBodyFrd.from_ned(v - (toward - allowed) * axis, yaw_rad, cmd.yaw_rate_rad_s)
+
+
 class Behaviours(Reestimation):
     """State behaviours; attributes (plan, cfg, ctl, progress, scratch, ...) belong to Mission."""
 
@@ -255,7 +271,8 @@ class Behaviours(Reestimation):
         if m is not None and m.pixels >= c.min_mask_px:
             s["last_seen_s"], s["measurement"], s["visible"] = obs.time_s, m, True
             z_m = depth_m(T)
-            s["command"] = approach_capped(self.ctl.image_servo(mask, target, z_m), m, target, z_m, c)
+            cmd = approach_capped(self.ctl.image_servo(mask, target, z_m), m, target, z_m, c)
+            s["command"] = depth_floored(cmd, self.ctl.camera_pose(obs.pose), obs.pose.yaw_rad, z_m, c)
             offset = m.offset_from_pct(target.x_g, target.y_g, self.camera)
             area_err = m.area_error_pct_of_desired(target.area_pct)
             s["error"] = float(np.linalg.norm([m.x_g - target.x_g, m.y_g - target.y_g,

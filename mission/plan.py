@@ -168,6 +168,10 @@ class ImageServoConfig:
     # last decimetres).
     relax_after_s: float | None = None
     relaxed_area_tol_pct: float = bounded(15.0, lo=0.0, lo_open=True, hi=100.0)
+    # No approach along the optical axis closer than this depth of the target (the reconstruction's;
+    # 0: off). A CNN that under-segments a part never reaches A*, and chasing it ran a drone into a
+    # mirror (sedan_b seed 3: 11 touches). Oracle captures are taken >= ~0.45 m from a mirror's keypoint.
+    min_depth_m: float = bounded(0.0, lo=0.0, hi=20.0)
 
 
 @dataclass(frozen=True)

@@ -93,3 +93,51 @@ def test_at_the_standoff_without_a_mask_the_part_is_lost_as_before():
     out = b.run_to_state("PERCEPTION_LOST", max_s=20.0)
     assert out.part == part and depth_m(b, part) <= stop_m + b.cfg.part_guide.standoff_tol_m + 0.1
     assert "CAPTURE" not in b.states()
+
+
+# --- the depth floor of Part-IBVS (mission/behaviours.py depth_floored) ----------------------
+
+def floor_cfg(min_depth_m=0.35, gain=0.6):
+    from mission.plan import ImageServoConfig
+    return ImageServoConfig(min_depth_m=min_depth_m, approach_gain_per_s=gain)
+
+
+def test_at_the_floor_the_approach_goes_and_the_centring_stays():
+    from control.types import PoseNed
+    from mission.behaviours import depth_floored
+    pose = PoseNed(0.0, 0.0, -1.0, 0.3)
+    T = camera_pose(pose)
+    cmd = VelocityBodyFrd(0.4, 0.1, 0.05, 0.02)
+    out = depth_floored(cmd, T, pose.yaw_rad, 0.35, floor_cfg())
+    axis = T.R[:, 2]
+    assert abs(out.to_ned(pose.yaw_rad) @ axis) < 1e-9
+    lateral = cmd.to_ned(pose.yaw_rad) - (cmd.to_ned(pose.yaw_rad) @ axis) * axis
+    assert np.allclose(out.to_ned(pose.yaw_rad), lateral) and out.yaw_rate_rad_s == cmd.yaw_rate_rad_s
+    half = depth_floored(cmd, T, pose.yaw_rad, 0.45, floor_cfg())  # 0.1 m left: at most 0.1 m/s toward it
+    assert half.to_ned(pose.yaw_rad) @ axis == pytest.approx(0.1)
+
+
+def test_moving_away_or_far_or_without_a_floor_is_untouched():
+    from control.types import PoseNed
+    from mission.behaviours import depth_floored
+    pose = PoseNed(0.0, 0.0, -1.0, 0.0)
+    T = camera_pose(pose)
+    back = VelocityBodyFrd(-0.3, 0.0, 0.0, 0.0)
+    assert depth_floored(back, T, 0.0, 0.2, floor_cfg()) == back
+    fwd = VelocityBodyFrd(0.3, 0.0, 0.0, 0.0)
+    assert depth_floored(fwd, T, 0.0, 2.0, floor_cfg()) == fwd
+    assert depth_floored(fwd, T, 0.0, 0.2, floor_cfg(min_depth_m=0.0)) == fwd
+
+
+def test_part_ibvs_chasing_a_mask_that_stays_too_small_stops_at_the_floor():
+    b = Bench(doubles=Approaching(), part_ibvs=dict(min_depth_m=3.0))
+    b.run_to_state("PART_IBVS")
+    part = b.mission.part
+    b.part_area_pct = 0.2  # seen, but far below A*: the servo keeps asking to approach
+    assert depth_m(b, part) > 3.5
+    for _ in range(int(15.0 / b.dt_s)):
+        out = b.tick()
+        if out.state != "PART_IBVS":
+            break
+        assert depth_m(b, part) > 3.0 - 0.05
+    assert depth_m(b, part) < 3.2  # it did close in, up to the floor

@@ -54,9 +54,11 @@ config:
   # min_mask_px 5: a mirror seen from its side's vantage is ~7 px at 320x240 (~27 at 640x480).
   # approach_gain_per_s 0.6 (was 0.8): with ~0.3 s of lag the 0.8 approach overshot a mirror by
   # ~0.1 m (coupe: closest approach 0.15 -> 0.20 m; wheels then settle from below, 9.9-10.0 %).
+  # min_depth_m 0.35: never closer to the part's keypoint along the optical axis (mission/plan.py);
+  # the oracle eval's mirror captures came at 0.24-0.5 m sphere clearance, ~0.45-0.6 m camera depth.
   part_ibvs: {enabled: true, centroid_tol_pct: 5.0, area_tol_pct: 3.0, converged_frames: 5,
               min_mask_px: 5, timeout_s: 40.0, approach_gain_per_s: 0.6, approach_min_speed_m_s: 0.1,
-              relax_after_s: 25.0, relaxed_area_tol_pct: 15.0}
+              relax_after_s: 25.0, relaxed_area_tol_pct: 15.0, min_depth_m: 0.35}
   # While the part's mask is missing, follow its keypoint to 1.2 m (mission/keypoint_guide.py): the CNN
   # does not segment a mirror from its side's vantage (~4 m: a few pixels, often the body's colour) but
   # its keypoint is found there (coupe: confidence 0.81). A guided frame never captures.
