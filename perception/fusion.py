@@ -74,7 +74,8 @@ class NoFusion:
 
 
 class LogOddsFusion:
-    """Eq. 8-10 with optical-flow warping; state: the previous grey image and fused log-probabilities."""
+    """Eq. 8-10 with optical-flow warping and a tempered prior; state: the previous grey and RGB images
+    (fusion size) and fused log-probabilities."""
 
     def __init__(self, config: FusionConfig = FusionConfig()):
         self.config = config
