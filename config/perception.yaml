@@ -37,8 +37,9 @@ fusion:
   # (e: mean |RGB difference| of the warped previous image at the pixel). Measured (lite weights,
   # 24 held-out sequences x 20 frames at 30 fps, mean part IoU fused - unfused, 95% bootstrap over
   # sequences): 1.0 / 0 (eq. 10 as printed) -0.010 (taillight 0.644 -> 0.581: the misaligned,
-  # saturated body prior eats small parts); prior_weight 0.4 with photo_sigma 0 +0.002 / -0.001; 0.5 / 10 +0.005
-  # [+0.003, +0.008] on eval_seq (seed 7) and +0.004 [+0.001, +0.006] on a second set (seed 8).
+  # saturated body prior eats small parts); prior_weight 0.4 with photo_sigma 0 +0.002 / -0.001;
+  # 0.5 / 10 +0.005 [+0.003, +0.008] on eval_seq (seed 7) and +0.004 [+0.001, +0.006] on a second
+  # set (seed 8).
   # Around it (first set / second set): prior_weight 0.4 +0.004 / +0.004, 0.6 +0.005 / +0.004;
   # photo_sigma 6 +0.004 / +0.003, 15 +0.005 / +0.004; p_min 0.01 or 0.05 the same; photo_sigma 10
   # with prior_weight 1.0 +0.003 / +0.004 but [-0.005, +0.013] (taillight 0.644 -> 0.615).
