@@ -16,52 +16,15 @@ from control.types import VelocityBodyFrd
 from perception.types import Detections
 
 from .controllers import optical_heading_rad
-from .observation import MaskMeasurement, Observation
 from .keypoint_guide import KeypointGuide
+from .observation import MaskMeasurement, Observation
 from .part_track import PartTracker
 from .plan import ImageServoConfig, MaskTarget, PbvsConfig
 from .reestimate import Reestimation, parallax_deg, parallax_weights  # noqa: F401  (parallax_deg: re-exported)
+from .servo_caps import approach_capped, depth_floored
 from .states import identify_side, side_route
 
 HOVER = VelocityBodyFrd.zero()
-
-
-def approach_capped(cmd: VelocityBodyFrd, m: MaskMeasurement, target: MaskTarget, depth_m: float,
-                    c: ImageServoConfig) -> VelocityBodyFrd:
-    """Cap the translational speed at ``gain * |Z (1 - sqrt(A / A*))|`` (at least the floor).
-
-    The area feature's error is quadratic in the distance: far away the IBVS saturates and it
-    brakes only in the last decimetres, too late for a drone with ~0.3 s of lag (measured: it
-    hit a 1 % mirror it approached at 0.9 m/s). Since ``A ~ 1 / Z^2``, the distance left to the
-    desired depth is ``Z (1 - sqrt(A / A*))``; the cap makes the approach decay exponentially in
-    distance, whatever the part's size.
-    """
-    if c.approach_gain_per_s <= 0 or target.area_pct <= 0:
-        return cmd
-    left_m = abs(depth_m * (1.0 - np.sqrt(max(m.area_pct, 0.0) / target.area_pct)))
-    cap = max(c.approach_min_speed_m_s, c.approach_gain_per_s * left_m)
-    v = cmd.as_array()
-    speed = float(np.linalg.norm(v[:3]))
-    if speed <= cap:
-        return cmd
-    v[:3] *= cap / speed
-    return VelocityBodyFrd.from_array(v)
-
-
-def depth_floored(cmd: VelocityBodyFrd, T_world_cam: Pose, yaw_rad: float, depth_m: float,
-                  c: ImageServoConfig) -> VelocityBodyFrd:
-    """Remove the approach along the optical axis beyond ``gain * (Z - min_depth_m)`` (none at or
-    inside the floor): the camera never closes on the target past ``min_depth_m``, whatever the
-    mask says. Centring (across the axis) and moving away are untouched."""
-    if c.min_depth_m <= 0:
-        return cmd
-    axis = T_world_cam.R[:, 2]
-    v = cmd.to_ned(yaw_rad)
-    toward = float(v @ axis)
-    allowed = max(0.0, max(c.approach_gain_per_s, 1.0) * (depth_m - c.min_depth_m))
-    if toward <= allowed:
-        return cmd
-    return VelocityBodyFrd.from_ned(v - (toward - allowed) * axis, yaw_rad, cmd.yaw_rate_rad_s)
 
 
 class Behaviours(Reestimation):
@@ -109,6 +72,14 @@ class Behaviours(Reestimation):
         if point is None:
             point = self.induction.T_world_template.t
         return self._depth_to(point, T_world_cam)
+
+    def _part_nearest_depth_m(self, part: str, T_world_cam: Pose) -> float:
+        """The nearer of the part's triangulated and placed-template keypoint depths (the depth floor's:
+        a keypoint triangulated with little parallax can sit decimetres behind the part)."""
+        kp = self.plan.category.keypoint_of_instance(part)
+        points = [] if kp is None else [self.points_world.get(kp), self.ctl.keypoint_world(self.induction, kp)]
+        depths = [self._depth_to(p, T_world_cam) for p in points if p is not None]
+        return min(depths) if depths else self._part_depth_m(part, T_world_cam)
 
     # --- takeoff and offboard --------------------------------------------------------------
 
@@ -257,11 +228,12 @@ class Behaviours(Reestimation):
     # --- image servoing on masks (sec. 6.1, 7.2) -------------------------------------------
 
     def _servo_mask(self, obs: Observation, mask_of, target: MaskTarget, c: ImageServoConfig,
-                    depth_m, guide=None) -> tuple[VelocityBodyFrd, str | None]:
+                    depth_m, guide=None, floor_depth_m=None) -> tuple[VelocityBodyFrd, str | None]:
         """One IBVS tick on the mask ``mask_of(detections)``; failure when unseen for lost_after_s.
 
         ``guide(detections, depth_m)``, when given, stands in for a missing mask (the keypoint
-        guide, mission/keypoint_guide.py); a guided frame never counts toward convergence."""
+        guide, mission/keypoint_guide.py); a guided frame never counts toward convergence.
+        ``floor_depth_m(T)`` (default ``depth_m``) is the depth the ``min_depth_m`` floor checks."""
         s = self.scratch
         s.setdefault("last_seen_s", self.entered_s)
         d = self._fresh(obs)
@@ -272,7 +244,8 @@ class Behaviours(Reestimation):
             s["last_seen_s"], s["measurement"], s["visible"] = obs.time_s, m, True
             z_m = depth_m(T)
             cmd = approach_capped(self.ctl.image_servo(mask, target, z_m), m, target, z_m, c)
-            s["command"] = depth_floored(cmd, self.ctl.camera_pose(obs.pose), obs.pose.yaw_rad, z_m, c)
+            z_floor_m = z_m if floor_depth_m is None else floor_depth_m(T)
+            s["command"] = depth_floored(cmd, self.ctl.camera_pose(obs.pose), obs.pose.yaw_rad, z_floor_m, c)
             offset = m.offset_from_pct(target.x_g, target.y_g, self.camera)
             area_err = m.area_error_pct_of_desired(target.area_pct)
             s["error"] = float(np.linalg.norm([m.x_g - target.x_g, m.y_g - target.y_g,
@@ -333,7 +306,8 @@ class Behaviours(Reestimation):
         guide = KeypointGuide(self.plan.category, part, self.cfg.part_guide)
         cmd, outcome = self._servo_mask(obs, tracker.mask, target, self.cfg.part_ibvs,
                                         lambda T: self._part_depth_m(part, T),
-                                        guide=lambda d, z_m: guide.mask(d, z_m, target.area_pct))
+                                        guide=lambda d, z_m: guide.mask(d, z_m, target.area_pct),
+                                        floor_depth_m=lambda T: self._part_nearest_depth_m(part, T))
         self._reestimate(obs)
         if outcome == "success":
             self.last_part_measurement = self.scratch.get("measurement")

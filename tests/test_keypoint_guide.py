@@ -104,7 +104,7 @@ def floor_cfg(min_depth_m=0.35, gain=0.6):
 
 def test_at_the_floor_the_approach_goes_and_the_centring_stays():
     from control.types import PoseNed
-    from mission.behaviours import depth_floored
+    from mission.servo_caps import depth_floored
     pose = PoseNed(0.0, 0.0, -1.0, 0.3)
     T = camera_pose(pose)
     cmd = VelocityBodyFrd(0.4, 0.1, 0.05, 0.02)
@@ -119,7 +119,7 @@ def test_at_the_floor_the_approach_goes_and_the_centring_stays():
 
 def test_moving_away_or_far_or_without_a_floor_is_untouched():
     from control.types import PoseNed
-    from mission.behaviours import depth_floored
+    from mission.servo_caps import depth_floored
     pose = PoseNed(0.0, 0.0, -1.0, 0.0)
     T = camera_pose(pose)
     back = VelocityBodyFrd(-0.3, 0.0, 0.0, 0.0)

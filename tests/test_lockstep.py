@@ -180,7 +180,7 @@ def test_hull_faces_move_to_their_keypoints_on_every_evaluation_car():
 
 
 def test_the_part_approach_slows_with_the_distance_left():
-    from mission.behaviours import approach_capped
+    from mission.servo_caps import approach_capped
     from mission.observation import MaskMeasurement
     from mission.plan import ImageServoConfig, MaskTarget
 

@@ -1,0 +1,53 @@
+"""Speed caps of the image servo: the approach slows with the distance left, and stops at a depth floor.
+
+Both act on the IBVS command of Part-IBVS (mission/behaviours.py ``_servo_mask``) before the
+safety filter (control/safety.py), which clips again against the hull estimate.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from control.geometry import Pose
+from control.types import VelocityBodyFrd
+
+from .observation import MaskMeasurement
+from .plan import ImageServoConfig, MaskTarget
+
+
+def approach_capped(cmd: VelocityBodyFrd, m: MaskMeasurement, target: MaskTarget, depth_m: float,
+                    c: ImageServoConfig) -> VelocityBodyFrd:
+    """Cap the translational speed at ``gain * |Z (1 - sqrt(A / A*))|`` (at least the floor).
+
+    The area feature's error is quadratic in the distance: far away the IBVS saturates and it
+    brakes only in the last decimetres, too late for a drone with ~0.3 s of lag (measured: it
+    hit a 1 % mirror it approached at 0.9 m/s). Since ``A ~ 1 / Z^2``, the distance left to the
+    desired depth is ``Z (1 - sqrt(A / A*))``; the cap makes the approach decay exponentially in
+    distance, whatever the part's size.
+    """
+    if c.approach_gain_per_s <= 0 or target.area_pct <= 0:
+        return cmd
+    left_m = abs(depth_m * (1.0 - np.sqrt(max(m.area_pct, 0.0) / target.area_pct)))
+    cap = max(c.approach_min_speed_m_s, c.approach_gain_per_s * left_m)
+    v = cmd.as_array()
+    speed = float(np.linalg.norm(v[:3]))
+    if speed <= cap:
+        return cmd
+    v[:3] *= cap / speed
+    return VelocityBodyFrd.from_array(v)
+
+
+def depth_floored(cmd: VelocityBodyFrd, T_world_cam: Pose, yaw_rad: float, depth_m: float,
+                  c: ImageServoConfig) -> VelocityBodyFrd:
+    """Remove the approach along the optical axis beyond ``gain * (Z - min_depth_m)`` (none at or
+    inside the floor): the camera never closes on the target past ``min_depth_m``, whatever the
+    mask says. Centring (across the axis) and moving away are untouched."""
+    if c.min_depth_m <= 0:
+        return cmd
+    axis = T_world_cam.R[:, 2]
+    v = cmd.to_ned(yaw_rad)
+    toward = float(v @ axis)
+    allowed = max(0.0, max(c.approach_gain_per_s, 1.0) * (depth_m - c.min_depth_m))
+    if toward <= allowed:
+        return cmd
+    return VelocityBodyFrd.from_ned(v - (toward - allowed) * axis, yaw_rad, cmd.yaw_rate_rad_s)
