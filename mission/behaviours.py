@@ -21,7 +21,7 @@ from .observation import MaskMeasurement, Observation
 from .part_track import PartTracker
 from .plan import ImageServoConfig, MaskTarget, PbvsConfig
 from .reestimate import Reestimation, parallax_deg, parallax_weights  # noqa: F401  (parallax_deg: re-exported)
-from .servo_caps import approach_capped, depth_floored
+from .servo_caps import approach_capped, depth_floored, speed_capped
 from .states import identify_side, side_route
 
 HOVER = VelocityBodyFrd.zero()
@@ -244,6 +244,8 @@ class Behaviours(Reestimation):
             s["last_seen_s"], s["measurement"], s["visible"] = obs.time_s, m, True
             z_m = depth_m(T)
             cmd = approach_capped(self.ctl.image_servo(mask, target, z_m), m, target, z_m, c)
+            if guided:
+                cmd = speed_capped(cmd, self.cfg.part_guide.max_speed_m_s)
             z_floor_m = z_m if floor_depth_m is None else floor_depth_m(T)
             s["command"] = depth_floored(cmd, self.ctl.camera_pose(obs.pose), obs.pose.yaw_rad, z_floor_m, c)
             offset = m.offset_from_pct(target.x_g, target.y_g, self.camera)

@@ -182,6 +182,9 @@ class KeypointGuideConfig:
     min_conf: float = bounded(0.5, lo=0.0, hi=1.0)  # keypoint confidence needed to follow it
     standoff_m: float = bounded(1.2, lo=0.2, hi=20.0)  # depth of the part where the guide stops
     standoff_tol_m: float = bounded(0.1, lo=0.0, hi=5.0)
+    # Translational speed cap while guided: the depth is the reconstruction's alone (no mask area to
+    # brake on), and at 0.6-0.8 m/s a coupe flight coasted 0.5 m past the guide's end into the mirror.
+    max_speed_m_s: float = bounded(0.3, lo=0.01, hi=10.0)
 
 
 @dataclass(frozen=True)

@@ -28,13 +28,7 @@ def approach_capped(cmd: VelocityBodyFrd, m: MaskMeasurement, target: MaskTarget
     if c.approach_gain_per_s <= 0 or target.area_pct <= 0:
         return cmd
     left_m = abs(depth_m * (1.0 - np.sqrt(max(m.area_pct, 0.0) / target.area_pct)))
-    cap = max(c.approach_min_speed_m_s, c.approach_gain_per_s * left_m)
-    v = cmd.as_array()
-    speed = float(np.linalg.norm(v[:3]))
-    if speed <= cap:
-        return cmd
-    v[:3] *= cap / speed
-    return VelocityBodyFrd.from_array(v)
+    return speed_capped(cmd, max(c.approach_min_speed_m_s, c.approach_gain_per_s * left_m))
 
 
 def depth_floored(cmd: VelocityBodyFrd, T_world_cam: Pose, yaw_rad: float, depth_m: float,
@@ -51,3 +45,13 @@ def depth_floored(cmd: VelocityBodyFrd, T_world_cam: Pose, yaw_rad: float, depth
     if toward <= allowed:
         return cmd
     return VelocityBodyFrd.from_ned(v - (toward - allowed) * axis, yaw_rad, cmd.yaw_rate_rad_s)
+
+
+def speed_capped(cmd: VelocityBodyFrd, max_speed_m_s: float) -> VelocityBodyFrd:
+    """The command with its translational speed scaled down to at most ``max_speed_m_s``."""
+    v = cmd.as_array()
+    speed = float(np.linalg.norm(v[:3]))
+    if speed <= max_speed_m_s:
+        return cmd
+    v[:3] *= max_speed_m_s / speed
+    return VelocityBodyFrd.from_array(v)

@@ -141,3 +141,13 @@ def test_part_ibvs_chasing_a_mask_that_stays_too_small_stops_at_the_floor():
             break
         assert depth_m(b, part) > 3.0 - 0.05
     assert depth_m(b, part) < 3.2  # it did close in, up to the floor
+
+
+def test_a_guided_approach_is_slower_than_the_servo_asks():
+    b, part = bench_without_the_part_mask(standoff_m=1.2, max_speed_m_s=0.2)
+    speeds = [b.tick().command.speed_m_s for _ in range(20)]
+    assert b.events("keypoint_guide")[0].data["active"] is True
+    assert max(speeds) <= 0.2 + 1e-9 and max(speeds) > 0.15  # Approaching asks for 0.5 m/s
+    b.part_area_pct = 0.2  # a real (small) mask: the guide's cap no longer applies
+    out = b.run_until(lambda o: o.command is not None and o.command.speed_m_s > 0.3, max_s=2.0)
+    assert out.state == "PART_IBVS" and b.events("keypoint_guide")[-1].data["active"] is False

@@ -62,7 +62,7 @@ config:
   # While the part's mask is missing, follow its keypoint to 1.2 m (mission/keypoint_guide.py): the CNN
   # does not segment a mirror from its side's vantage (~4 m: a few pixels, often the body's colour) but
   # its keypoint is found there (coupe: confidence 0.81). A guided frame never captures.
-  part_guide: {enabled: true, min_conf: 0.5, standoff_m: 1.2, standoff_tol_m: 0.1}
+  part_guide: {enabled: true, min_conf: 0.5, standoff_m: 1.2, standoff_tol_m: 0.1, max_speed_m_s: 0.3}
   capture: {hold_s: 0.5, timeout_s: 5.0}
   reverse_pbvs: {position_tol_m: 0.3, yaw_tol_deg: 10.0, waypoint_tol_m: 0.5, converged_frames: 3,
                  ellipse_margin_m: 2.0, timeout_s: 40.0}
