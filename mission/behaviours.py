@@ -238,11 +238,10 @@ class Behaviours(Reestimation):
         s.setdefault("last_seen_s", self.entered_s)
         d = self._fresh(obs)
         T = None if d is None else self.ctl.camera_pose(obs.pose_at_capture)
-        mask, m, guided = (None, None, False) if d is None else self._mask_or_guide(d, mask_of, guide, c,
-                                                                                   lambda: depth_m(T))
+        z_m = None if d is None else depth_m(T)
+        mask, m, guided = (None, None, False) if d is None else self._mask_or_guide(d, mask_of, guide, c, z_m)
         if m is not None and m.pixels >= c.min_mask_px:
             s["last_seen_s"], s["measurement"], s["visible"] = obs.time_s, m, True
-            z_m = depth_m(T)
             cmd = approach_capped(self.ctl.image_servo(mask, target, z_m), m, target, z_m, c)
             if guided:
                 cmd = speed_capped(cmd, self.cfg.part_guide.max_speed_m_s)
@@ -267,13 +266,13 @@ class Behaviours(Reestimation):
         # Between frames keep the last command while the target is in view; else hover.
         return (s["command"] if s.get("visible") else HOVER), None
 
-    def _mask_or_guide(self, d: Detections, mask_of, guide, c: ImageServoConfig, depth_now):
+    def _mask_or_guide(self, d: Detections, mask_of, guide, c: ImageServoConfig, depth_m: float):
         """(mask, measurement, guided): the part's mask, else the guide's disc when there is one."""
         mask = mask_of(d)
         m = None if mask is None else MaskMeasurement.of(mask, self.camera)
         guided = False
         if guide is not None and (m is None or m.pixels < c.min_mask_px):
-            disc = guide(d, depth_now())
+            disc = guide(d, depth_m)
             if disc is not None:
                 mask, m, guided = disc, MaskMeasurement.of(disc, self.camera), True
         if guided != self.scratch.get("guided", False):
@@ -305,7 +304,7 @@ class Behaviours(Reestimation):
     def tick_part_ibvs(self, obs: Observation):
         part = self.part
         tracker, target = self._part_tracker(), self._part_target()
-        guide = KeypointGuide(self.plan.category, part, self.cfg.part_guide)
+        guide = KeypointGuide(self.plan.category, part, self.cfg.part_guide)  # two lookups: the live config
         cmd, outcome = self._servo_mask(obs, tracker.mask, target, self.cfg.part_ibvs,
                                         lambda T: self._part_depth_m(part, T),
                                         guide=lambda d, z_m: guide.mask(d, z_m, target.area_pct),
