@@ -38,6 +38,8 @@ class EvalJob:
     max_time_s: float = 400.0
     mission_file: str | None = None
     noise: OracleNoise = OracleNoise()  # the oracle's (``--oracle-noise/-drop/-latency``); seeded per run
+    perception: str = "oracle"
+    cnn: object = None  # app.lockstep.CnnOptions of a CNN evaluation
 
 
 def camera_overrides(size: str | None, rate_hz: float | None) -> dict | None:
@@ -61,7 +63,7 @@ def run_job(job: EvalJob) -> dict:
     try:
         return run_lockstep(job.car, job.seed, mission_file=job.mission_file, out_dir=job.out_dir,
                             max_time_s=job.max_time_s, sides=job.sides, camera=job.camera, noise=job.noise,
-                            argv=["mavinspect", "eval"])
+                            perception=job.perception, cnn=job.cnn, argv=["mavinspect", "eval"])
     except Exception as exc:  # noqa: BLE001 - one bad run must not lose the others
         return {"outcome": f"aborted: {type(exc).__name__}: {exc}", "car": job.car, "seed": job.seed,
                 "run_dir": job.out_dir, "parts": [], "collisions": 0, "min_clearance_m": None,
@@ -71,9 +73,11 @@ def run_job(job: EvalJob) -> dict:
 def run_eval(out_dir: str | Path, cars: list[str] | None = None, seeds: list[int] = (0,), jobs: int = 2,
              sides: tuple[str, ...] | None = None, camera: dict | None = None,
              max_time_s: float = 400.0, mission_file: str | None = None, noise: OracleNoise = OracleNoise(),
-             echo=print) -> dict:
+             echo=print, perception: str = "oracle", cnn=None) -> dict:
     """Run the evaluation and write ``out_dir/summary.json``; returns that summary. ``noise``: the
-    oracle's noise of every run (app.lockstep.run_lockstep seeds it with the run's seed)."""
+    oracle's noise of every run (app.lockstep.run_lockstep seeds it with the run's seed);
+    ``perception`` "cnn" flies the trained networks instead (``cnn``: app.lockstep.CnnOptions; with
+    several jobs each run gets one torch thread unless ``cnn.threads`` says otherwise)."""
     from sitl.car import evaluation_car_names
 
     out = Path(out_dir)
@@ -85,8 +89,9 @@ def run_eval(out_dir: str | Path, cars: list[str] | None = None, seeds: list[int
         raise ValueError(f"--cars: unknown car(s) {unknown}; shipped: {', '.join(evaluation_car_names())}")
     if jobs < 1:
         raise ValueError(f"--jobs: must be >= 1, got {jobs}")
+    cnn = _cnn_options(perception, cnn, jobs)
     out.mkdir(parents=True, exist_ok=True)
-    work = [EvalJob(c, int(s), str(out / f"{c}-s{s}"), sides, camera, max_time_s, mission_file, noise)
+    work = [EvalJob(c, int(s), str(out / f"{c}-s{s}"), sides, camera, max_time_s, mission_file, noise, perception, cnn)
             for s in seeds for c in names]
     t0, started = time.perf_counter(), utc_now()
     if jobs == 1:
@@ -99,11 +104,32 @@ def run_eval(out_dir: str | Path, cars: list[str] | None = None, seeds: list[int
                 echo(f"  {r.get('car')}: {r['outcome']} ({len(runs)}/{len(work)})")
     summary = aggregate(runs)
     summary.update(started_utc=started, finished_utc=utc_now(), wall_time_s=time.perf_counter() - t0,
-                   cars=names, seeds=list(seeds), camera=camera, sides=sides, perception="oracle",
-                   oracle_noise={k: v for k, v in dataclasses.asdict(noise).items() if k != "seed"})
+                   cars=names, seeds=list(seeds), camera=camera, sides=sides, perception=perception,
+                   cnn=dataclasses.asdict(cnn) if cnn is not None else None,
+                   oracle_noise={k: v for k, v in dataclasses.asdict(noise).items() if k != "seed"}
+                   if perception == "oracle" else None)
     write_json_atomic(out / "summary.json", summary)
     echo(format_table(summary))
     return summary
+
+
+def _cnn_options(perception: str, cnn, jobs: int):
+    """The CNN options of every run (None for the oracle); fails before any run when the weights are missing."""
+    if perception not in ("oracle", "cnn"):
+        raise ValueError(f"--perception: expected oracle or cnn, got {perception!r}")
+    if perception == "oracle":
+        return None
+    from .lockstep import CnnOptions
+    from .perception_worker import PerceptionUnavailable, check_cnn_weights
+
+    cnn = cnn or CnnOptions()
+    try:
+        check_cnn_weights(cnn.config_file)
+    except PerceptionUnavailable as exc:
+        raise ValueError(str(exc)) from None
+    if cnn.threads is None and jobs > 1:
+        cnn = dataclasses.replace(cnn, threads=1)
+    return cnn
 
 
 def aggregate(runs: list[dict]) -> dict:
@@ -159,6 +185,11 @@ def format_table(summary: dict) -> str:
                  f"image, collisions {summary['collisions']}, min clearance "
                  f"{_fmt(summary['min_clearance_m'], '.2f')} m, completed runs {summary['completed_runs']}/"
                  f"{len(summary['runs'])}")
+    if summary.get("perception") == "cnn":
+        c = summary.get("cnn") or {}
+        lines.append(f"perception: cnn, fusion {c.get('fusion', 'as configured')}, modelled worker latency "
+                     f"{1e3 * c.get('latency_s', 0):.0f} ms per frame")
+        return "\n".join(lines)
     noise = {k: v for k, v in (summary.get("oracle_noise") or {}).items() if v}
     lines.append("oracle noise: " + (", ".join(f"{k} {v:g}" for k, v in noise.items()) if noise else "none"))
     return "\n".join(lines)

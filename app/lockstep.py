@@ -2,7 +2,8 @@
 
 ``run_lockstep(car, seed, sim_cfg) -> summary`` flies the inspection mission on the
 built-in simulator (``sitl.world.SimWorld``) with oracle perception on EVERY camera frame
-in order (DESIGN "Data flow": lockstep mode). Per control step (``world.control_dt_s``):
+in order (DESIGN "Data flow": lockstep mode), or with the CNN on the frames its real-time
+worker would have taken (app/lockstep_perception.py). Per control step (``world.control_dt_s``):
 
 1. the world steps; odometry joins a short pose history;
 2. frames whose latency elapsed are perceived and each is paired with the odometry at its
@@ -43,6 +44,7 @@ from perception.oracle import OracleNoise, OraclePerception
 from sitl.types import FlightMode, LandedState, OffboardSetpoint, SetpointFrame
 from sitl.world import SimWorld
 
+from .lockstep_perception import CNN_LATENCY_S, EveryFrame, WorkerEmulation, cnn_for_lockstep
 from .mission_tick import HullLog, tick_record
 from .oracle_truth import SimWorldTruth
 from .runlog import RunFolder, default_run_dir, to_jsonable
@@ -163,6 +165,26 @@ def restrict_sides(plan, sides: tuple[str, ...] | None):
         s if s.name in sides else dataclasses.replace(s, parts=()) for s in plan.sides))
 
 
+@dataclasses.dataclass(frozen=True)
+class CnnOptions:
+    """A lockstep CNN run's perception: fusion on/off (None: the YAML's), perception YAML, torch threads,
+    and the real-time worker's per-frame latency it emulates (app/lockstep_perception.py)."""
+    fusion: bool | None = None
+    config_file: str | None = None
+    threads: int | None = None
+    latency_s: float = CNN_LATENCY_S
+
+
+def _perceiver(kind: str, noise: OracleNoise, cnn: CnnOptions | None, seed: int, sim_cfg: SimConfig):
+    """A maker of the run's perceiver from the world's truth (the CNN is loaded now: a missing weights
+    file fails before the run folder exists)."""
+    if kind == "cnn":
+        worker = WorkerEmulation(cnn_for_lockstep(cnn.fusion, cnn.config_file, cnn.threads), cnn.latency_s)
+        return lambda truth: worker
+    noise = dataclasses.replace(noise, seed=seed)
+    return lambda truth: EveryFrame(OraclePerception(truth, car_category(), noise), sim_cfg.camera.latency_s)
+
+
 def run_seed(car: str, seed: int) -> int:
     """The simulator's seed for (car, seed): different cars get different noise and starts."""
     return int(seed) * 1_000_003 + zlib.crc32(car.encode()) % 1_000_003
@@ -173,10 +195,15 @@ def run_lockstep(car: str, seed: int, sim_cfg: SimConfig | None = None, mission_
                  out_dir: str | Path | None = None, max_time_s: float = 400.0,
                  safety_cfg: SafetyConfig | None = None, video: bool = False,
                  sides: tuple[str, ...] | None = None, camera: dict | None = None,
-                 mission_dt_s: float = MISSION_DT_S, argv: list[str] | None = None) -> dict:
-    """Fly one simulated inspection in lockstep; returns the run's summary (also summary.json)."""
-    if perception != "oracle":
-        raise ValueError(f"--perception {perception!r}: lockstep runs support only 'oracle' for now")
+                 mission_dt_s: float = MISSION_DT_S, argv: list[str] | None = None,
+                 cnn: CnnOptions | None = None) -> dict:
+    """Fly one simulated inspection in lockstep; returns the run's summary (also summary.json).
+
+    ``perception`` "oracle" (``noise``) or "cnn" (``cnn``: fusion, perception YAML, torch threads and
+    the worker's modelled latency; app/lockstep_perception.py)."""
+    if perception not in ("oracle", "cnn"):
+        raise ValueError(f"--perception: expected oracle or cnn, got {perception!r}")
+    cnn = CnnOptions() if cnn is None and perception == "cnn" else cnn
     sim_cfg = load_sim_config() if sim_cfg is None else sim_cfg
     if camera:
         sim_cfg = replace_from_dict(sim_cfg, {"camera": camera}, source="--camera")
@@ -187,15 +214,20 @@ def run_lockstep(car: str, seed: int, sim_cfg: SimConfig | None = None, mission_
     out = Path(out_dir) if out_dir is not None else default_run_dir(car, seed)
     config = {"sim": sim_cfg, "mission": {"file": str(mission_file) if mission_file else None,
                                           "plan": plan, "config": mcfg},
-              "perception": {"kind": perception, "noise": noise}, "safety": safety_cfg,
+              "perception": {"kind": perception, **({"noise": noise} if perception == "oracle" else {"cnn": cnn})},
+              "safety": safety_cfg,
               "runner": {"max_time_s": max_time_s, "mission_dt_s": mission_dt_s, "watchdog_s": WATCHDOG_S,
                          "video": video, "sides": sides, "start_ned": start}}
+    perceiver = _perceiver(perception, noise, cnn, seed, sim_cfg)
     with RunFolder(out, mode="lockstep", car=car, seed=seed, perception=perception,
                    config=to_jsonable(config), argv=argv) as log:
-        flight = _Flight(car, seed, sim_cfg, plan, mcfg, noise, safety_cfg, start, log, mission_dt_s)
+        flight = _Flight(car, seed, sim_cfg, plan, mcfg, perceiver, safety_cfg, start, log, mission_dt_s)
         if video:
             log.open_video(sim_cfg.camera.rate_hz, (sim_cfg.camera.width_px, sim_cfg.camera.height_px))
-        summary = flight.fly(max_time_s)
+        try:
+            summary = flight.fly(max_time_s)
+        finally:
+            flight.perceiver.close()
         summary["run_dir"] = str(out)
         log.write_summary(summary)
         log.outcome = summary["outcome"]
@@ -205,11 +237,11 @@ def run_lockstep(car: str, seed: int, sim_cfg: SimConfig | None = None, mission_
 class _Flight:
     """The loop of one lockstep flight and what it accumulates for the summary."""
 
-    def __init__(self, car, seed, sim_cfg, plan, mcfg, noise, safety_cfg, start, log: RunFolder, mission_dt_s):
+    def __init__(self, car, seed, sim_cfg, plan, mcfg, perceiver, safety_cfg, start, log: RunFolder, mission_dt_s):
         self.car = car
         self.world = SimWorld(sim_cfg, car, start=start, seed=run_seed(car, seed))
         self.truth = SimWorldTruth(self.world)
-        self.oracle = OraclePerception(self.truth, car_category(), dataclasses.replace(noise, seed=seed))
+        self.perceiver = perceiver(self.truth)
         self.camera = PinholeCamera.from_config(sim_cfg.camera)
         self.plan, self.mcfg, self.log, self.dt_s = plan, mcfg, log, mission_dt_s
         self.mission = Mission(plan, mcfg, self.camera, controllers_from_control(self.camera, sim_cfg.camera),
@@ -220,7 +252,6 @@ class _Flight:
         self.history = PoseHistory()
         self.frames: collections.OrderedDict[int, tuple] = collections.OrderedDict()  # index -> (frame, det)
         self.pending: collections.deque[tuple] = collections.deque()  # (available_s, det, det_pose), in order
-        self.camera_latency_s = float(sim_cfg.camera.latency_s)
         self.hulls = HullLog()
         self.scores: dict[str, dict] = {}
         self.hull_key, self.hull = None, None
@@ -238,13 +269,13 @@ class _Flight:
             pose = pose_of(tel)
             self.history.add(now, pose)
             for f in self.truth.poll_frames():
-                perceived = self.oracle.process(f.rgb, f.stamp_s, f.index)
-                self.pending.append((self.oracle.available_at_s(f.stamp_s) + self.camera_latency_s, perceived,
-                                     self.history.at(f.stamp_s)))
+                self.perceiver.offer(f)
+                self.log.video.write(_video_frame(f))
+            for available_s, perceived, f in self.perceiver.ready(now):
+                self.pending.append((available_s, perceived, self.history.at(f.stamp_s)))
                 self.frames[f.index] = (f, perceived)
                 while len(self.frames) > KEEP_FRAMES:
                     self.frames.popitem(last=False)
-                self.log.video.write(_video_frame(f))
             while self.pending and self.pending[0][0] <= now + 1e-9:
                 _, det, det_pose = self.pending.popleft()
             for e in world.pop_events():
@@ -336,7 +367,8 @@ class _Flight:
         return {"outcome": outcome, "car": self.car, "duration_s": self.world.time_s,
                 "mission_time_s": self.world.time_s, "wall_time_s": time.perf_counter() - self.started_wall_s,
                 "collisions": self.world.collision_count, "min_clearance_m": self.min_clearance_m,
-                "parts": parts, "setpoint_gap_p99_ms": float(np.percentile(gaps, 99) * 1e3) if gaps.size else None,
+                "parts": parts, "frames_processed": self.perceiver.frames_processed,
+                "frames_dropped": self.perceiver.frames_dropped, "setpoint_gap_p99_ms": float(np.percentile(gaps, 99) * 1e3) if gaps.size else None,
                 "time_per_state_s": dict(self.time_per_state_s), "final_state": m.state,
                 "captured": list(m.progress.captured), "skipped": list(m.progress.skipped)}
 
