@@ -137,6 +137,14 @@ class InductionConfig:
     # The similarity fit weights a point by min(1, (quality / weight_parallax_deg)^2), depth's
     # inverse variance (0: equal weights).
     weight_parallax_deg: float = bounded(0.0, lo=0.0)
+    # Guards against mislabelled far-side keypoints (mission/induction_guard.py): a sighting whose ray
+    # runs through more than occluded_depth_m of the placed hull is not kept (0: no check); a
+    # re-induction turning the car more than max_yaw_jump_deg or moving it more than max_shift_m is
+    # refused until proposed for jump_confirm_s running (max_yaw_jump_deg 0: no check).
+    occluded_depth_m: float = bounded(0.4, lo=0.0)
+    max_yaw_jump_deg: float = bounded(30.0, lo=0.0, hi=180.0)
+    max_shift_m: float = bounded(1.0, lo=0.0, lo_open=True)
+    jump_confirm_s: float = bounded(2.0, lo=0.0)
 
 
 @dataclass(frozen=True)

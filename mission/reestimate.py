@@ -23,6 +23,9 @@ from typing import Callable
 import numpy as np
 
 from control.geometry import PinholeCamera, Pose
+from control.hull import ConvexHullDistance
+
+from .induction_guard import JumpGuard, hidden_keypoints
 
 
 @dataclass(frozen=True, eq=False)
@@ -126,6 +129,9 @@ class Reestimation:
     """
 
     tracks: KeypointTracks | None = None
+    jump_guard: JumpGuard | None = None
+    _hidden_hull: tuple = (None, None)  # (induction it was built from, ConvexHullDistance)
+    _hidden_names: tuple = ()
 
     def _start_tracks(self, stereo_views, quality: dict[str, float], time_s: float) -> None:
         """Tracks seeded with the stereo pair's sightings of the triangulated keypoints."""
@@ -148,7 +154,7 @@ class Reestimation:
             return
         T = self.ctl.camera_pose(obs.pose_at_capture)
         names = self.plan.category.keypoint_names
-        seen = np.flatnonzero(np.asarray(d.keypoint_conf) >= self.cfg.stereo.min_conf)
+        seen = self._visible(np.flatnonzero(np.asarray(d.keypoint_conf) >= self.cfg.stereo.min_conf), T)
         if self.tracks is not None:
             self.tracks.add_frame(d.frame_index, [names[k] for k in seen],
                                   np.asarray(d.keypoints_px, float)[seen], T, obs.time_s)
@@ -161,13 +167,42 @@ class Reestimation:
         quality = {} if self.tracks is None else dict(self.tracks.quality)
         quality.update({n: q for n, (_, q) in changed.items()})
         induction = self._induce(new, quality)
-        if induction is None:
+        if induction is None or not self._plausible(induction, obs.time_s, added, refined):
             return
         self.points_world, self.induction = new, induction
         if self.tracks is not None:
             self.tracks.quality.update(quality)
         self._emit("reinduced", added=sorted(added), refined=sorted(refined),
                    residual_m=float(induction.residual_m), scale=float(induction.scale))
+
+    def _visible(self, seen: np.ndarray, T: Pose) -> np.ndarray:
+        """The confident keypoints that the placed template does not hide from camera ``T``."""
+        depth = self.cfg.induction.occluded_depth_m
+        if depth <= 0 or self.induction is None or len(seen) == 0:
+            return seen
+        if self._hidden_hull[0] is not self.induction:
+            self._hidden_hull = (self.induction, ConvexHullDistance(self.induction.hull_world_m))
+        names = self.plan.category.keypoint_names
+        chord = hidden_keypoints(self._hidden_hull[1], T.t,
+                                 [self.ctl.keypoint_world(self.induction, names[k]) for k in seen])
+        hidden = chord > depth
+        hidden_names = tuple(names[k] for k in seen[hidden])
+        if hidden_names and hidden_names != self._hidden_names:  # reported when the set changes
+            self._emit("keypoints_hidden", names=list(hidden_names),
+                       chord_m=[round(float(c), 2) for c in chord[hidden]])
+        self._hidden_names = hidden_names
+        return seen[~hidden]
+
+    def _plausible(self, induction, time_s: float, added, refined) -> bool:
+        """The jump guard's verdict on a re-induction (an event when it refuses or confirms a jump)."""
+        c = self.cfg.induction
+        if self.jump_guard is None:
+            self.jump_guard = JumpGuard(c.max_yaw_jump_deg, c.max_shift_m, c.jump_confirm_s)
+        ok, report = self.jump_guard.check(self.induction, induction, time_s)
+        if report and (ok or report["held_s"] == 0):  # a refused jump is reported when first proposed
+            self._emit("reinduction_jump_accepted" if ok else "reinduction_refused", added=sorted(added),
+                       refined=sorted(refined), **report)
+        return ok
 
     def _add_new_keypoints(self, d, seen, T) -> dict[str, tuple[np.ndarray, float]]:
         """Two-view triangulation of keypoints not reconstructed yet: first sighting and now."""

@@ -1,0 +1,74 @@
+"""Guards of in-flight re-estimation against the CNN's mislabelled keypoints.
+
+A CNN sometimes names a keypoint of the far side (a right wheel, a right mirror)
+while the drone is on the near side: the mirror image of a visible one. Two-view
+triangulation makes a point of it on the near side; the similarity fit then turns
+the template ~90-180 degrees to explain it, and every vantage, corner waypoint and
+the safety filter's hull move with it. Measured on held-out coupe flights
+(session 4, /tmp/hullyaw.py on the run folders' ``hull`` events): left-side
+re-inductions that added ``mirror_r`` or ``wheel_rf`` turned the car by 85-178
+degrees and moved its centre ~2 m; one such flight flew REVERSE_PBVS through the
+car's body (894 contact events). Correct re-inductions turned it by at most
+18.5 degrees and moved the centre by at most 0.62 m (van_b, 32 re-inductions).
+
+- :func:`hidden_keypoints`: a sighting is not kept when the ray from the camera to
+  the keypoint on the currently placed template runs through more than
+  ``occluded_depth_m`` of the placed hull (it is behind the car from here).
+- :class:`JumpGuard`: a re-induction that turns the car by more than
+  ``max_yaw_jump_deg`` or moves its origin by more than ``max_shift_m`` is refused
+  until the same placement (within those bounds of the first refused one) has been
+  proposed for ``confirm_s`` seconds running: a mislabel comes and goes, a true
+  correction stays.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from control.hull import ConvexHullDistance
+
+
+def hidden_keypoints(hull: ConvexHullDistance | None, camera_centre, points) -> np.ndarray:
+    """``points`` (a list of (3,) arrays or None) -> chord of each camera ray inside ``hull`` (metres;
+    0 for a None point or no hull)."""
+    out = np.zeros(len(points))
+    have = [i for i, p in enumerate(points) if p is not None]
+    if hull is None or not have:
+        return out
+    out[have] = hull.chord_m(np.asarray(camera_centre, float), np.array([points[i] for i in have], float))
+    return out
+
+
+def placement_change(old, new) -> tuple[float, float]:
+    """(|yaw change| degrees, horizontal shift of the template origin, metres) between inductions."""
+    d_yaw = (new.T_world_template.yaw - old.T_world_template.yaw + np.pi) % (2 * np.pi) - np.pi
+    shift = np.linalg.norm(np.asarray(new.T_world_template.t)[:2] - np.asarray(old.T_world_template.t)[:2])
+    return float(abs(np.degrees(d_yaw))), float(shift)
+
+
+class JumpGuard:
+    """Refuses sudden re-placements of the car unless they persist (see the module docstring)."""
+
+    def __init__(self, max_yaw_jump_deg: float, max_shift_m: float, confirm_s: float):
+        self.max_yaw_deg, self.max_shift_m, self.confirm_s = float(max_yaw_jump_deg), float(max_shift_m), float(confirm_s)
+        self.candidate = None  # (first refused induction, since_s)
+
+    def _within(self, a, b) -> bool:
+        yaw, shift = placement_change(a, b)
+        return yaw <= self.max_yaw_deg and shift <= self.max_shift_m
+
+    def check(self, current, proposed, now_s: float) -> tuple[bool, dict]:
+        """(accept, what to report). Off when ``max_yaw_jump_deg`` is 0; no current induction: accept."""
+        if self.max_yaw_deg <= 0 or current is None or self._within(current, proposed):
+            self.candidate = None
+            return True, {}
+        yaw, shift = placement_change(current, proposed)
+        report = {"yaw_change_deg": round(yaw, 1), "shift_m": round(shift, 2)}
+        if self.candidate is None or not self._within(self.candidate[0], proposed):
+            self.candidate = (proposed, now_s)
+        held_s = now_s - self.candidate[1]
+        report["held_s"] = round(held_s, 2)
+        if held_s >= self.confirm_s:
+            self.candidate = None
+            return True, report
+        return False, report
