@@ -9,7 +9,9 @@ labels:
   threshold 0.1 x the longer side of the car's labelled box (``bbox_px``);
 - ``per_class_iou``, ``mean_iou`` (parts, background left out), ``pixel_accuracy``:
   the instance labels mapped to semantic classes against the labelled classes;
-  ``per_instance_iou`` also scores which wheel/mirror (instance resolution).
+  ``per_instance_iou`` also scores which wheel/mirror (instance resolution);
+  ``per_car``: ``per_part_iou`` and ``mean_part_iou`` of each car (what explains a
+  flight: a body-coloured mirror or a silver headlight fails on some shapes only).
 
 Sequences: a sample that carries ``"sequence": {"id": ..., "frame": ...}`` belongs to
 an image sequence (consecutive frames of one camera path); sequences are run in
@@ -63,6 +65,7 @@ class _Scores:
         self.keypoints = KeypointScore(category.keypoint_names, PCK_ALPHA)
         self.classes = SegmentationScore(category.classes)
         self.instances = SegmentationScore(category.instance_names)
+        self.per_car: dict[str, list] = {}  # car -> [SegmentationScore, samples]
         self.timings: dict[str, list[float]] = {}
 
     def add(self, sample, det) -> None:
@@ -72,6 +75,11 @@ class _Scores:
             raise ValueError(f"sample {sample.index}: detections are {pred.shape[::-1]}, the image {truth.shape[::-1]}")
         self.classes.add(self.lut[truth], self.lut[pred])
         self.instances.add(truth, pred)
+        car = getattr(sample, "car", None)
+        if car:
+            entry = self.per_car.setdefault(str(car), [SegmentationScore(self.category.classes), 0])
+            entry[0].add(self.lut[truth], self.lut[pred])
+            entry[1] += 1
         if sample.bbox_px is not None:
             x0, y0, x1, y1 = sample.bbox_px
             self.keypoints.add(det.keypoints_px, np.nan_to_num(sample.keypoints_px), sample.keypoints_visible,
@@ -79,13 +87,17 @@ class _Scores:
         for name, ms in det.timings_ms.items():
             self.timings.setdefault(name, []).append(float(ms))
 
+    def _parts(self, score: SegmentationScore) -> dict:
+        kinds_conf, kinds = merge_classes(score.conf, self.category.classes)
+        return {"per_part_iou": dict(zip(kinds, per_class_iou(kinds_conf))), "mean_part_iou": mean_iou(kinds_conf)}
+
     def summary(self) -> dict:
         out = {**self.keypoints.summary(), **self.classes.summary()}
         # The part kinds (issue 4's wheel, headlight, mirror, taillight, window, body): a left mirror
         # labelled right is still a mirror; the sides are scored by per_instance_iou.
-        kinds_conf, kinds = merge_classes(self.classes.conf, self.category.classes)
-        out["per_part_iou"] = dict(zip(kinds, per_class_iou(kinds_conf)))
-        out["mean_part_iou"] = mean_iou(kinds_conf)
+        out.update(self._parts(self.classes))
+        # Per car: which shapes the networks fail on (a body-coloured mirror, a silver headlight).
+        out["per_car"] = {car: {"samples": n, **self._parts(score)} for car, (score, n) in sorted(self.per_car.items())}
         out["per_instance_iou"] = dict(zip(self.category.instance_names, per_class_iou(self.instances.conf)))
         out["mean_instance_iou"] = mean_iou(self.instances.conf)
         out["timings_ms"] = {k: {"median": statistics.median(v), "p90": float(np.percentile(v, 90))}
@@ -126,7 +138,7 @@ def evaluate_set(data: str | Path, make_perception: Callable[[bool], Perception]
     n_seq = sum(1 for g in groups if "sequence" in ds.record(g[0]))
     return {"data": str(data), "samples": len(ds), "sequences": n_seq, "alpha": PCK_ALPHA,
             **{k: main[k] for k in ("pck", "mean_iou", "mean_part_iou", "pixel_accuracy", "per_class_iou", "per_part_iou",
-                                    "per_keypoint_pck",
+                                    "per_keypoint_pck", "per_car",
                                     "per_instance_iou", "mean_instance_iou", "timings_ms")},
             "by_fusion": by_fusion}
 
@@ -172,4 +184,7 @@ def eval_main(args) -> int:
     print(f"PCK@{PCK_ALPHA} {fmt(result['pck'])}, mean part IoU {fmt(result['mean_part_iou'])} (left/right "
           f"merged; {fmt(result['mean_iou'])} per class), pixel accuracy "
           f"{fmt(result['pixel_accuracy'])} over {result['samples']} images -> {args.out}", file=sys.stderr)
+    for car, v in result["per_car"].items():
+        parts = ", ".join(f"{k} {fmt(x)}" for k, x in v["per_part_iou"].items())
+        print(f"  {car:12s} mean part IoU {fmt(v['mean_part_iou'])} ({parts})", file=sys.stderr)
     return 0

@@ -170,6 +170,9 @@ def test_eval_scores_a_perfect_and_a_shifted_perception(tiny_set):
     assert result["pck"] == 1.0 and result["mean_iou"] == 1.0 and result["pixel_accuracy"] == 1.0
     assert result["sequences"] == 1 and set(result["by_fusion"]) == {"off", "on"}
     assert result["mean_instance_iou"] == 1.0 and result["timings_ms"]["total"]["median"] == 1.0
+    cars = ds.car_names()
+    assert {c: v["samples"] for c, v in result["per_car"].items()} == {c: cars.count(c) for c in set(cars)}
+    assert all(v["mean_part_iou"] == 1.0 for v in result["per_car"].values())
     shifted = evaluate_set(tiny_set, lambda on: _Truth(ds, shift_px=200.0), fusion="off")
     assert shifted["pck"] == 0.0 and shifted["mean_iou"] == 1.0 and set(shifted["by_fusion"]) == {"off"}
 
