@@ -64,15 +64,22 @@ KEEP_FRAMES = 90  # recent frames kept for captures (3 s at 30 Hz)
 # (fit scale, depth of keypoints triangulated head-on, odometry drift), mostly outward, so
 # the margin beyond the sphere is small: 0.05 m (0.12 m blocked ~4 % of the parts).
 SPHERE_CLEARANCE_M = 0.05
+# The CNN's hull estimate errs more near small parts: a held-out hatchback_b's mirror stood ~0.05 m
+# outside the hull built from the CNN's keypoints and the drone rested against it (lockstep
+# `mavinspect eval --perception cnn`, session 4); the other CNN flights of that evaluation came within
+# 0.00-0.06 m (true clearance). The CNN flies with 0.07 m more margin.
+CNN_SPHERE_CLEARANCE_M = 0.12
 # Height above home (the drone's resting position, its centre 0.3 m above the ground): a 10 %
 # wheel is taken with the camera ~0.5 m above the ground, i.e. ~0.15-0.2 m above home, and
 # odometry drifts ~0.1 m in height over a mission.
 MIN_HEIGHT_ABOVE_HOME_M = 0.05
 
 
-def default_safety(sim_cfg: SimConfig, **overrides) -> SafetyConfig:
-    """The SafetyConfig for the simulated drone (its radius from ``sim_cfg.drone``)."""
-    return dataclasses.replace(SafetyConfig(min_clearance_m=SPHERE_CLEARANCE_M, drone_radius_m=sim_cfg.drone.radius_m,
+def default_safety(sim_cfg: SimConfig, perception: str = "oracle", **overrides) -> SafetyConfig:
+    """The SafetyConfig for the simulated drone (its radius from ``sim_cfg.drone``); the margin to the
+    hull estimate is wider when the CNN's keypoints built it."""
+    clearance = CNN_SPHERE_CLEARANCE_M if perception == "cnn" else SPHERE_CLEARANCE_M
+    return dataclasses.replace(SafetyConfig(min_clearance_m=clearance, drone_radius_m=sim_cfg.drone.radius_m,
                                             min_height_m=MIN_HEIGHT_ABOVE_HOME_M), **overrides)
 
 
@@ -207,7 +214,7 @@ def run_lockstep(car: str, seed: int, sim_cfg: SimConfig | None = None, mission_
     sim_cfg = load_sim_config() if sim_cfg is None else sim_cfg
     if camera:
         sim_cfg = replace_from_dict(sim_cfg, {"camera": camera}, source="--camera")
-    safety_cfg = default_safety(sim_cfg) if safety_cfg is None else safety_cfg
+    safety_cfg = default_safety(sim_cfg, perception) if safety_cfg is None else safety_cfg
     plan, mcfg = load_mission(mission_file)
     plan = restrict_sides(plan, sides)
     start = draw_start(car, run_seed(car, seed), sim_cfg.camera, altitude_m=mcfg.takeoff.altitude_m)

@@ -301,7 +301,7 @@ def cmd_sim(args) -> int:
     mission, camera = _mission(sim_cfg.camera, args.seed, getattr(args, "mission", None))
     start = draw_start(car_model, args.seed, sim_cfg.camera, altitude_m=mission.cfg.takeoff.altitude_m)
     child_cfg = child_sim_config(sim_cfg, ports)
-    safety_cfg = default_safety(sim_cfg)  # the simulated drone's collision sphere, as the lockstep runner
+    safety_cfg = default_safety(sim_cfg, args.perception)  # the simulated drone's sphere, as the lockstep runner
     runner_cfg = RunnerConfig(video_fps=sim_cfg.camera.rate_hz, video_latency_s=sim_cfg.camera.latency_s,
                               perception_delay_s=0.0 if noise is None else noise.latency_s)
     car_name = Path(args.car).stem if args.car.endswith((".yaml", ".yml")) else args.car

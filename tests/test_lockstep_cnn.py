@@ -10,7 +10,7 @@ import pytest
 
 from app.cli import main
 from app.eval import format_table, run_eval
-from app.lockstep import CnnOptions
+from app.lockstep import CNN_SPHERE_CLEARANCE_M, CnnOptions
 from app.lockstep_perception import EveryFrame, WorkerEmulation
 
 
@@ -67,6 +67,8 @@ def test_eval_flies_the_trained_networks_in_lockstep(tmp_path):
     assert 25 <= run["frames_processed"] <= 30 and run["frames_dropped"] >= run["frames_processed"] - 2
     meta = json.loads((tmp_path / "ev" / "suv_a-s0" / "run.json").read_text())
     assert meta["perception"] == "cnn" and meta["mode"] == "lockstep"
+    config = (tmp_path / "ev" / "suv_a-s0" / "config.yaml").read_text()
+    assert f"min_clearance_m: {CNN_SPHERE_CLEARANCE_M}" in config  # the CNN's wider margin to the hull
 
 
 def test_cnn_options_are_refused_for_the_oracle(capsys, tmp_path):
