@@ -1,0 +1,55 @@
+"""``mavinspect eval``'s arguments and handler (app/cli.py wires them; app/eval.py runs the evaluation)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def add_eval_arguments(p) -> None:
+    """The subcommand's options (the ``--oracle-*`` ones are app/cli.py's, shared with ``sim``)."""
+    p.add_argument("--perception", choices=("oracle", "cnn"), default="oracle",
+                   help="ground-truth oracle, or the trained CNNs on the frames their real-time worker would take")
+    p.add_argument("--fusion", choices=("on", "off"), default=None, help="cnn: multiview fusion (default: "
+                   "config/perception.yaml's)")
+    p.add_argument("--perception-config", metavar="FILE", default=None, help="cnn: perception YAML")
+    p.add_argument("--cnn-latency-ms", type=float, default=None, metavar="MS",
+                   help="cnn: the worker's modelled time per frame (default 90, what real-time flights achieve here)")
+    p.add_argument("--out", required=True, metavar="DIR", help="DIR/summary.json and one run folder per run")
+    p.add_argument("--cars", nargs="*", metavar="CAR", help="default: the 12 shipped non-template cars")
+    p.add_argument("--seed", type=int, nargs="+", default=[0], metavar="S", help="one run per car and seed")
+    p.add_argument("--jobs", type=int, default=2, help="parallel runs (default 2)")
+    p.add_argument("--sides", default=None, metavar="SIDE,...", help="inspect only these sides' parts")
+    p.add_argument("--camera-size", choices=("default", "small"), default="default",
+                   help="small: 320x240 with the same field of view (faster)")
+    p.add_argument("--camera-rate", type=float, default=None, metavar="HZ", help="camera rate (default 30)")
+    p.add_argument("--max-time", type=float, default=400.0, metavar="S", help="simulated seconds per run")
+
+
+def cmd_eval(args, noise) -> int:
+    """Run it; exit status 1 unless every run completed. ``noise``: the oracle's, from ``--oracle-*``."""
+    from .eval import camera_overrides, run_eval
+
+    sides = tuple(args.sides.split(",")) if args.sides else None
+    summary = run_eval(Path(args.out), cars=args.cars, seeds=args.seed, jobs=args.jobs, sides=sides,
+                       camera=camera_overrides(args.camera_size, args.camera_rate), max_time_s=args.max_time,
+                       noise=noise, perception=args.perception, cnn=cnn_options(args))
+    return 0 if summary["completed_runs"] == len(summary["runs"]) else 1
+
+
+def cnn_options(args):
+    """``--perception cnn``'s options as app.lockstep.CnnOptions (None for the oracle; ValueError naming
+    the option for a CNN option given without it, or a bad value)."""
+    if args.perception != "cnn":
+        given = [o for o, v in (("--fusion", args.fusion), ("--perception-config", args.perception_config),
+                                ("--cnn-latency-ms", args.cnn_latency_ms)) if v is not None]
+        if given:
+            raise ValueError(f"{given[0]}: only with --perception cnn")
+        return None
+    from .lockstep import CnnOptions
+    from .lockstep_perception import CNN_LATENCY_S
+
+    if args.cnn_latency_ms is not None and not args.cnn_latency_ms > 0:
+        raise ValueError(f"--cnn-latency-ms: must be > 0, got {args.cnn_latency_ms:g}")
+    latency_s = CNN_LATENCY_S if args.cnn_latency_ms is None else args.cnn_latency_ms / 1e3
+    return CnnOptions(fusion=None if args.fusion is None else args.fusion == "on",
+                      config_file=args.perception_config, latency_s=latency_s)
