@@ -55,26 +55,6 @@ class ConvexHullDistance:
             return float(dist[0]), direction[0]
         return dist, direction
 
-    def chord_m(self, a_m, b_m) -> np.ndarray:
-        """Length of each segment a->b (broadcast (N, 3) or (3,)) that lies inside the hull (Cyrus-Beck
-        clipping against the facet half-spaces): 0 for a segment that misses it."""
-        a = np.atleast_2d(np.asarray(a_m, dtype=float))
-        b = np.atleast_2d(np.asarray(b_m, dtype=float))
-        a, b = np.broadcast_arrays(a, b)
-        d = b - a
-        n, off = self.planes[:, :3], self.planes[:, 3]
-        num = -(a @ n.T + off)  # inside where t * denom <= num for every facet
-        den = d @ n.T
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = num / den
-        parallel = np.abs(den) < 1e-12
-        t_in = np.where(den < 0, t, -np.inf).max(axis=1, initial=0.0)
-        t_out = np.where(den > 0, t, np.inf).min(axis=1, initial=1.0)
-        blocked = (parallel & (num < 0)).any(axis=1)  # parallel to a facet and outside it
-        t_in, t_out = np.maximum(t_in, 0.0), np.minimum(t_out, 1.0)
-        inside = np.where(blocked, 0.0, np.clip(t_out - t_in, 0.0, None))
-        return inside * np.linalg.norm(d, axis=1)
-
 
 def _closest_on_hull(p: np.ndarray, tris: np.ndarray) -> np.ndarray:
     """The nearest point on any triangle (F, 3, 3) to each point (N, 3)."""

@@ -11,9 +11,12 @@ degrees and moved its centre ~2 m; one such flight flew REVERSE_PBVS through the
 car's body (894 contact events). Correct re-inductions turned it by at most
 18.5 degrees and moved the centre by at most 0.62 m (van_b, 32 re-inductions).
 
-- :func:`hidden_keypoints`: a sighting is not kept when the ray from the camera to
-  the keypoint on the currently placed template runs through more than
-  ``occluded_depth_m`` of the placed hull (it is behind the car from here).
+- :func:`hidden_keypoints`: a sighting is not kept when the camera stands beside the placed
+  template (within its length, beyond its half-width) and the keypoint lies on the other side
+  of its mid-plane: from beside the car the far side's wheels and mirrors are hidden. (A
+  ray-through-the-convex-hull test hid too much: the hull's hood-to-roof face cuts the real
+  car's concave hood, so a front view's windshield corners and mirrors came out hidden and an
+  oracle flight's fit, and its headlight, went wrong.)
 - :class:`JumpGuard`: a re-induction that turns the car by more than
   ``max_yaw_jump_deg`` or moves its origin by more than ``max_shift_m`` is refused
   until the same placement (within those bounds of the first refused one) has been
@@ -25,17 +28,24 @@ from __future__ import annotations
 
 import numpy as np
 
-from control.hull import ConvexHullDistance
 
-
-def hidden_keypoints(hull: ConvexHullDistance | None, camera_centre, points) -> np.ndarray:
-    """``points`` (a list of (3,) arrays or None) -> chord of each camera ray inside ``hull`` (metres;
-    0 for a None point or no hull)."""
-    out = np.zeros(len(points))
+def hidden_keypoints(induction, camera_centre, points) -> np.ndarray:
+    """Which of ``points`` (world, a list of (3,) arrays or None) the placed template hides from a camera
+    at ``camera_centre``: it stands beside the car and the point is on the far side (see the module
+    docstring). A None point, or no induction: not hidden."""
+    out = np.zeros(len(points), bool)
     have = [i for i, p in enumerate(points) if p is not None]
-    if hull is None or not have:
+    if induction is None or not have:
         return out
-    out[have] = hull.chord_m(np.asarray(camera_centre, float), np.array([points[i] for i in have], float))
+    T, scale = induction.T_world_template, float(induction.scale)
+    to_template = lambda p: (np.asarray(p, float) - T.t) @ T.R / scale  # noqa: E731 - R^T (p - t) / s
+    hull = to_template(induction.hull_world_m)
+    half_length, half_width = np.abs(hull[:, 0]).max(), np.abs(hull[:, 1]).max()
+    c = to_template(camera_centre)
+    if abs(c[0]) >= half_length or abs(c[1]) <= half_width:
+        return out  # in front, behind, or over the car: both sides may be in view
+    k = to_template(np.array([points[i] for i in have], float))
+    out[have] = np.sign(k[:, 1]) == -np.sign(c[1])
     return out
 
 

@@ -137,11 +137,11 @@ class InductionConfig:
     # The similarity fit weights a point by min(1, (quality / weight_parallax_deg)^2), depth's
     # inverse variance (0: equal weights).
     weight_parallax_deg: float = bounded(0.0, lo=0.0)
-    # Guards against mislabelled far-side keypoints (mission/induction_guard.py): a sighting whose ray
-    # runs through more than occluded_depth_m of the placed hull is not kept (0: no check); a
-    # re-induction turning the car more than max_yaw_jump_deg or moving it more than max_shift_m is
-    # refused until proposed for jump_confirm_s running (max_yaw_jump_deg 0: no check).
-    occluded_depth_m: float = bounded(0.4, lo=0.0)
+    # Guards against mislabelled far-side keypoints (mission/induction_guard.py): hide_far_side drops
+    # sightings of the far side's keypoints taken from beside the car; a re-induction turning the car
+    # more than max_yaw_jump_deg or moving it more than max_shift_m is refused until proposed for
+    # jump_confirm_s running (max_yaw_jump_deg 0: no check).
+    hide_far_side: bool = True
     max_yaw_jump_deg: float = bounded(30.0, lo=0.0, hi=180.0)
     max_shift_m: float = bounded(1.0, lo=0.0, lo_open=True)
     jump_confirm_s: float = bounded(2.0, lo=0.0)
@@ -193,6 +193,9 @@ class KeypointGuideConfig:
     # Translational speed cap while guided: the depth is the reconstruction's alone (no mask area to
     # brake on), and at 0.6-0.8 m/s a coupe flight coasted 0.5 m past the guide's end into the mirror.
     max_speed_m_s: float = bounded(0.3, lo=0.01, hi=10.0)
+    # Inside standoff_m (the part's depth), Part-IBVS approaches only a mask of at least this fraction
+    # of its target area (mission/servo_caps.py small_mask_held; 0: no check).
+    min_area_frac: float = bounded(0.0, lo=0.0, hi=1.0)
 
 
 @dataclass(frozen=True)

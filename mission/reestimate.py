@@ -23,8 +23,6 @@ from typing import Callable
 import numpy as np
 
 from control.geometry import PinholeCamera, Pose
-from control.hull import ConvexHullDistance
-
 from .induction_guard import JumpGuard, hidden_keypoints
 
 
@@ -130,7 +128,6 @@ class Reestimation:
 
     tracks: KeypointTracks | None = None
     jump_guard: JumpGuard | None = None
-    _hidden_hull: tuple = (None, None)  # (induction it was built from, ConvexHullDistance)
     _hidden_names: tuple = ()
 
     def _start_tracks(self, stereo_views, quality: dict[str, float], time_s: float) -> None:
@@ -177,19 +174,13 @@ class Reestimation:
 
     def _visible(self, seen: np.ndarray, T: Pose) -> np.ndarray:
         """The confident keypoints that the placed template does not hide from camera ``T``."""
-        depth = self.cfg.induction.occluded_depth_m
-        if depth <= 0 or self.induction is None or len(seen) == 0:
+        if not self.cfg.induction.hide_far_side or self.induction is None or len(seen) == 0:
             return seen
-        if self._hidden_hull[0] is not self.induction:
-            self._hidden_hull = (self.induction, ConvexHullDistance(self.induction.hull_world_m))
         names = self.plan.category.keypoint_names
-        chord = hidden_keypoints(self._hidden_hull[1], T.t,
-                                 [self.ctl.keypoint_world(self.induction, names[k]) for k in seen])
-        hidden = chord > depth
+        hidden = hidden_keypoints(self.induction, T.t, [self.ctl.keypoint_world(self.induction, names[k]) for k in seen])
         hidden_names = tuple(names[k] for k in seen[hidden])
         if hidden_names and hidden_names != self._hidden_names:  # reported when the set changes
-            self._emit("keypoints_hidden", names=list(hidden_names),
-                       chord_m=[round(float(c), 2) for c in chord[hidden]])
+            self._emit("keypoints_hidden", names=list(hidden_names))
         self._hidden_names = hidden_names
         return seen[~hidden]
 

@@ -38,13 +38,30 @@ def depth_floored(cmd: VelocityBodyFrd, T_world_cam: Pose, yaw_rad: float, depth
     mask says. Centring (across the axis) and moving away are untouched."""
     if c.min_depth_m <= 0:
         return cmd
+    return approach_limited(cmd, T_world_cam, yaw_rad,
+                            max(0.0, max(c.approach_gain_per_s, 1.0) * (depth_m - c.min_depth_m)))
+
+
+def small_mask_held(cmd: VelocityBodyFrd, T_world_cam: Pose, yaw_rad: float, m: MaskMeasurement,
+                    target: MaskTarget, depth_m: float, standoff_m: float, min_area_frac: float) -> VelocityBodyFrd:
+    """No approach along the optical axis inside ``standoff_m`` of the part while its mask is under
+    ``min_area_frac`` of the target area: a few pixels of a mirror the CNN does not segment, around
+    which the drone crept 0.01-0.06 m/s into the real mirror (a held-out compact, lockstep CNN
+    evaluation) since the hull there was ~0.15 m short. A real mask of the part grows as the
+    drone closes in (a 1 % mirror taken at ~0.5 m is ~17 % of A* at 1.2 m); a stuck one is lost."""
+    if min_area_frac <= 0 or depth_m >= standoff_m or m.area_pct >= min_area_frac * target.area_pct:
+        return cmd
+    return approach_limited(cmd, T_world_cam, yaw_rad, 0.0)
+
+
+def approach_limited(cmd: VelocityBodyFrd, T_world_cam: Pose, yaw_rad: float, allowed_m_s: float) -> VelocityBodyFrd:
+    """The command with its speed along the optical axis at most ``allowed_m_s`` (across it untouched)."""
     axis = T_world_cam.R[:, 2]
     v = cmd.to_ned(yaw_rad)
     toward = float(v @ axis)
-    allowed = max(0.0, max(c.approach_gain_per_s, 1.0) * (depth_m - c.min_depth_m))
-    if toward <= allowed:
+    if toward <= allowed_m_s:
         return cmd
-    return VelocityBodyFrd.from_ned(v - (toward - allowed) * axis, yaw_rad, cmd.yaw_rate_rad_s)
+    return VelocityBodyFrd.from_ned(v - (toward - allowed_m_s) * axis, yaw_rad, cmd.yaw_rate_rad_s)
 
 
 def speed_capped(cmd: VelocityBodyFrd, max_speed_m_s: float) -> VelocityBodyFrd:

@@ -3,47 +3,41 @@
 from __future__ import annotations
 
 import dataclasses
-import itertools
 
 import numpy as np
 
 from control.geometry import Pose, rot_z
-from control.hull import ConvexHullDistance
 from control.pose_induction import TemplateModel
 from mission.induction_guard import JumpGuard, hidden_keypoints, placement_change
-
-
-def box_hull():
-    return ConvexHullDistance(np.array(list(itertools.product((-2.0, 2.0), (-1.0, 1.0), (-1.5, 0.0))), float))
-
-
-def test_the_chord_of_a_segment_inside_a_box_is_clipped_at_its_faces():
-    hull = box_hull()
-    a = np.array([[-5.0, 0, -1], [-5.0, 0, -1], [0.0, -5, -1], [-5.0, 0, -3], [0.0, 0, -1], [0.0, -5, 0.5]])
-    b = np.array([[5.0, 0, -1], [-1.0, 0, -1], [0.0, 0.5, -1], [5.0, 0, -3], [0.1, 0, -1], [0.0, 5, 0.5]])
-    assert np.allclose(hull.chord_m(a, b), [4.0, 1.0, 1.5, 0.0, 0.1, 0.0])
-    assert np.allclose(hull.chord_m(a[0], b), hull.chord_m(np.tile(a[0], (6, 1)), b))  # broadcast
-
-
-def test_a_far_side_keypoint_is_hidden_and_a_near_side_one_is_not():
-    t = TemplateModel.load()
-    hull = ConvexHullDistance(t.hull_points_m)
-    left_camera = np.array([0.5, -4.5, -2.0])  # abeam the left side (template y is to the right)
-    names = ["wheel_lf", "wheel_rf", "mirror_l", "mirror_r", "headlight_l"]
-    chord = hidden_keypoints(hull, left_camera, [t.keypoints[n] for n in names] + [None])
-    assert chord[-1] == 0.0  # no template point, no verdict
-    hidden = {n for n, c in zip(names, chord) if c > 0.4}
-    assert hidden == {"wheel_rf", "mirror_r"}, dict(zip(names, chord.round(2)))
-    assert hidden_keypoints(None, left_camera, [t.keypoints["wheel_rf"]]).tolist() == [0.0]
 
 
 @dataclasses.dataclass(frozen=True)
 class Placed:
     T_world_template: Pose
+    scale: float = 1.0
+    hull_world_m: np.ndarray = None
 
 
-def placed(yaw_deg: float, x: float = 0.0) -> Placed:
-    return Placed(Pose(rot_z(np.radians(yaw_deg)), np.array([x, 0.0, 0.0])))
+def placed(yaw_deg: float, x: float = 0.0, scale: float = 1.0) -> Placed:
+    T = Pose(rot_z(np.radians(yaw_deg)), np.array([x, 0.0, 0.0]))
+    return Placed(T, scale, scale * TemplateModel.load().hull_points_m @ T.R.T + T.t)
+
+
+def test_from_beside_the_car_the_far_side_is_hidden_and_from_the_front_nothing():
+    t = TemplateModel.load()
+    names = ["wheel_lf", "wheel_rf", "mirror_l", "mirror_r", "headlight_l", "windshield_ur"]
+    for induction in (placed(0.0), placed(120.0, x=3.0, scale=1.2)):  # the same car, placed elsewhere
+        world = lambda p: induction.scale * np.asarray(p) @ induction.T_world_template.R.T + induction.T_world_template.t  # noqa: E731
+        points = [world(t.keypoints[n]) for n in names] + [None]
+        left = world([0.5, -4.5, -2.0])  # abeam the left side (template y is to the right)
+        hidden = hidden_keypoints(induction, left, points)
+        assert {n for n, h in zip(names, hidden) if h} == {"wheel_rf", "mirror_r", "windshield_ur"}
+        assert not hidden[-1]  # no template point, no verdict
+        for camera in ([6.0, 0.0, -1.0], [3.0, -3.0, -1.0], [0.0, 0.0, -4.0]):  # front, front-left corner, above
+            assert not hidden_keypoints(induction, world(camera), points).any()
+    assert not hidden_keypoints(None, [0.0, -4.5, -2.0], [t.keypoints["wheel_rf"]]).any()
+
+
 
 
 def test_the_jump_guard_refuses_a_sudden_turn_until_it_persists():
@@ -81,6 +75,7 @@ def test_the_mission_drops_hidden_sightings_and_reports_a_refused_jump():
     kept = m._visible(np.arange(len(names)), Pose(np.eye(3), left))
     dropped = {names[k] for k in set(range(len(names))) - set(kept.tolist())}
     assert {"wheel_rf", "wheel_rb", "mirror_r"} <= dropped and not dropped & {"wheel_lf", "wheel_lb", "mirror_l"}
+    assert all(n.endswith(("_r", "_rf", "_rb", "_ur")) for n in dropped)
     event = m._events[-1]
     assert event.kind == "keypoints_hidden" and set(event.data["names"]) == dropped
     turned = dataclasses.replace(m.induction, T_world_template=Pose(rot_z(0.0), T_WORLD_CAR.t))

@@ -151,3 +151,35 @@ def test_a_guided_approach_is_slower_than_the_servo_asks():
     b.part_area_pct = 0.2  # a real (small) mask: the guide's cap no longer applies
     out = b.run_until(lambda o: o.command is not None and o.command.speed_m_s > 0.3, max_s=2.0)
     assert out.state == "PART_IBVS" and b.events("keypoint_guide")[-1].data["active"] is False
+
+
+def test_inside_the_standoff_a_mask_of_a_few_pixels_is_not_approached():
+    b = Bench(doubles=Approaching(), part_guide=dict(enabled=True, standoff_m=8.0, min_area_frac=0.1))
+    b.run_to_state("PART_IBVS")
+    part = b.mission.part
+    a_star = next(p.area_pct for s in b.plan.sides for p in s.parts if p.name == part)
+    b.part_area_pct = 0.05 * a_star  # seen, but a few pixels of it
+    z0 = depth_m(b, part)
+    for _ in range(40):
+        assert b.tick().state == "PART_IBVS"
+    assert depth_m(b, part) == pytest.approx(z0, abs=0.01)  # no approach (the bench's servo asks 0.5 m/s)
+    b.part_area_pct = 0.5 * a_star  # a mask that is the part: the approach resumes
+    for _ in range(20):
+        b.tick()
+    assert depth_m(b, part) < z0 - 0.3
+
+
+def test_the_small_mask_hold_only_acts_inside_the_standoff_and_below_the_fraction():
+    from control.types import PoseNed
+    from mission.observation import MaskMeasurement
+    from mission.plan import MaskTarget
+    from mission.servo_caps import small_mask_held
+    pose = PoseNed(0.0, 0.0, -1.0, 0.0)
+    T = camera_pose(pose)
+    fwd, target = VelocityBodyFrd(0.3, 0.1, 0.0, 0.0), MaskTarget(0.0, 0.0, 1.0)
+    tiny, real = MaskMeasurement(0.0, 0.0, 0.05, 10, 0.0), MaskMeasurement(0.0, 0.0, 0.2, 40, 0.0)
+    held = small_mask_held(fwd, T, 0.0, tiny, target, 0.8, 1.2, 0.1)
+    assert abs(held.to_ned(0.0) @ T.R[:, 2]) < 1e-9 and held.right_m_s == pytest.approx(0.1)
+    assert small_mask_held(fwd, T, 0.0, real, target, 0.8, 1.2, 0.1) == fwd
+    assert small_mask_held(fwd, T, 0.0, tiny, target, 1.5, 1.2, 0.1) == fwd
+    assert small_mask_held(fwd, T, 0.0, tiny, target, 0.8, 1.2, 0.0) == fwd

@@ -39,13 +39,13 @@ config:
            min_conf: 0.5, min_keypoints: 3, view_b_wait_s: 2.0, timeout_s: 30.0}
   # refine_every_s: each keypoint re-triangulated from all its sightings once a second
   # (mission/reestimate.py): the first short-baseline stereo depth can be off by a metre.
-  # occluded_depth_m / max_yaw_jump_deg / max_shift_m / jump_confirm_s: a CNN's far-side keypoint
+  # hide_far_side / max_yaw_jump_deg / max_shift_m / jump_confirm_s: a CNN's far-side keypoint
   # seen from the near side turned the car 85-178 deg in re-induction (mission/induction_guard.py).
   induction: {method: similarity, min_points: 3, max_reprojection_px: 4.0, max_residual_m: 0.3,
               reestimate: true, reestimate_min_baseline_m: 0.5, reestimate_min_parallax_deg: 6.0,
               refine_every_s: 1.0, refine_min_views: 3, refine_spacing_m: 0.15, refine_max_views: 60,
               refine_gain: 1.2, weight_parallax_deg: 0.0,
-              occluded_depth_m: 0.4, max_yaw_jump_deg: 30.0, max_shift_m: 1.0, jump_confirm_s: 2.0}
+              hide_far_side: true, max_yaw_jump_deg: 30.0, max_shift_m: 1.0, jump_confirm_s: 2.0}
   side_pbvs: {position_tol_m: 0.25, yaw_tol_deg: 8.0, waypoint_tol_m: 0.5, converged_frames: 5,
               ellipse_margin_m: 2.0, timeout_s: 60.0}
   side_ibvs: {enabled: true, centroid_tol_pct: 10.0, area_tol_pct: 20.0, converged_frames: 5,
@@ -65,7 +65,10 @@ config:
   # While the part's mask is missing, follow its keypoint to 1.2 m (mission/keypoint_guide.py): the CNN
   # does not segment a mirror from its side's vantage (~4 m: a few pixels, often the body's colour) but
   # its keypoint is found there (coupe: confidence 0.81). A guided frame never captures.
-  part_guide: {enabled: true, min_conf: 0.5, standoff_m: 1.2, standoff_tol_m: 0.1, max_speed_m_s: 0.3}
+  # min_area_frac: inside the standoff, no approach on a mask under 10 % of A* (a CNN's few mirror pixels;
+  # a held-out compact's drone crept into the mirror on them).
+  part_guide: {enabled: true, min_conf: 0.5, standoff_m: 1.2, standoff_tol_m: 0.1, max_speed_m_s: 0.3,
+               min_area_frac: 0.1}
   capture: {hold_s: 0.5, timeout_s: 5.0}
   reverse_pbvs: {position_tol_m: 0.3, yaw_tol_deg: 10.0, waypoint_tol_m: 0.5, converged_frames: 3,
                  ellipse_margin_m: 2.0, timeout_s: 40.0}
