@@ -45,3 +45,12 @@ fusion:
   # with prior_weight 1.0 +0.003 / +0.004 but [-0.005, +0.013] (taillight 0.644 -> 0.615).
   prior_weight: 0.5
   photo_sigma: 10.0
+# Found masks' area over the true area (median; perception/config.py area_ratio): Part-IBVS aims at
+# A* x ratio of mask, so the true area comes to A*. Measured for the shipped weights on close-ups of
+# 37 held-out random cars (never the evaluation cars): `mavinspect dataset synth --out D --count 640
+# --seed 21 --width 320 --height 240 --closeup-fraction 1 --closeup-keypoints headlight_l headlight_r
+# taillight_l taillight_r mirror_l mirror_r wheel_lf wheel_rf wheel_lb wheel_rb --closeup-distance-m
+# 0.4 1.0` then `mavinspect eval-perception --data D --out F --fusion off` (per_part_area_ratio):
+# headlight 0.93 (quartiles 0.84-1.01, 121 found); wheel 1.01, taillight 0.97, mirror 0.99 (0.73-1.21)
+# are left at 1.
+area_ratio: {headlight: 0.93}

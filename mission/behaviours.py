@@ -21,7 +21,7 @@ from .observation import MaskMeasurement, Observation
 from .part_track import PartTracker
 from .plan import ImageServoConfig, MaskTarget, PbvsConfig
 from .reestimate import Reestimation, parallax_deg, parallax_weights  # noqa: F401  (parallax_deg: re-exported)
-from .servo_caps import approach_capped, depth_floored, speed_capped
+from .servo_caps import approach_capped, depth_floored, small_mask_held, speed_capped
 from .states import identify_side, side_route
 
 HOVER = VelocityBodyFrd.zero()
@@ -246,7 +246,12 @@ class Behaviours(Reestimation):
             if guided:
                 cmd = speed_capped(cmd, self.cfg.part_guide.max_speed_m_s)
             z_floor_m = z_m if floor_depth_m is None else floor_depth_m(T)
-            s["command"] = depth_floored(cmd, self.ctl.camera_pose(obs.pose), obs.pose.yaw_rad, z_floor_m, c)
+            T_now = self.ctl.camera_pose(obs.pose)
+            cmd = depth_floored(cmd, T_now, obs.pose.yaw_rad, z_floor_m, c)
+            if guide is not None and not guided:  # Part-IBVS: a few pixels of mask are not approached
+                g = self.cfg.part_guide
+                cmd = small_mask_held(cmd, T_now, obs.pose.yaw_rad, m, target, z_floor_m, g.standoff_m, g.min_area_frac)
+            s["command"] = cmd
             offset = m.offset_from_pct(target.x_g, target.y_g, self.camera)
             area_err = m.area_error_pct_of_desired(target.area_pct)
             s["error"] = float(np.linalg.norm([m.x_g - target.x_g, m.y_g - target.y_g,
@@ -290,9 +295,15 @@ class Behaviours(Reestimation):
             self._emit("side_ibvs_lost", side=self.side)
         return cmd, outcome
 
-    def _part_target(self) -> MaskTarget:
+    def _part_target(self, detections=None) -> MaskTarget:
+        """The part's A*, scaled by the perception's area ratio of its class (a CNN whose headlight
+        masks cover 87 % of the headlight aims at 0.87 A* of mask: perception/config.py ``area_ratio``)."""
         spec = next(p for p in self.plan.side(self.side).parts if p.name == self.part)
-        return MaskTarget(0.0, 0.0, spec.area_pct)
+        ratio = 1.0
+        if detections is not None and getattr(detections, "area_ratio", None):
+            cls = self.plan.category.instances[self.plan.category.instance_id(self.part)].class_name
+            ratio = float(detections.area_ratio.get(cls, 1.0))
+        return MaskTarget(0.0, 0.0, spec.area_pct * ratio)
 
     def _part_tracker(self) -> PartTracker:
         """The tracker of the current part (a new one when the part changes; kept through PERCEPTION_LOST)."""
@@ -303,7 +314,7 @@ class Behaviours(Reestimation):
 
     def tick_part_ibvs(self, obs: Observation):
         part = self.part
-        tracker, target = self._part_tracker(), self._part_target()
+        tracker, target = self._part_tracker(), self._part_target(obs.detections)
         guide = KeypointGuide(self.plan.category, part, self.cfg.part_guide)  # two lookups: the live config
         cmd, outcome = self._servo_mask(obs, tracker.mask, target, self.cfg.part_ibvs,
                                         lambda T: self._part_depth_m(part, T),

@@ -38,6 +38,7 @@ from .config import PerceptionConfig
 from .focus import FocusPlanner
 from .fusion import log_softmax, make_fusion
 from .instances import InstanceResolver, sibling_doubt
+from .metrics import side_free_name
 from .models.bundle import Network, NetworkBundle, load_bundle
 from .models.common import (CropBox, crop_image, crop_to_frame_px, fold_batchnorm, frame_to_crop_px, preprocess,
                             resize_frame, square_box)
@@ -68,6 +69,7 @@ class CnnPerception:
         classes = self.category.classes
         self.body_class = classes.index("body") if "body" in classes else 1
         self.stage1_has_parts = tuple(weights.car.names) == tuple(classes)
+        self.area_ratio = class_area_ratios(config.area_ratio, classes)
 
     def _check_names(self) -> None:
         cat, nets = self.category, self.nets
@@ -107,7 +109,7 @@ class CnnPerception:
             conf = sibling_doubt(self.resolver, inst.labels, uv_grid, conf)
         timer.lap("instances")
         return Detections(frame_index, stamp_s, (w, h), labels, uv, conf, car_box_px=_box_of(inst.labels, (w, h)),
-                          instance_conf=inst.conf, timings_ms=timer.done())
+                          instance_conf=inst.conf, timings_ms=timer.done(), area_ratio=self.area_ratio)
 
     def close(self) -> None:
         self.fusion.reset()
@@ -194,6 +196,19 @@ class CnnPerception:
         x = preprocess(crop_image(image_rgb, box, size)).contiguous(memory_format=torch.channels_last)
         uv_crop, conf = decode_heatmaps(self.nets.keypoints.model(x)[-1][0])
         return crop_to_frame_px(uv_crop, box, size), conf
+
+
+def class_area_ratios(ratios: dict[str, float], classes) -> dict[str, float]:
+    """``area_ratio`` by class name: a part kind ("mirror") stands for its sided classes (mirror_left,
+    mirror_right); a name that is neither is an error naming it."""
+    out = {}
+    for name, ratio in ratios.items():
+        matched = [c for c in classes if c == name or side_free_name(c) == name]
+        if not matched:
+            raise ValueError(f"area_ratio.{name}: not a class or part kind of the category "
+                             f"({', '.join(dict.fromkeys(side_free_name(c) for c in classes))})")
+        out.update({c: float(ratio) for c in matched})
+    return out
 
 
 def _pad(net: Network, config: PerceptionConfig) -> float:

@@ -92,6 +92,16 @@ class PerceptionConfig:
     instances: InstanceConfig = field(default_factory=InstanceConfig)
     fusion: FusionConfig = field(default_factory=FusionConfig)
     focus: FocusConfig = field(default_factory=FocusConfig)
+    # Per part class, the networks' mean predicted / true mask area on close-up views of held-out random
+    # cars (``per_part_area_ratio`` of ``mavinspect eval-perception``); the detections carry it and
+    # Part-IBVS aims at A* x ratio of measured area, so that the true area comes to A* (config has
+    # the measurement). Empty: no calibration.
+    area_ratio: dict[str, float] = field(default_factory=dict)
+
+    def __post_init__(self):
+        for name, ratio in self.area_ratio.items():
+            if not 0.2 <= float(ratio) <= 5.0:
+                raise ValueError(f"area_ratio.{name}: {ratio!r} is outside [0.2, 5]")
 
     def weights_path(self, arch: str | None = None) -> Path:
         path = Path(self.weights_dir.replace("{arch}", arch or self.arch))

@@ -11,7 +11,10 @@ labels:
   the instance labels mapped to semantic classes against the labelled classes;
   ``per_instance_iou`` also scores which wheel/mirror (instance resolution);
   ``per_car``: ``per_part_iou`` and ``mean_part_iou`` of each car (what explains a
-  flight: a body-coloured mirror or a silver headlight fails on some shapes only).
+  flight: a body-coloured mirror or a silver headlight fails on some shapes only);
+  ``per_part_area_ratio``: per part kind, the median (and quartiles) over found parts (at
+  least 0.2 % of the image, IoU >= 0.3 with their label) of predicted over labelled pixels
+  (below 1: found masks are too small; ``area_ratio`` in config/perception.yaml calibrates it).
 
 Sequences: a sample that carries ``"sequence": {"id": ..., "frame": ...}`` belongs to
 an image sequence (consecutive frames of one camera path); sequences are run in
@@ -34,7 +37,8 @@ from pathlib import Path
 import numpy as np
 
 from perception.datasets.synthetic import SyntheticSet
-from perception.metrics import KeypointScore, SegmentationScore, mean_iou, merge_classes, per_class_iou
+from perception.metrics import (KeypointScore, SegmentationScore, matched_area_ratios, mean_iou, merge_classes,
+                                per_class_iou, side_free_name)
 from perception.types import Perception
 
 PCK_ALPHA = 0.1
@@ -66,6 +70,7 @@ class _Scores:
         self.classes = SegmentationScore(category.classes)
         self.instances = SegmentationScore(category.instance_names)
         self.per_car: dict[str, list] = {}  # car -> [SegmentationScore, samples]
+        self.area_ratios: dict[str, list[float]] = {}  # part kind -> matched area ratio per found part
         self.timings: dict[str, list[float]] = {}
 
     def add(self, sample, det) -> None:
@@ -75,6 +80,9 @@ class _Scores:
             raise ValueError(f"sample {sample.index}: detections are {pred.shape[::-1]}, the image {truth.shape[::-1]}")
         self.classes.add(self.lut[truth], self.lut[pred])
         self.instances.add(truth, pred)
+        for k, ratio in matched_area_ratios(truth, pred, len(self.category.instance_names)).items():
+            kind = side_free_name(self.category.instances[k].class_name)
+            self.area_ratios.setdefault(kind, []).append(ratio)
         car = getattr(sample, "car", None)
         if car:
             entry = self.per_car.setdefault(str(car), [SegmentationScore(self.category.classes), 0])
@@ -97,6 +105,9 @@ class _Scores:
         # labelled right is still a mirror; the sides are scored by per_instance_iou.
         out.update(self._parts(self.classes))
         # Per car: which shapes the networks fail on (a body-coloured mirror, a silver headlight).
+        out["per_part_area_ratio"] = {k: {"median": float(np.median(v)), "p25": float(np.percentile(v, 25)),
+                                          "p75": float(np.percentile(v, 75)), "parts": len(v)}
+                                      for k, v in sorted(self.area_ratios.items())}
         out["per_car"] = {car: {"samples": n, **self._parts(score)} for car, (score, n) in sorted(self.per_car.items())}
         out["per_instance_iou"] = dict(zip(self.category.instance_names, per_class_iou(self.instances.conf)))
         out["mean_instance_iou"] = mean_iou(self.instances.conf)
@@ -138,7 +149,7 @@ def evaluate_set(data: str | Path, make_perception: Callable[[bool], Perception]
     n_seq = sum(1 for g in groups if "sequence" in ds.record(g[0]))
     return {"data": str(data), "samples": len(ds), "sequences": n_seq, "alpha": PCK_ALPHA,
             **{k: main[k] for k in ("pck", "mean_iou", "mean_part_iou", "pixel_accuracy", "per_class_iou", "per_part_iou",
-                                    "per_keypoint_pck", "per_car",
+                                    "per_keypoint_pck", "per_car", "per_part_area_ratio",
                                     "per_instance_iou", "mean_instance_iou", "timings_ms")},
             "by_fusion": by_fusion}
 
@@ -184,6 +195,8 @@ def eval_main(args) -> int:
     print(f"PCK@{PCK_ALPHA} {fmt(result['pck'])}, mean part IoU {fmt(result['mean_part_iou'])} (left/right "
           f"merged; {fmt(result['mean_iou'])} per class), pixel accuracy "
           f"{fmt(result['pixel_accuracy'])} over {result['samples']} images -> {args.out}", file=sys.stderr)
+    ratios = ", ".join(f"{k} {v['median']:.2f}" for k, v in result["per_part_area_ratio"].items())
+    print(f"  found parts' mask area / true area, median: {ratios}", file=sys.stderr)
     for car, v in result["per_car"].items():
         parts = ", ".join(f"{k} {fmt(x)}" for k, x in v["per_part_iou"].items())
         print(f"  {car:12s} mean part IoU {fmt(v['mean_part_iou'])} ({parts})", file=sys.stderr)

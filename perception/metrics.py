@@ -43,6 +43,21 @@ def per_class_iou(conf: np.ndarray) -> list[float | None]:
     return [float(tp[i] / union[i]) if union[i] > 0 else None for i in range(len(tp))]
 
 
+def matched_area_ratios(truth: np.ndarray, pred: np.ndarray, n_labels: int, min_area_frac: float = 0.002,
+                        min_iou: float = 0.3) -> dict[int, float]:
+    """``{label: predicted / labelled pixels}`` of each label covering at least ``min_area_frac`` of the
+    image whose prediction overlaps it with IoU >= ``min_iou``: how big a found part's mask is (below 1:
+    under-segmented). A part not found is not a ratio (the servo then sees no mask at all)."""
+    out = {}
+    counts = np.bincount(truth.ravel(), minlength=n_labels)
+    for k in np.flatnonzero(counts[1:] >= min_area_frac * truth.size) + 1:
+        g, q = truth == k, pred == k
+        inter = int((g & q).sum())
+        if inter and inter / int((g | q).sum()) >= min_iou:
+            out[int(k)] = float(q.sum() / counts[k])
+    return out
+
+
 def mean_iou(conf: np.ndarray, include_background: bool = False) -> float | None:
     """Mean of the defined per-class IoUs (class 0 left out unless ``include_background``)."""
     ious = per_class_iou(conf)[0 if include_background else 1:]

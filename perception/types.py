@@ -27,6 +27,9 @@ class Detections:
     car_box_px: tuple[float, float, float, float] | None = None  # (x0, y0, x1, y1)
     instance_conf: dict[str, float] = field(default_factory=dict)  # per detected instance
     timings_ms: dict[str, float] = field(default_factory=dict)  # per stage
+    # Per class: the perception's mean predicted / true mask area, measured on held-out data (a
+    # class not listed: 1). The mission scales a part's target area by it (mission/behaviours.py).
+    area_ratio: dict[str, float] = field(default_factory=dict)
 
     @property
     def car_mask(self) -> np.ndarray:

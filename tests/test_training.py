@@ -173,6 +173,8 @@ def test_eval_scores_a_perfect_and_a_shifted_perception(tiny_set):
     cars = ds.car_names()
     assert {c: v["samples"] for c, v in result["per_car"].items()} == {c: cars.count(c) for c in set(cars)}
     assert all(v["mean_part_iou"] == 1.0 for v in result["per_car"].values())
+    ratios = result["per_part_area_ratio"]
+    assert "wheel" in ratios and all(r["median"] == 1.0 and r["parts"] > 0 for r in ratios.values())
     shifted = evaluate_set(tiny_set, lambda on: _Truth(ds, shift_px=200.0), fusion="off")
     assert shifted["pck"] == 0.0 and shifted["mean_iou"] == 1.0 and set(shifted["by_fusion"]) == {"off"}
 

@@ -48,6 +48,9 @@ def network_section(folder: Path) -> list[str]:
              f"epoch(s) of the {(meta.get('train_config') or {}).get('epochs', '?')} planned (sum of the epochs' "
              f"wall time in log.jsonl, on a shared 2-core CPU; best.pt is the best held-out epoch)",
              f"- best epoch {meta.get('epoch')}: {held_out_line(meta)}"]
+    if meta.get("selected"):
+        lines.append(f"- selected: {meta['selected']}")
+    lines += init_lines(folder, meta.get("init"))
     split = meta.get("split") or {}
     if split:
         lines.append(f"- split: {split.get('train_samples')} training samples, {split.get('val_samples')} held-out "
@@ -55,6 +58,20 @@ def network_section(folder: Path) -> list[str]:
     for data in meta.get("data", []):
         lines.append(f"- data: {dataset_line(Path(data))}")
     return lines + [""]
+
+
+def init_lines(folder: Path, init: dict | None) -> list[str]:
+    """A fine-tune's starting checkpoint: its command and, from ``log_init.jsonl`` when kept, its time."""
+    if not init:
+        return []
+    lines = [f"- fine-tuned from `{init.get('path')}` (epoch {init.get('epoch')}), itself trained by "
+             f"`{init.get('command', '?')}`"]
+    log = folder / "log_init.jsonl"
+    if log.is_file():
+        epochs = [r for r in read_log(log) if r.get("event") == "epoch"]
+        lines.append(f"- that training: {sum(r.get('seconds', 0.0) for r in epochs) / 60:.1f} min over "
+                     f"{len(epochs)} epoch(s) (`{log.name}`)")
+    return lines
 
 
 def held_out_line(meta: dict) -> str:
