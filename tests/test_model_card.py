@@ -1,0 +1,28 @@
+"""The model card's network section, including a fine-tune's starting point."""
+
+from __future__ import annotations
+
+import json
+
+from perception.models import build_keypoint_net, save_checkpoint
+from perception.train.card import network_section
+
+
+def test_a_fine_tuned_network_names_its_start_its_selection_and_both_trainings(tmp_path):
+    folder = tmp_path / "segmentation-stage2"
+    folder.mkdir()
+    meta = {"stage": 2, "epoch": 10, "command": "mavinspect train ... --init A.pt",
+            "metrics": {"val_loss": 0.0885}, "selected": "epoch 10: lowest val_loss",
+            "init": {"path": "A.pt", "epoch": 24, "command": "mavinspect train ... --epochs 28"}}
+    save_checkpoint(folder / "best.pt", build_keypoint_net("lite", 3), arch="lite", kind="keypoints",
+                    names=["a", "b", "c"], input_size=(128, 128), meta=meta)
+    epoch = lambda s: json.dumps({"event": "epoch", "seconds": s}) + "\n"  # noqa: E731
+    (folder / "log.jsonl").write_text(epoch(60.0) * 2)
+    (folder / "log_init.jsonl").write_text(epoch(120.0) * 3)
+    text = "\n".join(network_section(folder))
+    assert "training time: 2.0 min over 2 epoch(s)" in text and "val_loss 0.08" in text
+    assert "- selected: epoch 10: lowest val_loss" in text
+    assert "fine-tuned from `A.pt` (epoch 24), itself trained by `mavinspect train ... --epochs 28`" in text
+    assert "that training: 6.0 min over 3 epoch(s) (`log_init.jsonl`)" in text
+    (folder / "log_init.jsonl").unlink()
+    assert "that training" not in "\n".join(network_section(folder))
