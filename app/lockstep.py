@@ -64,11 +64,12 @@ KEEP_FRAMES = 90  # recent frames kept for captures (3 s at 30 Hz)
 # (fit scale, depth of keypoints triangulated head-on, odometry drift), mostly outward, so
 # the margin beyond the sphere is small: 0.05 m (0.12 m blocked ~4 % of the parts).
 SPHERE_CLEARANCE_M = 0.05
-# The CNN's hull estimate errs more near small parts: a held-out hatchback_b's mirror stood ~0.05 m
-# outside the hull built from the CNN's keypoints and the drone rested against it (lockstep
-# `mavinspect eval --perception cnn`, session 4); the other CNN flights of that evaluation came within
-# 0.00-0.06 m (true clearance). The CNN flies with 0.07 m more margin.
-CNN_SPHERE_CLEARANCE_M = 0.12
+# The CNN's hull estimate errs more near small parts: held-out hatchback_b's and compact's mirrors
+# stood 0.13-0.16 m outside the hull built from the CNN's keypoints, and the drone crept into them
+# while the filter kept 0.12 m to the hull (lockstep `mavinspect eval --perception cnn`, session 4).
+# No capture of that evaluation needed it that close: at the 34 captures the sphere was 0.28 m or
+# more from the hull estimate (mirrors 0.28-0.51, headlights 0.29-0.65, wheels 0.61-1.02).
+CNN_SPHERE_CLEARANCE_M = 0.25
 # Height above home (the drone's resting position, its centre 0.3 m above the ground): a 10 %
 # wheel is taken with the camera ~0.5 m above the ground, i.e. ~0.15-0.2 m above home, and
 # odometry drifts ~0.1 m in height over a mission.

@@ -5,7 +5,7 @@ while the drone is on the near side: the mirror image of a visible one. Two-view
 triangulation makes a point of it on the near side; the similarity fit then turns
 the template ~90-180 degrees to explain it, and every vantage, corner waypoint and
 the safety filter's hull move with it. Measured on held-out coupe flights
-(session 4, /tmp/hullyaw.py on the run folders' ``hull`` events): left-side
+(the car's yaw and origin between consecutive ``hull`` events of their run folders): left-side
 re-inductions that added ``mirror_r`` or ``wheel_rf`` turned the car by 85-178
 degrees and moved its centre ~2 m; one such flight flew REVERSE_PBVS through the
 car's body (894 contact events). Correct re-inductions turned it by at most
