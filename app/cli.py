@@ -317,6 +317,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("eval", help="fly the 12 evaluation cars in lockstep and score every part (tables 6-7)")
     add_eval_arguments(p)
+    _add_cnn_options(p)
     _add_oracle_options(p)
     p.set_defaults(func=cmd_eval)
 

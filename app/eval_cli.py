@@ -6,12 +6,10 @@ from pathlib import Path
 
 
 def add_eval_arguments(p) -> None:
-    """The subcommand's options (the ``--oracle-*`` ones are app/cli.py's, shared with ``sim``)."""
+    """The subcommand's options (``--fusion``, ``--perception-config`` and the ``--oracle-*`` ones are
+    app/cli.py's, shared with ``sim``)."""
     p.add_argument("--perception", choices=("oracle", "cnn"), default="oracle",
                    help="ground-truth oracle, or the trained CNNs on the frames their real-time worker would take")
-    p.add_argument("--fusion", choices=("on", "off"), default=None, help="cnn: multiview fusion (default: "
-                   "config/perception.yaml's)")
-    p.add_argument("--perception-config", metavar="FILE", default=None, help="cnn: perception YAML")
     p.add_argument("--cnn-latency-ms", type=float, default=None, metavar="MS",
                    help="cnn: the worker's modelled time per frame (default 90, what real-time flights achieve here)")
     p.add_argument("--out", required=True, metavar="DIR", help="DIR/summary.json and one run folder per run")
@@ -47,9 +45,9 @@ def cnn_options(args):
         return None
     from .lockstep import CnnOptions
     from .lockstep_perception import CNN_LATENCY_S
+    from .mission_cmd import fusion_choice
 
     if args.cnn_latency_ms is not None and not args.cnn_latency_ms > 0:
         raise ValueError(f"--cnn-latency-ms: must be > 0, got {args.cnn_latency_ms:g}")
     latency_s = CNN_LATENCY_S if args.cnn_latency_ms is None else args.cnn_latency_ms / 1e3
-    return CnnOptions(fusion=None if args.fusion is None else args.fusion == "on",
-                      config_file=args.perception_config, latency_s=latency_s)
+    return CnnOptions(fusion=fusion_choice(args), config_file=args.perception_config, latency_s=latency_s)

@@ -300,7 +300,7 @@ class Behaviours(Reestimation):
         masks cover 87 % of the headlight aims at 0.87 A* of mask: perception/config.py ``area_ratio``)."""
         spec = next(p for p in self.plan.side(self.side).parts if p.name == self.part)
         ratio = 1.0
-        if detections is not None and getattr(detections, "area_ratio", None):
+        if detections is not None and detections.area_ratio:
             cls = self.plan.category.instances[self.plan.category.instance_id(self.part)].class_name
             ratio = float(detections.area_ratio.get(cls, 1.0))
         return MaskTarget(0.0, 0.0, spec.area_pct * ratio)
