@@ -12,6 +12,7 @@ from config.category import car_category
 from perception.datasets import (NO_AUGMENT, AugmentConfig, KeypointView, Sample, Stage1View, Stage2View,
                                  SyntheticSet, mirror_name, mirror_permutation, read_samples, split_by_car)
 from perception.datasets.augment import photometric
+from perception.datasets.views import FocusSampling
 from perception.datasets.pascal import Pascal3DSet, PascalPartSet, load_mapping
 from perception.models.hourglass import decode_heatmaps
 
@@ -128,6 +129,39 @@ def test_a_flip_mirrors_the_crop_and_swaps_left_and_right_labels_and_keypoints()
     assert kp1["keypoints"][i_r] == pytest.approx([63 - kp0["keypoints"][i_l][0], kp0["keypoints"][i_l][1]])
     u, v = np.rint(kp1["keypoints"][i_r]).astype(int)
     assert flipped["target"][v, u] == cat.class_id("mirror_right")  # the swapped keypoint lies on its part
+
+
+def test_focus_windows_centre_on_a_visible_small_part_of_a_large_car_else_the_car_crop():
+    src, cat = _OneCar(), car_category()
+    i_ml, i_mr = cat.keypoint_id("mirror_l"), cat.keypoint_id("mirror_r")
+    plain = Stage2View(src, 64, NO_AUGMENT)[0]["target"]
+    window = Stage2View(src, 64, NO_AUGMENT, focus=FocusSampling(1.0, (i_ml,), side_frac=0.2))[0]["target"]
+    # a 16 px window centred on mirror_l (29.5, 29.5) lies inside the 20 px mirror; the car crop does not
+    assert np.mean(window == cat.class_id("mirror_left")) > 0.95
+    assert np.mean(plain == cat.class_id("mirror_left")) < 0.3
+    for focus in (FocusSampling(0.0, (i_ml,), 0.2),  # never
+                  FocusSampling(1.0, (i_ml,), 0.35),  # car square 48 px < 2 windows of 28 px
+                  FocusSampling(1.0, (i_mr,), 0.2)):  # mirror_r is not visible
+        assert np.array_equal(Stage2View(src, 64, NO_AUGMENT, focus=focus)[0]["target"], plain), focus
+    with pytest.raises(ValueError, match="--focus-keypoints"):
+        FocusSampling(0.5, ())
+    with pytest.raises(ValueError, match="--focus-fraction"):
+        FocusSampling(1.5, (i_ml,))
+
+
+def test_focus_training_options_are_checked_and_name_the_option(tmp_path):
+    from perception.train.config import TrainConfig
+    from perception.train.data import focus_sampling
+
+    with pytest.raises(ValueError, match="--focus-fraction: focus windows are stage 2's"):
+        TrainConfig(kind="keypoints", arch="lite", data=tmp_path, out=tmp_path, focus_fraction=0.5)
+    cfg = TrainConfig(kind="segmentation", arch="lite", data=tmp_path, out=tmp_path, focus_fraction=0.5,
+                      focus_keypoints=("mirror_l", "spoiler"))
+    with pytest.raises(ValueError, match=r"--focus-keypoints: unknown keypoint\(s\) \['spoiler'\]"):
+        focus_sampling(cfg, car_category())
+    cfg = TrainConfig(kind="segmentation", arch="lite", data=tmp_path, out=tmp_path, focus_fraction=0.5)
+    f = focus_sampling(cfg, car_category())
+    assert f.fraction == 0.5 and len(f.keypoint_ids) == 6 and f.side_frac == 0.3
 
 
 def test_keypoint_heatmaps_peak_at_the_keypoints_with_weights_and_the_pck_box():

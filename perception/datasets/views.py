@@ -3,7 +3,8 @@
 - :class:`Stage1View`: the full frame at the stage-1 size -> car vs background
   (``classes="car"``) or the semantic classes (``classes="parts"``).
 - :class:`Stage2View`: the car cropped from its ground-truth box and rescaled
-  -> the semantic part classes at the crop size.
+  -> the semantic part classes at the crop size; optionally (:class:`FocusSampling`) a share
+  of the crops are inference's focus windows instead (perception/focus.py).
 - :class:`KeypointView`: the same crop -> one Gaussian heatmap per keypoint at
   1/4 of the crop size (``perception.models.heatmap_targets``), with
   per-keypoint weights and visibility.
@@ -24,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from config.category import Category
-from perception.models.common import crop_affine, crop_image, square_box
+from perception.models.common import CropBox, crop_affine, crop_image, square_box
 from perception.models.hourglass import heatmap_targets
 
 from .augment import (NO_AUGMENT, AugmentConfig, SpatialDraw, box_to_output, draw_spatial, flip_rotate, jitter_crop,
@@ -37,6 +38,52 @@ class CropConfig:
 
     pad_frac: float = 0.1
     min_box_px: float = 8.0  # samples whose car box is smaller on its longer side are skipped
+
+
+@dataclass(frozen=True)
+class FocusSampling:
+    """Stage-2 samples cut as inference's focus windows (perception/focus.py) instead of car crops.
+
+    Close to the car, inference runs stage 2 on a square of ``window_px`` frame pixels around a
+    small part's keypoint as well as on the car crop; a net trained on car crops only has never
+    seen such a window. Measured in a lockstep CNN flight (compact seed 0, mirror_r, 46-82 s):
+    the mirror covered 3,000-14,000 px of the 640x480 frame and stage 2 gave 0-30 % of them the
+    mirror class. With probability ``fraction``, a sample whose car square is at least
+    ``min_downscale`` windows wide becomes a window of ``side_frac`` x the image width centred on
+    one of its visible ``keypoint_ids`` (drawn uniformly), then jittered as any crop.
+    """
+
+    fraction: float = 0.0
+    keypoint_ids: tuple[int, ...] = ()
+    side_frac: float = 0.3  # focus.window_px / camera width: 192 / 640
+    min_downscale: float = 2.0  # focus.min_downscale (the window is stage 2's input size)
+
+    def __post_init__(self):
+        if not 0 <= self.fraction <= 1:
+            raise ValueError(f"--focus-fraction: must be in [0, 1], got {self.fraction!r}")
+        if not 0 < self.side_frac <= 1:
+            raise ValueError(f"--focus-side-frac: must be in (0, 1], got {self.side_frac!r}")
+        if self.fraction > 0 and not self.keypoint_ids:
+            raise ValueError("--focus-keypoints: give at least one keypoint for focus windows")
+
+    def window(self, rng: np.random.Generator, sample, car_box: CropBox) -> CropBox | None:
+        """A window around one of the sample's visible focus keypoints, or None (cut the car crop)."""
+        if self.fraction <= 0 or rng.random() >= self.fraction:
+            return None
+        h, w = sample.image_rgb.shape[:2]
+        side = self.side_frac * w
+        if car_box.side_px < self.min_downscale * side:
+            return None
+        uv = sample.keypoints_px
+        ids = [i for i in self.keypoint_ids if sample.keypoints_visible[i] and np.isfinite(uv[i]).all()
+               and 0 <= uv[i, 0] < w and 0 <= uv[i, 1] < h]
+        if not ids:
+            return None
+        u, v = uv[ids[int(rng.integers(len(ids)))]]
+        return CropBox(float(u) - side / 2, float(v) - side / 2, side)
+
+
+NO_FOCUS = FocusSampling()
 
 
 class _View:
@@ -92,8 +139,8 @@ class Stage1View(_View):
 
 class _CropView(_View):
     def __init__(self, source, out_px: int, augment=NO_AUGMENT, seed=0, crop: CropConfig = CropConfig(),
-                 stream: int = 0):
-        self.crop = crop
+                 stream: int = 0, focus: FocusSampling = NO_FOCUS):
+        self.crop, self.focus = crop, focus
         super().__init__(source, (int(out_px), int(out_px)), augment, seed, stream)
 
     def _usable(self) -> list[int]:
@@ -107,7 +154,9 @@ class _CropView(_View):
     def _warped(self, i: int):
         """The sample cut, jittered, flipped and rotated: (sample, draw, image, labels, keypoints, visible)."""
         s, rng, n = self.source[self.positions[i]], self.rng(i), self.out_size[0]
-        box, flipped, angle_deg = jitter_crop(rng, self.augment, square_box(s.bbox_px, self.crop.pad_frac))
+        box = square_box(s.bbox_px, self.crop.pad_frac)
+        box = self.focus.window(rng, s, box) or box
+        box, flipped, angle_deg = jitter_crop(rng, self.augment, box)
         img = crop_image(s.image_rgb, box, n)
         lab = None if s.instance_labels is None else crop_image(s.instance_labels, box, n, labels=True)
         img, lab, post = flip_rotate(img, lab, n, flipped, angle_deg, self.instance_perm)

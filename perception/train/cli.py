@@ -42,6 +42,13 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
                    help="keypoint loss: a heatmap cell weighs 1 + FG_WEIGHT x its target (0: plain MSE)")
     p.add_argument("--fine-skip", action="store_true",
                    help="lite segmenter: classify at 1/2 resolution with a skip from the stem (small parts)")
+    p.add_argument("--focus-fraction", type=float, default=0.0, metavar="F",
+                   help="stage 2: share of samples cut as inference's focus windows around small parts' "
+                        "keypoints when the car is large (perception/focus.py; default 0)")
+    p.add_argument("--focus-keypoints", nargs="+", default=None, metavar="NAME",
+                   help="keypoints the focus windows centre on (default: mirrors, headlights, taillights)")
+    p.add_argument("--focus-side-frac", type=float, default=0.3, metavar="F",
+                   help="focus window side over the image width (default 0.3: 192 px of 640)")
     p.add_argument("--no-augment", action="store_true", help="train without augmentation")
     p.add_argument("--steps-per-epoch", type=int, default=None, help="stop each epoch after N steps (smoke runs)")
     p.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto",
@@ -59,6 +66,8 @@ def config_from_args(args):
                        input_size=parse_size(args.size) if args.size else None, augment=not args.no_augment,
                        class_weighting=args.class_weighting, stage1_classes=args.stage1_classes,
                        sigma_cells=args.sigma_cells, fg_weight=args.fg_weight, fine_skip=args.fine_skip,
+                       focus_fraction=args.focus_fraction, focus_side_frac=args.focus_side_frac,
+                       **({"focus_keypoints": tuple(args.focus_keypoints)} if args.focus_keypoints else {}),
                        max_steps_per_epoch=args.steps_per_epoch, progress=not args.quiet, device=args.device,
                        command=" ".join(["mavinspect", *map(shlex.quote, sys.argv[1:])]))
 

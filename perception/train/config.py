@@ -38,6 +38,12 @@ class TrainConfig:
     # cells near a keypoint are not drowned by the zeros (measured here: with 0, one epoch of 11.8 k
     # crops left the heatmap peaks at ~0.02 and PCK@0.1 at 0.15: the net had learnt "all zeros").
     fg_weight: float = 10.0
+    # Stage 2: share of the samples cut as focus windows around these keypoints (perception.datasets.views
+    # FocusSampling), each side_frac x the image width; 0: car crops only.
+    focus_fraction: float = 0.0
+    focus_keypoints: tuple[str, ...] = ("mirror_l", "mirror_r", "headlight_l", "headlight_r", "taillight_l",
+                                        "taillight_r")
+    focus_side_frac: float = 0.3
     fine_skip: bool = False  # segmentation (lite): classify at 1/2 resolution (LiteDilatedNet.fine_skip)
     max_steps_per_epoch: int | None = None  # smoke runs: stop each epoch after this many steps
     progress: bool = True
@@ -79,6 +85,15 @@ class TrainConfig:
             bad("--fg-weight", f"must be in [0, 1000], got {self.fg_weight!r}")
         if self.fine_skip and (self.kind != "segmentation" or self.arch != "lite"):
             bad("--fine-skip", "is an option of the lite segmenters only")
+        if self.focus_fraction and (self.kind != "segmentation" or self.stage != 2):
+            bad("--focus-fraction", "focus windows are stage 2's (segmentation --stage 2)")
+        if not 0 <= self.focus_fraction <= 1:
+            bad("--focus-fraction", f"must be in [0, 1], got {self.focus_fraction!r}")
+        if not 0 < self.focus_side_frac <= 1:
+            bad("--focus-side-frac", f"must be in (0, 1], got {self.focus_side_frac!r}")
+        object.__setattr__(self, "focus_keypoints", tuple(self.focus_keypoints))
+        if self.focus_fraction and not self.focus_keypoints:
+            bad("--focus-keypoints", "give at least one keypoint name")
         if self.class_weighting not in CLASS_WEIGHTINGS:
             bad("--class-weighting", f"must be one of {', '.join(CLASS_WEIGHTINGS)}, got {self.class_weighting!r}")
         if self.stage1_classes not in ("car", "parts"):

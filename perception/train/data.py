@@ -14,7 +14,7 @@ import torch
 
 from perception.datasets.augment import NO_AUGMENT, AugmentConfig
 from perception.datasets.synthetic import SyntheticSet, split_by_car
-from perception.datasets.views import ConcatView, CropConfig, KeypointView, Stage1View, Stage2View
+from perception.datasets.views import ConcatView, CropConfig, FocusSampling, KeypointView, Stage1View, Stage2View
 from perception.models.common import preprocess
 from perception.models.factory import default_input_size
 
@@ -54,7 +54,17 @@ def make_view(cfg: TrainConfig, source, augment: bool, stream: int = 0):
         return KeypointView(source, w, aug, cfg.seed, crop, sigma_cells=cfg.sigma_cells, stream=stream)
     if cfg.stage == 1:
         return Stage1View(source, (w, h), aug, cfg.seed, classes=cfg.stage1_classes, stream=stream)
-    return Stage2View(source, w, aug, cfg.seed, crop, stream=stream)
+    return Stage2View(source, w, aug, cfg.seed, crop, stream=stream, focus=focus_sampling(cfg, source.category))
+
+
+def focus_sampling(cfg: TrainConfig, category) -> FocusSampling:
+    """The run's focus-window sampling (``--focus-*``); an unknown keypoint name is an error listing the known."""
+    names = category.keypoint_names
+    unknown = [k for k in cfg.focus_keypoints if k not in names]
+    if cfg.focus_fraction and unknown:
+        raise ValueError(f"--focus-keypoints: unknown keypoint(s) {unknown} (the category's: {list(names)})")
+    ids = tuple(names.index(k) for k in cfg.focus_keypoints if k in names)
+    return FocusSampling(cfg.focus_fraction, ids, cfg.focus_side_frac)
 
 
 def _open_checked(cfg: TrainConfig, folder: Path):
