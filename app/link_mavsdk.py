@@ -8,7 +8,7 @@ last setpoint at ~20 Hz by itself; yaw rate is deg/s in
 command in a STATUSTEXT, which the errors raised here quote.
 
 Telemetry streams (position_velocity_ned, attitude_euler, armed, in_air,
-landed_state, flight_mode, battery, status_text) run as background tasks that
+landed_state, flight_mode, battery, status_text, distance_sensor) run as background tasks that
 fill a :class:`app.telemetry.TelemetryCache`; ``close()`` cancels them.
 MAVSDK's own log goes to ``logging`` (logger ``mavsdk``), not coloured stderr.
 """
@@ -126,6 +126,7 @@ class MavsdkLink:
                             lambda m: c.update(flight_mode=LinkFlightMode.from_name(m.name))),
             "battery": (tel.subscribe_battery, lambda b: c.update(battery_pct=float(b.remaining_percent))),
             "status_text": (tel.subscribe_status_text, self._on_status_text),
+            "distance_sensor": (tel.subscribe_distance_sensor, self._on_distance),
         }
         for name, (subscribe, handle) in streams.items():
             self._tasks.append(asyncio.create_task(_consume(subscribe(), handle), name=f"mavsdk-{name}"))
@@ -139,6 +140,14 @@ class MavsdkLink:
     def _on_attitude(self, e) -> None:
         pose = self.cache.get().pose
         self.cache.update(pose=PoseNed(pose.north_m, pose.east_m, pose.down_m, math.radians(e.yaw_deg)))
+
+    def _on_distance(self, ds) -> None:
+        """A downward rangefinder's reading (MAVSDK gives PITCH_270 as pitch -90 deg); others are ignored."""
+        if abs((ds.orientation.pitch_deg + 90.0 + 180.0) % 360.0 - 180.0) > 1.0:
+            return
+        d, lo, hi = ds.current_distance_m, ds.minimum_distance_m, ds.maximum_distance_m
+        ok = math.isfinite(d) and not (math.isfinite(lo) and d < lo) and not (math.isfinite(hi) and d > hi)
+        self.cache.update(range_down_m=float(d) if ok else math.nan, range_stamp_s=time.monotonic())
 
     def _on_status_text(self, st) -> None:
         self.status_texts.append((time.monotonic(), st.text))

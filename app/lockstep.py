@@ -34,6 +34,7 @@ from config import SimConfig, load_sim_config, replace_from_dict
 from config.category import car_category
 from control.geometry import PinholeCamera, quat_to_R, yaw_of
 from control.hull import ConvexHullDistance
+from control.range_height import RangeHeight
 from control.safety import SafetyConfig, SafetyFilter
 from control.types import PoseNed, VelocityBodyFrd
 from mission.machine import Mission
@@ -255,6 +256,7 @@ class _Flight:
         self.mission = Mission(plan, mcfg, self.camera, controllers_from_control(self.camera, sim_cfg.camera),
                                seed=seed)
         self.safety = SafetyFilter(safety_cfg)
+        self.range_height = RangeHeight()  # the altitude floor's height from the simulated rangefinder
         self.port = self.world.port
         self.streamer = SetpointStreamer(self.port, log)
         self.history = PoseHistory()
@@ -309,9 +311,10 @@ class _Flight:
         if hull_event is not None:
             self.log.event({**hull_event, "source": "mission"})
         cmd, reasons = out.command, []
+        height = self.range_height.update(tel.range_down_m, tel.landed_state == LandedState.ON_GROUND)
         if cmd is not None:
             cmd, reasons = self.safety.apply(cmd, pose, self._hull(out.hull_world_m), self.dt_s,
-                                             home_down_m=float(tel.home_position_m[2]))
+                                             home_down_m=float(tel.home_position_m[2]), height_m=height)
         if tuple(r.split(":")[0] for r in reasons) != self.last_reasons:  # rate-limited to changes
             self.last_reasons = tuple(r.split(":")[0] for r in reasons)
             self.log.event({"t_s": now, "kind": "safety", "source": "runner", "reasons": reasons})

@@ -44,13 +44,14 @@ def build_observation(time_s: float, tel: VehicleTelemetry, detections=None, pos
 
 
 def safe_command(safety: SafetyFilter, out: MissionOutput, pose: PoseNed, dt_s: float,
-                 home_down_m: float = 0.0) -> tuple[VelocityBodyFrd | None, list[str]]:
-    """(filtered command or None when the mission does not command, safety reasons)."""
+                 home_down_m: float = 0.0, height_m: float | None = None) -> tuple[VelocityBodyFrd | None, list[str]]:
+    """(filtered command or None when the mission does not command, safety reasons); ``height_m``: the
+    rangefinder's height above home for the altitude floor (control/range_height.py), None: odometry."""
     if out.command is None:
         return None, []
     if not pose.position_m.size or not np.all(np.isfinite(pose.position_m)):
         return VelocityBodyFrd.zero(), ["no_position: odometry unknown, hover"]
-    return safety.apply(out.command, pose, out.hull_world_m, dt_s, home_down_m=home_down_m)
+    return safety.apply(out.command, pose, out.hull_world_m, dt_s, home_down_m=home_down_m, height_m=height_m)
 
 
 class ReasonLog:

@@ -36,6 +36,7 @@ from typing import Callable
 import numpy as np
 
 from control.geometry import PinholeCamera
+from control.range_height import RangeHeight
 from control.safety import SafetyFilter
 from control.types import PoseNed
 from mission.observation import Action, MaskMeasurement
@@ -105,6 +106,7 @@ class RealtimeRunner:
         self.min_clearance_m = math.inf
         self.collisions = 0
         self.home_down_m: float | None = None
+        self.range_height = RangeHeight()  # the altitude floor's height, when the drone has a rangefinder
         self.watch = TelemetryWatch(cfg.link_end_s, cfg.stall_s, cfg.max_duration_s, mission.cfg.abort.low_battery_pct)
         self.signals = SignalAborts(self.request_abort)
         self.hulls = HullLog()
@@ -266,7 +268,8 @@ class RealtimeRunner:
         if self.last_out is not None:
             self.time_per_state[self.last_out.state] = self.time_per_state.get(self.last_out.state, 0.0) + dt_s
         self.last_out = out
-        cmd, reasons = safe_command(self.safety, out, tel.pose, max(dt_s, 1e-3), self.home_down_m or 0.0)
+        height = self.range_height.update(tel.fresh_range_m, on_ground=tel.landed or not tel.in_air)
+        cmd, reasons = safe_command(self.safety, out, tel.pose, max(dt_s, 1e-3), self.home_down_m or 0.0, height)
         self.streamer.set(cmd, now)
         for e in out.events:
             self.event({"t_s": t_obs, **e.as_dict(), "mission_time_s": e.time_s})

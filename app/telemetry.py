@@ -53,6 +53,9 @@ _BY_NAME = {"OFFBOARD": LinkFlightMode.OFFBOARD, "HOLD": LinkFlightMode.HOLD, "L
             "POSCTL": LinkFlightMode.POSCTL, "UNKNOWN": LinkFlightMode.UNKNOWN}
 
 
+RANGE_MAX_AGE_S = 0.5  # a rangefinder reading older than this (vs the position) is not used
+
+
 @dataclass(frozen=True)
 class VehicleTelemetry:
     """The latest snapshot of a vehicle, as a link reports it (odometry, not truth).
@@ -70,6 +73,15 @@ class VehicleTelemetry:
     flight_mode: LinkFlightMode
     battery_pct: float
     link_alive: bool
+    # Downward rangefinder (MAVLink DISTANCE_SENSOR): metres, and when it was read (the link's clock);
+    # NaN without one, or when its last reading was out of range.
+    range_down_m: float = math.nan
+    range_stamp_s: float = math.nan
+
+    @property
+    def fresh_range_m(self) -> float:
+        """``range_down_m`` if it is at most ``RANGE_MAX_AGE_S`` older than the position; else NaN."""
+        return self.range_down_m if abs(self.stamp_s - self.range_stamp_s) <= RANGE_MAX_AGE_S else math.nan
 
     @staticmethod
     def unknown() -> "VehicleTelemetry":

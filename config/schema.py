@@ -98,6 +98,27 @@ class OdometryConfig:
 
 
 @dataclass(frozen=True)
+class RangefinderConfig:
+    """A downward rangefinder (a TFmini / LightWare-class lidar) fixed to the body, at its centre.
+
+    It measures along the body's down axis to whatever is below (the ground, or the car), as its
+    MAVLink DISTANCE_SENSOR reports it: slant range, Gaussian noise, and nothing (no message
+    value in range) outside ``[min_m, max_m]``. The app uses it as the altitude floor's height
+    (control/safety.py), which odometry's vertical drift cannot move.
+    """
+
+    enabled: bool = True
+    min_m: float = bounded(0.05, lo=0.0, hi=10.0)
+    max_m: float = bounded(8.0, lo=0.1, hi=200.0)
+    noise_m: float = bounded(0.01, lo=0.0, hi=1.0)
+    rate_hz: float = bounded(20.0, lo=0.1, hi=1000.0)
+
+    def __post_init__(self):
+        if self.max_m <= self.min_m:
+            raise ValueError(f"rangefinder: max_m ({self.max_m}) must exceed min_m ({self.min_m})")
+
+
+@dataclass(frozen=True)
 class BatteryConfig:
     cells: int = bounded(4, lo=1, hi=14)
     full_cell_v: float = bounded(4.2, lo=1.0, hi=5.0)
@@ -182,6 +203,7 @@ class SimConfig:
     drone: DroneConfig = field(default_factory=DroneConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
     odometry: OdometryConfig = field(default_factory=OdometryConfig)
+    rangefinder: RangefinderConfig = field(default_factory=RangefinderConfig)
     battery: BatteryConfig = field(default_factory=BatteryConfig)
     autopilot: AutopilotConfig = field(default_factory=AutopilotConfig)
     mavlink: MavlinkConfig = field(default_factory=MavlinkConfig)

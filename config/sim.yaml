@@ -68,6 +68,12 @@ odometry:
   velocity_noise_m_s: 0.02
   yaw_noise_deg: 0.3
   yaw_drift_deg_per_sqrt_s: 0.1
+rangefinder:             # downward lidar at the body's centre (config/schema.py RangefinderConfig)
+  enabled: true
+  min_m: 0.05
+  max_m: 8.0
+  noise_m: 0.01
+  rate_hz: 20.0
 battery:
   cells: 4
   full_cell_v: 4.2

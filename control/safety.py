@@ -8,7 +8,8 @@ Pure: ``SafetyFilter(cfg).apply(cmd, pose, hull_world_m, dt_s) -> (cmd', reasons
    - clearance to the car's hull estimate (``control.hull``): ``s = d_hull - drone_radius_m -
      min_clearance_m`` (clearance of the drone's collision sphere);
    - geofence: a horizontal radius around the car's estimated centre, or a NED box;
-   - altitude band: height above home in ``[min_height_m, max_height_m]``.
+   - altitude band: height above home in ``[min_height_m, max_height_m]``; the floor uses
+     ``height_m`` (a rangefinder's, control/range_height.py) when given, else odometry.
    The velocity toward a limit is capped at ``min(s / (2 dt), max_speed s / slow_zone_m)``
    (it never covers more than half the gap in one period and ramps down near it); past the
    limit, the component toward it is removed and ``push_out_m_s`` is added away from it.
@@ -77,13 +78,15 @@ class SafetyFilter:
         self.limits = Limits4(cfg.max_speed_m_s, np.radians(cfg.max_yaw_rate_deg_s))
 
     def apply(self, cmd: VelocityBodyFrd, pose: PoseNed, hull_world_m=None, dt_s: float = 0.05,
-              fence_center_ned_m=None, home_down_m: float = 0.0) -> tuple[VelocityBodyFrd, list[str]]:
+              fence_center_ned_m=None, home_down_m: float = 0.0,
+              height_m: float | None = None) -> tuple[VelocityBodyFrd, list[str]]:
         """The filtered command and the reasons it changed (empty when it passed untouched).
 
         ``hull_world_m``: the hull estimate as world points (M, 3) or a ready
         :class:`ConvexHullDistance` (None: no estimate yet, clearance unchecked).
         ``fence_center_ned_m``: the geofence centre (default: the hull's centroid; without
-        either, only a box fence applies). ``home_down_m``: the home's NED down.
+        either, only a box fence applies). ``home_down_m``: the home's NED down. ``height_m``:
+        height above home measured by a rangefinder (None: the floor uses odometry too).
         """
         if dt_s <= 0:
             raise ValueError(f"SafetyFilter.apply: dt_s must be > 0 (got {dt_s})")
@@ -96,7 +99,7 @@ class SafetyFilter:
         if fence_center_ned_m is None and hull is not None:
             fence_center_ned_m = hull.centroid_m
         v_ned = pose.as_pose().R @ v4[:3]
-        for lim in self._constraints(pose, hull, fence_center_ned_m, home_down_m):
+        for lim in self._constraints(pose, hull, fence_center_ned_m, home_down_m, height_m):
             v_ned = self._enforce(lim, v_ned, dt_s, reasons)
         v4 = np.concatenate([pose.as_pose().R.T @ v_ned, v4[3:]])
         v4 = self._speed_limits(v4, reasons, again=True)
@@ -111,7 +114,7 @@ class SafetyFilter:
                            + (" (after push-out)" if again else ""))
         return out
 
-    def _constraints(self, pose: PoseNed, hull, center, home_down_m) -> list[_Limit]:
+    def _constraints(self, pose: PoseNed, hull, center, home_down_m, height_m=None) -> list[_Limit]:
         cfg, p = self.cfg, pose.position_m
         out = []
         if hull is not None:
@@ -133,8 +136,10 @@ class SafetyFilter:
             out.append(_Limit("geofence", cfg.geofence_radius_m - dist, toward,
                               f"{dist:.2f} m from the centre (radius {cfg.geofence_radius_m:.2f} m)"))
         h = home_down_m - p[2]  # height above home
-        out.append(_Limit("altitude_min", h - cfg.min_height_m, np.array([0.0, 0.0, 1.0]),
-                          f"height {h:.2f} m (min {cfg.min_height_m:.2f} m)"))
+        ranged = height_m is not None and np.isfinite(height_m)
+        h_floor = float(height_m) if ranged else h
+        out.append(_Limit("altitude_min", h_floor - cfg.min_height_m, np.array([0.0, 0.0, 1.0]),
+                          f"height {h_floor:.2f} m{' (rangefinder)' if ranged else ''} (min {cfg.min_height_m:.2f} m)"))
         out.append(_Limit("altitude_max", cfg.max_height_m - h, np.array([0.0, 0.0, -1.0]),
                           f"height {h:.2f} m (max {cfg.max_height_m:.2f} m)"))
         return out

@@ -42,6 +42,7 @@ OFFBOARD_RATES_HZ: dict[int, float] = {
     mavlink.MAVLINK_MSG_ID_SYS_STATUS: 2.0,
     mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
     mavlink.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+    mavlink.MAVLINK_MSG_ID_DISTANCE_SENSOR: 20.0,  # only with a rangefinder (sitl/rangefinder.py)
 }
 GCS_RATES_HZ: dict[int, float] = {
     mavlink.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
@@ -56,6 +57,7 @@ GCS_RATES_HZ: dict[int, float] = {
     mavlink.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
     mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5,
     mavlink.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+    mavlink.MAVLINK_MSG_ID_DISTANCE_SENSOR: 2.0,
 }
 
 # SYS_STATUS sensor bits PX4 reports present, enabled and healthy in SITL; MAVSDK's
@@ -228,6 +230,17 @@ def _battery_status(mav, tel, now_s, origin):
                                      int(round(tel.battery_remaining_pct)))
 
 
+def _distance_sensor(mav, tel, now_s, origin):
+    """The downward rangefinder; none without one. Out of range reads max + 1 cm (MAVLink: invalid)."""
+    if tel.range_limits_m is None:
+        return None
+    lo_cm, hi_cm = (int(round(x * 100.0)) for x in tel.range_limits_m)
+    r = float(tel.range_down_m)
+    cur_cm = int(round(r * 100.0)) if math.isfinite(r) else hi_cm + 1
+    return mav.distance_sensor_encode(time_boot_ms(now_s), lo_cm, hi_cm, min(cur_cm, 65534),
+                                      mavlink.MAV_DISTANCE_SENSOR_LASER, 0, mavlink.MAV_SENSOR_ROTATION_PITCH_270, 255)
+
+
 def _home_position(mav, tel, now_s, origin):
     home = np.asarray(tel.home_position_m, dtype=float)
     lat, lon, alt = origin.ned_to_lla(home)
@@ -273,6 +286,7 @@ ENCODERS = {
     mavlink.MAVLINK_MSG_ID_SYS_STATUS: _sys_status,
     mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: _battery_status,
     mavlink.MAVLINK_MSG_ID_HOME_POSITION: _home_position,
+    mavlink.MAVLINK_MSG_ID_DISTANCE_SENSOR: _distance_sensor,
 }
 
 

@@ -7,6 +7,7 @@ seconds (``now_s``), never the wall clock, so lockstep and real time share code.
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -120,6 +121,8 @@ class Telemetry:
     battery_remaining_pct: float
     battery_current_a: float
     home_position_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    range_down_m: float = math.nan  # downward rangefinder (sitl/rangefinder.py); NaN: none / out of range
+    range_limits_m: tuple[float, float] | None = None  # its (min, max); None: no rangefinder
 
 
 @dataclass(frozen=True)

@@ -22,6 +22,7 @@ from .battery import Battery
 from .odometry import Odometry, OdometryEstimate
 from .px4_control import CascadeController, ControlTarget
 from .quadrotor import QuadrotorBody, collisions, minimal_world_mjcf
+from .rangefinder import Rangefinder
 from .types import (CommandReply, FlightMode, OffboardSetpoint, SimEvent, Telemetry, VehicleState)
 
 
@@ -37,6 +38,8 @@ class SimVehicle:
         self.autopilot = Autopilot(sim_cfg.autopilot, sim_cfg.drone)
         self.odometry = Odometry(sim_cfg.odometry, rng)
         self.battery = Battery(sim_cfg.battery)
+        # Its own stream (spawn leaves rng's state alone: odometry noise stays what it was without it).
+        self.rangefinder = Rangefinder(sim_cfg.rangefinder, model, data, self.body.body_id, rng.spawn(1)[0])
         w = sim_cfg.world
         self.control_dt_s = w.control_dt_s
         self.physics_steps = round(w.control_dt_s / w.physics_dt_s)
@@ -99,7 +102,9 @@ class SimVehicle:
                          angular_velocity_body_rad_s=est.angular_velocity_body_rad_s.copy(),
                          armed=ap.armed, mode=ap.mode, landed_state=ap.landed_state,
                          battery_voltage_v=bat.voltage_v, battery_remaining_pct=bat.remaining_pct,
-                         battery_current_a=bat.current_a, home_position_m=home)
+                         battery_current_a=bat.current_a, home_position_m=home,
+                         range_down_m=self.rangefinder.sample(self.time_s, self.body.state()),
+                         range_limits_m=self.rangefinder.limits_m)
 
     # --- AutopilotPort commands ----------------------------------------------------------
 

@@ -84,6 +84,8 @@ async def contract(link, gate: GatedPort) -> dict:
     await link.connect(timeout_s=10.0)
     t = link.telemetry()
     r["connected"] = (t.link_alive, t.armed, t.landed)
+    assert await link.wait_for(lambda t: math.isfinite(t.fresh_range_m), 3.0)  # the downward rangefinder
+    r["range_on_ground"] = link.telemetry().fresh_range_m
     with pytest.raises(CommandDenied) as denied:
         await link.return_to_launch()  # no home before arming
     r["rtl_denied"] = str(denied.value)
@@ -92,6 +94,9 @@ async def contract(link, gate: GatedPort) -> dict:
     await link.takeoff(altitude_m=TAKEOFF_ALT_M)
     r["reached_altitude"] = await link.wait_for(lambda t: t.altitude_m > 0.95 * TAKEOFF_ALT_M, 10.0)
     r["in_air"] = link.telemetry().in_air or await link.wait_for(lambda t: t.in_air, 2.0)
+    await link.wait_for(lambda t: False, 0.3)
+    t = link.telemetry()
+    r["range_in_air"] = (t.fresh_range_m, t.altitude_m)
 
     await link.start_offboard()
     r["offboard"] = await link.wait_for(mode_is(LinkFlightMode.OFFBOARD), 2.0)
@@ -147,6 +152,10 @@ def test_link_contract(run, caplog):
         assert any(rec.name == "mavsdk" for rec in caplog.records)  # MAVSDK's own log goes to logging
     assert r["connected"] == (True, False, True)
     assert r["reached_altitude"] and r["in_air"]
+    # DISTANCE_SENSOR (PITCH_270) through the link: 0.3 m (the body's centre) on the ground, + the height in the air
+    assert r["range_on_ground"] == pytest.approx(0.3, abs=0.05)
+    rng, alt = r["range_in_air"]
+    assert rng == pytest.approx(alt + 0.3, abs=0.15), r["range_in_air"]
     assert "Return denied: no home position" in r["rtl_denied"]  # the autopilot's own reason
     assert r["offboard"]
 

@@ -134,3 +134,11 @@ def test_telemetry_encoders_round_trip():
     est = _roundtrip(streams.encode(mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, mav, tel, 0.0, origin))
     assert est.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
     assert R_to_euler(euler_to_R(0.1, 0.2, 0.3)) == pytest.approx((0.1, 0.2, 0.3))
+    ds_id = mavlink.MAVLINK_MSG_ID_DISTANCE_SENSOR
+    assert streams.encode(ds_id, mav, tel, 0.0, origin) is None  # no rangefinder, no message
+    ranged = type(tel)(**{**tel.__dict__, "range_down_m": 1.234, "range_limits_m": (0.05, 8.0)})
+    ds = _roundtrip(streams.encode(ds_id, mav, ranged, 1.5, origin))
+    assert (ds.current_distance, ds.min_distance, ds.max_distance) == (123, 5, 800)
+    assert ds.orientation == mavlink.MAV_SENSOR_ROTATION_PITCH_270 and ds.time_boot_ms == 1500
+    out = type(tel)(**{**ranged.__dict__, "range_down_m": float("nan")})
+    assert _roundtrip(streams.encode(ds_id, mav, out, 0.0, origin)).current_distance == 801  # > max: invalid

@@ -121,6 +121,35 @@ def test_altitude_band_holds(down_m_s, limit):
     assert any(r.startswith(limit + ":") for r in reasons)
 
 
+def test_the_floor_follows_a_rangefinder_height_and_odometry_without_one():
+    cfg = SafetyConfig(min_height_m=0.5, max_height_m=6.0)
+    filt, down = SafetyFilter(cfg), VelocityBodyFrd(0.0, 0.0, 0.5, 0.0)
+    # odometry says 0.6 m above home, but it drifted: the rangefinder measures 0.3 m -> climb
+    cmd, reasons = filt.apply(down, PoseNed(0, 0, -0.6, 0), None, DT_S, height_m=0.3)
+    assert cmd.down_m_s == pytest.approx(-0.2) and reasons[0].startswith("altitude_min: height 0.30 m (rangefinder)")
+    # odometry says 0.4 m (below the floor), the rangefinder 1.5 m: the descent goes on
+    cmd, reasons = filt.apply(down, PoseNed(0, 0, -0.4, 0), None, DT_S, height_m=1.5)
+    assert cmd.down_m_s == pytest.approx(0.5) and not reasons
+    for none in (None, float("nan")):  # no reading: odometry's height, as before
+        cmd, reasons = filt.apply(down, PoseNed(0, 0, -0.4, 0), None, DT_S, height_m=none)
+        assert cmd.down_m_s < 0 and reasons[0].startswith("altitude_min: height 0.40 m (min")
+
+
+def test_range_height_is_the_range_above_the_reading_at_home():
+    from control.range_height import RangeHeight
+
+    rh = RangeHeight()
+    assert rh.update(float("nan"), on_ground=True) is None  # nothing yet
+    assert rh.update(1.0, on_ground=False) is None  # airborne before any reading at home: no reference
+    rh = RangeHeight()
+    assert rh.update(0.31, on_ground=True) == pytest.approx(0.0)
+    assert rh.update(0.29, on_ground=True) == pytest.approx(0.0)  # the newest reading at home is the rest
+    assert rh.update(2.29, on_ground=False) == pytest.approx(2.0)
+    assert rh.update(float("nan"), on_ground=False) is None  # out of range
+    assert rh.update(0.79, on_ground=True) == pytest.approx(0.5)  # landed elsewhere (a roof): rest kept
+    assert rh.rest_m == pytest.approx(0.29)
+
+
 def test_below_the_band_it_climbs_and_says_so():
     cmd, reasons = SafetyFilter(SafetyConfig()).apply(VelocityBodyFrd(0, 0, 0.5, 0), PoseNed(0, 0, -0.2, 0), None, DT_S)
     assert cmd.down_m_s == pytest.approx(-0.2) and any(r.startswith("altitude_min:") for r in reasons)

@@ -88,3 +88,33 @@ def test_falling_onto_the_ground_is_a_collision_but_landing_is_not(cfg):
     world.advance_to(world.time_s + 2.0)
     hits = [e for e in world.pop_events() if e.kind == "collision"]
     assert [h.detail["geom"] for h in hits] == ["ground"] and hits[0].detail["speed_m_s"] > 3.0
+
+
+def test_the_rangefinder_reads_the_ground_and_the_car_roof_below_with_noise(cfg):
+    from dataclasses import replace as dc_replace
+
+    world = SimWorld(cfg, "sedan", (-7.0, 0.0, 0.0), seed=1)
+    rf, state = world.vehicle.rangefinder, world.vehicle.truth()
+    assert world.port.telemetry().range_down_m == pytest.approx(cfg.drone.radius_m, abs=0.05)
+    assert world.port.telemetry().range_limits_m == (cfg.rangefinder.min_m, cfg.rangefinder.max_m)
+    above_ground = dc_replace(state, position_m=np.array([-7.0, 0.0, -2.0]))
+    assert rf.true_range_m(above_ground) == pytest.approx(2.0, abs=1e-6)
+    roof = rf.true_range_m(dc_replace(state, position_m=np.array([0.0, 0.0, -3.0])))
+    assert 1.0 < roof < 2.0  # the car's roof, 1-2 m high
+    readings = np.array([rf.read(above_ground) for _ in range(200)])
+    assert readings.std() == pytest.approx(cfg.rangefinder.noise_m, rel=0.3)
+    assert np.isnan(rf.read(dc_replace(state, position_m=np.array([-7.0, 0.0, -20.0]))))  # beyond max_m
+    fly_to_hover(world)
+    t = world.port.telemetry()
+    assert t.range_down_m == pytest.approx(-world.vehicle.truth().position_m[2], abs=0.06)
+
+
+def test_the_rangefinder_leaves_the_odometry_noise_as_it_was(cfg):
+    from config import replace_from_dict as rfd
+
+    off = rfd(cfg, {"rangefinder": {"enabled": False}})
+    a, b = SimWorld(cfg, "sedan", (-7.0, 0.0, 0.0), seed=4), SimWorld(off, "sedan", (-7.0, 0.0, 0.0), seed=4)
+    for w in (a, b):
+        fly_to_hover(w, 3.0)
+    assert np.array_equal(a.port.telemetry().position_m, b.port.telemetry().position_m)
+    assert np.isnan(b.port.telemetry().range_down_m) and b.port.telemetry().range_limits_m is None
