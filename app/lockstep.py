@@ -311,7 +311,7 @@ class _Flight:
         if hull_event is not None:
             self.log.event({**hull_event, "source": "mission"})
         cmd, reasons = out.command, []
-        height = self.range_height.update(tel.range_down_m, tel.landed_state == LandedState.ON_GROUND)
+        height = self.range_height.update(tel.range_down_m, tel.landed_state == LandedState.ON_GROUND and not tel.armed)
         if cmd is not None:
             cmd, reasons = self.safety.apply(cmd, pose, self._hull(out.hull_world_m), self.dt_s,
                                              home_down_m=float(tel.home_position_m[2]), height_m=height)
@@ -328,7 +328,7 @@ class _Flight:
         truth = self.world.vehicle.truth()
         truth_ned = PoseNed(*truth.position_m, yaw_of(truth.R_world_body))
         # the same line as the real-time runner's, with what the mission was given (for replay)
-        self.log.tick(tick_record(now, out, pose, cmd, reasons, truth_ned, clearance, obs))
+        self.log.tick(tick_record(now, out, pose, cmd, reasons, truth_ned, clearance, obs, height))
         return out
 
     def _hull(self, hull_world_m):

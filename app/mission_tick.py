@@ -140,16 +140,18 @@ def _pose_list(pose: PoseNed | None):
 
 def tick_record(t_s: float, out: MissionOutput, pose: PoseNed, cmd: VelocityBodyFrd | None, reasons: list[str],
                 truth_ned: PoseNed | None = None, clearance_m: float | None = None,
-                obs: Observation | None = None) -> dict:
+                obs: Observation | None = None, height_m: float | None = None) -> dict:
     """One ``ticks.jsonl`` line (the run-folder contract). With ``obs``, also what the mission was
     given (``frame_index``, ``frame_stamp_s`` on the runner's clock, ``pose_at_capture``,
-    ``vehicle``), so that app/replay.py replays a real-time run exactly."""
+    ``vehicle``), so that app/replay.py replays a real-time run exactly. ``height_m``: the
+    rangefinder's height above home that the altitude floor used (``range_height_m``; null: none)."""
     raw = out.command
     record = {"t_s": t_s, "state": out.state, "part": out.part, "pose_ned": _pose_list(pose),
               "truth_ned": _pose_list(truth_ned),
               "cmd": None if cmd is None else cmd.as_array().tolist(),
               "cmd_raw": None if raw is None else raw.as_array().tolist(),
-              "feature_error": out.feature_error, "clearance_m": clearance_m, "safety": list(reasons)}
+              "feature_error": out.feature_error, "clearance_m": clearance_m, "safety": list(reasons),
+              "range_height_m": height_m}
     if obs is not None:
         d = obs.detections
         record.update(frame_index=None if d is None else int(d.frame_index),

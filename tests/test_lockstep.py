@@ -19,7 +19,7 @@ from config import load_sim_config
 from control.types import PoseNed, VelocityBodyFrd
 
 TICK_KEYS = {"t_s", "state", "part", "pose_ned", "truth_ned", "cmd", "cmd_raw", "feature_error",
-             "clearance_m", "safety"}
+             "clearance_m", "safety", "range_height_m"}
 
 
 # --- start poses ---------------------------------------------------------------------------
@@ -114,6 +114,13 @@ def test_the_run_folder_follows_the_contract(front_eval):
     ticks = read_jsonl(run / "ticks.jsonl")
     assert ticks and all(TICK_KEYS <= set(t) for t in ticks)
     assert [t["t_s"] for t in ticks] == sorted(t["t_s"] for t in ticks)
+    # the altitude floor's rangefinder height is the true height above home (the drone's centre 0.3 m
+    # up at home) wherever the ground is below, from take-off on
+    flying = [t for t in ticks if t["vehicle"]["armed"] and t["range_height_m"] is not None]
+    assert len(flying) > 0.8 * len(ticks)
+    true_h = np.array([-t["truth_ned"][2] - 0.3 for t in flying])
+    err = np.array([t["range_height_m"] for t in flying]) - true_h
+    assert np.median(np.abs(err)) < 0.03 and (np.abs(err) < 0.1).mean() > 0.9, np.percentile(err, [5, 50, 95])
     summary = json.loads((run / "summary.json").read_text())
     assert {"outcome", "duration_s", "collisions", "min_clearance_m", "parts", "setpoint_gap_p99_ms",
             "time_per_state_s", "mission_time_s"} <= set(summary)

@@ -135,19 +135,20 @@ def test_the_floor_follows_a_rangefinder_height_and_odometry_without_one():
         assert cmd.down_m_s < 0 and reasons[0].startswith("altitude_min: height 0.40 m (min")
 
 
-def test_range_height_is_the_range_above_the_reading_at_home():
+def test_range_height_is_the_range_above_the_disarmed_reading_at_home():
     from control.range_height import RangeHeight
 
     rh = RangeHeight()
-    assert rh.update(float("nan"), on_ground=True) is None  # nothing yet
-    assert rh.update(1.0, on_ground=False) is None  # airborne before any reading at home: no reference
+    assert rh.update(float("nan"), at_rest=True) is None  # nothing yet
+    assert rh.update(1.0, at_rest=False) is None  # armed before any reading at home: no reference
     rh = RangeHeight()
-    assert rh.update(0.31, on_ground=True) == pytest.approx(0.0)
-    assert rh.update(0.29, on_ground=True) == pytest.approx(0.0)  # the newest reading at home is the rest
-    assert rh.update(2.29, on_ground=False) == pytest.approx(2.0)
-    assert rh.update(float("nan"), on_ground=False) is None  # out of range
-    assert rh.update(0.79, on_ground=True) == pytest.approx(0.5)  # landed elsewhere (a roof): rest kept
-    assert rh.rest_m == pytest.approx(0.29)
+    assert rh.update(0.31, at_rest=True) == pytest.approx(0.0)
+    assert rh.update(0.29, at_rest=True) == pytest.approx(-0.01)  # the rest is the mean at home: 0.30
+    assert rh.update(0.52, at_rest=False) == pytest.approx(0.22)  # armed, lifting off: no longer the rest
+    assert rh.update(2.30, at_rest=False) == pytest.approx(2.0)
+    assert rh.update(float("nan"), at_rest=False) is None  # out of range
+    assert rh.update(0.80, at_rest=True) == pytest.approx(0.5)  # landed and disarmed elsewhere (a roof)
+    assert rh.rest_m == pytest.approx(0.30)
 
 
 def test_below_the_band_it_climbs_and_says_so():
