@@ -61,7 +61,7 @@ class CnnPerception:
             weights = load_bundle(config.weights_path() if weights is None else weights, config.arch)
         self.nets = weights
         self._check_names()
-        for net in (weights.keypoints, weights.car, weights.parts):
+        for net in (weights.keypoints, weights.car, weights.parts) + ((weights.focus,) if weights.focus else ()):
             fold_batchnorm(net.model.eval()).to(memory_format=torch.channels_last)
         self.fusion = make_fusion(config.fusion, fusion)
         self.resolver = InstanceResolver(self.category, config.instances)
@@ -73,7 +73,9 @@ class CnnPerception:
 
     def _check_names(self) -> None:
         cat, nets = self.category, self.nets
-        for net, want, what in ((nets.parts, cat.classes, "class"), (nets.keypoints, cat.keypoint_names, "keypoint")):
+        checks = [(nets.parts, cat.classes, "class"), (nets.keypoints, cat.keypoint_names, "keypoint")]
+        checks += [(nets.focus, cat.classes, "class")] if nets.focus is not None else []
+        for net, want, what in checks:
             if tuple(net.names) != tuple(want):
                 raise ValueError(f"{net.source}: the network's {what} names {list(net.names)} are not the "
                                  f"category's {list(want)}")
@@ -127,16 +129,25 @@ class CnnPerception:
 
     def _segment_parts(self, image_rgb: np.ndarray, box, uv: np.ndarray, conf: np.ndarray,
                        log_probs: np.ndarray) -> None:
-        """Stage 2 on the car crop and, in the same batch, on the focus windows (perception/focus.py)."""
+        """Stage 2 on the car crop and on the focus windows (perception/focus.py): in the same batch, or
+        through the focus network when the weights have one (perception/models/bundle.py)."""
         frame_wh = image_rgb.shape[1], image_rgb.shape[0]
         n = self.nets.parts.input_size[0]
         part_box = square_box(box, _pad(self.nets.parts, self.config), 8.0)
         windows = self.focus.windows(uv, conf, part_box, n, frame_wh)
-        crops = np.stack([crop_image(image_rgb, b, n) for b in [part_box] + [b for b, _ in windows]])
-        logits = self._run_segmenter(self.nets.parts, crops)
-        self._paste_parts(log_probs, logits[0], part_box, frame_wh)
-        for (window, keypoint), window_logits in zip(windows, logits[1:]):
-            self._paste_parts(log_probs, window_logits, window, frame_wh, fold_keypoint=keypoint)
+        focus = self.nets.focus
+        if focus is None:
+            crops = np.stack([crop_image(image_rgb, b, n) for b in [part_box] + [b for b, _ in windows]])
+            logits = self._run_segmenter(self.nets.parts, crops)
+            car_logits, window_logits = logits[0], logits[1:]
+        else:
+            car_logits = self._run_segmenter(self.nets.parts, crop_image(image_rgb, part_box, n))
+            m = focus.input_size[0]
+            window_logits = self._run_segmenter(focus, np.stack([crop_image(image_rgb, b, m) for b, _ in windows])) \
+                if windows else []
+        self._paste_parts(log_probs, car_logits, part_box, frame_wh)
+        for (window, keypoint), wl in zip(windows, window_logits):
+            self._paste_parts(log_probs, wl, window, frame_wh, fold_keypoint=keypoint)
 
     def _car_box(self, logits: torch.Tensor, frame_wh: tuple[int, int]):
         """The frame box (x0, y0, x1, y1) of the stage-1 car mask, or None below ``min_car_px``."""

@@ -72,6 +72,52 @@ def test_a_window_at_full_resolution_recovers_a_mirror_the_shrunk_crop_blurs_awa
     assert scores[True] > 0.6 and scores[True] > scores[False] + 0.2, scores
 
 
+def test_a_focus_network_runs_the_windows_and_stage_2_keeps_the_car_crop():
+    import dataclasses
+
+    img, truth = close_car()
+    mirror = truth == CAT.instance_id("mirror_l")
+    colours = [GREY] + [CLASS_RGB.get(c, (255, 0, 255)) for c in CAT.classes[1:]]
+    blind = list(colours)
+    blind[CAT.class_id("mirror_left")] = (0, 255, 255)  # a stage 2 that never sees the mirror
+    base = bundle()
+    blind_parts = Network(ColourSegmenter(blind), CAT.classes, (160, 160), 0.1)
+    cfg = PerceptionConfig(focus=FocusConfig(enabled=True, window_px=160))
+    scores = {}
+    for name, focus in (("stage 2 only", None), ("focus net", Network(ColourSegmenter(colours), CAT.classes,
+                                                                     (96, 96), 0.1))):
+        b = dataclasses.replace(base, parts=blind_parts, focus=focus)
+        d = CnnPerception(cfg, b, CAT, fusion=False).process(img, 0.0, 0)
+        scores[name] = iou(d.instance_labels == CAT.instance_id("mirror_l"), mirror)
+        assert iou(d.instance_labels == CAT.instance_id("body"), truth == CAT.instance_id("body")) > 0.97
+    assert scores["stage 2 only"] < 0.1 and scores["focus net"] > 0.6, scores
+
+
+def test_the_focus_network_loads_from_its_folder_when_there_is_one(tmp_path):
+    from perception.models.bundle import load_bundle
+    from perception.train.config import TrainConfig
+    from perception.train.loop import train
+    from sitl.dataset import synthesize
+
+    data = tmp_path / "set"
+    synthesize(data, 4, seed=2, size=(160, 120), progress=False, views_per_car=2)
+    for sub, kind, stage, size in (("keypoints", "keypoints", 2, (32, 32)), ("segmentation-stage1", "segmentation",
+                                   1, (40, 30)), ("segmentation-stage2", "segmentation", 2, (32, 32))):
+        train(TrainConfig(kind=kind, arch="lite", data=data, out=tmp_path / "w" / sub, stage=stage, epochs=1,
+                          batch=2, threads=1, input_size=size, progress=False, val_fraction=0.5,
+                          max_steps_per_epoch=1))
+    assert load_bundle(tmp_path / "w", "lite").focus is None
+    (tmp_path / "w" / "segmentation-focus").mkdir()
+    (tmp_path / "w" / "segmentation-focus" / "best.pt").write_bytes(
+        (tmp_path / "w" / "segmentation-stage2" / "best.pt").read_bytes())
+    b = load_bundle(tmp_path / "w", "lite")
+    assert b.focus is not None and b.focus.source.endswith("segmentation-focus/best.pt")
+    (tmp_path / "w" / "segmentation-focus" / "best.pt").write_bytes(
+        (tmp_path / "w" / "segmentation-stage1" / "best.pt").read_bytes())
+    with pytest.raises(ValueError, match="segmentation-focus/best.pt: holds a lite segmentation network of stage 1"):
+        load_bundle(tmp_path / "w", "lite")
+
+
 def planner(**kw) -> FocusPlanner:
     return FocusPlanner(CAT, FocusConfig(**kw))
 

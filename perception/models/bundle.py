@@ -6,6 +6,13 @@ Trained weights live in one folder per arch, one sub-folder per network, as
     weights/lite/keypoints/best.pt              mavinspect train keypoints --arch lite ...
     weights/lite/segmentation-stage1/best.pt    mavinspect train segmentation --stage 1 --arch lite ...
     weights/lite/segmentation-stage2/best.pt    mavinspect train segmentation --stage 2 --arch lite ...
+    weights/lite/segmentation-focus/best.pt     optional: a stage 2 for the focus windows only
+                                                (mavinspect train segmentation --stage 2 --focus-fraction ...)
+
+Without ``segmentation-focus`` the focus windows (perception/focus.py) go through stage 2 itself.
+A network of the lite size has too little capacity for both: stage 2 fine-tuned with half its
+samples cut as windows lost 0.037 of held-out mean part IoU on whole-car views (0.732 -> 0.695)
+while it gained on close mirrors, so the windows get their own copy.
 """
 
 from __future__ import annotations
@@ -24,6 +31,7 @@ NETWORKS = {  # sub-folder: (kind, stage, what it does)
     "segmentation-stage1": (KIND_SEGMENTATION, 1, "the car on the full frame (cascade stage 1)"),
     "segmentation-stage2": (KIND_SEGMENTATION, 2, "parts on the car crop (cascade stage 2)"),
 }
+OPTIONAL_NETWORKS = {"segmentation-focus": (KIND_SEGMENTATION, 2, "parts on the focus windows (perception/focus.py)")}
 CHECKPOINT_NAME = "best.pt"
 
 
@@ -51,6 +59,7 @@ class NetworkBundle:
     arch: str = "lite"
     weights: str = "random"  # "trained" or "random"
     extra: dict = field(default_factory=dict)
+    focus: Network | None = None  # stage 2 of the focus windows; None: ``parts`` runs them too
 
 
 def check_weights(weights_dir: str | Path, arch: str) -> dict[str, Path]:
@@ -70,10 +79,15 @@ def check_weights(weights_dir: str | Path, arch: str) -> dict[str, Path]:
 
 
 def load_bundle(weights_dir: str | Path, arch: str) -> NetworkBundle:
-    """The three trained networks under ``weights_dir``; a missing one raises MissingWeightsError."""
+    """The three trained networks under ``weights_dir`` (a missing one raises MissingWeightsError),
+    and the optional focus-window network when its folder holds one."""
+    paths = check_weights(weights_dir, arch)
+    for sub in OPTIONAL_NETWORKS:
+        if (Path(weights_dir) / sub / CHECKPOINT_NAME).is_file():
+            paths[sub] = Path(weights_dir) / sub / CHECKPOINT_NAME
     nets = {}
-    for sub, path in check_weights(weights_dir, arch).items():
-        kind, stage, what = NETWORKS[sub]
+    for sub, path in paths.items():
+        kind, stage, what = {**NETWORKS, **OPTIONAL_NETWORKS}[sub]
         ckpt = load_checkpoint(path)
         if ckpt["kind"] != kind or ckpt["meta"].get("stage", stage) != stage or ckpt["arch"] != arch:
             raise ValueError(f"{path}: holds a {ckpt['arch']} {ckpt['kind']} network of stage "
@@ -81,7 +95,8 @@ def load_bundle(weights_dir: str | Path, arch: str) -> NetworkBundle:
         bias = ckpt["meta"].get("logit_bias")
         nets[sub] = Network(model_from_checkpoint(ckpt, str(path)), tuple(ckpt["names"]), tuple(ckpt["input_size"]),
                             ckpt["meta"].get("pad_frac"), None if bias is None else torch.tensor(bias), str(path))
-    return NetworkBundle(nets["keypoints"], nets["segmentation-stage1"], nets["segmentation-stage2"], arch, "trained")
+    return NetworkBundle(nets["keypoints"], nets["segmentation-stage1"], nets["segmentation-stage2"], arch, "trained",
+                         focus=nets.get("segmentation-focus"))
 
 
 def random_bundle(arch: str, keypoint_names: tuple[str, ...], class_names: tuple[str, ...], seed: int = 0,

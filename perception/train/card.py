@@ -17,6 +17,7 @@ import sys
 from pathlib import Path
 
 NETWORKS = ("keypoints", "segmentation-stage1", "segmentation-stage2")
+OPTIONAL = ("segmentation-focus",)  # listed only when trained (perception/models/bundle.py)
 
 
 def read_log(path: Path) -> list[dict]:
@@ -128,6 +129,9 @@ def write_card(weights: Path, evals: list[Path], bench: Path | None) -> Path:
             lines += network_section(weights / name)
         else:
             lines += [f"### {name}", "", "- not trained", ""]
+    for name in OPTIONAL:
+        if (weights / name / "best.pt").is_file():
+            lines += network_section(weights / name)
     if evals or bench:
         lines += ["## Results", ""]
     for path in evals:
