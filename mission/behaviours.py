@@ -228,12 +228,14 @@ class Behaviours(Reestimation):
     # --- image servoing on masks (sec. 6.1, 7.2) -------------------------------------------
 
     def _servo_mask(self, obs: Observation, mask_of, target: MaskTarget, c: ImageServoConfig,
-                    depth_m, guide=None, floor_depth_m=None) -> tuple[VelocityBodyFrd, str | None]:
+                    depth_m, guide=None, floor_depth_m=None, disagrees=None) -> tuple[VelocityBodyFrd, str | None]:
         """One IBVS tick on the mask ``mask_of(detections)``; failure when unseen for lost_after_s.
 
         ``guide(detections, depth_m)``, when given, stands in for a missing mask (the keypoint
         guide, mission/keypoint_guide.py); a guided frame never counts toward convergence.
-        ``floor_depth_m(T)`` (default ``depth_m``) is the depth the ``min_depth_m`` floor checks."""
+        ``floor_depth_m(T)`` (default ``depth_m``) is the depth the ``min_depth_m`` floor checks.
+        ``disagrees(detections, mask)``, when given, vetoes convergence on that frame (a mask its part's
+        keypoint contradicts; ``KeypointGuide.keypoint_disagrees``)."""
         s = self.scratch
         s.setdefault("last_seen_s", self.entered_s)
         d = self._fresh(obs)
@@ -258,8 +260,13 @@ class Behaviours(Reestimation):
                                                area_err / 100.0]))
             relaxed = c.relax_after_s is not None and obs.time_s - self.entered_s >= c.relax_after_s
             area_tol = max(c.area_tol_pct, c.relaxed_area_tol_pct) if relaxed else c.area_tol_pct
-            if self._count(not guided and offset < c.centroid_tol_pct and area_err < area_tol,
-                           c.converged_frames):
+            near = not guided and offset < c.centroid_tol_pct and area_err < area_tol
+            if near and disagrees is not None and disagrees(d, mask):
+                near = False
+                if not s.get("keypoint_veto"):
+                    s["keypoint_veto"] = True
+                    self._emit("capture_vetoed", part=self.part, reason="mask centroid far from the part's keypoint")
+            if self._count(near, c.converged_frames):
                 self.scratch_error = s["error"]
                 return HOVER, "success"
         elif d is not None:
@@ -319,7 +326,8 @@ class Behaviours(Reestimation):
         cmd, outcome = self._servo_mask(obs, tracker.mask, target, self.cfg.part_ibvs,
                                         lambda T: self._part_depth_m(part, T),
                                         guide=lambda d, z_m: guide.mask(d, z_m, target.area_pct),
-                                        floor_depth_m=lambda T: self._part_nearest_depth_m(part, T))
+                                        floor_depth_m=lambda T: self._part_nearest_depth_m(part, T),
+                                        disagrees=guide.keypoint_disagrees)
         self._reestimate(obs)
         if outcome == "success":
             self.last_part_measurement = self.scratch.get("measurement")

@@ -15,7 +15,13 @@ mirror pixel; the part was lost within 1.5 s and skipped). The keypoint network 
   have appeared by then, or Part-IBVS's perception-lost timer runs out as before
   (PERCEPTION_LOST: hover, back off, retry, skip) - the guide never keeps the drone near a
   part it cannot see;
-- a guided frame never counts toward convergence: only the part's own mask captures it.
+- a guided frame never counts toward convergence: only the part's own mask captures it;
+- nor does a mask whose centroid lies farther from the part's confident keypoint than
+  ``max_keypoint_offset`` equivalent radii (``keypoint_disagrees``): the centre of a convex part
+  projects inside its silhouette, so a mask beside the keypoint is a fragment of the part.
+  Measured in a lockstep CNN flight (compact seed 0, a stage 2 fine-tuned on focus windows):
+  mirror_r was captured on a 0.97 % mask while the mirror covered 3.3 % of the frame and its
+  true centroid was 0.26 half-images off centre; headlight_r on 1.86 % of 2.69 %.
 
 With the oracle a visible part always has its mask, so the guide is not used.
 """
@@ -35,6 +41,21 @@ class KeypointGuide:
         self.instance_name, self.config = instance_name, config
         name = category.keypoint_of_instance(instance_name)
         self.keypoint = None if name is None else category.keypoint_id(name)
+
+    def keypoint_disagrees(self, detections, mask: np.ndarray) -> bool:
+        """Whether the part's confident keypoint lies farther than ``max_keypoint_offset`` equivalent
+        radii from the centroid of ``mask`` (False without the check, a keypoint, or a mask)."""
+        c = self.config
+        if c.max_keypoint_offset <= 0 or self.keypoint is None or mask is None:
+            return False
+        if float(detections.keypoint_conf[self.keypoint]) < c.min_conf:
+            return False
+        u, v = (float(x) for x in detections.keypoints_px[self.keypoint])
+        ys, xs = np.nonzero(mask)
+        if not (np.isfinite(u) and np.isfinite(v)) or len(xs) == 0:
+            return False
+        radius = np.sqrt(len(xs) / np.pi)
+        return bool(np.hypot(u - xs.mean(), v - ys.mean()) > c.max_keypoint_offset * radius)
 
     def mask(self, detections, depth_m: float, area_pct: float) -> np.ndarray | None:
         """The disc for these detections at the part's depth ``depth_m``, or None (no confident

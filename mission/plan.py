@@ -196,6 +196,9 @@ class KeypointGuideConfig:
     # Inside standoff_m (the part's depth), Part-IBVS approaches only a mask of at least this fraction
     # of its target area (mission/servo_caps.py small_mask_held; 0: no check).
     min_area_frac: float = bounded(0.0, lo=0.0, hi=1.0)
+    # A capture needs the part's confident keypoint within this many equivalent radii (sqrt(area / pi))
+    # of the mask's centroid (mission/keypoint_guide.py keypoint_disagrees; 0: no check).
+    max_keypoint_offset: float = bounded(0.0, lo=0.0, hi=100.0)
 
 
 @dataclass(frozen=True)

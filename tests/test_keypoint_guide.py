@@ -12,7 +12,7 @@ from control.types import VelocityBodyFrd
 from mission.keypoint_guide import KeypointGuide
 from mission.plan import KeypointGuideConfig
 from perception.types import Detections
-from test_mission_harness import Bench, Doubles, camera_pose
+from test_mission_harness import CAMERA, Bench, Doubles, camera_pose
 
 CAT = load_category()
 ON = KeypointGuideConfig(enabled=True, min_conf=0.5, standoff_m=1.2, standoff_tol_m=0.1)
@@ -52,6 +52,30 @@ def test_no_guide(why, det, z_m, cfg):
 
 def test_a_part_without_a_keypoint_has_no_guide():
     assert KeypointGuide(CAT, "body", ON).mask(detections(), 3.0, 1.0) is None
+
+
+def test_a_mask_far_from_its_confident_keypoint_disagrees():
+    g = KeypointGuide(CAT, "mirror_l", dataclasses.replace(ON, max_keypoint_offset=1.0))
+    mask = np.zeros((120, 160), bool)
+    mask[50:70, 70:90] = True  # centroid (79.5, 59.5), equivalent radius 11.3 px
+    assert not g.keypoint_disagrees(detections(uv=(82.0, 62.0)), mask)
+    assert not g.keypoint_disagrees(detections(uv=(89.5, 59.5)), mask)  # 10 px: inside the radius
+    assert g.keypoint_disagrees(detections(uv=(105.0, 59.5)), mask)  # 25.5 px: a fragment's centroid
+    assert not g.keypoint_disagrees(detections(uv=(105.0, 59.5), conf=0.3), mask)  # unsure keypoint: no say
+    assert not g.keypoint_disagrees(detections(uv=(np.nan, np.nan)), mask)
+    assert not KeypointGuide(CAT, "mirror_l", ON).keypoint_disagrees(detections(uv=(105.0, 59.5)), mask)  # off
+
+
+def test_part_ibvs_does_not_capture_on_a_mask_its_keypoint_contradicts():
+    b = Bench(part_guide=dict(enabled=True, max_keypoint_offset=1.0))
+    b.run_to_state("PART_IBVS")
+    part = b.mission.part
+    b.keypoint_uv = (5.0, 5.0)  # far from the centred mask of the part
+    for _ in range(int(3.0 / b.dt_s)):
+        assert b.tick().state == "PART_IBVS"
+    assert [e.part for e in b.events("capture_vetoed")] == [part]
+    b.keypoint_uv = (CAMERA.width_px / 2, CAMERA.height_px / 2)  # the keypoint on the mask: it captures
+    assert b.run_to_state("CAPTURE", max_s=5.0).part == part
 
 
 class Approaching(Doubles):

@@ -128,6 +128,7 @@ class Bench:
         k = len(self.plan.category.keypoints)
         self.keypoint_conf = np.r_[np.ones(min(6, k)), np.zeros(max(k - 6, 0))]
         self.part_area_pct: float | None = None  # None: the plan's A*; 0: part not seen
+        self.keypoint_uv = (80.0, 60.0)  # where every keypoint is seen, pixels: on the centred part
         self.car_area_pct = 20.0
         self.detections_on = True
         self.outputs = []
@@ -150,7 +151,7 @@ class Bench:
         if self.detections_on:
             self.frame += 1
             det = Detections(self.frame, self.time_s, (CAMERA.width_px, CAMERA.height_px),
-                             self.labels(), np.full((len(self.keypoint_conf), 2), 50.0),
+                             self.labels(), np.tile(np.asarray(self.keypoint_uv, float), (len(self.keypoint_conf), 1)),
                              self.keypoint_conf.copy())
         return Observation(self.time_s, self.pose, det, self.pose if det else None, self.vehicle)
 

@@ -67,8 +67,10 @@ config:
   # its keypoint is found there (coupe: confidence 0.81). A guided frame never captures.
   # min_area_frac: inside the standoff, no approach on a mask under 10 % of A* (a CNN's few mirror pixels;
   # a held-out compact's drone crept into the mirror on them).
+  # max_keypoint_offset: no capture on a mask whose centroid is more than its equivalent radius from the
+  # part's confident keypoint (a fragment: a CNN's compact mirror_r was captured on 0.97 % of its 3.3 %).
   part_guide: {enabled: true, min_conf: 0.5, standoff_m: 1.2, standoff_tol_m: 0.1, max_speed_m_s: 0.3,
-               min_area_frac: 0.1}
+               min_area_frac: 0.1, max_keypoint_offset: 1.0}
   capture: {hold_s: 0.5, timeout_s: 5.0}
   reverse_pbvs: {position_tol_m: 0.3, yaw_tol_deg: 10.0, waypoint_tol_m: 0.5, converged_frames: 3,
                  ellipse_margin_m: 2.0, timeout_s: 40.0}
