@@ -26,3 +26,19 @@ def test_a_fine_tuned_network_names_its_start_its_selection_and_both_trainings(t
     assert "that training: 6.0 min over 3 epoch(s) (`log_init.jsonl`)" in text
     (folder / "log_init.jsonl").unlink()
     assert "that training" not in "\n".join(network_section(folder))
+
+
+def test_a_chain_of_fine_tunes_is_listed_back_to_the_first_training(tmp_path):
+    from perception.train.card import init_lines
+
+    first = {"path": "a/best.pt", "epoch": 24, "command": "mavinspect train A"}
+    second = {"path": "b/best.pt", "epoch": 8, "command": "mavinspect train B --init a/best.pt", "init": first}
+    third = {"path": "c/best.pt", "epoch": 13, "command": "mavinspect train C --init b/best.pt", "init": second}
+    (tmp_path / "log_init2.jsonl").write_text('{"event": "epoch", "seconds": 120}\n' * 8)
+    lines = init_lines(tmp_path, third)
+    assert [line.split("`")[1] for line in lines if "trained by" in line] == ["c/best.pt", "b/best.pt", "a/best.pt"]
+    assert lines[0].startswith("- fine-tuned from `c/best.pt` (epoch 13)")
+    assert "- that training: 16.0 min over 8 epoch(s) (`log_init2.jsonl`)" in lines
+    loop = {"path": "x/best.pt", "epoch": 1, "command": "x"}
+    loop["init"] = loop
+    assert len(init_lines(tmp_path, loop)) == 1  # a checkpoint naming itself is listed once

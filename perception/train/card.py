@@ -61,18 +61,25 @@ def network_section(folder: Path) -> list[str]:
     return lines + [""]
 
 
-def init_lines(folder: Path, init: dict | None) -> list[str]:
-    """A fine-tune's starting checkpoint: its command and, from ``log_init.jsonl`` when kept, its time."""
-    if not init:
+def init_lines(folder: Path, init: dict | None, depth: int = 0, seen: frozenset = frozenset()) -> list[str]:
+    """A fine-tune's chain of starting checkpoints: each one's command and, from ``log_init.jsonl``
+    (``log_init2.jsonl``, ... further back) when kept, its training time. A start recorded before
+    checkpoints nested their own start is looked up in its file when that is still on this machine."""
+    key = (init or {}).get("path"), (init or {}).get("epoch")
+    if not init or depth > 8 or key in seen:
         return []
-    lines = [f"- fine-tuned from `{init.get('path')}` (epoch {init.get('epoch')}), itself trained by "
-             f"`{init.get('command', '?')}`"]
-    log = folder / "log_init.jsonl"
+    lines = [f"- {'fine-tuned from' if depth == 0 else 'which was fine-tuned from'} `{init.get('path')}` (epoch "
+             f"{init.get('epoch')}), itself trained by `{init.get('command', '?')}`"]
+    log = folder / ("log_init.jsonl" if depth == 0 else f"log_init{depth + 1}.jsonl")
     if log.is_file():
         epochs = [r for r in read_log(log) if r.get("event") == "epoch"]
         lines.append(f"- that training: {sum(r.get('seconds', 0.0) for r in epochs) / 60:.1f} min over "
                      f"{len(epochs)} epoch(s) (`{log.name}`)")
-    return lines
+    earlier = init.get("init")
+    if earlier is None and init.get("path") and Path(init["path"]).is_file():
+        from perception.models.checkpoint import load_checkpoint
+        earlier = load_checkpoint(Path(init["path"]))["meta"].get("init")
+    return lines + init_lines(folder, earlier, depth + 1, seen | {key})
 
 
 def held_out_line(meta: dict) -> str:

@@ -317,4 +317,4 @@ def init_weights(cfg: TrainConfig, model, names) -> dict:
     except RuntimeError as exc:
         raise ValueError(f"--init {path}: weights do not fit: {str(exc).splitlines()[0]}") from None
     return {"path": str(path), "epoch": meta.get("epoch"), "input_size": ckpt["input_size"],
-            "command": meta.get("command"), "data": meta.get("data")}
+            "command": meta.get("command"), "data": meta.get("data"), "init": meta.get("init")}
