@@ -1,6 +1,6 @@
 """The simulated downward rangefinder: a ray from the body's centre along its down axis.
 
-``Rangefinder.sample(now_s, state)`` gives the newest reading, taken every ``1 / rate_hz``
+``Rangefinder.sample(now_s, state_of)`` gives the newest reading, taken every ``1 / rate_hz``
 seconds; ``read(state)`` takes one now: it casts the ray through the MuJoCo scene (``mujoco.mj_ray``, the
 drone's own body excluded) and returns the distance to the first surface, the ground or the
 car, plus Gaussian noise; NaN outside ``[min_m, max_m]`` (what a real lidar reports as
@@ -37,10 +37,11 @@ class Rangefinder:
         """(min_m, max_m), or None when the drone has no rangefinder (``enabled: false``)."""
         return (self.cfg.min_m, self.cfg.max_m) if self.cfg.enabled else None
 
-    def sample(self, now_s: float, state: VehicleState) -> float:
-        """The reading of the sensor's latest measurement cycle (one per ``1 / rate_hz`` s)."""
+    def sample(self, now_s: float, state_of) -> float:
+        """The reading of the sensor's latest measurement cycle (one per ``1 / rate_hz`` s); ``state_of()``
+        gives the true state, asked only when a new measurement is due (telemetry is read every step)."""
         if self._last is None or now_s - self._last[0] >= 1.0 / self.cfg.rate_hz - 1e-9 or now_s < self._last[0]:
-            self._last = (now_s, self.read(state))
+            self._last = (now_s, self.read(state_of()))
         return self._last[1]
 
     def true_range_m(self, state: VehicleState) -> float:

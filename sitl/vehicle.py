@@ -103,7 +103,7 @@ class SimVehicle:
                          armed=ap.armed, mode=ap.mode, landed_state=ap.landed_state,
                          battery_voltage_v=bat.voltage_v, battery_remaining_pct=bat.remaining_pct,
                          battery_current_a=bat.current_a, home_position_m=home,
-                         range_down_m=self.rangefinder.sample(self.time_s, self.body.state()),
+                         range_down_m=self.rangefinder.sample(self.time_s, self.body.state),
                          range_limits_m=self.rangefinder.limits_m)
 
     # --- AutopilotPort commands ----------------------------------------------------------
