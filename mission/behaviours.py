@@ -19,7 +19,7 @@ from .controllers import optical_heading_rad
 from .keypoint_guide import KeypointGuide
 from .observation import MaskMeasurement, Observation
 from .part_track import PartTracker
-from .plan import ImageServoConfig, MaskTarget, PbvsConfig
+from .plan import ImageServoConfig, MaskTarget, PartSpec, PbvsConfig
 from .reestimate import Reestimation, parallax_deg, parallax_weights  # noqa: F401  (parallax_deg: re-exported)
 from .servo_caps import approach_capped, depth_floored, small_mask_held, speed_capped
 from .states import identify_side, side_route
@@ -305,12 +305,15 @@ class Behaviours(Reestimation):
     def _part_target(self, detections=None) -> MaskTarget:
         """The part's A*, scaled by the perception's area ratio of its class (a CNN whose headlight
         masks cover 87 % of the headlight aims at 0.87 A* of mask: perception/config.py ``area_ratio``)."""
-        spec = next(p for p in self.plan.side(self.side).parts if p.name == self.part)
+        spec = self._part_spec()
         ratio = 1.0
         if detections is not None and detections.area_ratio:
             cls = self.plan.category.instances[self.plan.category.instance_id(self.part)].class_name
             ratio = float(detections.area_ratio.get(cls, 1.0))
         return MaskTarget(0.0, 0.0, spec.area_pct * ratio)
+
+    def _part_spec(self) -> PartSpec:
+        return next(p for p in self.plan.side(self.side).parts if p.name == self.part)
 
     def _part_tracker(self) -> PartTracker:
         """The tracker of the current part (a new one when the part changes; kept through PERCEPTION_LOST)."""
@@ -323,7 +326,7 @@ class Behaviours(Reestimation):
         part = self.part
         tracker, target = self._part_tracker(), self._part_target(obs.detections)
         guide = KeypointGuide(self.plan.category, part, self.cfg.part_guide)  # two lookups: the live config
-        cmd, outcome = self._servo_mask(obs, tracker.mask, target, self.cfg.part_ibvs,
+        cmd, outcome = self._servo_mask(obs, tracker.mask, target, self._part_spec().servo(self.cfg.part_ibvs),
                                         lambda T: self._part_depth_m(part, T),
                                         guide=lambda d, z_m: guide.mask(d, z_m, target.area_pct),
                                         floor_depth_m=lambda T: self._part_nearest_depth_m(part, T),

@@ -15,7 +15,7 @@ flies between neighbours, through a corner waypoint.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Literal
 
@@ -43,6 +43,14 @@ class PartSpec:
 
     name: str
     area_pct: float = bounded(lo=0.0, lo_open=True, hi=100.0)
+    # This part's depth floor in Part-IBVS, instead of part_ibvs.min_depth_m (None: that one). The
+    # floor stops the camera at a depth of the part's keypoint; a mirror's keypoint is its housing's
+    # centre, and a 0.19 m-wide housing left a CNN flight's drone 0.006 m from it at 0.35 m.
+    min_depth_m: float | None = bounded(None, lo=0.0, hi=20.0)
+
+    def servo(self, c: ImageServoConfig) -> ImageServoConfig:
+        """``c`` (Part-IBVS's config) with this part's own depth floor, if it has one."""
+        return c if self.min_depth_m is None else replace(c, min_depth_m=self.min_depth_m)
 
 
 @dataclass(frozen=True)

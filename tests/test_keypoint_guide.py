@@ -10,7 +10,7 @@ import pytest
 from config.category import load_category
 from control.types import VelocityBodyFrd
 from mission.keypoint_guide import KeypointGuide
-from mission.plan import KeypointGuideConfig
+from mission.plan import KeypointGuideConfig, load_mission
 from perception.types import Detections
 from test_mission_harness import CAMERA, Bench, Doubles, camera_pose
 
@@ -165,6 +165,21 @@ def test_part_ibvs_chasing_a_mask_that_stays_too_small_stops_at_the_floor():
             break
         assert depth_m(b, part) > 3.0 - 0.05
     assert depth_m(b, part) < 3.2  # it did close in, up to the floor
+
+
+def test_a_part_of_the_plan_with_its_own_floor_stops_there():
+    plan, _ = load_mission()
+    sides = tuple(dataclasses.replace(s, parts=tuple(dataclasses.replace(p, min_depth_m=3.0) for p in s.parts))
+                  for s in plan.sides)
+    b = Bench(plan=dataclasses.replace(plan, sides=sides), doubles=Approaching(), part_ibvs=dict(min_depth_m=0.35))
+    b.run_to_state("PART_IBVS")
+    part = b.mission.part
+    b.part_area_pct = 0.2  # seen, far below A*: the servo keeps asking to approach
+    for _ in range(int(15.0 / b.dt_s)):
+        if b.tick().state != "PART_IBVS":
+            break
+        assert depth_m(b, part) > 3.0 - 0.05
+    assert depth_m(b, part) < 3.2
 
 
 def test_a_guided_approach_is_slower_than_the_servo_asks():

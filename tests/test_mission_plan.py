@@ -25,6 +25,9 @@ def test_shipped_plan_is_the_default_plan_of_the_design():
                      "back": {},
                      "right": {"wheel_rf": 10.0, "wheel_rb": 10.0, "mirror_r": 1.0}}
     assert [p.name for p in plan.side("back").available] == ["taillight_l", "taillight_r"]
+    # a mirror's keypoint is its housing's centre: its own depth floor keeps the housing's outer end off
+    floors = {p.name: p.servo(cfg.part_ibvs).min_depth_m for s in plan.sides for p in s.parts}
+    assert floors["mirror_l"] == floors["mirror_r"] == 0.45 and floors["wheel_lf"] == cfg.part_ibvs.min_depth_m
     # tighter than the evaluation's 25 % A* so that the mean |A - A*| stays near 0.1 % (issue 3)
     assert (cfg.part_ibvs.centroid_tol_pct, cfg.part_ibvs.area_tol_pct) == (5.0, 3.0)
     assert cfg.landing.behaviour == "land" and cfg.stereo.baselines_m[0] > 0
@@ -52,6 +55,8 @@ sides:
      "sides[0].parts[0].name", "unknown part 'wheel_zz'"),
     ("sides:\n  - {name: front, parts: [{name: wheel_lf, area_pct: 200}]}\n  - {name: back}\n", "",
      "sides[0].parts[0].area_pct", "must be <= 100"),
+    ("sides:\n  - {name: front, parts: [{name: wheel_lf, area_pct: 2, min_depth_m: -1}]}\n  - {name: back}\n", "",
+     "sides[0].parts[0].min_depth_m", "must be >= 0"),
     ("sides:\n  - {name: front, parts: [{name: wheel_lf, area_pct: 2}]}\n  - {name: front}\n", "",
      "sides[1].name", "duplicate side"),
     ("sides:\n  - {name: a, parts: [{name: wheel_lf, area_pct: 2}]}\n"

@@ -7,6 +7,9 @@ template_file: templates/car_template.yaml
 # Sides in ring order: each is adjacent to the next, and the last to the first.
 # The mission flies only between neighbours, through a corner waypoint (sec. 4, 6).
 # Desired areas in percent of the image (sec. 7.2): wheels 10, headlights 2, mirrors 1.
+# min_depth_m: the part's own Part-IBVS depth floor (else part_ibvs.min_depth_m). A mirror's keypoint
+# is its housing's centre, up to 0.1 m inboard of its outer end: 0.45 m keeps >= ~0.17 m between
+# the drone's sphere and the widest housing; the oracle's mirror captures come at 0.51-0.68 m.
 sides:
   - name: front
     parts:
@@ -16,7 +19,7 @@ sides:
     parts:
       - {name: wheel_lf, area_pct: 10.0}
       - {name: wheel_lb, area_pct: 10.0}
-      - {name: mirror_l, area_pct: 1.0}
+      - {name: mirror_l, area_pct: 1.0, min_depth_m: 0.45}
   - name: back
     parts: []
     available:
@@ -26,7 +29,7 @@ sides:
     parts:
       - {name: wheel_rf, area_pct: 10.0}
       - {name: wheel_rb, area_pct: 10.0}
-      - {name: mirror_r, area_pct: 1.0}
+      - {name: mirror_r, area_pct: 1.0, min_depth_m: 0.45}
 
 config:
   takeoff: {altitude_m: 2.5, altitude_tol_m: 0.3, timeout_s: 40.0}
