@@ -42,3 +42,14 @@ def test_a_chain_of_fine_tunes_is_listed_back_to_the_first_training(tmp_path):
     loop = {"path": "x/best.pt", "epoch": 1, "command": "x"}
     loop["init"] = loop
     assert len(init_lines(tmp_path, loop)) == 1  # a checkpoint naming itself is listed once
+
+
+def test_a_data_line_gives_the_command_the_seed_and_the_camera_tilt(tmp_path):
+    from perception.train.card import dataset_line
+
+    info = {"command": "mavinspect dataset synth --count 10 --seed 4", "written": 10, "seed": 4,
+            "camera": {"tilt_deg": 20.0, "mount": "stabilised"}}
+    (tmp_path / "dataset.json").write_text(json.dumps(info))
+    line = dataset_line(tmp_path)
+    assert line.startswith("`mavinspect dataset synth --count 10 --seed 4` (10 images, seed 4, camera tilt 20 deg;")
+    assert "(no longer on this machine)" in dataset_line(tmp_path / "gone")

@@ -94,8 +94,10 @@ def dataset_line(folder: Path) -> str:
     if not info_path.is_file():
         return f"{folder} (no longer on this machine)"
     info = json.loads(info_path.read_text(encoding="utf-8"))
+    tilt = (info.get("camera") or {}).get("tilt_deg")
+    tilt = "" if tilt is None else f", camera tilt {tilt:g} deg"
     return (f"`{info.get('command', '?')}` ({info.get('written', info.get('count'))} images, seed "
-            f"{info.get('seed')}; the 12 evaluation cars are never in it)")
+            f"{info.get('seed')}{tilt}; the 12 evaluation cars are never in it)")
 
 
 def results_section(title: str, path: Path, keys: tuple[str, ...]) -> list[str]:
