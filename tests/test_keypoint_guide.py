@@ -155,16 +155,21 @@ def test_moving_away_or_far_or_without_a_floor_is_untouched():
 
 def test_part_ibvs_chasing_a_mask_that_stays_too_small_stops_at_the_floor():
     b = Bench(doubles=Approaching(), part_ibvs=dict(min_depth_m=3.0))
+    approach_stops_at_the_floor(b, 3.0)
+
+
+def approach_stops_at_the_floor(b: Bench, floor_m: float) -> None:
+    """In Part-IBVS on a mask far below A* (the servo keeps asking to approach), the part's depth
+    never goes under ``floor_m`` and does come close to it."""
     b.run_to_state("PART_IBVS")
     part = b.mission.part
-    b.part_area_pct = 0.2  # seen, but far below A*: the servo keeps asking to approach
-    assert depth_m(b, part) > 3.5
+    b.part_area_pct = 0.2
+    assert depth_m(b, part) > floor_m + 0.5
     for _ in range(int(15.0 / b.dt_s)):
-        out = b.tick()
-        if out.state != "PART_IBVS":
+        if b.tick().state != "PART_IBVS":
             break
-        assert depth_m(b, part) > 3.0 - 0.05
-    assert depth_m(b, part) < 3.2  # it did close in, up to the floor
+        assert depth_m(b, part) > floor_m - 0.05
+    assert depth_m(b, part) < floor_m + 0.2  # it did close in, up to the floor
 
 
 def test_a_part_of_the_plan_with_its_own_floor_stops_there():
@@ -172,14 +177,7 @@ def test_a_part_of_the_plan_with_its_own_floor_stops_there():
     sides = tuple(dataclasses.replace(s, parts=tuple(dataclasses.replace(p, min_depth_m=3.0) for p in s.parts))
                   for s in plan.sides)
     b = Bench(plan=dataclasses.replace(plan, sides=sides), doubles=Approaching(), part_ibvs=dict(min_depth_m=0.35))
-    b.run_to_state("PART_IBVS")
-    part = b.mission.part
-    b.part_area_pct = 0.2  # seen, far below A*: the servo keeps asking to approach
-    for _ in range(int(15.0 / b.dt_s)):
-        if b.tick().state != "PART_IBVS":
-            break
-        assert depth_m(b, part) > 3.0 - 0.05
-    assert depth_m(b, part) < 3.2
+    approach_stops_at_the_floor(b, 3.0)
 
 
 def test_a_guided_approach_is_slower_than_the_servo_asks():
