@@ -65,7 +65,11 @@ def train(cfg: TrainConfig) -> dict:
     """Train the network ``cfg`` names; returns the last epoch's summary (on every rank)."""
     world = dist.start(cfg.device)
     try:
-        return _train(cfg, world)
+        summary = _train(cfg, world)
+        # Every rank done (rank 0 writes the checkpoints last) before the group is torn down: a rank
+        # destroying the gloo group while another still worked aborted it once ("terminate called").
+        dist.barrier(world)
+        return summary
     finally:
         dist.stop(world)
 
