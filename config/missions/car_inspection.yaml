@@ -10,11 +10,13 @@ template_file: templates/car_template.yaml
 # min_depth_m: the part's own Part-IBVS depth floor (else part_ibvs.min_depth_m). A mirror's keypoint
 # is its housing's centre, up to 0.1 m inboard of its outer end: 0.45 m keeps >= ~0.17 m between
 # the drone's sphere and the widest housing; the oracle's mirror captures come at 0.51-0.68 m.
+# Headlights 0.45 too: with the camera tilted 20 deg a headlight is centred from above the bumper,
+# whose edge the sphere then nears; the oracle's headlight captures come at 0.52-0.84 m (both tilts).
 sides:
   - name: front
     parts:
-      - {name: headlight_l, area_pct: 2.0}
-      - {name: headlight_r, area_pct: 2.0}
+      - {name: headlight_l, area_pct: 2.0, min_depth_m: 0.45}
+      - {name: headlight_r, area_pct: 2.0, min_depth_m: 0.45}
   - name: left
     parts:
       - {name: wheel_lf, area_pct: 10.0}
