@@ -142,12 +142,20 @@ class MavsdkLink:
         self.cache.update(pose=PoseNed(pose.north_m, pose.east_m, pose.down_m, math.radians(e.yaw_deg)))
 
     def _on_distance(self, ds) -> None:
-        """A downward rangefinder's reading (MAVSDK gives PITCH_270 as pitch -90 deg); others are ignored."""
-        if abs((ds.orientation.pitch_deg + 90.0 + 180.0) % 360.0 - 180.0) > 1.0:
+        """A rangefinder's reading: downward (MAVSDK gives PITCH_270 as pitch -90 deg) or forward (ROTATION_NONE:
+        roll, pitch and yaw 0); other orientations are ignored."""
+        o = ds.orientation
+        down = _near_deg(o.pitch_deg, -90.0)
+        forward = _near_deg(o.roll_deg, 0.0) and _near_deg(o.pitch_deg, 0.0) and _near_deg(o.yaw_deg, 0.0)
+        if not (down or forward):
             return
         d, lo, hi = ds.current_distance_m, ds.minimum_distance_m, ds.maximum_distance_m
         ok = math.isfinite(d) and not (math.isfinite(lo) and d < lo) and not (math.isfinite(hi) and d > hi)
-        self.cache.update(range_down_m=float(d) if ok else math.nan, range_stamp_s=time.monotonic())
+        value, now = float(d) if ok else math.nan, time.monotonic()
+        if down:
+            self.cache.update(range_down_m=value, range_stamp_s=now)
+        else:
+            self.cache.update(range_forward_m=value, range_forward_stamp_s=now)
 
     def _on_status_text(self, st) -> None:
         self.status_texts.append((time.monotonic(), st.text))
@@ -240,6 +248,10 @@ class MavsdkLink:
                 await asyncio.wait_for(self._status_arrived.wait(), left)
             except TimeoutError:
                 pass
+
+
+def _near_deg(angle_deg: float, target_deg: float, tol_deg: float = 1.0) -> bool:
+    return math.isfinite(angle_deg) and abs((angle_deg - target_deg + 180.0) % 360.0 - 180.0) <= tol_deg
 
 
 async def _consume(gen, handle) -> None:

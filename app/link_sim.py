@@ -126,7 +126,8 @@ class SimLink:
                                 armed=bool(t.armed), in_air=in_air, landed=t.landed_state == LandedState.ON_GROUND,
                                 flight_mode=_MODES.get(t.mode, LinkFlightMode.OTHER),
                                 battery_pct=float(t.battery_remaining_pct), link_alive=self._connected,
-                                range_down_m=float(t.range_down_m), range_stamp_s=float(t.time_s))
+                                range_down_m=float(t.range_down_m), range_stamp_s=float(t.time_s),
+                                range_forward_m=float(t.range_forward_m), range_forward_stamp_s=float(t.time_s))
 
     async def close(self) -> None:
         self._setpoint, self._next_resend_s = None, math.inf

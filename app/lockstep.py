@@ -314,7 +314,8 @@ class _Flight:
         height = self.range_height.update(tel.range_down_m, tel.landed_state == LandedState.ON_GROUND and not tel.armed)
         if cmd is not None:
             cmd, reasons = self.safety.apply(cmd, pose, self._hull(out.hull_world_m), self.dt_s,
-                                             home_down_m=float(tel.home_position_m[2]), height_m=height)
+                                             home_down_m=float(tel.home_position_m[2]), height_m=height,
+                                             range_ahead_m=tel.range_forward_m)
         if tuple(r.split(":")[0] for r in reasons) != self.last_reasons:  # rate-limited to changes
             self.last_reasons = tuple(r.split(":")[0] for r in reasons)
             self.log.event({"t_s": now, "kind": "safety", "source": "runner", "reasons": reasons})
@@ -328,7 +329,7 @@ class _Flight:
         truth = self.world.vehicle.truth()
         truth_ned = PoseNed(*truth.position_m, yaw_of(truth.R_world_body))
         # the same line as the real-time runner's, with what the mission was given (for replay)
-        self.log.tick(tick_record(now, out, pose, cmd, reasons, truth_ned, clearance, obs, height))
+        self.log.tick(tick_record(now, out, pose, cmd, reasons, truth_ned, clearance, obs, height, tel.range_forward_m))
         return out
 
     def _hull(self, hull_world_m):

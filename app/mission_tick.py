@@ -44,14 +44,17 @@ def build_observation(time_s: float, tel: VehicleTelemetry, detections=None, pos
 
 
 def safe_command(safety: SafetyFilter, out: MissionOutput, pose: PoseNed, dt_s: float,
-                 home_down_m: float = 0.0, height_m: float | None = None) -> tuple[VelocityBodyFrd | None, list[str]]:
+                 home_down_m: float = 0.0, height_m: float | None = None,
+                 range_ahead_m: float | None = None) -> tuple[VelocityBodyFrd | None, list[str]]:
     """(filtered command or None when the mission does not command, safety reasons); ``height_m``: the
-    rangefinder's height above home for the altitude floor (control/range_height.py), None: odometry."""
+    rangefinder's height above home for the altitude floor (control/range_height.py), None: odometry;
+    ``range_ahead_m``: the forward rangefinder's reading (None / NaN: none)."""
     if out.command is None:
         return None, []
     if not pose.position_m.size or not np.all(np.isfinite(pose.position_m)):
         return VelocityBodyFrd.zero(), ["no_position: odometry unknown, hover"]
-    return safety.apply(out.command, pose, out.hull_world_m, dt_s, home_down_m=home_down_m, height_m=height_m)
+    return safety.apply(out.command, pose, out.hull_world_m, dt_s, home_down_m=home_down_m, height_m=height_m,
+                        range_ahead_m=range_ahead_m)
 
 
 class ReasonLog:
@@ -140,18 +143,21 @@ def _pose_list(pose: PoseNed | None):
 
 def tick_record(t_s: float, out: MissionOutput, pose: PoseNed, cmd: VelocityBodyFrd | None, reasons: list[str],
                 truth_ned: PoseNed | None = None, clearance_m: float | None = None,
-                obs: Observation | None = None, height_m: float | None = None) -> dict:
+                obs: Observation | None = None, height_m: float | None = None,
+                range_ahead_m: float | None = None) -> dict:
     """One ``ticks.jsonl`` line (the run-folder contract). With ``obs``, also what the mission was
     given (``frame_index``, ``frame_stamp_s`` on the runner's clock, ``pose_at_capture``,
     ``vehicle``), so that app/replay.py replays a real-time run exactly. ``height_m``: the
-    rangefinder's height above home that the altitude floor used (``range_height_m``; null: none)."""
+    rangefinder's height above home that the altitude floor used (``range_height_m``; null: none);
+    ``range_ahead_m``: the forward rangefinder's reading the filter was given (null: none)."""
     raw = out.command
     record = {"t_s": t_s, "state": out.state, "part": out.part, "pose_ned": _pose_list(pose),
               "truth_ned": _pose_list(truth_ned),
               "cmd": None if cmd is None else cmd.as_array().tolist(),
               "cmd_raw": None if raw is None else raw.as_array().tolist(),
               "feature_error": out.feature_error, "clearance_m": clearance_m, "safety": list(reasons),
-              "range_height_m": height_m}
+              "range_height_m": height_m,
+              "range_ahead_m": range_ahead_m if range_ahead_m is not None and math.isfinite(range_ahead_m) else None}
     if obs is not None:
         d = obs.detections
         record.update(frame_index=None if d is None else int(d.frame_index),

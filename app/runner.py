@@ -269,7 +269,9 @@ class RealtimeRunner:
             self.time_per_state[self.last_out.state] = self.time_per_state.get(self.last_out.state, 0.0) + dt_s
         self.last_out = out
         height = self.range_height.update(tel.fresh_range_m, at_rest=tel.landed and not tel.armed)
-        cmd, reasons = safe_command(self.safety, out, tel.pose, max(dt_s, 1e-3), self.home_down_m or 0.0, height)
+        ahead = tel.fresh_range_forward_m
+        cmd, reasons = safe_command(self.safety, out, tel.pose, max(dt_s, 1e-3), self.home_down_m or 0.0, height,
+                                    ahead)
         self.streamer.set(cmd, now)
         for e in out.events:
             self.event({"t_s": t_obs, **e.as_dict(), "mission_time_s": e.time_s})
@@ -282,7 +284,7 @@ class RealtimeRunner:
         if safety_event is not None:
             self.event(safety_event)
         truth_ned, clearance = self._truth(det)
-        self.run.tick(tick_record(t_obs, out, tel.pose, cmd, reasons, truth_ned, clearance, obs, height))
+        self.run.tick(tick_record(t_obs, out, tel.pose, cmd, reasons, truth_ned, clearance, obs, height, ahead))
         if out.action is not Action.NONE:
             asyncio.get_running_loop().create_task(self._act(out.action))
         speed = float(np.linalg.norm(tel.velocity_ned)) if tel.has_position else 0.0

@@ -77,11 +77,20 @@ class VehicleTelemetry:
     # NaN without one, or when its last reading was out of range.
     range_down_m: float = math.nan
     range_stamp_s: float = math.nan
+    # Forward ranger (DISTANCE_SENSOR facing forward): the nearest surface ahead, as above.
+    range_forward_m: float = math.nan
+    range_forward_stamp_s: float = math.nan
 
     @property
     def fresh_range_m(self) -> float:
         """``range_down_m`` if it is at most ``RANGE_MAX_AGE_S`` older than the position; else NaN."""
         return self.range_down_m if abs(self.stamp_s - self.range_stamp_s) <= RANGE_MAX_AGE_S else math.nan
+
+    @property
+    def fresh_range_forward_m(self) -> float:
+        """``range_forward_m`` if it is at most ``RANGE_MAX_AGE_S`` older than the position; else NaN."""
+        fresh = abs(self.stamp_s - self.range_forward_stamp_s) <= RANGE_MAX_AGE_S
+        return self.range_forward_m if fresh else math.nan
 
     @staticmethod
     def unknown() -> "VehicleTelemetry":

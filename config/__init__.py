@@ -9,8 +9,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from .loader import ConfigError, bounded, from_dict, load_file, read_yaml, replace_from_dict
-from .schema import (AutopilotConfig, BatteryConfig, CameraConfig, DroneConfig, MavlinkConfig,
-                     OdometryConfig, RangefinderConfig, SimConfig, VideoConfig, WorldConfig)
+from .schema import (AutopilotConfig, BatteryConfig, CameraConfig, DroneConfig, ForwardRangefinderConfig,
+                     MavlinkConfig, OdometryConfig, RangefinderConfig, SimConfig, VideoConfig, WorldConfig)
 
 CONFIG_DIR = Path(__file__).resolve().parent
 
@@ -27,6 +27,7 @@ def load_sim_config(path: str | Path | None = None) -> SimConfig:
 
 __all__ = [
     "AutopilotConfig", "BatteryConfig", "CONFIG_DIR", "CameraConfig", "ConfigError", "DroneConfig",
-    "MavlinkConfig", "OdometryConfig", "RangefinderConfig", "SimConfig", "VideoConfig", "WorldConfig", "bounded",
+    "ForwardRangefinderConfig", "MavlinkConfig", "OdometryConfig", "RangefinderConfig", "SimConfig", "VideoConfig",
+    "WorldConfig", "bounded",
     "config_path", "from_dict", "load_file", "load_sim_config", "read_yaml", "replace_from_dict",
 ]

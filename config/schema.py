@@ -119,6 +119,30 @@ class RangefinderConfig:
 
 
 @dataclass(frozen=True)
+class ForwardRangefinderConfig:
+    """A forward time-of-flight ranger (a VL53L1X-class sensor: ~4 m, a 27 deg cone) at the body's centre.
+
+    It reports the nearest surface inside a cone of full angle ``fov_deg`` about the body's
+    forward axis (``rays`` x ``rays`` rays over the cone's square, those inside it cast), as its
+    MAVLink DISTANCE_SENSOR (orientation ROTATION_NONE) says; nothing outside ``[min_m, max_m]``.
+    The app keeps the drone's sphere ``min_range_clearance_m`` (control/safety.py) from it: the
+    hull estimate comes from the CNN's keypoints and drifting odometry, this distance from neither.
+    """
+
+    enabled: bool = True
+    min_m: float = bounded(0.04, lo=0.0, hi=10.0)
+    max_m: float = bounded(4.0, lo=0.1, hi=200.0)
+    noise_m: float = bounded(0.01, lo=0.0, hi=1.0)
+    rate_hz: float = bounded(20.0, lo=0.1, hi=1000.0)
+    fov_deg: float = bounded(27.0, lo=0.0, hi=90.0)
+    rays: int = bounded(5, lo=1, hi=31)
+
+    def __post_init__(self):
+        if self.max_m <= self.min_m:
+            raise ValueError(f"rangefinder_forward: max_m ({self.max_m}) must exceed min_m ({self.min_m})")
+
+
+@dataclass(frozen=True)
 class BatteryConfig:
     cells: int = bounded(4, lo=1, hi=14)
     full_cell_v: float = bounded(4.2, lo=1.0, hi=5.0)
@@ -204,6 +228,7 @@ class SimConfig:
     camera: CameraConfig = field(default_factory=CameraConfig)
     odometry: OdometryConfig = field(default_factory=OdometryConfig)
     rangefinder: RangefinderConfig = field(default_factory=RangefinderConfig)
+    rangefinder_forward: ForwardRangefinderConfig = field(default_factory=ForwardRangefinderConfig)
     battery: BatteryConfig = field(default_factory=BatteryConfig)
     autopilot: AutopilotConfig = field(default_factory=AutopilotConfig)
     mavlink: MavlinkConfig = field(default_factory=MavlinkConfig)

@@ -7,6 +7,10 @@ Pure: ``SafetyFilter(cfg).apply(cmd, pose, hull_world_m, dt_s) -> (cmd', reasons
    once past it) and the unit direction ``n`` toward the limit:
    - clearance to the car's hull estimate (``control.hull``): ``s = d_hull - drone_radius_m -
      min_clearance_m`` (clearance of the drone's collision sphere);
+   - range ahead, when a forward rangefinder reads one (``range_ahead_m``, from the body's centre):
+     ``s = range - drone_radius_m - min_range_clearance_m`` toward the level forward axis. The hull
+     estimate is built from the CNN's keypoints and drifting odometry (0.1-0.2 m off at a car's
+     front in CNN flights); a measured range is not;
    - geofence: a horizontal radius around the car's estimated centre, or a NED box;
    - altitude band: height above home in ``[min_height_m, max_height_m]``; the floor uses
      ``height_m`` (a rangefinder's, control/range_height.py) when given, else odometry.
@@ -41,6 +45,9 @@ class SafetyConfig:
     # the odometry position) to the car's hull estimate; with radius 0, from the drone's centre.
     min_clearance_m: float = bounded(1.0, lo=0.0, hi=20.0)
     drone_radius_m: float = bounded(0.0, lo=0.0, hi=5.0)
+    # Minimum clearance from the sphere to the surface a forward rangefinder measures (apply's
+    # ``range_ahead_m``): a last line under the hull's, for when the hull estimate is off.
+    min_range_clearance_m: float = bounded(0.1, lo=0.0, hi=20.0)
     # Within this distance beyond a limit, the speed toward it ramps down to zero.
     slow_zone_m: float = bounded(1.0, lo=0.0, lo_open=True, hi=50.0)
     push_out_m_s: float = bounded(0.2, lo=0.0, hi=5.0)
@@ -79,14 +86,15 @@ class SafetyFilter:
 
     def apply(self, cmd: VelocityBodyFrd, pose: PoseNed, hull_world_m=None, dt_s: float = 0.05,
               fence_center_ned_m=None, home_down_m: float = 0.0,
-              height_m: float | None = None) -> tuple[VelocityBodyFrd, list[str]]:
+              height_m: float | None = None, range_ahead_m: float | None = None) -> tuple[VelocityBodyFrd, list[str]]:
         """The filtered command and the reasons it changed (empty when it passed untouched).
 
         ``hull_world_m``: the hull estimate as world points (M, 3) or a ready
         :class:`ConvexHullDistance` (None: no estimate yet, clearance unchecked).
         ``fence_center_ned_m``: the geofence centre (default: the hull's centroid; without
         either, only a box fence applies). ``home_down_m``: the home's NED down. ``height_m``:
-        height above home measured by a rangefinder (None: the floor uses odometry too).
+        height above home measured by a rangefinder (None: the floor uses odometry too). ``range_ahead_m``:
+        a forward rangefinder's distance from the body's centre to what is ahead (None or NaN: none).
         """
         if dt_s <= 0:
             raise ValueError(f"SafetyFilter.apply: dt_s must be > 0 (got {dt_s})")
@@ -99,7 +107,7 @@ class SafetyFilter:
         if fence_center_ned_m is None and hull is not None:
             fence_center_ned_m = hull.centroid_m
         v_ned = pose.as_pose().R @ v4[:3]
-        for lim in self._constraints(pose, hull, fence_center_ned_m, home_down_m, height_m):
+        for lim in self._constraints(pose, hull, fence_center_ned_m, home_down_m, height_m, range_ahead_m):
             v_ned = self._enforce(lim, v_ned, dt_s, reasons)
         v4 = np.concatenate([pose.as_pose().R.T @ v_ned, v4[3:]])
         v4 = self._speed_limits(v4, reasons, again=True)
@@ -114,7 +122,7 @@ class SafetyFilter:
                            + (" (after push-out)" if again else ""))
         return out
 
-    def _constraints(self, pose: PoseNed, hull, center, home_down_m, height_m=None) -> list[_Limit]:
+    def _constraints(self, pose: PoseNed, hull, center, home_down_m, height_m=None, range_ahead_m=None) -> list[_Limit]:
         cfg, p = self.cfg, pose.position_m
         out = []
         if hull is not None:
@@ -122,6 +130,11 @@ class SafetyFilter:
             d = d - cfg.drone_radius_m  # from the collision sphere
             out.append(_Limit("clearance", d - cfg.min_clearance_m, -n_out,
                               f"{d:.2f} m to the hull (min {cfg.min_clearance_m:.2f} m)"))
+        if range_ahead_m is not None and np.isfinite(range_ahead_m):
+            d = float(range_ahead_m) - cfg.drone_radius_m
+            forward = np.array([np.cos(pose.yaw_rad), np.sin(pose.yaw_rad), 0.0])
+            out.append(_Limit("range_ahead", d - cfg.min_range_clearance_m, forward,
+                              f"{d:.2f} m ahead (rangefinder; min {cfg.min_range_clearance_m:.2f} m)"))
         if cfg.geofence_box_ned_m is not None:
             n0, n1, e0, e1 = cfg.geofence_box_ned_m
             for margin, axis, sign, what in ((p[0] - n0, 0, -1.0, "north_min"), (n1 - p[0], 0, 1.0, "north_max"),

@@ -113,8 +113,8 @@ class MavlinkFace:
         for link in self._links:
             for msg_id in link.schedule.due(now_s):
                 msg = streams.encode(msg_id, link.mav, tel, now_s, self.origin, self.cfg.system_id)
-                if msg is not None:
-                    link.send(msg)
+                for m in (() if msg is None else msg if isinstance(msg, list) else (msg,)):
+                    link.send(m)
                     sent += 1
                 if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
                     self._shown_state = streams.mode_state(tel)
@@ -214,7 +214,7 @@ class MavlinkFace:
         msg = streams.encode(msg_id, link.mav, self.port.telemetry(), now_s, self.origin, self.cfg.system_id)
         if msg is None:
             return unsupported, []
-        return CommandReply(CommandResult.ACCEPTED), [msg]
+        return CommandReply(CommandResult.ACCEPTED), msg if isinstance(msg, list) else [msg]
 
     def _on_set_mode(self, link, addr, msg, now_s):
         """Legacy SET_MODE; PX4 turns it into DO_SET_MODE and acks that command."""

@@ -42,7 +42,7 @@ OFFBOARD_RATES_HZ: dict[int, float] = {
     mavlink.MAVLINK_MSG_ID_SYS_STATUS: 2.0,
     mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
     mavlink.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
-    mavlink.MAVLINK_MSG_ID_DISTANCE_SENSOR: 20.0,  # only with a rangefinder (sitl/rangefinder.py)
+    mavlink.MAVLINK_MSG_ID_DISTANCE_SENSOR: 20.0,  # one per rangefinder fitted (sitl/rangefinder.py)
 }
 GCS_RATES_HZ: dict[int, float] = {
     mavlink.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
@@ -231,14 +231,22 @@ def _battery_status(mav, tel, now_s, origin):
 
 
 def _distance_sensor(mav, tel, now_s, origin):
-    """The downward rangefinder; none without one. Out of range reads max + 1 cm (MAVLink: invalid)."""
-    if tel.range_limits_m is None:
-        return None
-    lo_cm, hi_cm = (int(round(x * 100.0)) for x in tel.range_limits_m)
-    r = float(tel.range_down_m)
-    cur_cm = int(round(r * 100.0)) if math.isfinite(r) else hi_cm + 1
-    return mav.distance_sensor_encode(time_boot_ms(now_s), lo_cm, hi_cm, min(cur_cm, 65534),
-                                      mavlink.MAV_DISTANCE_SENSOR_LASER, 0, mavlink.MAV_SENSOR_ROTATION_PITCH_270, 255)
+    """One DISTANCE_SENSOR per rangefinder fitted (None without any): the downward lidar (id 0,
+    PITCH_270) and the forward ranger (id 1, ROTATION_NONE, with its field of view). Out of range
+    reads max + 1 cm (MAVLink: invalid)."""
+    sensors = ((0, tel.range_down_m, tel.range_limits_m, mavlink.MAV_DISTANCE_SENSOR_LASER,
+                mavlink.MAV_SENSOR_ROTATION_PITCH_270, 0.0),
+               (1, tel.range_forward_m, tel.range_forward_limits_m, mavlink.MAV_DISTANCE_SENSOR_INFRARED,
+                mavlink.MAV_SENSOR_ROTATION_NONE, tel.range_forward_fov_rad))
+    out = []
+    for sensor_id, r, limits, kind, orientation, fov_rad in sensors:
+        if limits is None:
+            continue
+        lo_cm, hi_cm = (int(round(x * 100.0)) for x in limits)
+        cur_cm = int(round(float(r) * 100.0)) if math.isfinite(r) else hi_cm + 1
+        out.append(mav.distance_sensor_encode(time_boot_ms(now_s), lo_cm, hi_cm, min(cur_cm, 65534), kind,
+                                              sensor_id, orientation, 255, fov_rad, fov_rad))
+    return out or None
 
 
 def _home_position(mav, tel, now_s, origin):
@@ -291,7 +299,8 @@ ENCODERS = {
 
 
 def encode(msg_id: int, mav, tel: Telemetry, now_s: float, origin: GeoOrigin, system_id: int = 1):
-    """The message ``msg_id`` for the current telemetry, or None if this face cannot produce it."""
+    """The message ``msg_id`` for the current telemetry (a list of them where several instances exist,
+    e.g. one DISTANCE_SENSOR per rangefinder), or None if this face cannot produce it."""
     if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
         return heartbeat(mav, tel)
     if msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:

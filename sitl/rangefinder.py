@@ -1,12 +1,13 @@
-"""The simulated downward rangefinder: a ray from the body's centre along its down axis.
+"""The simulated rangefinders: rays from the body's centre, along a body axis or over a cone about it.
 
 ``Rangefinder.sample(now_s, state_of)`` gives the newest reading, taken every ``1 / rate_hz``
-seconds; ``read(state)`` takes one now: it casts the ray through the MuJoCo scene (``mujoco.mj_ray``, the
-drone's own body excluded) and returns the distance to the first surface, the ground or the
-car, plus Gaussian noise; NaN outside ``[min_m, max_m]`` (what a real lidar reports as
-"no reading"). The range is the slant range along the tilted body axis, as a body-fixed
-sensor measures it; at the tilts of an inspection flight (< 10 deg) it is within 1.5 % of
-the vertical distance.
+seconds; ``read(state)`` takes one now: it casts the rays through the MuJoCo scene (``mujoco.mj_ray``,
+the drone's own body excluded) and returns the distance to the nearest surface hit, the ground or
+the car, plus Gaussian noise; NaN outside ``[min_m, max_m]`` (what a real sensor reports as
+"no reading"). Two are fitted (sitl/vehicle.py): the downward lidar (one ray along the body's
+down axis: the slant range, within 1.5 % of the vertical distance at an inspection flight's
+< 10 deg tilts) and the forward time-of-flight ranger (a cone of rays about the body's forward
+axis, its nearest hit: a VL53L1X-class sensor reports the nearest target in its field of view).
 """
 
 from __future__ import annotations
@@ -16,19 +17,40 @@ import math
 import mujoco
 import numpy as np
 
-from config import RangefinderConfig
-
 from .types import VehicleState
 
 R_ENU_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 
 
-class Rangefinder:
-    """Reads the distance below the drone in ``model``/``data``, excluding body ``body_id``."""
+DOWN_BODY = (0.0, 0.0, 1.0)
+FORWARD_BODY = (1.0, 0.0, 0.0)
 
-    def __init__(self, cfg: RangefinderConfig, model: mujoco.MjModel, data: mujoco.MjData, body_id: int,
-                 rng: np.random.Generator):
+
+def cone_directions(axis_body, fov_deg: float = 0.0, rays: int = 1) -> np.ndarray:
+    """Unit body-frame ray directions (N, 3): a ``rays`` x ``rays`` grid over the square that holds the
+    cone of full angle ``fov_deg`` about ``axis_body`` (in the tangent plane at unit distance), those
+    inside the cone; the axis alone for ``fov_deg`` 0 or one ray."""
+    a = np.asarray(axis_body, float) / np.linalg.norm(axis_body)
+    if fov_deg <= 0 or rays <= 1:
+        return a[None]
+    e1 = np.cross(a, [0.0, 0.0, 1.0] if abs(a[2]) < 0.9 else [1.0, 0.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(a, e1)
+    r = np.tan(np.radians(fov_deg) / 2.0)
+    grid = np.linspace(-r, r, rays)
+    uv = np.array([(u, v) for u in grid for v in grid if u * u + v * v <= r * r * (1 + 1e-9)])
+    d = a[None] + uv[:, :1] * e1[None] + uv[:, 1:] * e2[None]
+    return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+class Rangefinder:
+    """Reads the distance from the drone's centre along ``directions_body`` (unit rows, body FRD; default:
+    down) in ``model``/``data``, excluding body ``body_id``: the nearest hit of any ray."""
+
+    def __init__(self, cfg, model: mujoco.MjModel, data: mujoco.MjData, body_id: int,
+                 rng: np.random.Generator, directions_body=None):
         self.cfg, self.model, self.data, self.body_id, self.rng = cfg, model, data, int(body_id), rng
+        self.directions_body = cone_directions(DOWN_BODY) if directions_body is None else np.asarray(directions_body, float)
         self._geom = np.zeros(1, np.int32)
         self._last: tuple[float, float] | None = None  # (time_s, reading)
 
@@ -45,12 +67,15 @@ class Rangefinder:
         return self._last[1]
 
     def true_range_m(self, state: VehicleState) -> float:
-        """Noise-free distance along the body's down axis to the first surface; inf when none."""
+        """Noise-free distance along the nearest of the rays to a surface; inf when none hits."""
         start = R_ENU_NED @ np.asarray(state.position_m, float)
-        down = R_ENU_NED @ (np.asarray(state.R_world_body, float) @ np.array([0.0, 0.0, 1.0]))
-        d = mujoco.mj_ray(self.model, self.data, start, down / np.linalg.norm(down), None, 1, self.body_id,
-                          self._geom)
-        return math.inf if d < 0 else float(d)
+        dirs = (R_ENU_NED @ np.asarray(state.R_world_body, float) @ self.directions_body.T).T
+        best = math.inf
+        for ray in dirs:
+            d = mujoco.mj_ray(self.model, self.data, start, ray / np.linalg.norm(ray), None, 1, self.body_id,
+                              self._geom)
+            best = d if 0 <= d < best else best
+        return float(best)
 
     def read(self, state: VehicleState) -> float:
         """One noisy reading in metres, NaN when disabled or out of range."""

@@ -22,7 +22,7 @@ from .battery import Battery
 from .odometry import Odometry, OdometryEstimate
 from .px4_control import CascadeController, ControlTarget
 from .quadrotor import QuadrotorBody, collisions, minimal_world_mjcf
-from .rangefinder import Rangefinder
+from .rangefinder import FORWARD_BODY, Rangefinder, cone_directions
 from .types import (CommandReply, FlightMode, OffboardSetpoint, SimEvent, Telemetry, VehicleState)
 
 
@@ -40,6 +40,9 @@ class SimVehicle:
         self.battery = Battery(sim_cfg.battery)
         # Its own stream (spawn leaves rng's state alone: odometry noise stays what it was without it).
         self.rangefinder = Rangefinder(sim_cfg.rangefinder, model, data, self.body.body_id, rng.spawn(1)[0])
+        fwd = sim_cfg.rangefinder_forward
+        self.rangefinder_forward = Rangefinder(fwd, model, data, self.body.body_id, rng.spawn(1)[0],
+                                               cone_directions(FORWARD_BODY, fwd.fov_deg, fwd.rays))
         w = sim_cfg.world
         self.control_dt_s = w.control_dt_s
         self.physics_steps = round(w.control_dt_s / w.physics_dt_s)
@@ -104,7 +107,10 @@ class SimVehicle:
                          battery_voltage_v=bat.voltage_v, battery_remaining_pct=bat.remaining_pct,
                          battery_current_a=bat.current_a, home_position_m=home,
                          range_down_m=self.rangefinder.sample(self.time_s, self.body.state),
-                         range_limits_m=self.rangefinder.limits_m)
+                         range_limits_m=self.rangefinder.limits_m,
+                         range_forward_m=self.rangefinder_forward.sample(self.time_s, self.body.state),
+                         range_forward_limits_m=self.rangefinder_forward.limits_m,
+                         range_forward_fov_rad=float(np.radians(self.cfg.rangefinder_forward.fov_deg)))
 
     # --- AutopilotPort commands ----------------------------------------------------------
 

@@ -85,7 +85,10 @@ async def contract(link, gate: GatedPort) -> dict:
     t = link.telemetry()
     r["connected"] = (t.link_alive, t.armed, t.landed)
     assert await link.wait_for(lambda t: math.isfinite(t.fresh_range_m), 3.0)  # the downward rangefinder
+    # and the forward ranger, a second DISTANCE_SENSOR instance: MAVSDK hands both to the one subscription
+    assert await link.wait_for(lambda t: math.isfinite(t.fresh_range_forward_m), 3.0)
     r["range_on_ground"] = link.telemetry().fresh_range_m
+    r["range_forward_on_ground"] = link.telemetry().fresh_range_forward_m
     with pytest.raises(CommandDenied) as denied:
         await link.return_to_launch()  # no home before arming
     r["rtl_denied"] = str(denied.value)
@@ -154,6 +157,8 @@ def test_link_contract(run, caplog):
     assert r["reached_altitude"] and r["in_air"]
     # DISTANCE_SENSOR (PITCH_270) through the link: 0.3 m (the body's centre) on the ground, + the height in the air
     assert r["range_on_ground"] == pytest.approx(0.3, abs=0.05)
+    # its cone's lowest ray (13.5 deg down) meets the ground 0.3 m below the sensor
+    assert r["range_forward_on_ground"] == pytest.approx(0.3 / math.sin(math.radians(13.5)), abs=0.1)
     rng, alt = r["range_in_air"]
     assert rng == pytest.approx(alt + 0.3, abs=0.15), r["range_in_air"]
     assert "Return denied: no home position" in r["rtl_denied"]  # the autopilot's own reason

@@ -137,8 +137,16 @@ def test_telemetry_encoders_round_trip():
     ds_id = mavlink.MAVLINK_MSG_ID_DISTANCE_SENSOR
     assert streams.encode(ds_id, mav, tel, 0.0, origin) is None  # no rangefinder, no message
     ranged = type(tel)(**{**tel.__dict__, "range_down_m": 1.234, "range_limits_m": (0.05, 8.0)})
-    ds = _roundtrip(streams.encode(ds_id, mav, ranged, 1.5, origin))
+    [ds] = [_roundtrip(m) for m in streams.encode(ds_id, mav, ranged, 1.5, origin)]
     assert (ds.current_distance, ds.min_distance, ds.max_distance) == (123, 5, 800)
-    assert ds.orientation == mavlink.MAV_SENSOR_ROTATION_PITCH_270 and ds.time_boot_ms == 1500
+    assert ds.orientation == mavlink.MAV_SENSOR_ROTATION_PITCH_270 and ds.time_boot_ms == 1500 and ds.id == 0
     out = type(tel)(**{**ranged.__dict__, "range_down_m": float("nan")})
-    assert _roundtrip(streams.encode(ds_id, mav, out, 0.0, origin)).current_distance == 801  # > max: invalid
+    assert _roundtrip(streams.encode(ds_id, mav, out, 0.0, origin)[0]).current_distance == 801  # > max: invalid
+    # with the forward ranger too: a second instance, facing forward, with its cone
+    both = type(tel)(**{**ranged.__dict__, "range_forward_m": 0.567, "range_forward_limits_m": (0.04, 4.0),
+                        "range_forward_fov_rad": 0.47})
+    down, fwd = (_roundtrip(m) for m in streams.encode(ds_id, mav, both, 1.5, origin))
+    assert down.orientation == mavlink.MAV_SENSOR_ROTATION_PITCH_270 and down.current_distance == 123
+    assert (fwd.id, fwd.orientation, fwd.current_distance, fwd.min_distance, fwd.max_distance) == (
+        1, mavlink.MAV_SENSOR_ROTATION_NONE, 57, 4, 400)
+    assert fwd.horizontal_fov == pytest.approx(0.47) and fwd.vertical_fov == pytest.approx(0.47)

@@ -135,6 +135,27 @@ def test_the_floor_follows_a_rangefinder_height_and_odometry_without_one():
         assert cmd.down_m_s < 0 and reasons[0].startswith("altitude_min: height 0.40 m (min")
 
 
+def test_a_forward_range_stops_the_approach_the_hull_estimate_allows():
+    cfg = SafetyConfig(min_clearance_m=0.25, drone_radius_m=0.3, min_range_clearance_m=0.1, slow_zone_m=1.0)
+    filt, yaw = SafetyFilter(cfg), np.radians(30.0)
+    pose = PoseNed(0.0, 0.0, -1.0, yaw)  # facing 30 deg east of north, nothing in the hull estimate
+    ahead = VelocityBodyFrd(0.5, 0.2, 0.0, 0.0)
+    cmd, reasons = filt.apply(ahead, pose, None, DT_S, range_ahead_m=0.9)  # 0.5 m beyond the 0.4 m limit
+    assert cmd.forward_m_s == pytest.approx(0.5) and not reasons  # the slow zone allows 0.5 m/s there
+    cmd, reasons = filt.apply(ahead, pose, None, DT_S, range_ahead_m=0.6)
+    assert cmd.forward_m_s == pytest.approx(0.2) and cmd.right_m_s == pytest.approx(0.2)  # only forward is capped
+    assert reasons == ["range_ahead: 0.30 m ahead (rangefinder; min 0.10 m): speed toward it 0.50 m/s capped at 0.20 m/s"]
+    # past it: the approach goes and the drone backs off, sideways motion kept
+    cmd, reasons = filt.apply(ahead, pose, None, DT_S, range_ahead_m=0.35)
+    assert cmd.forward_m_s == pytest.approx(-cfg.push_out_m_s) and cmd.right_m_s == pytest.approx(0.2)
+    assert reasons[0].startswith("range_ahead: 0.05 m ahead") and "pushing out" in reasons[0]
+    # backing away and no reading (None, NaN: out of range or no sensor) are left alone
+    away = VelocityBodyFrd(-0.3, 0.0, 0.0, 0.0)
+    for cmd_in, r in ((away, 0.5), (ahead, None), (ahead, float("nan"))):
+        cmd, reasons = filt.apply(cmd_in, pose, None, DT_S, range_ahead_m=r)
+        assert np.allclose(cmd.as_array(), cmd_in.as_array()) and not reasons
+
+
 def test_range_height_is_the_range_above_the_disarmed_reading_at_home():
     from control.range_height import RangeHeight
 

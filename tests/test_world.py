@@ -118,3 +118,53 @@ def test_the_rangefinder_leaves_the_odometry_noise_as_it_was(cfg):
         fly_to_hover(w, 3.0)
     assert np.array_equal(a.port.telemetry().position_m, b.port.telemetry().position_m)
     assert np.isnan(b.port.telemetry().range_down_m) and b.port.telemetry().range_limits_m is None
+
+
+def test_the_forward_ranger_sees_the_car_ahead_in_its_cone_and_not_behind(cfg):
+    from dataclasses import replace as dc_replace
+
+    from sitl.rangefinder import FORWARD_BODY, Rangefinder, cone_directions
+
+    world = SimWorld(cfg, "sedan", (-7.0, 0.0, 0.0), seed=1)
+    rf, state = world.vehicle.rangefinder_forward, world.vehicle.truth()
+    assert len(rf.directions_body) == 13  # a 5 x 5 grid over the cone's square, the 13 inside the cone
+    # on the ground the cone's lowest ray (half its 27 deg down) meets the ground
+    assert world.port.telemetry().range_forward_m == pytest.approx(0.3 / np.sin(np.radians(13.5)), abs=0.05)
+    assert world.port.telemetry().range_forward_limits_m == (cfg.rangefinder_forward.min_m, cfg.rangefinder_forward.max_m)
+    at = dc_replace(state, position_m=np.array([-3.0, 0.0, -0.8]))  # bumper height, the car ahead (north)
+    assert 0.5 < rf.true_range_m(at) < 1.0  # the sedan's rear, ~0.7 m ahead
+    # 1.8 m up the beam passes over the car, the cone's lower rays meet its rear window
+    beam = Rangefinder(cfg.rangefinder_forward, world.model, world.data, world.vehicle.body.body_id,
+                       np.random.default_rng(0), cone_directions(FORWARD_BODY))
+    high = dc_replace(at, position_m=np.array([-3.0, 0.0, -1.8]))
+    assert 1.5 < rf.true_range_m(high) < 2.5 and beam.true_range_m(high) > 4.0
+    # facing away (yaw 180 deg): nothing within its 4 m
+    assert np.isnan(rf.read(dc_replace(high, R_world_body=np.diag([-1.0, -1.0, 1.0]))))
+
+
+def test_the_forward_range_stops_a_drone_the_hull_estimate_would_let_hit_the_car(cfg):
+    """No hull estimate at all (as if the CNN's put the car a metre further): the range alone keeps the sphere
+    off the car while the command flies straight at its rear at bumper height."""
+    from app.lockstep import pose_of, velocity_setpoint
+    from control.safety import SafetyConfig, SafetyFilter
+    from control.types import VelocityBodyFrd
+
+    world = SimWorld(cfg, "sedan", (-5.0, 0.0, 0.0), seed=2)
+    port, dt_s = world.port, 0.05
+    fly_to_hover(world, 6.0)
+    safety = SafetyFilter(SafetyConfig(drone_radius_m=cfg.drone.radius_m, min_range_clearance_m=0.1, min_height_m=0.2))
+    clearance, reasons_seen = np.inf, set()
+    for i in range(int(16.0 / dt_s)):
+        tel = port.telemetry()
+        low = tel.position_m[2] > -0.4  # 0.4 m above home, 0.7 m up: the rear face is ahead, not below
+        want = VelocityBodyFrd(0.5, 0.0, 0.0, 0.0) if low else VelocityBodyFrd(0.0, 0.0, 0.5, 0.0)
+        cmd, reasons = safety.apply(want, pose_of(tel), None, dt_s, range_ahead_m=tel.range_forward_m)
+        reasons_seen |= {r.split(":")[0] for r in reasons}
+        port.offboard_setpoint(world.time_s, velocity_setpoint(cmd))
+        if i == 0:
+            assert port.set_mode(world.time_s, FlightMode.OFFBOARD).ok
+        world.advance_to(world.time_s + dt_s)
+        clearance = min(clearance, world.clearance_m())
+    assert world.collision_count == 0 and "range_ahead" in reasons_seen
+    assert 0.03 < clearance and world.clearance_m() < 0.35  # near its 0.1 m, and it got there
+    assert np.linalg.norm(world.vehicle.truth().velocity_m_s) < 0.1  # stopped, not pushed about
