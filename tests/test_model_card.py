@@ -53,3 +53,19 @@ def test_a_data_line_gives_the_command_the_seed_and_the_camera_tilt(tmp_path):
     line = dataset_line(tmp_path)
     assert line.startswith("`mavinspect dataset synth --count 10 --seed 4` (10 images, seed 4, camera tilt 20 deg;")
     assert "(no longer on this machine)" in dataset_line(tmp_path / "gone")
+    held_out = dataset_line(tmp_path, held_out=True)  # an evaluation set: its cars are the evaluation cars
+    assert held_out.endswith("camera tilt 20 deg)") and "never in it" not in held_out
+
+
+def test_a_result_names_the_camera_tilt_its_data_was_rendered_with(tmp_path):
+    from perception.train.card import results_section
+
+    data = tmp_path / "eval_cars"
+    data.mkdir()
+    (data / "dataset.json").write_text(json.dumps({"command": "mavinspect dataset synth --seed 101", "written": 3,
+                                                   "seed": 101, "camera": {"tilt_deg": 20.0}}))
+    result = tmp_path / "eval.json"
+    result.write_text(json.dumps({"data": str(data), "pck": 0.96789}))
+    lines = results_section("held-out evaluation", result, ("data", "pck"))
+    assert "- rendered by: `mavinspect dataset synth --seed 101` (3 images, seed 101, camera tilt 20 deg)" in lines
+    assert "- pck: 0.9679" in lines

@@ -89,15 +89,18 @@ def held_out_line(meta: dict) -> str:
     return ", ".join(f"{k} {v:.3f}" for k, v in shown.items()) or "(no metrics recorded)"
 
 
-def dataset_line(folder: Path) -> str:
+def dataset_line(folder: Path, held_out: bool = False) -> str:
+    """A data set's command, size, seed and camera tilt, from its ``dataset.json``; a training set's line says the
+    evaluation cars are not in it, a held-out set's (``held_out``) says nothing of them."""
     info_path = folder / "dataset.json"
     if not info_path.is_file():
         return f"{folder} (no longer on this machine)"
     info = json.loads(info_path.read_text(encoding="utf-8"))
     tilt = (info.get("camera") or {}).get("tilt_deg")
     tilt = "" if tilt is None else f", camera tilt {tilt:g} deg"
+    cars = "" if held_out else "; the 12 evaluation cars are never in it"
     return (f"`{info.get('command', '?')}` ({info.get('written', info.get('count'))} images, seed "
-            f"{info.get('seed')}{tilt}; the 12 evaluation cars are never in it)")
+            f"{info.get('seed')}{tilt}{cars})")
 
 
 def results_section(title: str, path: Path, keys: tuple[str, ...]) -> list[str]:
@@ -108,6 +111,8 @@ def results_section(title: str, path: Path, keys: tuple[str, ...]) -> list[str]:
     for key in keys:
         if key in result:
             lines.append(f"- {key}: {json.dumps(_rounded(result[key]), default=str)}")
+        if key == "data" and result.get("data"):
+            lines.append(f"- rendered by: {dataset_line(Path(result['data']), held_out=True)}")
     return lines + [""]
 
 
