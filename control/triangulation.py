@@ -121,16 +121,18 @@ def triangulate_views(camera: PinholeCamera, T_world_cams: Sequence[Pose], uv,
         raise ValueError(f"triangulate_views: uv {uv.shape} must be ({len(T_world_cams)}, 2), one row per view")
     x = normalised_points(camera, uv)
     T_cw = [T.inverse() for T in T_world_cams]
+    R = np.array([T.R for T in T_cw]).reshape(-1, 3, 3)  # once: the drop loop below re-solves up to V - 2 times
+    t = np.array([T.t for T in T_cw]).reshape(-1, 3)
     used = np.isfinite(x).all(axis=1)
     X = np.full(3, np.nan)
     while used.sum() >= 2:
-        X = _solve_views([T_cw[i] for i in np.flatnonzero(used)], x[used])
-        reproj, depth = _view_errors(camera, T_cw, X, uv)
+        X = _solve_views(R[used], t[used], x[used])
+        reproj, depth = _view_errors(camera, R, t, T_cw, X, uv)
         bad = np.where(used, np.where(depth > min_depth_m, np.nan_to_num(reproj, nan=np.inf), np.inf), -1.0)
         if bad.max() <= max_reprojection_px:
             break
         used[int(np.argmax(bad))] = False  # the worst view out, solve again
-    reproj, depth = _view_errors(camera, T_cw, X, uv)
+    reproj, depth = _view_errors(camera, R, t, T_cw, X, uv)
     centres = np.array([T.t for T in T_world_cams]).reshape(-1, 3)[used]
     parallax = _widest_angle_deg(centres, X) if used.sum() >= 2 else 0.0
     ok = bool(used.sum() >= 2 and np.isfinite(X).all() and parallax >= min_parallax_deg)
@@ -138,10 +140,10 @@ def triangulate_views(camera: PinholeCamera, T_world_cams: Sequence[Pose], uv,
                               int(used.sum()))
 
 
-def _solve_views(T_cw: list[Pose], x: np.ndarray) -> np.ndarray:
-    """DLT with two rows per view, then Gauss-Newton on the normalised reprojection error."""
-    R = np.array([T.R for T in T_cw])
-    t = np.array([T.t for T in T_cw])
+def _solve_views(R: np.ndarray, t: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """DLT with two rows per view, then Gauss-Newton on the normalised reprojection error; ``R`` (V, 3, 3),
+    ``t`` (V, 3): the views' world-to-camera rotations and translations. Each step solves the 3x3 normal
+    equations (``lstsq`` only when they are singular: 40 % of a mission step's time went to ``lstsq``)."""
     P = np.concatenate([R, t[:, :, None]], axis=2)  # (V, 3, 4)
     A = np.concatenate([x[:, :1] * P[:, 2] - P[:, 0], x[:, 1:] * P[:, 2] - P[:, 1]])  # (2V, 4)
     A /= np.linalg.norm(A, axis=1, keepdims=True)
@@ -157,17 +159,27 @@ def _solve_views(T_cw: list[Pose], x: np.ndarray) -> np.ndarray:
         d[:, 0, 0] = d[:, 1, 1] = 1 / z
         d[:, :, 2] = -p[:, :2] / z[:, None] ** 2
         J = (d @ R).reshape(-1, 3)
-        step = np.linalg.lstsq(J, r, rcond=None)[0]
+        step = _gauss_newton_step(J, r)
         if not np.isfinite(step).all():
             break
         X = X - step
     return X
 
 
-def _view_errors(camera: PinholeCamera, T_cw: list[Pose], X: np.ndarray, uv: np.ndarray):
+def _gauss_newton_step(J: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """The least-squares ``step`` of ``J step = r`` ((2V, 3) J): the normal equations when well conditioned."""
+    JtJ = J.T @ J
+    scale = np.trace(JtJ) / 3.0
+    with np.errstate(all="ignore"):
+        if np.isfinite(scale) and scale > 0 and np.linalg.det(JtJ) > 1e-12 * scale ** 3:
+            return np.linalg.solve(JtJ, J.T @ r)
+    return np.linalg.lstsq(J, r, rcond=None)[0]
+
+
+def _view_errors(camera: PinholeCamera, R: np.ndarray, t: np.ndarray, T_cw: list[Pose], X: np.ndarray,
+                 uv: np.ndarray):
     """Per-view reprojection error (px) and depth (m) of one point."""
-    R = np.array([T.R for T in T_cw])
-    p = np.einsum("vij,j->vi", R, X) + np.array([T.t for T in T_cw])  # (V, 3) in each camera
+    p = np.einsum("vij,j->vi", R, X) + t  # (V, 3) in each camera
     if np.any(camera.distortion):
         reproj = np.array([_reprojection_px(camera, T, X[None], uv[i:i + 1])[0] for i, T in enumerate(T_cw)])
     else:

@@ -49,6 +49,9 @@ class KeypointTracks:
         self.quality: dict[str, float] = {}
         self.last_frame_index: int | None = None
         self.last_refine_s = -np.inf
+        self._centres: dict[str, np.ndarray] = {}  # (V, 3) camera centres of each keypoint's sightings
+        self._version: dict[str, int] = {}  # bumped whenever a keypoint's sightings change
+        self._solved: dict[str, tuple[int, object]] = {}  # (version, triangulation) of the last solve
 
     def add(self, name: str, uv_px, T_world_cam: Pose, time_s: float) -> bool:
         """Keep the sighting if the camera is ``spacing_m`` from every kept one of ``name``."""
@@ -56,12 +59,29 @@ class KeypointTracks:
         if not np.isfinite(uv).all():
             return False
         kept = self.sightings.setdefault(name, [])
-        if any(np.linalg.norm(T_world_cam.t - s.T_world_cam.t) < self.spacing_m for s in kept):
+        centres = self._centres.get(name, np.empty((0, 3)))
+        t = np.asarray(T_world_cam.t, dtype=float)
+        if len(centres) and np.linalg.norm(centres - t, axis=1).min() < self.spacing_m:
             return False
         kept.append(Sighting(uv, T_world_cam, float(time_s)))
+        centres = np.vstack([centres, t])
         if len(kept) > self.max_views:  # the oldest out: odometry drift makes it the least consistent
             kept.pop(0)
+            centres = centres[1:]
+        self._centres[name] = centres
+        self._version[name] = self._version.get(name, 0) + 1
         return True
+
+    def triangulated(self, name: str, solve: Callable[[list, np.ndarray], object]):
+        """``solve(poses, uv)`` of ``name``'s sightings, solved again only when they changed since the last call
+        (a refine every second re-solved every keypoint: 0.2-0.4 s per mission step, past the real-time
+        runner's 0.3 s command watchdog, though a hovering drone adds no sightings)."""
+        version = self._version.get(name, 0)
+        cached = self._solved.get(name)
+        if cached is None or cached[0] != version:
+            cached = (version, solve(*self.views(name)))
+            self._solved[name] = cached
+        return cached[1]
 
     def add_frame(self, frame_index, names, uv_px, T_world_cam: Pose, time_s: float) -> None:
         """Sightings of one frame's confident keypoints (each frame once)."""
@@ -91,10 +111,9 @@ def refine_points(tracks: KeypointTracks, points_world: dict[str, np.ndarray], c
     """
     out = {}
     for name in points_world:
-        Ts, uv = tracks.views(name)
-        if len(Ts) < min_views:
+        if len(tracks.sightings.get(name, ())) < min_views:
             continue
-        res = triangulate_views(camera, Ts, uv)
+        res = tracks.triangulated(name, lambda poses, px: triangulate_views(camera, poses, px))
         if not res.ok or res.n_views < min_views or res.parallax_deg < min_parallax_deg:
             continue
         q = quality_of(res.parallax_deg, res.n_views)

@@ -64,6 +64,24 @@ def test_tracks_thin_by_camera_motion_keep_the_newest_and_see_each_frame_once():
     assert len(tracks.views("mirror_r")[0]) == 1 and tracks.views("nothing")[1].shape == (0, 2)
 
 
+def test_a_keypoints_views_are_solved_again_only_when_its_sightings_changed():
+    tracks, calls = KeypointTracks(spacing_m=0.5, max_views=2), []
+
+    def solve(poses, uv):
+        calls.append([p.t[0] for p in poses])
+        return len(calls)
+
+    at = [Pose(np.eye(3), np.array([x, 0.0, 0.0])) for x in (0.0, 1.0, 2.0)]
+    tracks.add("wheel_rf", (1.0, 2.0), at[0], 0.0)
+    tracks.add("wheel_rf", (1.0, 2.0), at[1], 0.1)
+    assert tracks.triangulated("wheel_rf", solve) == tracks.triangulated("wheel_rf", solve) == 1
+    assert not tracks.add("wheel_rf", (1.0, 2.0), at[1], 0.2)  # too near a kept one: nothing changed
+    assert tracks.triangulated("wheel_rf", solve) == 1
+    tracks.add("wheel_rf", (1.0, 2.0), at[2], 0.3)  # a new view (the oldest drops out): solved again
+    assert tracks.triangulated("wheel_rf", solve) == 2 and calls == [[0.0, 1.0], [1.0, 2.0]]
+    assert tracks.triangulated("mirror_l", solve) == 3 and calls[-1] == []  # each keypoint has its own
+
+
 @pytest.mark.parametrize("car", ["suv_b", "coupe"])
 def test_refined_points_place_the_template_better_than_the_first_stereo_pair(template, car):
     before, after = [], []
