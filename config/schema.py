@@ -120,13 +120,15 @@ class RangefinderConfig:
 
 @dataclass(frozen=True)
 class ForwardRangefinderConfig:
-    """A forward time-of-flight ranger (a VL53L1X-class sensor: ~4 m, a 27 deg cone) at the body's centre.
+    """A forward multizone time-of-flight ranger (a VL53L5CX-class sensor: ~4 m, a 45 deg field) at the body's centre.
 
     It reports the nearest surface inside a cone of full angle ``fov_deg`` about the body's
     forward axis (``rays`` x ``rays`` rays over the cone's square, those inside it cast), as its
     MAVLink DISTANCE_SENSOR (orientation ROTATION_NONE) says; nothing outside ``[min_m, max_m]``.
     The app keeps the drone's sphere ``min_range_clearance_m`` (control/safety.py) from it: the
     hull estimate comes from the CNN's keypoints and drifting odometry, this distance from neither.
+    45 deg, not a single zone's 27: a drone centring a headlight from above came within 0.05 m of a
+    van's hood edge 16 deg below its forward axis (lockstep CNN evaluation, van_a).
     """
 
     enabled: bool = True
@@ -134,8 +136,8 @@ class ForwardRangefinderConfig:
     max_m: float = bounded(4.0, lo=0.1, hi=200.0)
     noise_m: float = bounded(0.01, lo=0.0, hi=1.0)
     rate_hz: float = bounded(20.0, lo=0.1, hi=1000.0)
-    fov_deg: float = bounded(27.0, lo=0.0, hi=90.0)
-    rays: int = bounded(5, lo=1, hi=31)
+    fov_deg: float = bounded(45.0, lo=0.0, hi=90.0)
+    rays: int = bounded(7, lo=1, hi=31)
 
     def __post_init__(self):
         if self.max_m <= self.min_m:

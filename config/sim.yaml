@@ -74,14 +74,14 @@ rangefinder:             # downward lidar at the body's centre (config/schema.py
   max_m: 8.0
   noise_m: 0.01
   rate_hz: 20.0
-rangefinder_forward:     # forward ToF cone at the body's centre (config/schema.py ForwardRangefinderConfig)
+rangefinder_forward:     # forward multizone ToF cone at the body's centre (config/schema.py ForwardRangefinderConfig)
   enabled: true
   min_m: 0.04
   max_m: 4.0
   noise_m: 0.01
   rate_hz: 20.0
-  fov_deg: 27.0
-  rays: 5
+  fov_deg: 45.0
+  rays: 7
 battery:
   cells: 4
   full_cell_v: 4.2

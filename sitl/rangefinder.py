@@ -7,7 +7,7 @@ the car, plus Gaussian noise; NaN outside ``[min_m, max_m]`` (what a real sensor
 "no reading"). Two are fitted (sitl/vehicle.py): the downward lidar (one ray along the body's
 down axis: the slant range, within 1.5 % of the vertical distance at an inspection flight's
 < 10 deg tilts) and the forward time-of-flight ranger (a cone of rays about the body's forward
-axis, its nearest hit: a VL53L1X-class sensor reports the nearest target in its field of view).
+axis, its nearest hit: a multizone ToF sensor such as the VL53L5CX reports a distance per zone).
 """
 
 from __future__ import annotations

@@ -157,8 +157,8 @@ def test_link_contract(run, caplog):
     assert r["reached_altitude"] and r["in_air"]
     # DISTANCE_SENSOR (PITCH_270) through the link: 0.3 m (the body's centre) on the ground, + the height in the air
     assert r["range_on_ground"] == pytest.approx(0.3, abs=0.05)
-    # its cone's lowest ray (13.5 deg down) meets the ground 0.3 m below the sensor
-    assert r["range_forward_on_ground"] == pytest.approx(0.3 / math.sin(math.radians(13.5)), abs=0.1)
+    # its cone's lowest ray (22.5 deg down) meets the ground 0.3 m below the sensor
+    assert r["range_forward_on_ground"] == pytest.approx(0.3 / math.sin(math.radians(22.5)), abs=0.1)
     rng, alt = r["range_in_air"]
     assert rng == pytest.approx(alt + 0.3, abs=0.15), r["range_in_air"]
     assert "Return denied: no home position" in r["rtl_denied"]  # the autopilot's own reason

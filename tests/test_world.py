@@ -127,9 +127,9 @@ def test_the_forward_ranger_sees_the_car_ahead_in_its_cone_and_not_behind(cfg):
 
     world = SimWorld(cfg, "sedan", (-7.0, 0.0, 0.0), seed=1)
     rf, state = world.vehicle.rangefinder_forward, world.vehicle.truth()
-    assert len(rf.directions_body) == 13  # a 5 x 5 grid over the cone's square, the 13 inside the cone
-    # on the ground the cone's lowest ray (half its 27 deg down) meets the ground
-    assert world.port.telemetry().range_forward_m == pytest.approx(0.3 / np.sin(np.radians(13.5)), abs=0.05)
+    assert len(rf.directions_body) == 29  # a 7 x 7 grid over the cone's square, the 29 inside the cone
+    # on the ground the cone's lowest ray (half its 45 deg down) meets the ground
+    assert world.port.telemetry().range_forward_m == pytest.approx(0.3 / np.sin(np.radians(22.5)), abs=0.05)
     assert world.port.telemetry().range_forward_limits_m == (cfg.rangefinder_forward.min_m, cfg.rangefinder_forward.max_m)
     at = dc_replace(state, position_m=np.array([-3.0, 0.0, -0.8]))  # bumper height, the car ahead (north)
     assert 0.5 < rf.true_range_m(at) < 1.0  # the sedan's rear, ~0.7 m ahead
