@@ -143,7 +143,8 @@ def triangulate_views(camera: PinholeCamera, T_world_cams: Sequence[Pose], uv,
 def _solve_views(R: np.ndarray, t: np.ndarray, x: np.ndarray) -> np.ndarray:
     """DLT with two rows per view, then Gauss-Newton on the normalised reprojection error; ``R`` (V, 3, 3),
     ``t`` (V, 3): the views' world-to-camera rotations and translations. Each step solves the 3x3 normal
-    equations (``lstsq`` only when they are singular: 40 % of a mission step's time went to ``lstsq``)."""
+    equations (``lstsq`` only when they are singular: in a profiled oracle flight ``lstsq`` took 12 s of the
+    62 s spent in mission steps)."""
     P = np.concatenate([R, t[:, :, None]], axis=2)  # (V, 3, 4)
     A = np.concatenate([x[:, :1] * P[:, 2] - P[:, 0], x[:, 1:] * P[:, 2] - P[:, 1]])  # (2V, 4)
     A /= np.linalg.norm(A, axis=1, keepdims=True)
