@@ -8,7 +8,7 @@ Defaults describe a small PX4 quadrotor with a 640x480 wide-angle camera.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import ClassVar, Literal
 
 from .loader import bounded
 
@@ -28,7 +28,7 @@ class CameraConfig:
     rate_hz: float = bounded(30.0, lo=1.0, hi=240.0)
     latency_s: float = bounded(0.04, lo=0.0, hi=2.0)
     # Downward tilt of the optical axis from the horizontal (positive looks down).
-    tilt_deg: float = bounded(10.0, lo=-90.0, hi=90.0)
+    tilt_deg: float = bounded(20.0, lo=-90.0, hi=90.0)
     # "stabilised": roll/pitch gimbal, the camera follows only yaw; "fixed": rigid to the body.
     mount: Literal["stabilised", "fixed"] = "stabilised"
     # Camera centre in body FRD, metres.
@@ -107,6 +107,7 @@ class RangefinderConfig:
     (control/safety.py), which odometry's vertical drift cannot move.
     """
 
+    KEY: ClassVar[str] = "rangefinder"  # its key in sim.yaml, for errors
     enabled: bool = True
     min_m: float = bounded(0.05, lo=0.0, hi=10.0)
     max_m: float = bounded(8.0, lo=0.1, hi=200.0)
@@ -115,11 +116,11 @@ class RangefinderConfig:
 
     def __post_init__(self):
         if self.max_m <= self.min_m:
-            raise ValueError(f"rangefinder: max_m ({self.max_m}) must exceed min_m ({self.min_m})")
+            raise ValueError(f"{self.KEY}: max_m ({self.max_m}) must exceed min_m ({self.min_m})")
 
 
 @dataclass(frozen=True)
-class ForwardRangefinderConfig:
+class ForwardRangefinderConfig(RangefinderConfig):
     """A forward multizone time-of-flight ranger (a VL53L5CX-class sensor: ~4 m, a 45 deg field) at the body's centre.
 
     It reports the nearest surface inside a cone of full angle ``fov_deg`` about the body's
@@ -131,17 +132,11 @@ class ForwardRangefinderConfig:
     van's hood edge 16 deg below its forward axis (lockstep CNN evaluation, van_a).
     """
 
-    enabled: bool = True
+    KEY: ClassVar[str] = "rangefinder_forward"
     min_m: float = bounded(0.04, lo=0.0, hi=10.0)
     max_m: float = bounded(4.0, lo=0.1, hi=200.0)
-    noise_m: float = bounded(0.01, lo=0.0, hi=1.0)
-    rate_hz: float = bounded(20.0, lo=0.1, hi=1000.0)
     fov_deg: float = bounded(45.0, lo=0.0, hi=90.0)
     rays: int = bounded(7, lo=1, hi=31)
-
-    def __post_init__(self):
-        if self.max_m <= self.min_m:
-            raise ValueError(f"rangefinder_forward: max_m ({self.max_m}) must exceed min_m ({self.min_m})")
 
 
 @dataclass(frozen=True)

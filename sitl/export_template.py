@@ -5,8 +5,10 @@
 The template car (``config/cars/template.yaml``) stands at the world origin
 facing north, so the world NED frame is the car frame. For each side a camera
 hovers ``VANTAGE_DISTANCE_M`` out from the side's face, ``VANTAGE_HEIGHT_M``
-above the ground, yawed toward the side's centre with the simulator's default
-tilt; the car is rendered from there and the pixels of the keypoints inside the
+above the ground, yawed toward the side's centre, tilted ``TEMPLATE_TILT_DEG``
+(the template's own camera, 10 deg, whatever the drone's: the views define where
+each side's vantage is; the oracle flies 96/96 with the 20 deg drone camera on
+them); the car is rendered from there and the pixels of the keypoints inside the
 image, with their visibility (depth tested, as the training data), are the
 side's desired view (the paper's desired image ``I*_s`` as annotations, sec. 5).
 Hidden keypoints are kept, flagged: a side view sees only ~3 of them, too few
@@ -26,7 +28,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np  # noqa: E402
 import yaml  # noqa: E402
 
-from config import CONFIG_DIR, load_sim_config  # noqa: E402
+from config import CONFIG_DIR, load_sim_config, replace_from_dict  # noqa: E402
 from control.geometry import PinholeCamera, Pose, T_world_cam, rot_z  # noqa: E402
 
 from .car import TEMPLATE_CAR, build_car, load_car  # noqa: E402
@@ -36,6 +38,7 @@ from .scene import build_scene  # noqa: E402
 OUT_PATH = CONFIG_DIR / "templates" / "car_template.yaml"
 VANTAGE_DISTANCE_M = 4.0  # camera centre to the side's face, horizontally
 VANTAGE_HEIGHT_M = 1.4  # camera centre above the ground
+TEMPLATE_TILT_DEG = 10.0  # the template views' camera tilt (the simulator's default until it became 20)
 DECIMALS = 6
 
 
@@ -52,7 +55,7 @@ def vantage_pose(car, side: str, tilt_rad: float, distance_m: float = VANTAGE_DI
 
 def template_document(images_dir: Path | None = None) -> dict:
     """The YAML document (a dict) of the template model, rendered now."""
-    cfg = load_sim_config()
+    cfg = replace_from_dict(load_sim_config(), {"camera": {"tilt_deg": TEMPLATE_TILT_DEG}})
     cam_cfg = cfg.camera
     camera = PinholeCamera.from_intrinsics(cam_cfg.fx_px, cam_cfg.fy_px, cam_cfg.cx_px, cam_cfg.cy_px,
                                            cam_cfg.width_px, cam_cfg.height_px)
