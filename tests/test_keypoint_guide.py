@@ -154,8 +154,17 @@ def test_moving_away_or_far_or_without_a_floor_is_untouched():
 
 
 def test_part_ibvs_chasing_a_mask_that_stays_too_small_stops_at_the_floor():
-    b = Bench(doubles=Approaching(), part_ibvs=dict(min_depth_m=3.0))
+    # parts without their own floor (the shipped headlights and mirrors have one) stop at part_ibvs's
+    b = Bench(plan=plan_with_floors(None), doubles=Approaching(), part_ibvs=dict(min_depth_m=3.0))
     approach_stops_at_the_floor(b, 3.0)
+
+
+def plan_with_floors(min_depth_m):
+    """The shipped plan with every part's own depth floor set to ``min_depth_m`` (None: none)."""
+    plan, _ = load_mission()
+    sides = tuple(dataclasses.replace(s, parts=tuple(dataclasses.replace(p, min_depth_m=min_depth_m) for p in s.parts))
+                  for s in plan.sides)
+    return dataclasses.replace(plan, sides=sides)
 
 
 def approach_stops_at_the_floor(b: Bench, floor_m: float) -> None:
@@ -173,10 +182,7 @@ def approach_stops_at_the_floor(b: Bench, floor_m: float) -> None:
 
 
 def test_a_part_of_the_plan_with_its_own_floor_stops_there():
-    plan, _ = load_mission()
-    sides = tuple(dataclasses.replace(s, parts=tuple(dataclasses.replace(p, min_depth_m=3.0) for p in s.parts))
-                  for s in plan.sides)
-    b = Bench(plan=dataclasses.replace(plan, sides=sides), doubles=Approaching(), part_ibvs=dict(min_depth_m=0.35))
+    b = Bench(plan=plan_with_floors(3.0), doubles=Approaching(), part_ibvs=dict(min_depth_m=0.35))
     approach_stops_at_the_floor(b, 3.0)
 
 
