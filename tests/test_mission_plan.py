@@ -25,11 +25,10 @@ def test_shipped_plan_is_the_default_plan_of_the_design():
                      "back": {},
                      "right": {"wheel_rf": 10.0, "wheel_rb": 10.0, "mirror_r": 1.0}}
     assert [p.name for p in plan.side("back").available] == ["taillight_l", "taillight_r"]
-    # a mirror's keypoint is its housing's centre, and a 20 deg camera centres a headlight from above the
-    # bumper: their own depth floors keep the drone further off
+    # a mirror's keypoint is its housing's centre: its own depth floor keeps the housing's outer end off
     floors = {p.name: p.servo(cfg.part_ibvs).min_depth_m for s in plan.sides for p in s.parts}
-    assert {floors[n] for n in ("mirror_l", "mirror_r", "headlight_l", "headlight_r")} == {0.45}
-    assert floors["wheel_lf"] == cfg.part_ibvs.min_depth_m
+    assert floors["mirror_l"] == floors["mirror_r"] == 0.45
+    assert floors["wheel_lf"] == floors["headlight_l"] == cfg.part_ibvs.min_depth_m
     # tighter than the evaluation's 25 % A* so that the mean |A - A*| stays near 0.1 % (issue 3)
     assert (cfg.part_ibvs.centroid_tol_pct, cfg.part_ibvs.area_tol_pct) == (5.0, 3.0)
     assert cfg.landing.behaviour == "land" and cfg.stereo.baselines_m[0] > 0

@@ -10,13 +10,14 @@ template_file: templates/car_template.yaml
 # min_depth_m: the part's own Part-IBVS depth floor (else part_ibvs.min_depth_m). A mirror's keypoint
 # is its housing's centre, up to 0.1 m inboard of its outer end: 0.45 m keeps >= ~0.17 m between
 # the drone's sphere and the widest housing; the oracle's mirror captures come at 0.51-0.68 m.
-# Headlights 0.45 too: with the camera tilted 20 deg a headlight is centred from above the bumper,
-# whose edge the sphere then nears; the oracle's headlight captures come at 0.52-0.84 m (both tilts).
+# Headlights keep 0.35: at 0.45 a real-time oracle flight (suv_a seed 6) stalled 0.07 m short of its
+# capture on a reconstruction ~0.1 m short (captures come at 0.52-0.84 m); the forward ranger
+# (control/safety.py range_ahead) keeps the sphere off the bumper a 20 deg camera centres them over.
 sides:
   - name: front
     parts:
-      - {name: headlight_l, area_pct: 2.0, min_depth_m: 0.45}
-      - {name: headlight_r, area_pct: 2.0, min_depth_m: 0.45}
+      - {name: headlight_l, area_pct: 2.0}
+      - {name: headlight_r, area_pct: 2.0}
   - name: left
     parts:
       - {name: wheel_lf, area_pct: 10.0}
