@@ -287,7 +287,7 @@ def cmd_sim(args) -> int:
     from .oracle_truth import StreamTruth
     from .runlog import RunFolder, default_run_dir
     from .start_pose import draw_start
-    from .video import MjpegVideoSource
+    from .video_mjpeg import MjpegVideoSource
 
     sim_cfg = load_sim_config(getattr(args, "config", None))
     ports = SimPorts.free()
@@ -347,7 +347,8 @@ def cmd_fly(args) -> int:
     """``mavinspect fly``: the inspection on a real drone or PX4 SITL (MAVLink + a video URL)."""
     from .link_mavsdk import MavsdkLink
     from .runlog import RunFolder, default_run_dir
-    from .video import MjpegVideoSource, OpenCvVideoSource
+    from .video import OpenCvVideoSource
+    from .video_mjpeg import MjpegVideoSource
 
     cfg = load_fly_config(args.config)
     factory = perception_factory(args.perception, None, fusion_choice(args), None,

@@ -18,7 +18,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from app.video import MjpegVideoSource
+from app.video_mjpeg import MjpegVideoSource
 from config import CameraConfig, VideoConfig
 from control.geometry import Pose, R_to_quat, euler_to_R
 from sitl.follow import PoseTracker, open_mavlink, run_follow

@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 
 from app.recording import NoVideoRecorder, RecordedVideoSource, VideoRecorder, sidecar_path
-from app.video import (ArrayVideoSource, Frame, MjpegVideoSource, OpenCvVideoSource, VideoSource,
-                       VideoSourceError)
+from app.video import ArrayVideoSource, Frame, OpenCvVideoSource, VideoSource, VideoSourceError
+from app.video_mjpeg import MjpegVideoSource
 from sitl.video_server import (MjpegServer, PortInUseError, draw_counter, measure_stream_latency,
                                read_counter)
 

@@ -1,0 +1,90 @@
+"""The simulator's MJPEG stream (or any ``multipart/x-mixed-replace`` JPEG stream) read natively.
+
+:class:`MjpegVideoSource` is a :class:`app.video.VideoSource` that keeps each frame's capture stamp
+(the ``X-Timestamp`` part header), which ``cv2.VideoCapture`` would lose.
+"""
+
+from __future__ import annotations
+
+import http.client
+import time
+import urllib.parse
+from typing import Callable
+
+import cv2
+import numpy as np
+
+from .video import VideoSourceError, _ThreadedSource
+
+
+class MjpegVideoSource(_ThreadedSource):
+    """An MJPEG-over-HTTP stream read natively, keeping each part's ``X-Timestamp``
+    (and ``X-Frame-Index``, so frames the server dropped show as index gaps).
+
+    Parts without the headers are stamped at receipt on ``clock`` and counted here. Works with
+    any ``multipart/x-mixed-replace`` JPEG stream (IP cameras, mjpg-streamer).
+    """
+
+    name = "mjpeg"
+
+    def __init__(self, url: str, *, realtime: bool = True, open_timeout_s: float = 5.0,
+                 read_timeout_s: float = 5.0, clock: Callable[[], float] = time.monotonic):
+        super().__init__(url, realtime, open_timeout_s)
+        parts = urllib.parse.urlsplit(url)
+        if parts.scheme != "http" or not parts.hostname:
+            raise VideoSourceError(url, "expected an http://host:port/path URL")
+        self._parts = parts
+        self.read_timeout_s = float(read_timeout_s)
+        self._clock = clock
+
+    def _run(self, opened) -> None:
+        p = self._parts
+        # One socket timeout for connect and reads; open() enforces open_timeout_s on its own.
+        conn = http.client.HTTPConnection(p.hostname, p.port or 80, timeout=self.read_timeout_s)
+        try:
+            try:
+                conn.request("GET", (p.path or "/") + (f"?{p.query}" if p.query else ""))
+                resp = conn.getresponse()
+            except OSError as exc:
+                raise VideoSourceError(self.url, f"cannot connect: {exc}") from None
+            ctype = resp.getheader("Content-Type", "")
+            if resp.status != 200 or "multipart" not in ctype:
+                raise VideoSourceError(self.url, f"HTTP {resp.status}, Content-Type {ctype!r}: "
+                                                 "not an MJPEG stream")
+            opened()
+            while not self._stop.is_set():
+                part = _read_part(resp)
+                if part is None:
+                    return  # the server closed the stream
+                headers, body = part
+                bgr = cv2.imdecode(np.frombuffer(body, np.uint8), cv2.IMREAD_COLOR)
+                if bgr is None:
+                    raise VideoSourceError(self.url, f"frame {self.frames_read} is not a JPEG")
+                stamp, index = headers.get("x-timestamp"), headers.get("x-frame-index")
+                stamp_s = float(stamp) if stamp is not None else self._clock()
+                if not self._emit(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), stamp_s,
+                                  int(index) if index is not None else None):
+                    return
+        finally:
+            conn.close()
+
+
+def _read_part(resp) -> tuple[dict[str, str], bytes] | None:
+    """Next ``(headers, body)`` of a multipart stream; None at its end. Needs Content-Length."""
+    line = resp.readline()
+    while line in (b"\r\n", b"\n"):
+        line = resp.readline()
+    if not line:
+        return None
+    if not line.startswith(b"--"):
+        raise ValueError(f"expected a multipart boundary, got {line[:40]!r}")
+    headers: dict[str, str] = {}
+    while (line := resp.readline()) not in (b"\r\n", b"\n", b""):
+        key, _, value = line.decode("latin-1").partition(":")
+        headers[key.strip().lower()] = value.strip()
+    if "content-length" not in headers:
+        if not line:
+            return None  # the stream ended inside the part's headers
+        raise ValueError("multipart part without Content-Length")
+    body = resp.read(int(headers["content-length"]))
+    return (headers, body) if len(body) == int(headers["content-length"]) else None
