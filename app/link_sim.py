@@ -33,6 +33,21 @@ def setpoint_of(cmd: VelocityBodyFrd) -> OffboardSetpoint:
                             yaw_rate_rad_s=cmd.yaw_rate_rad_s)
 
 
+def vehicle_telemetry(t, link_alive: bool = True) -> VehicleTelemetry:
+    """The simulated autopilot's telemetry (``sitl.types``) as a link reports it (odometry, not truth);
+    both rangefinders are read at the telemetry's time."""
+    yaw = yaw_of(quat_to_R(t.attitude_quat_wxyz))
+    n, e, d = (float(x) for x in t.position_m)
+    vel = tuple(float(x) for x in t.velocity_m_s)
+    in_air = t.landed_state in (LandedState.IN_AIR, LandedState.TAKEOFF, LandedState.LANDING)
+    return VehicleTelemetry(stamp_s=float(t.time_s), pose=PoseNed(n, e, d, float(yaw)), velocity_ned_m_s=vel,
+                            armed=bool(t.armed), in_air=in_air, landed=t.landed_state == LandedState.ON_GROUND,
+                            flight_mode=_MODES.get(t.mode, LinkFlightMode.OTHER),
+                            battery_pct=float(t.battery_remaining_pct), link_alive=link_alive,
+                            range_down_m=float(t.range_down_m), range_stamp_s=float(t.time_s),
+                            range_forward_m=float(t.range_forward_m), range_forward_stamp_s=float(t.time_s))
+
+
 class SimLink:
     """A ``VehicleLink`` in lockstep with ``world``; ``port`` defaults to ``world.port``.
 
@@ -117,17 +132,7 @@ class SimLink:
         _check("disarm", self.port.disarm(self.now_s))
 
     def telemetry(self) -> VehicleTelemetry:
-        t = self.port.telemetry()
-        yaw = yaw_of(quat_to_R(t.attitude_quat_wxyz))
-        n, e, d = (float(x) for x in t.position_m)
-        vel = tuple(float(x) for x in t.velocity_m_s)
-        in_air = t.landed_state in (LandedState.IN_AIR, LandedState.TAKEOFF, LandedState.LANDING)
-        return VehicleTelemetry(stamp_s=float(t.time_s), pose=PoseNed(n, e, d, float(yaw)), velocity_ned_m_s=vel,
-                                armed=bool(t.armed), in_air=in_air, landed=t.landed_state == LandedState.ON_GROUND,
-                                flight_mode=_MODES.get(t.mode, LinkFlightMode.OTHER),
-                                battery_pct=float(t.battery_remaining_pct), link_alive=self._connected,
-                                range_down_m=float(t.range_down_m), range_stamp_s=float(t.time_s),
-                                range_forward_m=float(t.range_forward_m), range_forward_stamp_s=float(t.time_s))
+        return vehicle_telemetry(self.port.telemetry(), link_alive=self._connected)
 
     async def close(self) -> None:
         self._setpoint, self._next_resend_s = None, math.inf

@@ -28,28 +28,27 @@ import time
 import zlib
 from pathlib import Path
 
-import numpy as np
-
 from config import SimConfig, load_sim_config, replace_from_dict
 from config.category import car_category
-from control.geometry import PinholeCamera, quat_to_R, yaw_of
-from control.hull import ConvexHullDistance
-from control.range_height import RangeHeight
+from control.geometry import PinholeCamera, yaw_of
 from control.safety import SafetyConfig, SafetyFilter
 from control.types import PoseNed, VelocityBodyFrd
 from mission.machine import Mission
-from mission.observation import Action, Observation, VehicleStatus
+from mission.observation import Action
 from mission.plan import load_mission
 from mission.wiring import controllers_from_control
 from perception.oracle import OracleNoise, OraclePerception
-from sitl.types import FlightMode, LandedState, OffboardSetpoint, SetpointFrame
+from sitl.types import FlightMode
 from sitl.world import SimWorld
 
 from .lockstep_perception import CNN_LATENCY_S, EveryFrame, WorkerEmulation, cnn_for_lockstep
-from .mission_tick import HullLog, tick_record
+from .link_sim import setpoint_of, vehicle_telemetry
+from .mission_tick import capture_meta, part_entries, percentile_ms, planned_parts
+from .telemetry import LinkFlightMode
+from .tick_core import TickCore, TickInput
 from .oracle_truth import SimWorldTruth
 from .runlog import RunFolder, default_run_dir, to_jsonable
-from .scoring import not_captured, score_capture
+from .scoring import score_capture
 from .start_pose import draw_start
 
 MISSION_DT_S = 0.05  # the mission ticks at 20 Hz
@@ -83,15 +82,6 @@ def default_safety(sim_cfg: SimConfig, perception: str = "oracle", **overrides) 
     clearance = CNN_SPHERE_CLEARANCE_M if perception == "cnn" else SPHERE_CLEARANCE_M
     return dataclasses.replace(SafetyConfig(min_clearance_m=clearance, drone_radius_m=sim_cfg.drone.radius_m,
                                             min_height_m=MIN_HEIGHT_ABOVE_HOME_M), **overrides)
-
-
-def velocity_setpoint(c: VelocityBodyFrd) -> OffboardSetpoint:
-    return OffboardSetpoint(SetpointFrame.BODY_NED, velocity_m_s=(c.forward_m_s, c.right_m_s, c.down_m_s),
-                            yaw_rate_rad_s=c.yaw_rate_rad_s)
-
-
-def pose_of(tel) -> PoseNed:
-    return PoseNed(*tel.position_m, yaw_of(quat_to_R(tel.attitude_quat_wxyz)))
 
 
 class PoseHistory:
@@ -141,7 +131,7 @@ class SetpointStreamer:
             self.stale = stale
             self.log.event({"t_s": now_s, "kind": "watchdog", "stale": stale,
                             "command_age_s": now_s - self.stamp_s})
-        self.port.offboard_setpoint(now_s, velocity_setpoint(VelocityBodyFrd.zero() if stale else self.command))
+        self.port.offboard_setpoint(now_s, setpoint_of(VelocityBodyFrd.zero() if stale else self.command))
         if self.last_sent_s is not None:
             self.gaps_s.append(now_s - self.last_sent_s)
         self.last_sent_s = now_s
@@ -153,7 +143,7 @@ def act(port, action: Action, now_s: float, altitude_m: float, command) -> None:
         port.arm(now_s)
         port.takeoff(now_s, altitude_m)
     elif action is Action.START_OFFBOARD:
-        port.offboard_setpoint(now_s, velocity_setpoint(command or VelocityBodyFrd.zero()))
+        port.offboard_setpoint(now_s, setpoint_of(command or VelocityBodyFrd.zero()))
         port.set_mode(now_s, FlightMode.OFFBOARD)
     elif action is Action.HOLD:
         port.set_mode(now_s, FlightMode.HOLD)
@@ -205,11 +195,12 @@ def run_lockstep(car: str, seed: int, sim_cfg: SimConfig | None = None, mission_
                  safety_cfg: SafetyConfig | None = None, video: bool = False,
                  sides: tuple[str, ...] | None = None, camera: dict | None = None,
                  mission_dt_s: float = MISSION_DT_S, argv: list[str] | None = None,
-                 cnn: CnnOptions | None = None) -> dict:
+                 cnn: CnnOptions | None = None, start: tuple[float, float, float] | None = None) -> dict:
     """Fly one simulated inspection in lockstep; returns the run's summary (also summary.json).
 
     ``perception`` "oracle" (``noise``) or "cnn" (``cnn``: fusion, perception YAML, torch threads and
-    the worker's modelled latency; app/lockstep_perception.py)."""
+    the worker's modelled latency; app/lockstep_perception.py). ``start``: the drone's ground start
+    (north_m, east_m, yaw_rad); None draws one facing the car from ``seed`` (app/start_pose.py)."""
     if perception not in ("oracle", "cnn"):
         raise ValueError(f"--perception: expected oracle or cnn, got {perception!r}")
     cnn = CnnOptions() if cnn is None and perception == "cnn" else cnn
@@ -219,7 +210,8 @@ def run_lockstep(car: str, seed: int, sim_cfg: SimConfig | None = None, mission_
     safety_cfg = default_safety(sim_cfg, perception) if safety_cfg is None else safety_cfg
     plan, mcfg = load_mission(mission_file)
     plan = restrict_sides(plan, sides)
-    start = draw_start(car, run_seed(car, seed), sim_cfg.camera, altitude_m=mcfg.takeoff.altitude_m)
+    if start is None:
+        start = draw_start(car, run_seed(car, seed), sim_cfg.camera, altitude_m=mcfg.takeoff.altitude_m)
     out = Path(out_dir) if out_dir is not None else default_run_dir(car, seed)
     config = {"sim": sim_cfg, "mission": {"file": str(mission_file) if mission_file else None,
                                           "plan": plan, "config": mcfg},
@@ -244,7 +236,7 @@ def run_lockstep(car: str, seed: int, sim_cfg: SimConfig | None = None, mission_
 
 
 class _Flight:
-    """The loop of one lockstep flight and what it accumulates for the summary."""
+    """The loop of one lockstep flight: the world, its perceiver and the tick core (app/tick_core.py)."""
 
     def __init__(self, car, seed, sim_cfg, plan, mcfg, perceiver, safety_cfg, start, log: RunFolder, mission_dt_s):
         self.car = car
@@ -255,29 +247,21 @@ class _Flight:
         self.plan, self.mcfg, self.log, self.dt_s = plan, mcfg, log, mission_dt_s
         self.mission = Mission(plan, mcfg, self.camera, controllers_from_control(self.camera, sim_cfg.camera),
                                seed=seed)
-        self.safety = SafetyFilter(safety_cfg)
-        self.range_height = RangeHeight()  # the altitude floor's height from the simulated rangefinder
+        self.core = TickCore(self.mission, SafetyFilter(safety_cfg))
         self.port = self.world.port
         self.streamer = SetpointStreamer(self.port, log)
         self.history = PoseHistory()
         self.frames: collections.OrderedDict[int, tuple] = collections.OrderedDict()  # index -> (frame, det)
         self.pending: collections.deque[tuple] = collections.deque()  # (available_s, det, det_pose), in order
-        self.hulls = HullLog()
-        self.scores: dict[str, dict] = {}
-        self.hull_key, self.hull = None, None
-        self.min_clearance_m = np.inf
-        self.time_per_state_s: dict[str, float] = collections.defaultdict(float)
-        self.last_reasons: tuple[str, ...] = ()
         self.started_wall_s = time.perf_counter()
 
     def fly(self, max_time_s: float) -> dict:
         world, det, det_pose, next_s = self.world, None, None, 0.0
-        out = None
+        result = None
         while world.time_s < max_time_s:
             world.step()
-            now, tel = world.time_s, self.port.telemetry()
-            pose = pose_of(tel)
-            self.history.add(now, pose)
+            now, tel = world.time_s, vehicle_telemetry(self.port.telemetry())
+            self.history.add(now, tel.pose)
             for f in self.truth.poll_frames():
                 self.perceiver.offer(f)
                 self.log.video.write(_video_frame(f))
@@ -294,75 +278,42 @@ class _Flight:
             if now + 1e-9 < next_s:
                 continue
             next_s += self.dt_s
-            out = self._tick(now, tel, pose, det, det_pose)
-            if out.finished:
+            result = self._tick(now, tel, det, det_pose)
+            if result.out.finished:
                 break
-        return self._summary(out, world.time_s >= max_time_s)
+        return self._summary(world.time_s >= max_time_s)
 
-    def _tick(self, now, tel, pose, det, det_pose):
-        vehicle = VehicleStatus(tel.armed, tel.landed_state not in (LandedState.ON_GROUND, LandedState.UNDEFINED),
-                                tel.mode == FlightMode.OFFBOARD, tel.battery_remaining_pct)
-        obs = Observation(now, pose, det, det_pose if det is not None else None, vehicle)
-        out = self.mission.step(obs)
-        self.time_per_state_s[out.state] += self.dt_s
-        for e in out.events:
-            self.log.event({"t_s": e.time_s, "source": "mission", **to_jsonable(e.as_dict())})
-        hull_event = self.hulls.update(now, out)
-        if hull_event is not None:
-            self.log.event({**hull_event, "source": "mission"})
-        cmd, reasons = out.command, []
-        height = self.range_height.update(tel.range_down_m, tel.landed_state == LandedState.ON_GROUND and not tel.armed)
-        if cmd is not None:
-            cmd, reasons = self.safety.apply(cmd, pose, self._hull(out.hull_world_m), self.dt_s,
-                                             home_down_m=float(tel.home_position_m[2]), height_m=height,
-                                             range_ahead_m=tel.range_forward_m)
-        if tuple(r.split(":")[0] for r in reasons) != self.last_reasons:  # rate-limited to changes
-            self.last_reasons = tuple(r.split(":")[0] for r in reasons)
-            self.log.event({"t_s": now, "kind": "safety", "source": "runner", "reasons": reasons})
-        if out.action is Action.CAPTURE:
-            self._capture(now)
-        act(self.port, out.action, now, self.mcfg.takeoff.altitude_m, cmd)
-        offboard = tel.mode == FlightMode.OFFBOARD or out.action is Action.START_OFFBOARD
-        self.streamer.set(cmd if offboard and cmd is not None else None, now)
-        clearance = self.world.clearance_m()
-        self.min_clearance_m = min(self.min_clearance_m, clearance)
+    def _tick(self, now, tel, det, det_pose):
         truth = self.world.vehicle.truth()
-        truth_ned = PoseNed(*truth.position_m, yaw_of(truth.R_world_body))
-        # the same line as the real-time runner's, with what the mission was given (for replay)
-        self.log.tick(tick_record(now, out, pose, cmd, reasons, truth_ned, clearance, obs, height, tel.range_forward_m))
-        return out
+        result = self.core.step(TickInput(
+            now, tel, det, det_pose if det is not None else None, self.dt_s,
+            home_down_m=float(self.port.telemetry().home_position_m[2]),
+            truth_ned=PoseNed(*truth.position_m, yaw_of(truth.R_world_body)), clearance_m=self.world.clearance_m()))
+        for e in result.events:
+            self.log.event(e)
+        for request in result.captures:
+            self._capture(request)
+        act(self.port, result.action, now, self.mcfg.takeoff.altitude_m, result.command)
+        offboard = tel.flight_mode == LinkFlightMode.OFFBOARD or result.action is Action.START_OFFBOARD
+        self.streamer.set(result.command if offboard and result.command is not None else None, now)
+        self.log.tick(result.tick)
+        return result
 
-    def _hull(self, hull_world_m):
-        """A ConvexHullDistance of the mission's hull estimate, rebuilt only when it changes."""
-        if hull_world_m is None:
-            return None
-        key = (hull_world_m.shape, hash(np.asarray(hull_world_m).tobytes()))
-        if key != self.hull_key:
-            self.hull_key, self.hull = key, ConvexHullDistance(hull_world_m)
-        return self.hull
-
-    def _capture(self, now_s: float) -> None:
+    def _capture(self, request) -> None:
         """Save the frame the mission converged on; score it at that frame's TRUE camera pose."""
-        part, index = self.mission.part, self.mission.last_frame_index
-        f, det = self.frames.get(index, (None, None))
-        target = next(p.area_pct for s in self.plan.sides for p in s.parts if p.name == part)
+        f, det = self.frames.get(request.frame_index, (None, None))
+        target = next(p.area_target_pct for p in planned_parts(self.plan) if p.name == request.part)
         if f is None:
-            self.log.event({"t_s": now_s, "kind": "capture_missing", "source": "runner", "part": part,
-                            "frame_index": index})
+            self.log.event({"t_s": request.t_s, "kind": "capture_failed", "source": "runner", "part": request.part,
+                            "frame_index": request.frame_index, "error": "the frame is no longer kept"})
             return
-        score = score_capture(self.world, f.T_world_cam, part, target)
-        m = self.mission.last_part_measurement
-        mask = det.mask_of(car_category().instance_id(part))
-        meta = {"t_s": f.stamp_s, "frame_index": f.index, "pose_ned": [*self.history.at(f.stamp_s).position_m,
-                                                                       self.history.at(f.stamp_s).yaw_rad],
-                "area_pct": None if m is None else m.area_pct,
-                "centroid_offset": None if m is None else m.centroid_offset_pct / 100.0,
-                "area_target_pct": target, "truth": score.as_dict()}
-        path = self.log.capture(part, f.rgb, mask, meta)
-        self.scores[part] = {**score.as_dict(), "image": str(path.relative_to(self.log.path)),
-                             "measured_area_pct": meta["area_pct"], "measured_centroid_offset": meta["centroid_offset"]}
+        score = score_capture(self.world, f.T_world_cam, request.part, target)
+        mask = det.mask_of(self.plan.category.instance_id(request.part))
+        meta = capture_meta(request.t_s, f.index, f.stamp_s, self.history.at(f.stamp_s), request.area_pct,
+                            request.centroid_offset, target, score.as_dict())
+        self.log.capture(request.part, f.rgb, mask, meta)
 
-    def _summary(self, out, ran_out: bool) -> dict:
+    def _summary(self, ran_out: bool) -> dict:
         m = self.mission
         if ran_out:
             outcome = f"aborted: max_time_s {self.world.time_s:.0f} s reached in {m.state}"
@@ -370,18 +321,14 @@ class _Flight:
             outcome = f"aborted: {m.abort_reason}"
         else:
             outcome = "completed"
-        parts = []
-        for side in self.plan.sides:
-            for p in side.parts:
-                s = self.scores.get(p.name) or {**not_captured(p.name, p.area_pct).as_dict(), "image": None}
-                parts.append({"name": p.name, "side": side.name, "converged_source": "simulator", **s})
-        gaps = np.asarray(self.streamer.gaps_s)
         return {"outcome": outcome, "car": self.car, "duration_s": self.world.time_s,
                 "mission_time_s": self.world.time_s, "wall_time_s": time.perf_counter() - self.started_wall_s,
-                "collisions": self.world.collision_count, "min_clearance_m": self.min_clearance_m,
-                "parts": parts, "frames_processed": self.perceiver.frames_processed,
-                "frames_dropped": self.perceiver.frames_dropped, "setpoint_gap_p99_ms": float(np.percentile(gaps, 99) * 1e3) if gaps.size else None,
-                "time_per_state_s": dict(self.time_per_state_s), "final_state": m.state,
+                "collisions": self.world.collision_count, "min_clearance_m": self.core.min_clearance_m,
+                "parts": part_entries(self.plan, self.log.captures, scored=True),
+                "frames_processed": self.perceiver.frames_processed,
+                "frames_dropped": self.perceiver.frames_dropped,
+                "setpoint_gap_p99_ms": percentile_ms(self.streamer.gaps_s, 99.0),
+                "time_per_state_s": dict(self.core.time_per_state_s), "final_state": m.state,
                 "captured": list(m.progress.captured), "skipped": list(m.progress.skipped)}
 
 

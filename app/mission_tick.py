@@ -9,6 +9,7 @@ and real time must run the same mission code; only the clock, the link and the v
 - :class:`ReasonLog`: safety reasons logged on change only (rate-limited to state changes);
 - :class:`HullLog`: a ``hull`` event (the mission's hull estimate in world NED) each time it changes;
 - :func:`tick_record`: one ``ticks.jsonl`` line of the run-folder contract;
+- :func:`capture_meta`: a capture's metadata record;
 - :func:`part_entries`: the ``parts`` of ``summary.json`` from the captures.
 """
 
@@ -25,7 +26,7 @@ from control.types import PoseNed, VelocityBodyFrd
 from mission.observation import Action, MissionOutput, Observation, VehicleStatus
 
 from .links import LinkError, OffboardRejected
-from .scoring import is_converged
+from .scoring import is_converged, not_captured
 from .telemetry import LinkFlightMode, VehicleTelemetry
 
 
@@ -43,17 +44,18 @@ def build_observation(time_s: float, tel: VehicleTelemetry, detections=None, pos
     return Observation(time_s, tel.pose, detections, pose_at_capture, vehicle_status(tel, operator_abort))
 
 
-def safe_command(safety: SafetyFilter, out: MissionOutput, pose: PoseNed, dt_s: float,
+def safe_command(safety: SafetyFilter, command: VelocityBodyFrd | None, pose: PoseNed, hull, dt_s: float,
                  home_down_m: float = 0.0, height_m: float | None = None,
                  range_ahead_m: float | None = None) -> tuple[VelocityBodyFrd | None, list[str]]:
-    """(filtered command or None when the mission does not command, safety reasons); ``height_m``: the
-    rangefinder's height above home for the altitude floor (control/range_height.py), None: odometry;
-    ``range_ahead_m``: the forward rangefinder's reading (None / NaN: none)."""
-    if out.command is None:
+    """(filtered command or None when the mission does not command, safety reasons). ``hull``: the
+    mission's hull estimate (points or a ready ``ConvexHullDistance``; None before induction);
+    ``height_m``: the rangefinder's height above home for the altitude floor (control/range_height.py),
+    None: odometry; ``range_ahead_m``: the forward rangefinder's reading (None / NaN: none)."""
+    if command is None:
         return None, []
     if not pose.position_m.size or not np.all(np.isfinite(pose.position_m)):
         return VelocityBodyFrd.zero(), ["no_position: odometry unknown, hover"]
-    return safety.apply(out.command, pose, out.hull_world_m, dt_s, home_down_m=home_down_m, height_m=height_m,
+    return safety.apply(command, pose, hull, dt_s, home_down_m=home_down_m, height_m=height_m,
                         range_ahead_m=range_ahead_m)
 
 
@@ -178,13 +180,26 @@ def planned_parts(plan) -> list[PlannedPart]:
     return [PlannedPart(p.name, s.name, float(p.area_pct)) for s in plan.sides for p in s.parts]
 
 
-def part_entries(plan, captures: list[dict]) -> list[dict]:
+def capture_meta(t_s: float, frame_index: int | None, stamp_s: float | None, pose: PoseNed | None,
+                 area_pct: float | None, centroid_offset: float | None, area_target_pct: float,
+                 truth: dict | None) -> dict:
+    """A capture's ``captures/NN_<part>.json`` record: when (``t_s`` the mission's, ``stamp_s`` the
+    frame's capture, both on the driver's clock), which frame, the odometry there, the mission's own
+    measurement of the mask it converged on, the target, and the simulator's score (None: no truth)."""
+    return {"t_s": t_s, "frame_index": frame_index, "stamp_s": stamp_s, "pose_ned": _pose_list(pose),
+            "area_pct": area_pct, "centroid_offset": centroid_offset, "area_target_pct": area_target_pct,
+            "truth": truth}
+
+
+def part_entries(plan, captures: list[dict], scored: bool = False) -> list[dict]:
     """``summary.json`` ``parts``: one per planned part, from its (last) capture record.
 
     A capture record carries the mission's own measurement (``area_pct``, ``centroid_offset``)
     and, in simulation, the ground truth under ``truth`` (app.scoring.PartScore.as_dict()):
-    ``converged`` comes from the truth when present (``converged_source`` "simulator", as the
-    lockstep runner), else from the measurement ("measured"); never captured: "not_captured".
+    ``converged`` comes from the truth when present (``converged_source`` "simulator"), else from
+    the measurement ("measured"). A part never captured is "not_captured"; in a ``scored`` run (one
+    with ground truth) it counts with ``A = 0`` (app/scoring.py: skipping a part cannot lower the
+    residual), else its area is unknown (None).
     """
     by_part = {c["part"]: c for c in captures}
     out = []
@@ -192,8 +207,12 @@ def part_entries(plan, captures: list[dict]) -> list[dict]:
         c = by_part.get(p.name)
         entry = {"name": p.name, "side": p.side, "area_target_pct": p.area_target_pct, "captured": c is not None}
         if c is None:
-            out.append({**entry, "converged": False, "converged_source": "not_captured", "area_pct": None,
-                        "area_error_pct": None, "centroid_offset": None, "image": None})
+            missed = not_captured(p.name, p.area_target_pct) if scored else None
+            out.append({**entry, "converged": False, "converged_source": "not_captured",
+                        "visible": False if scored else None,
+                        "area_pct": None if missed is None else missed.area_pct,
+                        "area_error_pct": None if missed is None else missed.area_error_pct,
+                        "centroid_offset": None, "image": None})
             continue
         truth = c.get("truth")
         src = truth if truth else c
@@ -201,6 +220,7 @@ def part_entries(plan, captures: list[dict]) -> list[dict]:
         converged = bool(truth["converged"]) if truth else (
             area is not None and is_converged(area, p.area_target_pct, offset))
         out.append({**entry, "converged": converged, "converged_source": "simulator" if truth else "measured",
+                    "visible": truth.get("visible") if truth else None,
                     "area_pct": area, "area_error_pct": None if area is None else abs(area - p.area_target_pct),
                     "centroid_offset": offset, "image": c.get("image"),
                     "measured_area_pct": c.get("area_pct"), "measured_centroid_offset": c.get("centroid_offset")})

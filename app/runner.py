@@ -9,12 +9,12 @@ Tasks of one ``asyncio.TaskGroup``:
 - detections: each result's capture stamp is mapped onto the runner's clock
   (``runner_parts.ClockMap``) and paired with the odometry at that time (``PoseHistory``);
   a simulated perception latency holds results back (``DelayLine``, ``perception_delay_s``);
-- ticks: the mission steps at ``tick_hz`` on its own thread (app/mission_tick.py: observation,
-  safety filter, actions), so a hung mission never stops the setpoint stream;
+- ticks: at ``tick_hz`` the tick core (app/tick_core.py: observation, mission step, safety filter,
+  the log's lines; the same code the lockstep runner drives) runs on its own thread, so a slow or
+  hung step never stops the setpoint stream; this task logs its result and starts its action;
 - setpoints: ``SetpointStreamer`` at >= 20 Hz with its watchdog (stale command -> zero, event);
 - watcher: telemetry into the pose history, then ``runner_parts.TelemetryWatch``: flight-mode
   changes, battery, link loss, a stalled mission, the run's time limit;
-- the mission's hull estimate is logged (a ``hull`` event) each time it changes (``HullLog``).
 
 Failures the mission handles itself (state ABORT, then land): vehicle left offboard, low
 battery, a short link drop. Failures the runner handles (:meth:`RealtimeRunner.emergency`:
@@ -36,18 +36,17 @@ from typing import Callable
 import numpy as np
 
 from control.geometry import PinholeCamera
-from control.range_height import RangeHeight
 from control.safety import SafetyFilter
 from control.types import PoseNed
-from mission.observation import Action, MaskMeasurement
+from mission.observation import Action
 
-from .mission_tick import (HullLog, ReasonLog, build_observation, part_entries, percentile_ms, perform_action,
-                           planned_parts, safe_command, tick_record)
+from .mission_tick import capture_meta, part_entries, percentile_ms, perform_action, planned_parts
 from .perception_worker import PerceptionUnavailable, PerceptionWorker
 from .runner_parts import (ClockMap, DelayLine, FrameRecorderThread, MissionThread, PoseHistory, SetpointStreamer,
                            SignalAborts, TelemetryWatch, TruthMonitor)
 from .status import StatusLine, status_text
 from .telemetry import LinkFlightMode
+from .tick_core import TickCore, TickInput
 
 log = logging.getLogger(__name__)
 
@@ -85,7 +84,7 @@ class RealtimeRunner:
         self.clock_map = ClockMap(min_latency_s=cfg.video_latency_s)
         self.streamer = SetpointStreamer(link.send_velocity_body, self.now, cfg.setpoint_hz, cfg.watchdog_s,
                                          on_event=self.event)
-        self.reasons = ReasonLog()
+        self.core = TickCore(mission, safety)
         self.done = asyncio.Event()
         self.outcome: str | None = None
         self.emergency_reason: str | None = None
@@ -99,17 +98,13 @@ class RealtimeRunner:
         self.recorder: FrameRecorderThread | None = None
         self.frames_seen = 0
         self.latencies_s: list[float] = []
-        self.time_per_state: dict[str, float] = {}
         self.last_out = None
         self.mission_start_s: float | None = None
         self.mission_end_s: float | None = None
-        self.min_clearance_m = math.inf
         self.collisions = 0
         self.home_down_m: float | None = None
-        self.range_height = RangeHeight()  # the altitude floor's height, when the drone has a rangefinder
         self.watch = TelemetryWatch(cfg.link_end_s, cfg.stall_s, cfg.max_duration_s, mission.cfg.abort.low_battery_pct)
         self.signals = SignalAborts(self.request_abort)
-        self.hulls = HullLog()
 
     # --- clock and log ------------------------------------------------------------------------
 
@@ -254,37 +249,26 @@ class RealtimeRunner:
         tel = self.link.telemetry()
         det = self.detections
         pose_cap = None if det is None else self.history.at(det.stamp_s)
-        obs = build_observation(now, tel, det, pose_cap)
-        try:
-            out = await self.mission_thread.call(self.mission.step, obs)
+        truth_ned, clearance = self._truth(det)
+        tick = TickInput(now, tel, det, pose_cap, dt_s, self.home_down_m or 0.0, truth_ned=truth_ned,
+                         clearance_m=clearance)
+        try:  # the whole step on the mission thread: a slow or hung step never stalls the setpoints
+            result = await self.mission_thread.call(self.core.step, tick)
         except Exception as exc:
             self.event({"t_s": now, "kind": "mission_error", "error": f"{type(exc).__name__}: {exc}"})
             self.emergency(f"mission error: {type(exc).__name__}: {exc}")
             return
         if self.emergency_reason is not None:  # the step outlived an emergency: ignore it
             return
-        t_obs, now = now, self.now()  # the log keeps the observation's time; command age counts from now
+        now = self.now()  # command age counts from now; the log keeps the observation's time
         self.mission_start_s = now if self.mission_start_s is None else self.mission_start_s
-        if self.last_out is not None:
-            self.time_per_state[self.last_out.state] = self.time_per_state.get(self.last_out.state, 0.0) + dt_s
-        self.last_out = out
-        height = self.range_height.update(tel.fresh_range_m, at_rest=tel.landed and not tel.armed)
-        ahead = tel.fresh_range_forward_m
-        cmd, reasons = safe_command(self.safety, out, tel.pose, max(dt_s, 1e-3), self.home_down_m or 0.0, height,
-                                    ahead)
-        self.streamer.set(cmd, now)
-        for e in out.events:
-            self.event({"t_s": t_obs, **e.as_dict(), "mission_time_s": e.time_s})
-            if e.kind == "part_captured":
-                await self._capture(e, t_obs)
-        hull_event = self.hulls.update(t_obs, out)
-        if hull_event is not None:
-            self.event(hull_event)
-        safety_event = self.reasons.update(t_obs, reasons)
-        if safety_event is not None:
-            self.event(safety_event)
-        truth_ned, clearance = self._truth(det)
-        self.run.tick(tick_record(t_obs, out, tel.pose, cmd, reasons, truth_ned, clearance, obs, height, ahead))
+        out = self.last_out = result.out
+        self.streamer.set(result.command, now)
+        for e in result.events:
+            self.event(e)
+        for request in result.captures:
+            await self._capture(request)
+        self.run.tick(result.tick)
         if out.action is not Action.NONE:
             asyncio.get_running_loop().create_task(self._act(out.action))
         speed = float(np.linalg.norm(tel.velocity_ned)) if tel.has_position else 0.0
@@ -303,29 +287,21 @@ class RealtimeRunner:
             local = self.clock_map.local(t) - self.t0 if (t is not None and self.clock_map.ready) else self.now()
             self.event({**e, "t_s": local, "source": "simulator", "sim_time_s": t})
             self.collisions += e.get("kind") == "collision"
-        pose, clearance = self.truth.pose_and_clearance(None if det is None else det.frame_index)
-        if clearance is not None:
-            self.min_clearance_m = min(self.min_clearance_m, clearance)
-        return pose, clearance
+        return self.truth.pose_and_clearance(None if det is None else det.frame_index)
 
-    async def _capture(self, e, now: float) -> None:
-        part, index = e.part, e.data.get("frame_index")
+    async def _capture(self, request) -> None:
+        part, index = request.part, request.frame_index
         frame, det = self.frames.get(index), self.det_by_index.get(index)
         if frame is None:
-            self.event({"t_s": now, "kind": "capture_failed", "part": part, "frame_index": index,
-                        "error": "the frame is no longer kept"})
+            self.event({"t_s": request.t_s, "kind": "capture_failed", "source": "runner", "part": part,
+                        "frame_index": index, "error": "the frame is no longer kept"})
             return
         target = next(p.area_target_pct for p in planned_parts(self.mission.plan) if p.name == part)
-        iid = self.mission.plan.category.instance_id(part)
-        mask = None if det is None else det.mask_of(iid)
-        m = None if mask is None else MaskMeasurement.of(mask, self.camera)
-        pose = None if det is None else self.history.at(det.stamp_s)
-        meta = {"t_s": now, "frame_index": index, "stamp_s": None if det is None else det.stamp_s,
-                "pose_ned": None if pose is None else [pose.north_m, pose.east_m, pose.down_m, pose.yaw_rad],
-                "area_pct": None if m is None else m.area_pct,
-                "centroid_offset": None if m is None else m.centroid_offset_pct / 100.0,
-                "area_target_pct": target,
-                "truth": None if self.truth is None else self.truth.score(index, part, target)}
+        mask = None if det is None else det.mask_of(self.mission.plan.category.instance_id(part))
+        stamp = None if det is None else det.stamp_s
+        meta = capture_meta(request.t_s, index, stamp, None if det is None else self.history.at(det.stamp_s),
+                            request.area_pct, request.centroid_offset, target,
+                            None if self.truth is None else self.truth.score(index, part, target))
         await asyncio.to_thread(self.run.capture, part, frame.image, mask, meta)
 
     async def _watch(self) -> None:
@@ -355,13 +331,13 @@ class RealtimeRunner:
             "outcome": self.outcome or "aborted: the run ended before the mission did",
             "duration_s": self.now(),
             "collisions": self.collisions if self.truth is not None else None,
-            "min_clearance_m": None if not math.isfinite(self.min_clearance_m) else self.min_clearance_m,
-            "parts": part_entries(self.mission.plan, self.run.captures),
+            "min_clearance_m": None if not math.isfinite(self.core.min_clearance_m) else self.core.min_clearance_m,
+            "parts": part_entries(self.mission.plan, self.run.captures, scored=self.truth is not None),
             "setpoint_gap_p99_ms": percentile_ms(self.streamer.gaps_s, 99.0),
             "setpoint_gap_max_ms": percentile_ms(self.streamer.gaps_s, 100.0),
             "setpoints_sent": self.streamer.sent,
             "watchdog_trips": self.streamer.trips,
-            "time_per_state_s": self.time_per_state,
+            "time_per_state_s": dict(self.core.time_per_state_s),
             "mission_time_s": mission_time,
             "frames_seen": self.frames_seen,
             "frames_dropped": dropped,

@@ -1,139 +1,53 @@
 """Replay of a recorded flight (app/replay.py) and `mavinspect replay`.
 
-The run folders are real: :func:`record_flight` flies the mission on the
-simulator in lockstep with oracle perception (a minimal runner, as
-tests/test_mission_sim.py, that writes the run-folder contract with
-app/runlog.RunFolder and records the video), suv_a's front side at 320x240,
-10 Hz. test_report.py builds its report from the same recordings.
+The run folders are real: :func:`record_flight` flies the mission through the
+lockstep runner (app/lockstep.py) with oracle perception and video, suv_a's front
+side at 320x240, 10 Hz. test_report.py builds its report from the same recordings.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import shutil
+import signal
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from app.cli import main
-from app.lockstep import act, restrict_sides, velocity_setpoint
-from app.mission_tick import HullLog
-from app.oracle_truth import SimWorldTruth
+from app.lockstep import run_lockstep
 from app.report_data import RunFolderError
 from app.replay import replay_run
-from app.runlog import RunFolder
-from app.video import Frame
-from config import load_sim_config, replace_from_dict
-from config.category import car_category
-from control.geometry import PinholeCamera, quat_to_R, yaw_of
-from control.types import PoseNed
-from mission.machine import Mission
-from mission.observation import Action, MaskMeasurement, Observation, VehicleStatus
 from mission.plan import load_mission
-from mission.wiring import controllers_from_control
-from perception.oracle import OraclePerception
-from sitl.truth_stream import render_truth
-from sitl.types import FlightMode, LandedState
-from sitl.world import SimWorld
 
-MISSION_DT_S = 0.05
+REPO = Path(__file__).resolve().parent.parent
 SMALL_CAMERA = {"width_px": 320, "height_px": 240, "fx_px": 160.0, "fy_px": 160.0,
                 "cx_px": 160.0, "cy_px": 120.0, "rate_hz": 10.0}
 START = (7.0, 0.5, float(np.pi))
 
 
-def _truth_score(world, frame, part: str, target_pct: float, camera) -> dict:
-    labels, _, _ = render_truth(world, frame.T_world_cam)
-    m = MaskMeasurement.of(labels == car_category().instance_id(part), camera)
-    if m is None:
-        return {"visible": False, "area_pct": None, "centroid_offset": None, "converged": False}
-    offset = m.centroid_offset_pct / 100.0
-    return {"visible": True, "area_pct": m.area_pct, "centroid_offset": offset,
-            "converged": bool(offset <= 0.10 and abs(m.area_pct - target_pct) <= 0.25 * target_pct)}
-
-
 def record_flight(out: Path, car: str = "suv_a", sides=("front",), max_s: float = 60.0, seed: int = 1,
                   cut_at_s: float | None = None) -> Path:
-    """Fly the mission and write a run folder; ``cut_at_s`` stops as a killed run would (no finish)."""
-    sim = replace_from_dict(load_sim_config(), {"camera": SMALL_CAMERA})
-    world = SimWorld(sim, car, start=START, seed=seed)
-    truth = SimWorldTruth(world)
-    oracle = OraclePerception(truth, car_category())
-    camera = PinholeCamera.from_config(sim.camera)
-    plan, cfg = load_mission()
-    plan = restrict_sides(plan, sides)
-    mission = Mission(plan, cfg, camera, controllers_from_control(camera, sim.camera), seed=seed)
-    config = {"sim": sim, "start": START, "mission_dt_s": MISSION_DT_S,
-              "mission": {"plan": {"category_file": plan.category_file, "template_file": plan.template_file,
-                                   "sides": plan.sides}, "config": cfg},
-              "perception": {"kind": "oracle", "noise": {}}}
-    run = RunFolder(out, mode="lockstep", car=car, seed=seed, perception="oracle", config=config, argv=["test"])
-    run.open_video(sim.camera.rate_hz, (camera.width_px, camera.height_px))
-    port, history, det, det_frame, det_pose, command, next_s = world.port, {}, None, None, None, None, 0.0
-    clearance, hulls, targets = np.inf, HullLog(), {p.name: p.area_pct for s in plan.sides for p in s.parts}
-    scores: dict[str, dict] = {}
-    while world.time_s < max_s:
-        world.step()
-        now, tel = world.time_s, port.telemetry()
-        pose = PoseNed(*tel.position_m, yaw_of(quat_to_R(tel.attitude_quat_wxyz)))
-        history[round(now, 6)] = pose
-        for f in truth.poll_frames():
-            run.video.write(Frame(f.rgb, f.stamp_s, f.index))
-            det, det_frame = oracle.process(f.rgb, f.stamp_s, f.index), f
-            det_pose = history[min(history, key=lambda k: abs(k - f.stamp_s))]
-        for k in sorted(history)[:-100]:
-            del history[k]
-        for e in world.pop_events():
-            run.event({"t_s": e.time_s, "kind": e.kind, **e.detail})
-        if command is not None:
-            port.offboard_setpoint(now, velocity_setpoint(command))
-        if now + 1e-9 < next_s:
-            continue
-        if cut_at_s is not None and now >= cut_at_s:
-            return out  # killed: run.json stays complete=false, no summary
-        next_s += MISSION_DT_S
-        vehicle = VehicleStatus(tel.armed, tel.landed_state not in (LandedState.ON_GROUND, LandedState.UNDEFINED),
-                                tel.mode == FlightMode.OFFBOARD, tel.battery_remaining_pct)
-        out_ = mission.step(Observation(now, pose, det, det_pose if det is not None else None, vehicle))
-        clearance = min(clearance, world.clearance_m())
-        for e in out_.events:
-            run.event({"t_s": e.time_s, **e.as_dict()})
-        hull_event = hulls.update(now, out_)  # the runners' own hull log (app/mission_tick.py)
-        if hull_event is not None:
-            run.event(hull_event)
-        if out_.action is Action.CAPTURE:
-            part = out_.part
-            m = mission.last_part_measurement
-            scores[part] = _truth_score(world, det_frame, part, targets[part], camera)
-            run.capture(part, det_frame.rgb, det.mask_of(car_category().instance_id(part)),
-                        {"t_s": now, "frame_index": det.frame_index, "pose": pose,
-                         "area_pct": m.area_pct, "centroid_offset": m.centroid_offset_pct / 100.0,
-                         "area_target_pct": targets[part], "truth": scores[part]})
-        cmd = None if out_.command is None else out_.command.as_array()
-        tr = world.vehicle.truth()
-        run.tick({"t_s": now, "state": out_.state, "part": out_.part,
-                  "pose_ned": [pose.north_m, pose.east_m, pose.down_m, pose.yaw_rad],
-                  "truth_ned": [*tr.position_m, yaw_of(tr.R_world_body)], "cmd": cmd, "cmd_raw": cmd,
-                  "feature_error": out_.feature_error, "clearance_m": world.clearance_m(), "safety": [],
-                  "frame_index": None if det is None else det.frame_index,
-                  "frame_stamp_s": None if det is None else det.stamp_s,
-                  "vehicle": dataclasses.asdict(vehicle)})
-        act(port, out_.action, now, cfg.takeoff.altitude_m, out_.command)
-        offboard = tel.mode == FlightMode.OFFBOARD or out_.action is Action.START_OFFBOARD
-        command = out_.command if offboard and out_.command is not None else None
-        if out_.finished:
-            break
-    parts = [{"name": n, "converged": scores.get(n, {}).get("converged", False), "converged_source": "truth",
-              "area_pct": scores.get(n, {}).get("area_pct"), "area_target_pct": a,
-              "centroid_offset": scores.get(n, {}).get("centroid_offset"),
-              "image": next((c["image"] for c in run.captures if c["part"] == n), None)} for n, a in targets.items()]
-    outcome = "completed" if mission.state == "LAND" and not mission.abort_reason else f"aborted: {mission.abort_reason}"
-    run.write_summary({"outcome": outcome, "duration_s": world.time_s, "collisions": world.collision_count,
-                       "min_clearance_m": clearance, "parts": parts, "mission_time_s": world.time_s,
-                       "time_per_state_s": {}, "setpoint_gap_p99_ms": None})
-    run.finish(outcome)
+    """Fly the mission through the lockstep runner (video on) and keep its run folder; ``cut_at_s``:
+    the flying process is SIGKILLed at that simulated time, leaving the folder as a killed run does."""
+    kwargs = dict(out_dir=str(out), sides=tuple(sides), camera=SMALL_CAMERA, max_time_s=max_s, start=START,
+                  video=True, argv=["test"])
+    if cut_at_s is None:
+        run_lockstep(car, seed, **kwargs)
+        return out
+    code = (f"import os, signal\nfrom app import lockstep\ntick = lockstep._Flight._tick\n"
+            f"def killing_tick(self, now, *args):\n"
+            f"    if now >= {cut_at_s!r}:\n        os.kill(os.getpid(), signal.SIGKILL)\n"
+            f"    return tick(self, now, *args)\n"
+            f"lockstep._Flight._tick = killing_tick\nlockstep.run_lockstep({car!r}, {seed!r}, **{kwargs!r})\n")
+    proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, env={**os.environ, "MUJOCO_GL": "egl"},
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr[-2000:]
     return out
 
 

@@ -145,7 +145,7 @@ def test_the_forward_ranger_sees_the_car_ahead_in_its_cone_and_not_behind(cfg):
 def test_the_forward_range_stops_a_drone_the_hull_estimate_would_let_hit_the_car(cfg):
     """No hull estimate at all (as if the CNN's put the car a metre further): the range alone keeps the sphere
     off the car while the command flies straight at its rear at bumper height."""
-    from app.lockstep import pose_of, velocity_setpoint
+    from app.link_sim import setpoint_of, vehicle_telemetry
     from control.safety import SafetyConfig, SafetyFilter
     from control.types import VelocityBodyFrd
 
@@ -158,9 +158,9 @@ def test_the_forward_range_stops_a_drone_the_hull_estimate_would_let_hit_the_car
         tel = port.telemetry()
         low = tel.position_m[2] > -0.4  # 0.4 m above home, 0.7 m up: the rear face is ahead, not below
         want = VelocityBodyFrd(0.5, 0.0, 0.0, 0.0) if low else VelocityBodyFrd(0.0, 0.0, 0.5, 0.0)
-        cmd, reasons = safety.apply(want, pose_of(tel), None, dt_s, range_ahead_m=tel.range_forward_m)
+        cmd, reasons = safety.apply(want, vehicle_telemetry(tel).pose, None, dt_s, range_ahead_m=tel.range_forward_m)
         reasons_seen |= {r.split(":")[0] for r in reasons}
-        port.offboard_setpoint(world.time_s, velocity_setpoint(cmd))
+        port.offboard_setpoint(world.time_s, setpoint_of(cmd))
         if i == 0:
             assert port.set_mode(world.time_s, FlightMode.OFFBOARD).ok
         world.advance_to(world.time_s + dt_s)
