@@ -75,6 +75,10 @@ class SimLink:
         while self.world.time_s + 1e-9 < end:
             self._step()
 
+    def step(self) -> None:
+        """One control period of the world (re-sending the last setpoint when it is due)."""
+        self._step()
+
     def _step(self) -> None:
         if self._setpoint is not None and self.world.time_s + 1e-9 >= self._next_resend_s:
             self.port.offboard_setpoint(self.world.time_s, self._setpoint)

@@ -3,17 +3,20 @@
 ``run_lockstep(car, seed, sim_cfg) -> summary`` flies the inspection mission on the
 built-in simulator (``sitl.world.SimWorld``) with oracle perception on EVERY camera frame
 in order (DESIGN "Data flow": lockstep mode), or with the CNN on the frames its real-time
-worker would have taken (app/lockstep_perception.py). Per control step (``world.control_dt_s``):
+worker would have taken (app/lockstep_perception.py). It drives the same pieces as the
+real-time runner (app/runner.py), on simulated time. Per control step (``world.control_dt_s``):
 
-1. the world steps; odometry joins a short pose history;
+1. the world steps behind a ``SimLink`` (app/link_sim.py: the vehicle link of the simulated
+   autopilot, re-sending the last setpoint as MAVSDK does); its telemetry joins the pose history
+   (app/pose_history.py);
 2. frames whose latency elapsed are perceived and each is paired with the odometry at its
    capture time (DESIGN "Pitfalls": frames arrive late); the mission gets each result once the
-   oracle's own latency (``OracleNoise.latency_s``) has passed too, as app/replay.py assumes;
-3. the setpoint streamer sends the latest filtered command at the control rate; a command
-   older than ``watchdog_s`` is replaced by hover and raises a ``watchdog`` event;
-4. every ``mission_dt_s`` the mission ticks (mission/machine.py, the same code the
-   real-time runner uses), its command goes through ``control.safety.SafetyFilter``,
-   its action goes to the autopilot, and a tick line is logged.
+   perception's own latency has passed too, as app/replay.py assumes;
+3. the setpoint stream (app/setpoints.py) sends the newest command when its 25 Hz period is due;
+   a command older than ``watchdog_s`` is replaced by hover and raises a ``watchdog`` event;
+4. every ``mission_dt_s`` the tick core runs (app/tick_core.py: observation, mission step,
+   safety filter, the log's lines, captures), its command goes to the stream and its action
+   through ``perform_action`` to the link, exactly as in real time.
 
 Captures are scored against ground truth (app/scoring.py) at the TRUE camera pose of the
 frame the mission converged on. Everything is written to a run folder (app/runlog.py).
@@ -21,7 +24,6 @@ frame the mission converged on. Everything is written to a run folder (app/runlo
 
 from __future__ import annotations
 
-import bisect
 import collections
 import dataclasses
 import time
@@ -32,29 +34,25 @@ from config import SimConfig, load_sim_config, replace_from_dict
 from config.category import car_category
 from control.geometry import PinholeCamera, yaw_of
 from control.safety import SafetyConfig, SafetyFilter
-from control.types import PoseNed, VelocityBodyFrd
+from control.types import PoseNed
 from mission.machine import Mission
-from mission.observation import Action
 from mission.plan import load_mission
 from mission.wiring import controllers_from_control
 from perception.oracle import OracleNoise, OraclePerception
-from sitl.types import FlightMode
 from sitl.world import SimWorld
 
 from .lockstep_perception import CNN_LATENCY_S, EveryFrame, WorkerEmulation, cnn_for_lockstep
-from .link_sim import setpoint_of, vehicle_telemetry
-from .mission_tick import capture_meta, part_entries, percentile_ms, planned_parts
-from .telemetry import LinkFlightMode
-from .tick_core import TickCore, TickInput
+from .link_sim import SimLink
+from .mission_tick import capture_meta, part_entries, percentile_ms, perform_action, planned_parts
+from .pose_history import PoseHistory
+from .setpoints import SETPOINT_HZ, WATCHDOG_S, LockstepSetpoints
+from .tick_core import KEEP_FRAMES, TICK_HZ, TickCore, TickInput
 from .oracle_truth import SimWorldTruth
 from .runlog import RunFolder, default_run_dir, to_jsonable
 from .scoring import score_capture
 from .start_pose import draw_start
 
-MISSION_DT_S = 0.05  # the mission ticks at 20 Hz
-WATCHDOG_S = 0.25  # a command older than this is replaced by hover
-KEEP_POSES_S = 2.0  # odometry history for pairing frames with their capture time
-KEEP_FRAMES = 90  # recent frames kept for captures (3 s at 30 Hz)
+MISSION_DT_S = 1.0 / TICK_HZ
 
 
 # The safety filter of simulated flights: clearance of the drone's collision sphere (the sim's
@@ -84,73 +82,16 @@ def default_safety(sim_cfg: SimConfig, perception: str = "oracle", **overrides) 
                                             min_height_m=MIN_HEIGHT_ABOVE_HOME_M), **overrides)
 
 
-class PoseHistory:
-    """Odometry poses by time; ``at(t)`` is the pose nearest to ``t``."""
-
-    def __init__(self, keep_s: float = KEEP_POSES_S):
-        self.times: collections.deque[float] = collections.deque()
-        self.poses: collections.deque[PoseNed] = collections.deque()
-        self.keep_s = keep_s
-
-    def add(self, t_s: float, pose: PoseNed) -> None:
-        self.times.append(t_s)
-        self.poses.append(pose)
-        while self.times and self.times[0] < t_s - self.keep_s:
-            self.times.popleft()
-            self.poses.popleft()
-
-    def at(self, t_s: float) -> PoseNed:
-        times = list(self.times)
-        i = bisect.bisect_left(times, t_s)
-        if i == len(times) or (i > 0 and t_s - times[i - 1] <= times[i] - t_s):
-            i -= 1
-        return self.poses[max(i, 0)]
-
-
-class SetpointStreamer:
-    """Streams the latest command each control step; hover (and an event) when it is stale."""
-
-    def __init__(self, port, log: RunFolder, watchdog_s: float = WATCHDOG_S):
-        self.port, self.log, self.watchdog_s = port, log, watchdog_s
-        self.command: VelocityBodyFrd | None = None
-        self.stamp_s = 0.0
-        self.stale = False
-        self.last_sent_s: float | None = None
-        self.gaps_s: list[float] = []
-
-    def set(self, command: VelocityBodyFrd | None, now_s: float) -> None:
-        self.command, self.stamp_s = command, now_s
-        if command is None:
-            self.last_sent_s = None
-
-    def send(self, now_s: float) -> None:
-        if self.command is None:
-            return
-        stale = now_s - self.stamp_s > self.watchdog_s
-        if stale != self.stale:
-            self.stale = stale
-            self.log.event({"t_s": now_s, "kind": "watchdog", "stale": stale,
-                            "command_age_s": now_s - self.stamp_s})
-        self.port.offboard_setpoint(now_s, setpoint_of(VelocityBodyFrd.zero() if stale else self.command))
-        if self.last_sent_s is not None:
-            self.gaps_s.append(now_s - self.last_sent_s)
-        self.last_sent_s = now_s
-
-
-def act(port, action: Action, now_s: float, altitude_m: float, command) -> None:
-    """One-shot mission actions on the autopilot port (CAPTURE is the runner's own)."""
-    if action is Action.TAKEOFF:
-        port.arm(now_s)
-        port.takeoff(now_s, altitude_m)
-    elif action is Action.START_OFFBOARD:
-        port.offboard_setpoint(now_s, setpoint_of(command or VelocityBodyFrd.zero()))
-        port.set_mode(now_s, FlightMode.OFFBOARD)
-    elif action is Action.HOLD:
-        port.set_mode(now_s, FlightMode.HOLD)
-    elif action is Action.LAND:
-        port.land(now_s)
-    elif action is Action.RETURN:
-        port.return_to_launch(now_s)
+def run_now(coro):
+    """The result of a coroutine that never suspends: SimLink's commands act on the simulated
+    autopilot at once, so the lockstep runner drives ``perform_action`` (the real-time runner's
+    action dispatch) without an event loop."""
+    try:
+        coro.send(None)
+    except StopIteration as done:
+        return done.value
+    coro.close()
+    raise RuntimeError("a lockstep link call suspended; SimLink's commands must act at once")
 
 
 def restrict_sides(plan, sides: tuple[str, ...] | None):
@@ -218,6 +159,7 @@ def run_lockstep(car: str, seed: int, sim_cfg: SimConfig | None = None, mission_
               "perception": {"kind": perception, **({"noise": noise} if perception == "oracle" else {"cnn": cnn})},
               "safety": safety_cfg,
               "runner": {"max_time_s": max_time_s, "mission_dt_s": mission_dt_s, "watchdog_s": WATCHDOG_S,
+                         "setpoint_hz": SETPOINT_HZ,
                          "video": video, "sides": sides, "start_ned": start}}
     perceiver = _perceiver(perception, noise, cnn, seed, sim_cfg)
     with RunFolder(out, mode="lockstep", car=car, seed=seed, perception=perception,
@@ -236,11 +178,14 @@ def run_lockstep(car: str, seed: int, sim_cfg: SimConfig | None = None, mission_
 
 
 class _Flight:
-    """The loop of one lockstep flight: the world, its perceiver and the tick core (app/tick_core.py)."""
+    """The loop of one lockstep flight: the world behind a ``SimLink``, its perceiver, the tick core
+    (app/tick_core.py) and the setpoint stream (app/setpoints.py), all on simulated time."""
 
     def __init__(self, car, seed, sim_cfg, plan, mcfg, perceiver, safety_cfg, start, log: RunFolder, mission_dt_s):
         self.car = car
         self.world = SimWorld(sim_cfg, car, start=start, seed=run_seed(car, seed))
+        self.link = SimLink(self.world)
+        run_now(self.link.connect())
         self.truth = SimWorldTruth(self.world)
         self.perceiver = perceiver(self.truth)
         self.camera = PinholeCamera.from_config(sim_cfg.camera)
@@ -248,19 +193,18 @@ class _Flight:
         self.mission = Mission(plan, mcfg, self.camera, controllers_from_control(self.camera, sim_cfg.camera),
                                seed=seed)
         self.core = TickCore(self.mission, SafetyFilter(safety_cfg))
-        self.port = self.world.port
-        self.streamer = SetpointStreamer(self.port, log)
+        self.streamer = LockstepSetpoints(lambda now_s, cmd: run_now(self.link.send_velocity_body(cmd)),
+                                          on_event=self.log.event)
         self.history = PoseHistory()
         self.frames: collections.OrderedDict[int, tuple] = collections.OrderedDict()  # index -> (frame, det)
         self.pending: collections.deque[tuple] = collections.deque()  # (available_s, det, det_pose), in order
         self.started_wall_s = time.perf_counter()
 
     def fly(self, max_time_s: float) -> dict:
-        world, det, det_pose, next_s = self.world, None, None, 0.0
-        result = None
+        world, det, det_pose, next_s, last_tick_s = self.world, None, None, 0.0, None
         while world.time_s < max_time_s:
-            world.step()
-            now, tel = world.time_s, vehicle_telemetry(self.port.telemetry())
+            self.link.step()
+            now, tel = world.time_s, self.link.telemetry()
             self.history.add(now, tel.pose)
             for f in self.truth.poll_frames():
                 self.perceiver.offer(f)
@@ -274,29 +218,29 @@ class _Flight:
                 _, det, det_pose = self.pending.popleft()
             for e in world.pop_events():
                 self.log.event({"t_s": e.time_s, "kind": e.kind, "source": "sim", **to_jsonable(e.detail)})
-            self.streamer.send(now)
+            self.streamer.step(now)
             if now + 1e-9 < next_s:
                 continue
             next_s += self.dt_s
-            result = self._tick(now, tel, det, det_pose)
+            result = self._tick(now, self.dt_s if last_tick_s is None else now - last_tick_s, tel, det, det_pose)
+            last_tick_s = now
             if result.out.finished:
                 break
         return self._summary(world.time_s >= max_time_s)
 
-    def _tick(self, now, tel, det, det_pose):
+    def _tick(self, now, dt_s, tel, det, det_pose):
         truth = self.world.vehicle.truth()
         result = self.core.step(TickInput(
-            now, tel, det, det_pose if det is not None else None, self.dt_s,
-            home_down_m=float(self.port.telemetry().home_position_m[2]),
+            now, tel, det, det_pose if det is not None else None, dt_s,
             truth_ned=PoseNed(*truth.position_m, yaw_of(truth.R_world_body)), clearance_m=self.world.clearance_m()))
         for e in result.events:
             self.log.event(e)
         for request in result.captures:
             self._capture(request)
-        act(self.port, result.action, now, self.mcfg.takeoff.altitude_m, result.command)
-        offboard = tel.flight_mode == LinkFlightMode.OFFBOARD or result.action is Action.START_OFFBOARD
-        self.streamer.set(result.command if offboard and result.command is not None else None, now)
         self.log.tick(result.tick)
+        self.streamer.set(result.command, now)
+        for e in run_now(perform_action(self.link, result.action, now, self.mcfg.takeoff.altitude_m)):
+            self.log.event({**e, "source": "runner"})
         return result
 
     def _capture(self, request) -> None:

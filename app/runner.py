@@ -42,20 +42,21 @@ from mission.observation import Action
 
 from .mission_tick import capture_meta, part_entries, percentile_ms, perform_action, planned_parts
 from .perception_worker import PerceptionUnavailable, PerceptionWorker
-from .runner_parts import (ClockMap, DelayLine, FrameRecorderThread, MissionThread, PoseHistory, SetpointStreamer,
-                           SignalAborts, TelemetryWatch, TruthMonitor)
+from .pose_history import PoseHistory
+from .runner_parts import ClockMap, DelayLine, FrameRecorderThread, MissionThread, SignalAborts, TelemetryWatch, TruthMonitor
+from .setpoints import SETPOINT_HZ, WATCHDOG_S, SetpointStreamer
 from .status import StatusLine, status_text
 from .telemetry import LinkFlightMode
-from .tick_core import TickCore, TickInput
+from .tick_core import KEEP_FRAMES, TICK_HZ, TickCore, TickInput
 
 log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
 class RunnerConfig:
-    tick_hz: float = 20.0
-    setpoint_hz: float = 25.0  # >= 20 Hz, on its own timer
-    watchdog_s: float = 0.3  # the mission's command older than this -> zero velocity
+    tick_hz: float = TICK_HZ
+    setpoint_hz: float = SETPOINT_HZ  # >= 20 Hz, on its own timer (app/setpoints.py)
+    watchdog_s: float = WATCHDOG_S  # the mission's command older than this -> zero velocity
     watch_hz: float = 50.0  # telemetry sampling into the pose history
     link_end_s: float = 3.0  # telemetry silent this long -> the runner lands and ends
     stall_s: float = 2.0  # one mission step longer than this -> the runner lands and ends
@@ -63,7 +64,7 @@ class RunnerConfig:
     hover_s: float = 1.0  # emergency: hover this long before landing
     land_timeout_s: float = 40.0
     command_timeout_s: float = 5.0
-    keep_frames: int = 45  # recent frames kept for captures
+    keep_frames: int = KEEP_FRAMES  # recent frames kept for captures
     record_video: bool = True
     video_fps: float = 30.0  # frame rate written into video.avi (the camera's)
     video_latency_s: float = 0.0  # known capture-to-send delay of the camera (the simulator's camera.latency_s)
@@ -102,7 +103,6 @@ class RealtimeRunner:
         self.mission_start_s: float | None = None
         self.mission_end_s: float | None = None
         self.collisions = 0
-        self.home_down_m: float | None = None
         self.watch = TelemetryWatch(cfg.link_end_s, cfg.stall_s, cfg.max_duration_s, mission.cfg.abort.low_battery_pct)
         self.signals = SignalAborts(self.request_abort)
 
@@ -126,8 +126,6 @@ class RealtimeRunner:
                 self.worker = PerceptionWorker(self.factory)
                 await self.worker.start()
                 self.event({"t_s": self.now(), "kind": "perception_ready"})
-            tel = self.link.telemetry()
-            self.home_down_m = tel.pose.down_m if math.isfinite(tel.pose.down_m) else 0.0
             try:
                 async with asyncio.TaskGroup() as tg:
                     tasks = [tg.create_task(c, name=n) for n, c in (
@@ -250,8 +248,7 @@ class RealtimeRunner:
         det = self.detections
         pose_cap = None if det is None else self.history.at(det.stamp_s)
         truth_ned, clearance = self._truth(det)
-        tick = TickInput(now, tel, det, pose_cap, dt_s, self.home_down_m or 0.0, truth_ned=truth_ned,
-                         clearance_m=clearance)
+        tick = TickInput(now, tel, det, pose_cap, dt_s, truth_ned=truth_ned, clearance_m=clearance)
         try:  # the whole step on the mission thread: a slow or hung step never stalls the setpoints
             result = await self.mission_thread.call(self.core.step, tick)
         except Exception as exc:

@@ -1,14 +1,11 @@
-"""Pieces of the real-time runner (app/runner.py), each small enough to test on its own.
+"""Pieces of the real-time runner (app/runner.py), each small enough to test on its own (the pose
+history and the setpoint stream, which the lockstep runner uses too, are app/pose_history.py and
+app/setpoints.py).
 
-- :class:`PoseHistory`: a short history of odometry poses, interpolated at a frame's capture
-  time (DESIGN "Pitfalls": pair each frame with the odometry at its capture time).
 - :class:`ClockMap`: a video source's capture stamps on the runner's clock. The offset is the
   smallest ``receipt - stamp`` seen over a sliding window (the frame that travelled fastest
   bounds the true offset best), so the simulator's stamps (simulation seconds) and an
   OpenCV source's receipt stamps (``time.monotonic``) both land on ``time.monotonic``.
-- :class:`SetpointStreamer`: sends the newest command at a fixed rate on its own timer, with a
-  watchdog: a command older than ``watchdog_s`` is replaced by zero velocity (hover) and an
-  event is raised once; the gaps between sends are measured.
 - :class:`MissionThread`: calls ``mission.step`` on one daemon thread, so a mission that hangs
   stalls only its own tick task, never the event loop (the streamer and watchdog keep running).
 - :class:`FrameRecorderThread`: writes video frames off the event loop (drops, counted, when
@@ -34,8 +31,7 @@ from typing import Callable, Protocol
 
 import numpy as np
 
-from control.geometry import wrap_angle
-from control.types import PoseNed, VelocityBodyFrd
+from control.types import PoseNed
 
 from .telemetry import LinkFlightMode, VehicleTelemetry
 
@@ -48,41 +44,6 @@ class TruthMonitor(Protocol):
     def pose_and_clearance(self, frame_index: int | None) -> tuple[PoseNed | None, float | None]: ...
 
     def pop_events(self) -> list[dict]: ...  # simulator events, ``time_s`` in simulation seconds
-
-
-class PoseHistory:
-    """(t_s, PoseNed) of the last ``keep_s`` seconds; ``at(t)`` interpolates (yaw on the circle)."""
-
-    def __init__(self, keep_s: float = 3.0, max_extrapolate_s: float = 0.2):
-        self.keep_s, self.max_extrapolate_s = keep_s, max_extrapolate_s
-        self._items: collections.deque[tuple[float, PoseNed]] = collections.deque()
-
-    def add(self, t_s: float, pose: PoseNed) -> None:
-        if self._items and t_s <= self._items[-1][0]:
-            return
-        self._items.append((float(t_s), pose))
-        while self._items and self._items[0][0] < t_s - self.keep_s:
-            self._items.popleft()
-
-    def __len__(self) -> int:
-        return len(self._items)
-
-    def at(self, t_s: float) -> PoseNed | None:
-        """The pose at ``t_s``; the nearest end within ``max_extrapolate_s`` outside the history, else None."""
-        items = self._items
-        if not items:
-            return None
-        if t_s <= items[0][0]:
-            return items[0][1] if items[0][0] - t_s <= self.max_extrapolate_s else None
-        if t_s >= items[-1][0]:
-            return items[-1][1] if t_s - items[-1][0] <= self.max_extrapolate_s else None
-        times = [t for t, _ in items]
-        i = int(np.searchsorted(times, t_s))
-        (t0, a), (t1, b) = items[i - 1], items[i]
-        w = (t_s - t0) / (t1 - t0)
-        p = (1 - w) * a.position_m + w * b.position_m
-        yaw = a.yaw_rad + w * float(wrap_angle(b.yaw_rad - a.yaw_rad))
-        return PoseNed(float(p[0]), float(p[1]), float(p[2]), float(wrap_angle(yaw)))
 
 
 class ClockMap:
@@ -125,96 +86,6 @@ class ClockMap:
         if not self._seen:
             raise ValueError("ClockMap.local: no frame observed yet")
         return stamp_s + self._offset - self.min_latency_s
-
-
-GAP_EVENT_S = 0.1  # a setpoint gap longer than this is logged (DESIGN: keep p99 < 100 ms)
-
-
-class SetpointStreamer:
-    """The newest command, sent every ``1 / rate_hz`` s; zero once it is older than ``watchdog_s``.
-
-    ``set(cmd, t)`` gives the mission's command made at ``t`` (runner clock); ``set(None, t)`` stops
-    streaming (the autopilot flies by itself: takeoff, hold, land). ``on_event`` gets the
-    watchdog's events (tripped / cleared). ``gaps_s`` are the intervals between sends.
-    """
-
-    def __init__(self, send: Callable, clock: Callable[[], float], rate_hz: float = 25.0,
-                 watchdog_s: float = 0.3, on_event: Callable[[dict], None] = lambda e: None):
-        if rate_hz < 20.0:
-            raise ValueError(f"SetpointStreamer: rate_hz {rate_hz} < 20 Hz (PX4 needs >= 2 Hz, MAVSDK streams 20)")
-        self._send, self._clock, self.period_s, self.watchdog_s = send, clock, 1.0 / rate_hz, watchdog_s
-        self._on_event = on_event
-        self._cmd: VelocityBodyFrd | None = None
-        self._cmd_t = -math.inf
-        self.tripped = False
-        self.trips = 0
-        self.sent = 0
-        self.last_sent: VelocityBodyFrd | None = None
-        self.last_sent_t: float | None = None
-        self.gaps_s: list[float] = []
-        self.send_errors = 0
-        self.long_gaps = 0
-        self._gap_event_t = -math.inf
-
-    @property
-    def streaming(self) -> bool:
-        return self._cmd is not None
-
-    def set(self, cmd: VelocityBodyFrd | None, t_s: float) -> None:
-        self._cmd, self._cmd_t = cmd, t_s
-
-    def hover(self) -> None:
-        """Zero velocity from now on, never stale (the runner's own emergency hover)."""
-        self.set(VelocityBodyFrd.zero(), math.inf)
-
-    def command_now(self, now_s: float) -> VelocityBodyFrd | None:
-        """What to send now (the watchdog applied), raising its events on a change."""
-        if self._cmd is None:
-            self.tripped = False
-            return None
-        stale = now_s - self._cmd_t > self.watchdog_s
-        if stale != self.tripped:
-            self.tripped = stale
-            self.trips += stale
-            self._on_event({"t_s": now_s, "kind": "watchdog" if stale else "watchdog_cleared",
-                            "command_age_s": round(now_s - self._cmd_t, 3), "timeout_s": self.watchdog_s})
-        return VelocityBodyFrd.zero() if stale else self._cmd
-
-    def _check_gap(self, now_s: float, gap_s: float) -> None:
-        """An event for a gap over ``GAP_EVENT_S`` (at most one a second, with the count since)."""
-        if gap_s <= GAP_EVENT_S:
-            return
-        self.long_gaps += 1
-        if now_s - self._gap_event_t >= 1.0:
-            self._gap_event_t = now_s
-            self._on_event({"t_s": now_s, "kind": "setpoint_gap", "gap_ms": round(gap_s * 1e3, 1),
-                            "gaps_over_100ms": self.long_gaps})
-
-    async def run(self) -> None:
-        """The timer loop (absolute schedule: a late send does not shift the next ones)."""
-        next_s = self._clock()
-        while True:
-            now = self._clock()
-            cmd = self.command_now(now)
-            if cmd is not None:
-                try:
-                    await self._send(cmd)
-                except Exception:  # a dead link: keep the timer, count it; the watcher ends the run
-                    self.send_errors += 1
-                else:
-                    t = time.monotonic()
-                    if self.last_sent_t is not None:
-                        self.gaps_s.append(t - self.last_sent_t)
-                        self._check_gap(now, t - self.last_sent_t)
-                    self.last_sent, self.last_sent_t = cmd, t
-                    self.sent += 1
-            else:
-                self.last_sent_t = None  # gaps are measured while streaming only
-            next_s += self.period_s
-            delay = next_s - self._clock()
-            if delay < -self.period_s:  # far behind (a stalled machine): resynchronise
-                next_s, delay = self._clock(), 0.0
-            await asyncio.sleep(max(0.0, delay))
 
 
 class MissionThread:

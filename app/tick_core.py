@@ -31,21 +31,23 @@ from mission.observation import Action, MissionOutput, Observation
 from .mission_tick import HullLog, ReasonLog, build_observation, safe_command, tick_record
 from .telemetry import VehicleTelemetry
 
+TICK_HZ = 20.0  # the mission's rate, in every driver
+KEEP_FRAMES = 45  # recent frames (and their detections) a driver keeps for captures: 1.5 s at 30 Hz
+
 
 @dataclass(frozen=True)
 class TickInput:
     """What a driver gives one tick. ``t_s``: the driver's clock (simulation or run seconds);
     ``detections``: the newest perception result due for the mission (stamps on the same clock),
     ``pose_at_capture``: the odometry at its capture time (None withholds the detections);
-    ``dt_s``: the time since the previous tick; ``home_down_m``: home's NED down for the altitude
-    band; ``truth_ned`` / ``clearance_m``: the simulator's truth for the log (None on a real drone)."""
+    ``dt_s``: the time since the previous tick; ``truth_ned`` / ``clearance_m``: the simulator's
+    truth for the log (None on a real drone)."""
 
     t_s: float
     tel: VehicleTelemetry
     detections: object | None
     pose_at_capture: PoseNed | None
     dt_s: float
-    home_down_m: float = 0.0
     operator_abort: bool = False
     truth_ned: PoseNed | None = None
     clearance_m: float | None = None
@@ -81,11 +83,16 @@ class TickResult:
 
 
 class TickCore:
-    """The mission, its safety filter and the state one tick carries to the next (the rangefinder's
-    height, the hull built for the filter, which limits and hull were last logged, time per state)."""
+    """The mission, its safety filter and the state one tick carries to the next (home, the
+    rangefinder's height, the hull built for the filter, which limits and hull were last logged,
+    time per state).
+
+    Home (the altitude band's reference) is the first known odometry height: a drive starts with
+    the drone at rest where it took off from."""
 
     def __init__(self, mission, safety: SafetyFilter):
         self.mission, self.safety = mission, safety
+        self.home_down_m: float | None = None
         self.range_height = RangeHeight()
         self.reasons = ReasonLog()
         self.hulls = HullLog()
@@ -101,10 +108,12 @@ class TickCore:
         if self.last is not None:  # the time since the previous tick was spent in the state it left
             self.time_per_state_s[self.last.out.state] += t.dt_s
         tel = t.tel
+        if self.home_down_m is None and math.isfinite(tel.pose.down_m):
+            self.home_down_m = tel.pose.down_m
         height = self.range_height.update(tel.fresh_range_m, at_rest=tel.landed and not tel.armed)
         ahead = tel.fresh_range_forward_m
         hull = None if out.hull_world_m is None else self._hull_of(out.hull_world_m)
-        cmd, reasons = safe_command(self.safety, out.command, tel.pose, hull, max(t.dt_s, 1e-3), t.home_down_m,
+        cmd, reasons = safe_command(self.safety, out.command, tel.pose, hull, max(t.dt_s, 1e-3), self.home_down_m or 0.0,
                                     height, ahead)
         events = [{"t_s": e.time_s, "source": "mission", **e.as_dict()} for e in out.events]
         hull_event = self.hulls.update(t.t_s, out)

@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 
 from app.eval import format_table, run_eval
-from app.lockstep import PoseHistory, SetpointStreamer
-from app.runlog import RunFolder, read_jsonl, read_run
+from app.setpoints import LockstepSetpoints
+from app.runlog import read_jsonl, read_run
 from app.start_pose import _car_model, car_in_view, draw_start
 from config import load_sim_config
-from control.types import PoseNed, VelocityBodyFrd
+from control.types import VelocityBodyFrd
 
 TICK_KEYS = {"t_s", "state", "part", "pose_ned", "truth_ned", "cmd", "cmd_raw", "feature_error",
              "clearance_m", "safety", "range_height_m"}
@@ -51,36 +51,23 @@ def test_a_start_that_cannot_see_the_car_is_refused():
 # --- pieces of the loop --------------------------------------------------------------------
 
 
-def test_frames_pair_with_the_odometry_nearest_their_capture_time():
-    h = PoseHistory(keep_s=1.0)
-    for k in range(300):
-        h.add(k * 0.004, PoseNed(k * 0.004, 0.0, -1.0, 0.0))
-    assert h.at(1.0).north_m == pytest.approx(1.0, abs=0.0021)
-    assert h.at(0.1).north_m == pytest.approx(0.196, abs=1e-9)  # older than the history: its oldest
-
-
-class _Port:
-    def __init__(self):
-        self.sent = []
-
-    def offboard_setpoint(self, now_s, setpoint):
-        self.sent.append((now_s, setpoint.velocity_m_s))
-
-
-def test_the_watchdog_hovers_on_a_stale_command_and_says_so(tmp_path):
-    port = _Port()
-    log = RunFolder(tmp_path / "r", mode="lockstep", car="c", seed=0, perception="oracle")
-    s = SetpointStreamer(port, log, watchdog_s=0.25)
+def test_the_lockstep_stream_sends_at_its_rate_on_simulated_time_and_the_watchdog_hovers():
+    """The real-time stream's policy (app/setpoints.py) on simulated time: 25 Hz whatever the control
+    rate, the newest command, zero velocity once it is 0.3 s old, and the same events."""
+    sent, events = [], []
+    s = LockstepSetpoints(lambda now_s, cmd: sent.append((now_s, cmd.forward_m_s)), on_event=events.append)
     s.set(VelocityBodyFrd(0.5, 0.0, 0.0, 0.0), 0.0)
-    for k in range(1, 101):
-        s.send(k * 0.004)
-    assert port.sent[-1][1] == (0.0, 0.0, 0.0) and port.sent[0][1] == (0.5, 0.0, 0.0)
-    assert max(s.gaps_s) == pytest.approx(0.004)
+    for k in range(0, 126):  # 0.5 s of 250 Hz control steps
+        s.step(k * 0.004)
+    assert len(sent) == 13 and max(s.gaps_s) == pytest.approx(0.04) and min(s.gaps_s) == pytest.approx(0.04)
+    assert [v for t, v in sent if t <= 0.3] == [0.5] * 8 and [v for t, v in sent if t > 0.3 + 1e-9] == [0.0] * 5
     s.set(VelocityBodyFrd(0.2, 0.0, 0.0, 0.0), 0.5)
-    s.send(0.504)
-    log.finish("completed")
-    events = [e for e in read_jsonl(log.path / "events.jsonl") if e["kind"] == "watchdog"]
-    assert [e["stale"] for e in events] == [True, False] and port.sent[-1][1] == (0.2, 0.0, 0.0)
+    s.step(0.52)
+    assert sent[-1] == (0.52, 0.2)
+    assert [e["kind"] for e in events] == ["watchdog", "watchdog_cleared"] and s.trips == 1
+    s.set(None, 0.6)
+    s.step(0.6)
+    assert sent[-1][0] == 0.52  # not streaming: the autopilot flies by itself
 
 
 # --- one short evaluation ------------------------------------------------------------------
@@ -124,7 +111,7 @@ def test_the_run_folder_follows_the_contract(front_eval):
     summary = json.loads((run / "summary.json").read_text())
     assert {"outcome", "duration_s", "collisions", "min_clearance_m", "parts", "setpoint_gap_p99_ms",
             "time_per_state_s", "mission_time_s"} <= set(summary)
-    assert summary["setpoint_gap_p99_ms"] == pytest.approx(4.0, abs=0.5)  # every control step
+    assert summary["setpoint_gap_p99_ms"] == pytest.approx(40.0, abs=0.5)  # the 25 Hz stream, as in real time
     for p in summary["parts"]:
         assert (run / p["image"]).is_file() and (run / p["image"].replace(".png", "_mask.png")).is_file()
         meta = json.loads((run / p["image"].replace(".png", ".json")).read_text())

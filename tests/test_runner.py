@@ -27,7 +27,9 @@ from app.link_mavsdk import MavsdkLink
 from app.mission_tick import HullLog, ReasonLog, part_entries
 from app.runlog import RunFolder, read_jsonl
 from app.runner import RealtimeRunner, RunnerConfig
-from app.runner_parts import ClockMap, DelayLine, MissionThread, PoseHistory, SetpointStreamer, TelemetryWatch
+from app.pose_history import PoseHistory
+from app.runner_parts import ClockMap, DelayLine, MissionThread, TelemetryWatch
+from app.setpoints import SetpointStreamer
 from app.status import StatusLine
 from app.telemetry import LinkFlightMode, VehicleTelemetry
 from app.video import Frame
