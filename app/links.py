@@ -11,7 +11,7 @@ the autopilot's reason; ``telemetry()`` is the latest cached snapshot and
 ``wait_for`` waits on telemetry updates in the link's own clock. Like MAVSDK,
 a link re-sends the last velocity setpoint by itself (about 20 Hz) until
 ``stop_offboard``: a stalled caller keeps the last command flying, so the
-app's setpoint streamer needs its own staleness watchdog (DESIGN.md).
+app's setpoint streamer needs its own staleness watchdog (docs/design.md).
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 ``run_lockstep(car, seed, sim_cfg) -> summary`` flies the inspection mission on the
 built-in simulator (``sitl.world.SimWorld``) with oracle perception on EVERY camera frame
-in order (DESIGN "Data flow": lockstep mode), or with the CNN on the frames its real-time
+in order (docs/design.md "Data flow": lockstep mode), or with the CNN on the frames its real-time
 worker would have taken (app/lockstep_perception.py). It drives the same pieces as the
 real-time runner (app/runner.py), on simulated time. Per control step (``world.control_dt_s``):
 
@@ -10,7 +10,7 @@ real-time runner (app/runner.py), on simulated time. Per control step (``world.c
    autopilot, re-sending the last setpoint as MAVSDK does); its telemetry joins the pose history
    (app/pose_history.py);
 2. frames whose latency elapsed are perceived and each is paired with the odometry at its
-   capture time (DESIGN "Pitfalls": frames arrive late); the mission gets each result once the
+   capture time (docs/design.md "Pitfalls": frames arrive late); the mission gets each result once the
    perception's own latency has passed too, as app/replay.py assumes;
 3. the setpoint stream (app/setpoints.py) sends the newest command when its 25 Hz period is due;
    a command older than ``watchdog_s`` is replaced by hover and raises a ``watchdog`` event;
@@ -55,22 +55,12 @@ from .start_pose import draw_start
 MISSION_DT_S = 1.0 / TICK_HZ
 
 
-# The safety filter of simulated flights: clearance of the drone's collision sphere (the sim's
-# drone radius) to the mission's hull estimate. 10 % wheels, 2 % headlights and 1 % mirrors are
-# taken 0.5-1.3 m from the part's face (camera 0.12 m ahead of the centre), so the sphere may
-# come within ~0.2-0.3 m of the hull. The hull estimate itself errs by 0.1-0.6 m in flight
-# (fit scale, depth of keypoints triangulated head-on, odometry drift), mostly outward, so
-# the margin beyond the sphere is small: 0.05 m (0.12 m blocked ~4 % of the parts).
+# The safety filter of simulated flights (why these values: docs/decisions.md "Simulated safety margins"):
+# the drone's collision sphere (the sim's drone radius) is kept this far from the mission's hull estimate,
 SPHERE_CLEARANCE_M = 0.05
-# The CNN's hull estimate errs more near small parts: held-out hatchback_b's and compact's mirrors
-# stood 0.13-0.16 m outside the hull built from the CNN's keypoints, and the drone crept into them
-# while the filter kept 0.12 m to the hull (lockstep `mavinspect eval --perception cnn`, session 4).
-# No capture of that evaluation needed it that close: at the 34 captures the sphere was 0.28 m or
-# more from the hull estimate (mirrors 0.28-0.51, headlights 0.29-0.65, wheels 0.61-1.02).
+# and this far when the CNN's keypoints built the estimate (it errs more near small parts);
 CNN_SPHERE_CLEARANCE_M = 0.25
-# Height above home (the drone's resting position, its centre 0.3 m above the ground): a 10 %
-# wheel is taken with the camera ~0.5 m above the ground, i.e. ~0.15-0.2 m above home, and
-# odometry drifts ~0.1 m in height over a mission.
+# the altitude band's floor, above home (the drone's resting position, its centre 0.3 m up).
 MIN_HEIGHT_ABOVE_HOME_M = 0.05
 
 

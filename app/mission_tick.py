@@ -1,5 +1,5 @@
-"""What one mission tick does, the same for the real-time and the lockstep runner (DESIGN: "Lockstep
-and real time must run the same mission code; only the clock, the link and the video source differ").
+"""The pieces of a mission tick that app/tick_core.py composes (the one tick every driver runs,
+docs/design.md "The loop"), and the run-folder records the drivers share.
 
 - :func:`vehicle_status` / :func:`build_observation`: telemetry + the newest detections paired with
   the odometry at their capture time -> ``mission.Observation``;

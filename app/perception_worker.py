@@ -1,4 +1,4 @@
-"""Perception in a separate process, so inference never blocks the asyncio loop (DESIGN "Data flow").
+"""Perception in a separate process, so inference never blocks the asyncio loop (docs/design.md "Data flow").
 
 ``PerceptionWorker(factory, realtime=True)`` spawns one child process (the
 ``spawn`` start method: no forked copy of the parent's threads, MAVSDK or

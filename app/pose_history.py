@@ -1,7 +1,7 @@
 """Odometry poses by time, so that each frame is paired with the odometry at its capture time.
 
 A frame reaches the mission after its camera and perception latency, while the drone has moved
-on: the mission must use the pose the drone had when the frame was taken (DESIGN "Pitfalls").
+on: the mission must use the pose the drone had when the frame was taken (docs/design.md "Pitfalls").
 Every driver (lockstep, real time, replay) keeps one :class:`PoseHistory` of the telemetry and
 asks it ``at(frame.stamp_s)``.
 """

@@ -11,7 +11,7 @@ detections' stamp on the runner's clock, when recorded; else the newest frame
 available by its stamp plus the camera and perception latency, which is what
 the lockstep runner gives), paired with the odometry at
 that frame's capture stamp (``pose_at_capture`` when recorded, else
-interpolated between ticks: DESIGN "Pitfalls"), and the vehicle status
+interpolated between ticks: docs/design.md "Pitfalls"), and the vehicle status
 (``vehicle`` when recorded, else inferred: in air above 0.15 m of odometry
 altitude, offboard while the recorded state is flown in offboard, operator
 abort at a recorded "operator abort"). Replayed and recorded states, parts and

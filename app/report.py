@@ -36,7 +36,7 @@ __all__ = ["REPORT_HTML", "RunFolderError", "load_run", "render_report", "write_
 
 REPORT_HTML = "report.html"
 MAX_EVENT_ROWS = 400
-CONVERGED_CENTROID_FRAC = 0.10  # DESIGN "Evaluation": within 10 % of the half-image
+CONVERGED_CENTROID_FRAC = 0.10  # docs/design.md "Evaluation": within 10 % of the half-image
 CONVERGED_AREA_FRAC = 0.25  # |A - A*| <= 0.25 A*
 
 
@@ -141,7 +141,7 @@ def _parts_table(run: RunData) -> str:
     out.append(f"<tr class='total'><th>total</th><td></td><td></td><td>mean {mean_err}</td><td></td>"
                f"<td>{f'{conv} / {len(rows)}' if known else 'unknown'}</td><td></td></tr></table>")
     out.append(f"<p class='crit'>Converged: right part, centroid within {100 * CONVERGED_CENTROID_FRAC:.0f} % "
-               f"of the half-image and |A - A*| &le; {CONVERGED_AREA_FRAC} A* (DESIGN, Evaluation).</p>")
+               f"of the half-image and |A - A*| &le; {CONVERGED_AREA_FRAC} A* (docs/design.md, Evaluation).</p>")
     return "\n".join(out)
 
 

@@ -1,5 +1,5 @@
 """The real-time mission runner: ``await run_realtime(link, video, perception_factory, mission, camera,
-safety, run)`` flies one mission on a live vehicle link and video stream (DESIGN "Data flow").
+safety, run)`` flies one mission on a live vehicle link and video stream (docs/design.md "Data flow").
 
 Tasks of one ``asyncio.TaskGroup``:
 

@@ -1,4 +1,4 @@
-"""Ground-truth scoring of captured parts (DESIGN "Evaluation", the paper's tables 6-7).
+"""Ground-truth scoring of captured parts (docs/design.md "Evaluation", the paper's tables 6-7).
 
 Per captured part: the simulator's instance labels rendered at the TRUE camera pose of the
 capture frame give the true area ``A`` (percent of the image) and the centroid offset
@@ -46,7 +46,7 @@ class PartScore:
 
 
 def is_converged(area_pct: float, area_target_pct: float, centroid_offset: float | None) -> bool:
-    """DESIGN "Evaluation": offset <= 0.10 of the half-image and |A - A*| <= 0.25 A*."""
+    """docs/design.md "Evaluation": offset <= 0.10 of the half-image and |A - A*| <= 0.25 A*."""
     if centroid_offset is None:
         return False
     return centroid_offset <= CENTROID_TOL and abs(area_pct - area_target_pct) <= AREA_TOL_OF_TARGET * area_target_pct

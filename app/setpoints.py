@@ -24,7 +24,7 @@ from control.types import VelocityBodyFrd
 
 SETPOINT_HZ = 25.0  # >= 20 Hz (PX4 needs >= 2 Hz; MAVSDK re-sends at 20 Hz itself)
 WATCHDOG_S = 0.3  # a command older than this is replaced by zero velocity (hover)
-GAP_EVENT_S = 0.1  # a setpoint gap longer than this is logged (DESIGN: keep p99 < 100 ms)
+GAP_EVENT_S = 0.1  # a setpoint gap longer than this is logged (docs/design.md "Data flow")
 
 
 class SetpointStream:

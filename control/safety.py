@@ -1,4 +1,4 @@
-"""The safety filter every velocity command passes through before the setpoint streamer (DESIGN, sec. 8).
+"""The safety filter every velocity command passes through before the setpoint streamer (docs/design.md "Safety").
 
 Pure: ``SafetyFilter(cfg).apply(cmd, pose, hull_world_m, dt_s) -> (cmd', reasons)``. In order:
 

@@ -64,7 +64,7 @@ class Behaviours(Reestimation):
 
     def _part_depth_m(self, part: str, T_world_cam: Pose) -> float:
         """Depth of the part from the reconstruction: its triangulated keypoint, else the placed
-        template's, else the car centre (DESIGN "Pitfalls": the depth comes from the reconstruction)."""
+        template's, else the car centre (docs/design.md "Pitfalls": the depth comes from the reconstruction)."""
         kp = self.plan.category.keypoint_of_instance(part)
         point = self.points_world.get(kp)
         if point is None and kp is not None:

@@ -35,7 +35,7 @@ class Observation:
     """One tick: odometry now, the newest detections and the odometry at their capture time.
 
     The runner keeps a short pose history and looks up ``pose_at_capture`` at
-    ``detections.stamp_s`` (DESIGN "Pitfalls": frames arrive late). The same
+    ``detections.stamp_s`` (docs/design.md "Pitfalls": frames arrive late). The same
     detections may be passed on several ticks; the mission uses each frame once.
     """
 
@@ -104,7 +104,7 @@ class MaskMeasurement:
 
     @staticmethod
     def of(mask: np.ndarray, camera: PinholeCamera) -> "MaskMeasurement | None":
-        """Moments of a boolean mask (None if empty); centroid offset as DESIGN's evaluation."""
+        """Moments of a boolean mask (None if empty); centroid offset as docs/design.md's evaluation."""
         v, u = np.nonzero(mask)
         if u.size == 0:
             return None

@@ -1,6 +1,6 @@
 """The CNN perception: cascade segmentation, keypoints, fusion and part instances for one frame.
 
-DESIGN.md Perception and the paper's sec. 5.1 and 7.1, per frame:
+docs/design.md "Perception" and the paper's sec. 5.1 and 7.1, per frame:
 
 1. stage 1 (``car_segmenter``): the whole frame, resized to the network's input, gives the
    car probability; its mask (p > 0.5; components of at least a tenth of the largest

@@ -1,5 +1,5 @@
-"""Part instances from semantic classes and keypoints (DESIGN.md Perception: "part instances
-(which wheel) come from connected components plus the keypoints").
+"""Part instances from semantic classes and keypoints (docs/design.md "Perception": part instances,
+which wheel, come from connected components and the keypoints).
 
 The segmenter knows classes (``wheel``), the mission needs instances (``wheel_lf``). The
 category file says which instances share a class and which keypoints lie on which

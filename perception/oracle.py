@@ -1,8 +1,7 @@
 """Ground-truth ("oracle") perception: the simulator's true labels and keypoints, with optional noise.
 
-DESIGN.md, Interfaces: "A ground-truth oracle implementation comes from the
-simulator (with optional noise), so control can be tested apart from the
-CNNs." For each frame the oracle asks a ``TruthProvider`` for the TRUE instance
+It comes from the simulator (with optional noise), so control is tested apart from
+the CNNs (docs/design.md "Seams"). For each frame the oracle asks a ``TruthProvider`` for the TRUE instance
 labels and keypoint pixels + visibility of that frame, then applies
 ``OracleNoise``:
 

@@ -43,7 +43,7 @@ def test_the_front_of_an_unseen_car_is_inspected_and_the_drone_lands(front_of_su
 
 
 def test_captures_meet_the_evaluation_criterion(front_of_suv):
-    """DESIGN "Evaluation": centroid within 10 % of the half-image and |A - A*| <= 0.25 A*."""
+    """docs/design.md "Evaluation": centroid within 10 % of the half-image and |A - A*| <= 0.25 A*."""
     _, events = front_of_suv
     for e in of_kind(events, "part_captured"):
         assert e["centroid_offset_pct"] <= 10.0

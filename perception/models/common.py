@@ -6,7 +6,7 @@ these functions, so a network sees at run time exactly what it saw while learnin
 - :func:`preprocess`: RGB uint8 (H, W, 3) -> float32 tensor (1, 3, H, W), scaled to
   [0, 1] and normalised with the ImageNet mean/std (the statistics VGG-16 and the
   hourglass were published with).
-- The car crop (DESIGN.md Perception; paper sec. 7.1.1): a square box around the car
+- The car crop (docs/design.md "Perception"; paper sec. 7.1.1): a square box around the car
   mask, padded by ``pad_frac`` of its longer side, cut from the frame and resized to
   the network's square input with :func:`crop_image`. Pixel centres sit at integer
   coordinates (as in ``control/geometry.PinholeCamera``), so crop pixel ``u_c`` maps to

@@ -1,4 +1,4 @@
-"""The two sizes of each network (DESIGN.md Perception: ``paper`` for a GPU, ``lite`` for the CPU).
+"""The two sizes of each network (docs/design.md "Perception": ``paper`` for a GPU, ``lite`` for the CPU).
 
 ``build_keypoint_net(arch, num_keypoints)`` and ``build_segmenter(arch, num_classes)`` are
 what training and inference call; :func:`default_input_size` is the input each was
