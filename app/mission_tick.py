@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from control.safety import SafetyFilter
+from control.safety import Limit, SafetyFilter, SafetyReason
 from control.types import PoseNed, VelocityBodyFrd
 from mission.observation import Action, MissionOutput, Observation, VehicleStatus
 
@@ -46,7 +46,7 @@ def build_observation(time_s: float, tel: VehicleTelemetry, detections=None, pos
 
 def safe_command(safety: SafetyFilter, command: VelocityBodyFrd | None, pose: PoseNed, hull, dt_s: float,
                  home_down_m: float = 0.0, height_m: float | None = None,
-                 range_ahead_m: float | None = None) -> tuple[VelocityBodyFrd | None, list[str]]:
+                 range_ahead_m: float | None = None) -> tuple[VelocityBodyFrd | None, list[SafetyReason]]:
     """(filtered command or None when the mission does not command, safety reasons). ``hull``: the
     mission's hull estimate (points or a ready ``ConvexHullDistance``; None before induction);
     ``height_m``: the rangefinder's height above home for the altitude floor (control/range_height.py),
@@ -54,7 +54,7 @@ def safe_command(safety: SafetyFilter, command: VelocityBodyFrd | None, pose: Po
     if command is None:
         return None, []
     if not pose.position_m.size or not np.all(np.isfinite(pose.position_m)):
-        return VelocityBodyFrd.zero(), ["no_position: odometry unknown, hover"]
+        return VelocityBodyFrd.zero(), [SafetyReason(Limit.NO_POSITION, "odometry unknown, hover")]
     return safety.apply(command, pose, hull, dt_s, home_down_m=home_down_m, height_m=height_m,
                         range_ahead_m=range_ahead_m)
 
@@ -65,12 +65,12 @@ class ReasonLog:
     def __init__(self):
         self._active: tuple[str, ...] = ()
 
-    def update(self, t_s: float, reasons: list[str]) -> dict | None:
-        kinds = tuple(sorted({r.split(":", 1)[0] for r in reasons}))
+    def update(self, t_s: float, reasons: list[SafetyReason]) -> dict | None:
+        kinds = tuple(sorted({r.limit.value for r in reasons}))
         if kinds == self._active:
             return None
         self._active = kinds
-        return {"t_s": t_s, "kind": "safety", "limits": list(kinds), "reasons": list(reasons)}
+        return {"t_s": t_s, "kind": "safety", "limits": list(kinds), "reasons": [str(r) for r in reasons]}
 
 
 INDUCTION_EVENTS = ("induced", "reinduced")  # mission/behaviours.py: the induction (and its hull) changed
@@ -143,7 +143,7 @@ def _pose_list(pose: PoseNed | None):
     return [pose.north_m, pose.east_m, pose.down_m, pose.yaw_rad]
 
 
-def tick_record(t_s: float, out: MissionOutput, pose: PoseNed, cmd: VelocityBodyFrd | None, reasons: list[str],
+def tick_record(t_s: float, out: MissionOutput, pose: PoseNed, cmd: VelocityBodyFrd | None, reasons: list,
                 truth_ned: PoseNed | None = None, clearance_m: float | None = None,
                 obs: Observation | None = None, height_m: float | None = None,
                 range_ahead_m: float | None = None) -> dict:
@@ -157,7 +157,7 @@ def tick_record(t_s: float, out: MissionOutput, pose: PoseNed, cmd: VelocityBody
               "truth_ned": _pose_list(truth_ned),
               "cmd": None if cmd is None else cmd.as_array().tolist(),
               "cmd_raw": None if raw is None else raw.as_array().tolist(),
-              "feature_error": out.feature_error, "clearance_m": clearance_m, "safety": list(reasons),
+              "feature_error": out.feature_error, "clearance_m": clearance_m, "safety": [str(r) for r in reasons],
               "range_height_m": height_m,
               "range_ahead_m": range_ahead_m if range_ahead_m is not None and math.isfinite(range_ahead_m) else None}
     if obs is not None:

@@ -24,7 +24,7 @@ import numpy as np
 
 from control.hull import ConvexHullDistance
 from control.range_height import RangeHeight
-from control.safety import SafetyFilter
+from control.safety import SafetyFilter, SafetyReason
 from control.types import PoseNed, VelocityBodyFrd
 from mission.observation import Action, MissionOutput, Observation
 
@@ -71,7 +71,7 @@ class TickResult:
     obs: Observation
     out: MissionOutput
     command: VelocityBodyFrd | None  # after the safety filter; None: the mission does not command
-    reasons: list[str]
+    reasons: list[SafetyReason]
     height_m: float | None  # the rangefinder's height above home the altitude floor used
     events: list[dict] = field(default_factory=list)  # run-log events of this tick, in order
     tick: dict = field(default_factory=dict)  # the ticks.jsonl line

@@ -19,11 +19,13 @@ Pure: ``SafetyFilter(cfg).apply(cmd, pose, hull_world_m, dt_s) -> (cmd', reasons
    limit, the component toward it is removed and ``push_out_m_s`` is added away from it.
 3. the speed limit again.
 
-Every change is reported as a reason string, ``"<limit>: <value> <rule>"``, for the run log.
+Every change is reported as a :class:`SafetyReason` (which :class:`Limit` acted, and what was measured
+and done), rendered ``"<limit>: <detail>"`` only for the run log.
 """
 
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass
 
 import numpy as np
@@ -69,9 +71,33 @@ class SafetyConfig:
                              f"with min < max, got {box}")
 
 
+class Limit(str, enum.Enum):
+    """What made the filter change a command."""
+
+    SPEED = "speed_limit"
+    CLEARANCE = "clearance"
+    RANGE_AHEAD = "range_ahead"
+    GEOFENCE = "geofence"
+    ALTITUDE_MIN = "altitude_min"
+    ALTITUDE_MAX = "altitude_max"
+    INVALID_COMMAND = "invalid_command"
+    NO_POSITION = "no_position"
+
+
+@dataclass(frozen=True)
+class SafetyReason:
+    """One change the filter made: the limit that acted and, for the log, what it measured and did."""
+
+    limit: Limit
+    detail: str
+
+    def __str__(self) -> str:
+        return f"{self.limit.value}: {self.detail}"
+
+
 @dataclass(frozen=True)
 class _Limit:
-    name: str
+    name: Limit
     margin_m: float  # metres left before the limit (negative past it)
     toward: np.ndarray  # unit NED direction toward the limit
     value: str  # what was measured, for the reason
@@ -86,7 +112,7 @@ class SafetyFilter:
 
     def apply(self, cmd: VelocityBodyFrd, pose: PoseNed, hull_world_m=None, dt_s: float = 0.05,
               fence_center_ned_m=None, home_down_m: float = 0.0,
-              height_m: float | None = None, range_ahead_m: float | None = None) -> tuple[VelocityBodyFrd, list[str]]:
+              height_m: float | None = None, range_ahead_m: float | None = None) -> tuple[VelocityBodyFrd, list[SafetyReason]]:
         """The filtered command and the reasons it changed (empty when it passed untouched).
 
         ``hull_world_m``: the hull estimate as world points (M, 3) or a ready
@@ -98,10 +124,10 @@ class SafetyFilter:
         """
         if dt_s <= 0:
             raise ValueError(f"SafetyFilter.apply: dt_s must be > 0 (got {dt_s})")
-        reasons: list[str] = []
+        reasons: list[SafetyReason] = []
         v4 = cmd.as_array()
         if not np.all(np.isfinite(v4)):
-            return VelocityBodyFrd.zero(), [f"invalid_command: {v4.tolist()} is not finite, hover"]
+            return VelocityBodyFrd.zero(), [SafetyReason(Limit.INVALID_COMMAND, f"{v4.tolist()} is not finite, hover")]
         v4 = self._speed_limits(v4, reasons)
         hull = _as_hull(hull_world_m)
         if fence_center_ned_m is None and hull is not None:
@@ -113,13 +139,13 @@ class SafetyFilter:
         v4 = self._speed_limits(v4, reasons, again=True)
         return VelocityBodyFrd.from_array(v4), reasons
 
-    def _speed_limits(self, v4: np.ndarray, reasons: list[str], again: bool = False) -> np.ndarray:
+    def _speed_limits(self, v4: np.ndarray, reasons: list[SafetyReason], again: bool = False) -> np.ndarray:
         out = saturate(v4, self.limits)
         if not np.allclose(out, v4):
             speed, yaw = np.linalg.norm(v4[:3]), abs(v4[3])
-            reasons.append(f"speed_limit: {speed:.2f} m/s, {np.degrees(yaw):.1f} deg/s scaled to "
-                           f"<= {self.cfg.max_speed_m_s:.2f} m/s, {self.cfg.max_yaw_rate_deg_s:.1f} deg/s"
-                           + (" (after push-out)" if again else ""))
+            reasons.append(SafetyReason(Limit.SPEED, f"{speed:.2f} m/s, {np.degrees(yaw):.1f} deg/s scaled to "
+                                        f"<= {self.cfg.max_speed_m_s:.2f} m/s, {self.cfg.max_yaw_rate_deg_s:.1f} deg/s"
+                                        + (" (after push-out)" if again else "")))
         return out
 
     def _constraints(self, pose: PoseNed, hull, center, home_down_m, height_m=None, range_ahead_m=None) -> list[_Limit]:
@@ -128,12 +154,12 @@ class SafetyFilter:
         if hull is not None:
             d, n_out = hull.query(p)
             d = d - cfg.drone_radius_m  # from the collision sphere
-            out.append(_Limit("clearance", d - cfg.min_clearance_m, -n_out,
+            out.append(_Limit(Limit.CLEARANCE, d - cfg.min_clearance_m, -n_out,
                               f"{d:.2f} m to the hull (min {cfg.min_clearance_m:.2f} m)"))
         if range_ahead_m is not None and np.isfinite(range_ahead_m):
             d = float(range_ahead_m) - cfg.drone_radius_m
             forward = np.array([np.cos(pose.yaw_rad), np.sin(pose.yaw_rad), 0.0])
-            out.append(_Limit("range_ahead", d - cfg.min_range_clearance_m, forward,
+            out.append(_Limit(Limit.RANGE_AHEAD, d - cfg.min_range_clearance_m, forward,
                               f"{d:.2f} m ahead (rangefinder; min {cfg.min_range_clearance_m:.2f} m)"))
         if cfg.geofence_box_ned_m is not None:
             n0, n1, e0, e1 = cfg.geofence_box_ned_m
@@ -141,34 +167,34 @@ class SafetyFilter:
                                              (p[1] - e0, 1, -1.0, "east_min"), (e1 - p[1], 1, 1.0, "east_max")):
                 toward = np.zeros(3)
                 toward[axis] = sign
-                out.append(_Limit("geofence", margin, toward, f"{what} margin {margin:.2f} m"))
+                out.append(_Limit(Limit.GEOFENCE, margin, toward, f"{what} margin {margin:.2f} m"))
         elif center is not None:
             r = np.array([p[0] - center[0], p[1] - center[1], 0.0])
             dist = float(np.linalg.norm(r))
             toward = r / dist if dist > 1e-9 else np.array([1.0, 0.0, 0.0])
-            out.append(_Limit("geofence", cfg.geofence_radius_m - dist, toward,
+            out.append(_Limit(Limit.GEOFENCE, cfg.geofence_radius_m - dist, toward,
                               f"{dist:.2f} m from the centre (radius {cfg.geofence_radius_m:.2f} m)"))
         h = home_down_m - p[2]  # height above home
         ranged = height_m is not None and np.isfinite(height_m)
         h_floor = float(height_m) if ranged else h
-        out.append(_Limit("altitude_min", h_floor - cfg.min_height_m, np.array([0.0, 0.0, 1.0]),
+        out.append(_Limit(Limit.ALTITUDE_MIN, h_floor - cfg.min_height_m, np.array([0.0, 0.0, 1.0]),
                           f"height {h_floor:.2f} m{' (rangefinder)' if ranged else ''} (min {cfg.min_height_m:.2f} m)"))
-        out.append(_Limit("altitude_max", cfg.max_height_m - h, np.array([0.0, 0.0, -1.0]),
+        out.append(_Limit(Limit.ALTITUDE_MAX, cfg.max_height_m - h, np.array([0.0, 0.0, -1.0]),
                           f"height {h:.2f} m (max {cfg.max_height_m:.2f} m)"))
         return out
 
-    def _enforce(self, lim: _Limit, v_ned: np.ndarray, dt_s: float, reasons: list[str]) -> np.ndarray:
+    def _enforce(self, lim: _Limit, v_ned: np.ndarray, dt_s: float, reasons: list[SafetyReason]) -> np.ndarray:
         cfg = self.cfg
         v_toward = float(v_ned @ lim.toward)
         if lim.margin_m < 0:
             v_new = v_ned - max(v_toward, 0.0) * lim.toward - cfg.push_out_m_s * lim.toward
-            reasons.append(f"{lim.name}: {lim.value}, past the limit by {-lim.margin_m:.2f} m: "
-                           f"approach removed, pushing out at {cfg.push_out_m_s:.2f} m/s")
+            reasons.append(SafetyReason(lim.name, f"{lim.value}, past the limit by {-lim.margin_m:.2f} m: "
+                                        f"approach removed, pushing out at {cfg.push_out_m_s:.2f} m/s"))
             return v_new
         allowed = min(lim.margin_m / (2 * dt_s), cfg.max_speed_m_s * lim.margin_m / cfg.slow_zone_m)
         if v_toward <= allowed:
             return v_ned
-        reasons.append(f"{lim.name}: {lim.value}: speed toward it {v_toward:.2f} m/s capped at {allowed:.2f} m/s")
+        reasons.append(SafetyReason(lim.name, f"{lim.value}: speed toward it {v_toward:.2f} m/s capped at {allowed:.2f} m/s"))
         return v_ned - (v_toward - allowed) * lim.toward
 
 

@@ -36,7 +36,7 @@ from app.video import Frame
 from config import load_sim_config, replace_from_dict
 from config.schema import MavlinkConfig
 from control.geometry import PinholeCamera
-from control.safety import SafetyConfig, SafetyFilter
+from control.safety import Limit, SafetyConfig, SafetyFilter, SafetyReason
 from control.types import PoseNed, VelocityBodyFrd
 from mission.machine import Mission
 from mission.observation import Action, MissionEvent, MissionOutput
@@ -123,9 +123,10 @@ def test_a_hung_mission_step_does_not_block_the_event_loop():
 
 def test_safety_reasons_are_logged_on_change_only():
     log = ReasonLog()
-    r1 = ["clearance: 0.9 m to the hull"]
-    assert log.update(0.0, r1)["limits"] == ["clearance"]
-    assert log.update(0.1, ["clearance: 0.8 m to the hull"]) is None
+    r1 = [SafetyReason(Limit.CLEARANCE, "0.9 m to the hull")]
+    first = log.update(0.0, r1)
+    assert first["limits"] == ["clearance"] and first["reasons"] == ["clearance: 0.9 m to the hull"]
+    assert log.update(0.1, [SafetyReason(Limit.CLEARANCE, "0.8 m to the hull")]) is None
     assert log.update(0.2, [])["limits"] == []
 
 

@@ -7,7 +7,7 @@ import pytest
 
 from config.loader import ConfigError, from_dict
 from control.hull import ConvexHullDistance
-from control.safety import SafetyConfig, SafetyFilter
+from control.safety import Limit, SafetyConfig, SafetyFilter
 from control.types import PoseNed, VelocityBodyFrd
 
 HALF_M = np.array([2.3, 0.95, 0.75])  # a car-sized box centred 0.75 m above the ground at (5, -3)
@@ -83,7 +83,7 @@ def test_clearance_never_violated_approaching_a_box_hull(seed):
     d = box_sdf(np.array([p.position_m for p in poses]))
     assert d.min() >= cfg.min_clearance_m - 1e-9
     assert d.min() < cfg.min_clearance_m + 0.1  # it did get close: the filter let it approach
-    assert any(r.startswith("clearance:") for r in reasons) and any(r.startswith("speed_limit:") for r in reasons)
+    assert any(r.limit is Limit.CLEARANCE for r in reasons) and any(r.limit is Limit.SPEED for r in reasons)
 
 
 def test_inside_the_clearance_the_filter_pushes_out():
@@ -92,7 +92,7 @@ def test_inside_the_clearance_the_filter_pushes_out():
     cmd, reasons = SafetyFilter(cfg).apply(VelocityBodyFrd(0.5, 0.3, 0, 0), pose, BOX, DT_S)
     v = cmd.to_ned(pose.yaw_rad)
     assert v[0] == pytest.approx(0.2) and v[1] == pytest.approx(-0.3)  # approach removed, sideways kept
-    assert any("past the limit by 0.50 m" in r for r in reasons)
+    assert any("past the limit by 0.50 m" in str(r) for r in reasons)
 
 
 @pytest.mark.parametrize("box", [None, (-10.0, 10.0, -4.0, 6.0)])
@@ -107,7 +107,7 @@ def test_geofence_holds(box):
         assert np.linalg.norm(P[-1, :2]) > 7.5
     else:
         assert P[:, 0].max() <= 10.0 and P[:, 1].max() <= 6.0 and P[:, 1].min() >= -4.0
-    assert any(r.startswith("geofence:") for r in reasons)
+    assert any(r.limit is Limit.GEOFENCE for r in reasons)
 
 
 @pytest.mark.parametrize("down_m_s, limit", [(1.0, "altitude_min"), (-1.0, "altitude_max")])
@@ -118,7 +118,7 @@ def test_altitude_band_holds(down_m_s, limit):
                           lambda p: VelocityBodyFrd(0.0, 0.0, down_m_s, 0.0), 300, home_down_m=home_down)
     heights = np.array([home_down - p.down_m for p in poses])
     assert heights.min() >= 0.5 - 1e-9 and heights.max() <= 6.0 + 1e-9
-    assert any(r.startswith(limit + ":") for r in reasons)
+    assert any(r.limit.value == limit for r in reasons)
 
 
 def test_the_floor_follows_a_rangefinder_height_and_odometry_without_one():
@@ -126,13 +126,13 @@ def test_the_floor_follows_a_rangefinder_height_and_odometry_without_one():
     filt, down = SafetyFilter(cfg), VelocityBodyFrd(0.0, 0.0, 0.5, 0.0)
     # odometry says 0.6 m above home, but it drifted: the rangefinder measures 0.3 m -> climb
     cmd, reasons = filt.apply(down, PoseNed(0, 0, -0.6, 0), None, DT_S, height_m=0.3)
-    assert cmd.down_m_s == pytest.approx(-0.2) and reasons[0].startswith("altitude_min: height 0.30 m (rangefinder)")
+    assert cmd.down_m_s == pytest.approx(-0.2) and str(reasons[0]).startswith("altitude_min: height 0.30 m (rangefinder)")
     # odometry says 0.4 m (below the floor), the rangefinder 1.5 m: the descent goes on
     cmd, reasons = filt.apply(down, PoseNed(0, 0, -0.4, 0), None, DT_S, height_m=1.5)
     assert cmd.down_m_s == pytest.approx(0.5) and not reasons
     for none in (None, float("nan")):  # no reading: odometry's height, as before
         cmd, reasons = filt.apply(down, PoseNed(0, 0, -0.4, 0), None, DT_S, height_m=none)
-        assert cmd.down_m_s < 0 and reasons[0].startswith("altitude_min: height 0.40 m (min")
+        assert cmd.down_m_s < 0 and str(reasons[0]).startswith("altitude_min: height 0.40 m (min")
 
 
 def test_a_forward_range_stops_the_approach_the_hull_estimate_allows():
@@ -144,11 +144,11 @@ def test_a_forward_range_stops_the_approach_the_hull_estimate_allows():
     assert cmd.forward_m_s == pytest.approx(0.5) and not reasons  # the slow zone allows 0.5 m/s there
     cmd, reasons = filt.apply(ahead, pose, None, DT_S, range_ahead_m=0.6)
     assert cmd.forward_m_s == pytest.approx(0.2) and cmd.right_m_s == pytest.approx(0.2)  # only forward is capped
-    assert reasons == ["range_ahead: 0.30 m ahead (rangefinder; min 0.10 m): speed toward it 0.50 m/s capped at 0.20 m/s"]
+    assert [str(r) for r in reasons] == ["range_ahead: 0.30 m ahead (rangefinder; min 0.10 m): speed toward it 0.50 m/s capped at 0.20 m/s"]
     # past it: the approach goes and the drone backs off, sideways motion kept
     cmd, reasons = filt.apply(ahead, pose, None, DT_S, range_ahead_m=0.35)
     assert cmd.forward_m_s == pytest.approx(-cfg.push_out_m_s) and cmd.right_m_s == pytest.approx(0.2)
-    assert reasons[0].startswith("range_ahead: 0.05 m ahead") and "pushing out" in reasons[0]
+    assert str(reasons[0]).startswith("range_ahead: 0.05 m ahead") and "pushing out" in str(reasons[0])
     # backing away and no reading (None, NaN: out of range or no sensor) are left alone
     away = VelocityBodyFrd(-0.3, 0.0, 0.0, 0.0)
     for cmd_in, r in ((away, 0.5), (ahead, None), (ahead, float("nan"))):
@@ -174,7 +174,7 @@ def test_range_height_is_the_range_above_the_disarmed_reading_at_home():
 
 def test_below_the_band_it_climbs_and_says_so():
     cmd, reasons = SafetyFilter(SafetyConfig()).apply(VelocityBodyFrd(0, 0, 0.5, 0), PoseNed(0, 0, -0.2, 0), None, DT_S)
-    assert cmd.down_m_s == pytest.approx(-0.2) and any(r.startswith("altitude_min:") for r in reasons)
+    assert cmd.down_m_s == pytest.approx(-0.2) and any(r.limit is Limit.ALTITUDE_MIN for r in reasons)
 
 
 def test_speed_and_yaw_limits_keep_direction_and_a_safe_command_passes_untouched():
@@ -182,11 +182,11 @@ def test_speed_and_yaw_limits_keep_direction_and_a_safe_command_passes_untouched
     pose = PoseNed(0, 0, -3.0, 0.0)
     cmd, reasons = filt.apply(VelocityBodyFrd(2.0, 0.0, 0.0, 0.2), pose, None, DT_S)
     assert cmd.forward_m_s == pytest.approx(1.0) and cmd.yaw_rate_rad_s == pytest.approx(0.1)
-    assert len(reasons) == 1 and reasons[0].startswith("speed_limit:")
+    assert len(reasons) == 1 and reasons[0].limit is Limit.SPEED
     cmd, reasons = filt.apply(VelocityBodyFrd(0.3, -0.2, 0.1, 0.05), pose, None, DT_S)
     assert reasons == [] and cmd == VelocityBodyFrd(0.3, -0.2, 0.1, 0.05)
     cmd, reasons = filt.apply(VelocityBodyFrd(float("nan"), 0, 0, 0), pose, None, DT_S)
-    assert cmd == VelocityBodyFrd.zero() and reasons[0].startswith("invalid_command:")
+    assert cmd == VelocityBodyFrd.zero() and reasons[0].limit is Limit.INVALID_COMMAND
 
 
 def test_bad_config_names_file_and_key():

@@ -159,7 +159,7 @@ def test_the_forward_range_stops_a_drone_the_hull_estimate_would_let_hit_the_car
         low = tel.position_m[2] > -0.4  # 0.4 m above home, 0.7 m up: the rear face is ahead, not below
         want = VelocityBodyFrd(0.5, 0.0, 0.0, 0.0) if low else VelocityBodyFrd(0.0, 0.0, 0.5, 0.0)
         cmd, reasons = safety.apply(want, vehicle_telemetry(tel).pose, None, dt_s, range_ahead_m=tel.range_forward_m)
-        reasons_seen |= {r.split(":")[0] for r in reasons}
+        reasons_seen |= {r.limit.value for r in reasons}
         port.offboard_setpoint(world.time_s, setpoint_of(cmd))
         if i == 0:
             assert port.set_mode(world.time_s, FlightMode.OFFBOARD).ok
