@@ -93,3 +93,39 @@ def test_config_files_are_frozen():
     cfg = load_file(SimConfig, config_path("sim.yaml"))
     with pytest.raises(AttributeError):
         cfg.camera.width_px = 10
+
+
+FLY_CONFIGS = sorted(config_path("fly").glob("*.yaml"))
+
+
+def test_there_are_fly_configs_to_load():
+    assert any(p.name == "px4_sitl.yaml" for p in FLY_CONFIGS), FLY_CONFIGS
+
+
+@pytest.mark.parametrize("path", FLY_CONFIGS, ids=lambda p: p.name)
+def test_every_fly_config_loads_as_mavinspect_fly_loads_it(path):
+    from app.mission_cmd import FlyConfig, load_fly_config
+    from config import read_yaml
+
+    cfg = load_fly_config(path)
+    assert isinstance(cfg, FlyConfig)
+    raw = read_yaml(path) or {}
+    for section, values in raw.items():  # every key given is what the loaded config holds
+        if isinstance(values, dict):
+            for key, value in values.items():
+                got = getattr(getattr(cfg, section), key)
+                assert got == (tuple(value) if isinstance(value, list) else value), (section, key, got)
+        else:
+            assert getattr(cfg, section) == values, section
+
+
+def test_the_px4_sitl_fly_config_carries_the_simulators_margins():
+    from app.lockstep import default_safety
+    from app.mission_cmd import load_fly_config
+
+    cfg = load_fly_config(config_path("fly/px4_sitl.yaml"))
+    sim = load_sim_config()
+    cnn = default_safety(sim, "cnn")  # what the simulator's CNN flights keep
+    assert (cfg.safety.min_clearance_m, cfg.safety.drone_radius_m, cfg.safety.min_height_m) == \
+        (cnn.min_clearance_m, cnn.drone_radius_m, cnn.min_height_m) == (0.25, 0.3, 0.05)
+    assert cfg.camera == sim.camera  # what `sim follow` renders with (config/sim.yaml)
