@@ -2,6 +2,8 @@
 and some test modules import mujoco before any sitl module); the real PX4 SITL fixture."""
 
 import os
+import signal
+import threading
 
 import pytest
 
@@ -16,7 +18,18 @@ def px4(tmp_path_factory):
     from px4_sitl import Px4Session, px4_or_skip
 
     session = Px4Session(px4_or_skip(), lambda: tmp_path_factory.mktemp("px4"))
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        # A SIGTERM (e.g. `timeout`) would end pytest without this finally, leaving PX4 (its own session)
+        # running on the ports: make it an interrupt, which tears the fixtures down.
+        previous = signal.signal(signal.SIGTERM, _interrupt)
     try:
         yield session
     finally:
         session.close()
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt(f"signal {signum}")
