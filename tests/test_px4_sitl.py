@@ -49,7 +49,6 @@ FLY_CONFIG = ROOT / "config" / "fly" / "px4_sitl.yaml"
 CONNECT_S = 30.0
 PX4_TAKEOFF_ALT_M = 2.5  # MIS_TAKEOFF_ALT of the SIH airframe (shared/autopilots/px4-sih/README.md)
 COM_OF_LOSS_T_S = 1.0  # PX4's default offboard-loss timeout (the SIH airframe keeps it)
-LEG_M = 1.0  # each velocity leg flies until it has moved this far the commanded way
 LEG_TIMEOUT_S = 20.0
 SPEED_M_S = 1.0
 
@@ -90,6 +89,9 @@ class ModeLog:
         self._task.cancel()
         with contextlib.suppress(asyncio.CancelledError):
             await self._task
+        mode = self.link.telemetry().flight_mode  # the condition awaited may have come between two samples
+        if not self.modes or self.modes[-1] != mode:
+            self.modes.append(mode)
 
 
 def body_delta(t0: VehicleTelemetry, t1: VehicleTelemetry) -> tuple[float, float, float, float]:
@@ -102,6 +104,27 @@ def body_delta(t0: VehicleTelemetry, t1: VehicleTelemetry) -> tuple[float, float
 
 def horizontal_speed(t: VehicleTelemetry) -> float:
     return math.hypot(t.velocity_ned_m_s[0], t.velocity_ned_m_s[1])
+
+
+def body_velocity(t: VehicleTelemetry) -> tuple[float, float, float]:
+    """(forward, right, up) m/s: PX4's velocity estimate in the body frame at its current heading."""
+    vn, ve, vd = t.velocity_ned_m_s
+    c, s = math.cos(t.pose.yaw_rad), math.sin(t.pose.yaw_rad)
+    return c * vn + s * ve, -s * vn + c * ve, -vd
+
+
+async def mean_body_velocity(link, seconds: float) -> tuple[float, float, float]:
+    """The mean of ``body_velocity`` over ``seconds``, sampled at 20 Hz.
+
+    Directions are judged on PX4's velocity estimate, which its velocity controller tracks: on a
+    loaded machine SIH's EKF position wandered up to ~0.5 m/s while the drone held zero velocity
+    (and its heading ~2 deg/s), as large as a 1 m/s leg's displacement over a few seconds."""
+    samples = []
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        samples.append(body_velocity(link.telemetry()))
+        await asyncio.sleep(0.05)
+    return tuple(sum(v[i] for v in samples) / len(samples) for i in range(3))
 
 
 def describe(t: VehicleTelemetry) -> str:
@@ -165,32 +188,35 @@ def test_connect_arm_and_take_off_to_the_takeoff_altitude(px4):
 
 
 def test_offboard_body_velocity_moves_the_drone_the_commanded_way(px4):
+    """Forward, right, up and a positive yaw rate, each sent once through MavsdkLink (MAVSDK re-sends
+    it): PX4's velocity estimate in the body frame goes the commanded way and not much any other way,
+    and the heading turns clockwise seen from above."""
     px4.shared()
 
-    async def leg(link, cmd: VelocityBodyFrd, moved) -> tuple[float, float, float, float]:
-        start = link.telemetry()
-        await link.send_velocity_body(cmd)  # sent once: MAVSDK re-sends it by itself
-        ok = await link.wait_for(lambda t: moved(*body_delta(start, t)), LEG_TIMEOUT_S)
-        delta = body_delta(start, link.telemetry())
+    async def leg(link, cmd: VelocityBodyFrd, axis: int) -> tuple[float, float, float]:
+        await link.send_velocity_body(cmd)
+        wanted = (cmd.forward_m_s, cmd.right_m_s, -cmd.down_m_s)[axis]
+        ok = await link.wait_for(lambda t: body_velocity(t)[axis] > 0.5 * wanted, LEG_TIMEOUT_S)
+        mean = await mean_body_velocity(link, 1.5) if ok else body_velocity(link.telemetry())
         await link.send_velocity_body(VelocityBodyFrd.zero())
         await link.wait_for(lambda t: horizontal_speed(t) < 0.3 and abs(t.velocity_ned_m_s[2]) < 0.2, 10.0)
-        assert ok, f"{cmd}: moved (fwd, right, up, yaw_deg) {tuple(round(d, 2) for d in delta)} in " \
-                   f"{LEG_TIMEOUT_S:g} s: {describe(link.telemetry())}"
-        return delta
+        assert ok, f"{cmd}: never {0.5 * wanted:g} m/s that way in {LEG_TIMEOUT_S:g} s: {describe(link.telemetry())}"
+        others = [abs(v) for i, v in enumerate(mean) if i != axis]
+        assert mean[axis] > 0.4 * wanted and max(others) < 0.5 * mean[axis], (cmd, mean)
+        return mean
 
     async def scenario():
         async with connected() as link:
             await airborne(link)
             await offboard(link)
-            fwd, right, up, _ = await leg(link, VelocityBodyFrd(SPEED_M_S, 0.0, 0.0, 0.0), lambda f, r, u, y: f > LEG_M)
-            assert abs(right) < 0.5 * fwd and abs(up) < 0.5, (fwd, right, up)
-            fwd, right, up, _ = await leg(link, VelocityBodyFrd(0.0, SPEED_M_S, 0.0, 0.0), lambda f, r, u, y: r > LEG_M)
-            assert abs(fwd) < 0.5 * right and abs(up) < 0.5, (fwd, right, up)
-            fwd, right, up, _ = await leg(link, VelocityBodyFrd(0.0, 0.0, -0.5, 0.0), lambda f, r, u, y: u > 0.5)
-            assert math.hypot(fwd, right) < 0.6, (fwd, right, up)
-            _, _, _, dyaw = await leg(link, VelocityBodyFrd(0.0, 0.0, 0.0, math.radians(30.0)),
-                                      lambda f, r, u, y: y > 30.0)  # positive yaw rate: clockwise seen from above
-            assert dyaw < 120.0, dyaw
+            await leg(link, VelocityBodyFrd(SPEED_M_S, 0.0, 0.0, 0.0), 0)
+            await leg(link, VelocityBodyFrd(0.0, SPEED_M_S, 0.0, 0.0), 1)
+            await leg(link, VelocityBodyFrd(0.0, 0.0, -SPEED_M_S, 0.0), 2)
+            start = link.telemetry()
+            await link.send_velocity_body(VelocityBodyFrd(0.0, 0.0, 0.0, math.radians(30.0)))
+            turned = await link.wait_for(lambda t: body_delta(start, t)[3] > 30.0, LEG_TIMEOUT_S)
+            await link.send_velocity_body(VelocityBodyFrd.zero())
+            assert turned, f"no clockwise turn at +30 deg/s: {describe(start)} -> {describe(link.telemetry())}"
             await leave_offboard(link)
 
     run(scenario())
@@ -210,7 +236,7 @@ def test_setpoint_watchdog_zeroes_a_stale_command_and_the_drone_stops(px4):
             streamer = SetpointStreamer(link.send_velocity_body, time.monotonic, 25.0, 0.3, on_event=events.append)
             task = asyncio.create_task(streamer.run())
             try:
-                start, forward = link.telemetry(), VelocityBodyFrd(SPEED_M_S, 0.0, 0.0, 0.0)
+                forward = VelocityBodyFrd(SPEED_M_S, 0.0, 0.0, 0.0)
 
                 async def fresh_commands():
                     while True:
@@ -218,8 +244,7 @@ def test_setpoint_watchdog_zeroes_a_stale_command_and_the_drone_stops(px4):
                         await asyncio.sleep(0.05)
 
                 feeder = asyncio.create_task(fresh_commands())
-                ok = await link.wait_for(lambda t: body_delta(start, t)[0] > 0.8 and horizontal_speed(t) > 0.4,
-                                         LEG_TIMEOUT_S)
+                ok = await link.wait_for(lambda t: body_velocity(t)[0] > 0.5, LEG_TIMEOUT_S)
                 feeder.cancel()  # the mission hangs: its last command ages
                 assert ok, f"the streamed command did not fly forward: {describe(link.telemetry())}"
                 assert streamer.trips == 0 and streamer.last_sent == forward
@@ -227,9 +252,7 @@ def test_setpoint_watchdog_zeroes_a_stale_command_and_the_drone_stops(px4):
                 stopped = await link.wait_for(lambda t: horizontal_speed(t) < 0.15, 15.0)
                 assert stopped, f"still moving after the command went stale: {describe(link.telemetry())}"
                 assert streamer.trips == 1 and streamer.last_sent == VelocityBodyFrd.zero(), events
-                still = link.telemetry()
-                await asyncio.sleep(2.0)
-                moved = body_delta(still, link.telemetry())
+                after = await mean_body_velocity(link, 2.0)  # and stays stopped
                 tel = link.telemetry()
             finally:
                 task.cancel()
@@ -237,7 +260,7 @@ def test_setpoint_watchdog_zeroes_a_stale_command_and_the_drone_stops(px4):
                     await task
             trip = [e for e in events if e["kind"] == "watchdog"]
             assert len(trip) == 1 and trip[0]["t_s"] - stalled < 1.0, events
-            assert math.hypot(moved[0], moved[1]) < 0.4, (moved, describe(tel))  # it stays stopped
+            assert abs(after[0]) < 0.2 and math.hypot(after[0], after[1]) < 0.25, (after, describe(tel))
             assert tel.flight_mode == LinkFlightMode.OFFBOARD, describe(tel)  # zeros keep offboard alive
             await leave_offboard(link)
 
@@ -255,7 +278,7 @@ def test_setpoints_cut_on_the_wire_make_px4_leave_offboard_and_the_link_reports_
             async with connected(relay.client_url) as link:
                 await airborne(link)
                 await offboard(link)
-                assert await link.wait_for(lambda t: False, 1.0) is False  # offboard, zero setpoints flowing
+                await asyncio.sleep(1.0)  # a second in offboard on zero setpoints, through the relay
                 assert link.telemetry().flight_mode == LinkFlightMode.OFFBOARD and relay.passed_setpoints > 10
                 async with ModeLog(link) as log:
                     relay.cut, cut_s = True, time.monotonic()
