@@ -35,7 +35,7 @@ import pytest
 
 from app.link_mavsdk import MavsdkLink
 from app.links import LinkFlightMode
-from app.runner_parts import SetpointStreamer
+from app.setpoints import SetpointStreamer
 from app.telemetry import VehicleTelemetry
 from control.types import VelocityBodyFrd
 
