@@ -9,6 +9,8 @@ fresh frames; each frame (``frame_index``) is used once.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from control.geometry import Pose
@@ -83,9 +85,18 @@ class Behaviours(Reestimation):
 
     # --- takeoff and offboard --------------------------------------------------------------
 
+    def enter_takeoff(self, obs: Observation) -> None:
+        """The height counts from where the drone rests when TAKEOFF begins (home), not from the odometry's
+        origin: a real PX4's EKF origin need not be the ground it stands on (SIH on a loaded machine
+        reported 0.84 m below the origin at rest, its altitude estimate drifted before arming), and PX4
+        climbs to MIS_TAKEOFF_ALT above home. Already in the air: from the origin, as before."""
+        down = obs.pose.down_m
+        self.scratch["home_down_m"] = down if not obs.vehicle.in_air and math.isfinite(down) else 0.0
+
     def tick_takeoff(self, obs: Observation):
         c = self.cfg.takeoff
-        up = obs.vehicle.in_air and -obs.pose.down_m >= c.altitude_m - c.altitude_tol_m
+        height = self.scratch.get("home_down_m", 0.0) - obs.pose.down_m
+        up = obs.vehicle.in_air and height >= c.altitude_m - c.altitude_tol_m
         return None, "success" if up else None
 
     def tick_offboard_start(self, obs: Observation):

@@ -191,3 +191,22 @@ def test_events_are_json_lines(happy):
     lines = [json.dumps(e.as_dict()) for o in happy.outputs for e in o.events]
     kinds = {json.loads(s)["kind"] for s in lines}
     assert {"state", "induced", "part_captured", "mission_complete"} <= kinds
+
+
+def test_takeoff_counts_the_height_from_where_the_drone_rests_not_from_the_odometry_origin():
+    # A real PX4 (SIH, loaded machine): the EKF origin lay 0.84 m above the ground the drone stood on, and
+    # PX4 climbed to MIS_TAKEOFF_ALT above that home; the mission waited for 2.2 m above the origin until
+    # its takeoff timeout (tests/test_px4_sitl.py).
+    b = Bench()
+    rest_down = 0.84
+    b.pose = dataclasses.replace(b.pose, down_m=rest_down)
+    assert b.tick().action is Action.TAKEOFF
+    b.vehicle = dataclasses.replace(b.vehicle, armed=True, in_air=True)
+    b.pose = dataclasses.replace(b.pose, down_m=rest_down - b.cfg.takeoff.altitude_m + 0.1)
+    assert b.tick().state == "OFFBOARD_START"
+    low = Bench()
+    low.pose = dataclasses.replace(low.pose, down_m=rest_down)
+    low.tick()
+    low.vehicle = dataclasses.replace(low.vehicle, armed=True, in_air=True)
+    low.pose = dataclasses.replace(low.pose, down_m=rest_down - 1.0)  # 1 m up: not there yet
+    assert all(low.tick().state == "TAKEOFF" for _ in range(5))
