@@ -142,9 +142,10 @@ async def airborne(link) -> None:
             await link.hold()
             assert await link.wait_for(lambda t: t.flight_mode == LinkFlightMode.HOLD, 15.0), describe(tel)
         return
+    home_down = tel.pose.down_m
     await link.arm()
     await link.takeoff()
-    ok = await link.wait_for(lambda t: t.altitude_m > PX4_TAKEOFF_ALT_M - 0.5
+    ok = await link.wait_for(lambda t: home_down - t.pose.down_m > PX4_TAKEOFF_ALT_M - 0.5
                              and t.flight_mode == LinkFlightMode.HOLD, 60.0)
     assert ok, f"no takeoff to ~{PX4_TAKEOFF_ALT_M} m then Hold: {describe(link.telemetry())}"
 
@@ -171,18 +172,22 @@ def test_connect_arm_and_take_off_to_the_takeoff_altitude(px4):
         async with connected() as link:
             ground = link.telemetry()
             assert ground.link_alive and ground.has_position and ground.landed and not ground.armed, describe(ground)
+            # Heights count from where it rests (home): PX4's EKF origin need not be the ground (on a loaded
+            # machine SIH's altitude estimate drifted 0.84 m before arming), and PX4 climbs above home.
+            home_down = ground.pose.down_m
             async with ModeLog(link) as log:
                 await link.arm()
                 assert await link.wait_for(lambda t: t.armed, 10.0), describe(link.telemetry())
                 await link.takeoff()
-                ok = await link.wait_for(lambda t: t.altitude_m > PX4_TAKEOFF_ALT_M - 0.5
+                ok = await link.wait_for(lambda t: home_down - t.pose.down_m > PX4_TAKEOFF_ALT_M - 0.5
                                          and t.flight_mode == LinkFlightMode.HOLD, 60.0)
             tel = link.telemetry()
-            assert ok, f"no takeoff to ~{PX4_TAKEOFF_ALT_M} m then Hold: {describe(tel)}"
-            assert tel.in_air and not tel.landed and tel.altitude_m < PX4_TAKEOFF_ALT_M + 1.0, describe(tel)
+            height = home_down - tel.pose.down_m
+            assert ok, f"no takeoff to ~{PX4_TAKEOFF_ALT_M} m above home then Hold: {describe(tel)}"
+            assert tel.in_air and not tel.landed and height < PX4_TAKEOFF_ALT_M + 1.0, describe(tel)
             assert LinkFlightMode.TAKEOFF in log.modes and log.modes[-1] == LinkFlightMode.HOLD, log.modes
-            # PX4's downward distance sensor reaches the app as a height (the safety floor uses it)
-            assert abs(tel.range_down_m - tel.altitude_m) < 0.6, (tel.range_down_m, describe(tel))
+            # PX4's downward distance sensor reaches the app (the safety floor's height uses it)
+            assert abs(tel.range_down_m - height) < 0.6, (tel.range_down_m, height, describe(tel))
 
     run(scenario())
 
