@@ -22,15 +22,15 @@ from .keypoint_guide import KeypointGuide
 from .observation import MaskMeasurement, Observation
 from .part_track import PartTracker
 from .plan import ImageServoConfig, MaskTarget, PartSpec, PbvsConfig
-from .reestimate import Reestimation, parallax_deg, parallax_weights  # noqa: F401  (parallax_deg: re-exported)
+from .reestimate import parallax_deg
 from .servo_caps import approach_capped, depth_floored, small_mask_held, speed_capped
 from .states import identify_side, side_route
 
 HOVER = VelocityBodyFrd.zero()
 
 
-class Behaviours(Reestimation):
-    """State behaviours; attributes (plan, cfg, ctl, progress, scratch, ...) belong to Mission."""
+class Behaviours:
+    """State behaviours; attributes (plan, cfg, ctl, car, progress, scratch, ...) belong to Mission."""
 
     scratch_error: float | None = None
 
@@ -58,30 +58,7 @@ class Behaviours(Reestimation):
         return self.scratch["count"] >= needed
 
     def _vantage(self) -> Pose:
-        return self.induction.vantage_T_world_cam[self.side]
-
-    def _depth_to(self, point_world, T_world_cam: Pose) -> float:
-        """Depth along the optical axis to a world point (at least 0.3 m)."""
-        return max(0.3, float(T_world_cam.R[:, 2] @ (np.asarray(point_world) - T_world_cam.t)))
-
-    def _part_depth_m(self, part: str, T_world_cam: Pose) -> float:
-        """Depth of the part from the reconstruction: its triangulated keypoint, else the placed
-        template's, else the car centre (docs/design.md "Pitfalls": the depth comes from the reconstruction)."""
-        kp = self.plan.category.keypoint_of_instance(part)
-        point = self.points_world.get(kp)
-        if point is None and kp is not None:
-            point = self.ctl.keypoint_world(self.induction, kp)
-        if point is None:
-            point = self.induction.T_world_template.t
-        return self._depth_to(point, T_world_cam)
-
-    def _part_nearest_depth_m(self, part: str, T_world_cam: Pose) -> float:
-        """The nearer of the part's triangulated and placed-template keypoint depths (the depth floor's:
-        a keypoint triangulated with little parallax can sit decimetres behind the part)."""
-        kp = self.plan.category.keypoint_of_instance(part)
-        points = [] if kp is None else [self.points_world.get(kp), self.ctl.keypoint_world(self.induction, kp)]
-        depths = [self._depth_to(p, T_world_cam) for p in points if p is not None]
-        return min(depths) if depths else self._part_depth_m(part, T_world_cam)
+        return self.car.vantage(self.side)
 
     # --- takeoff and offboard --------------------------------------------------------------
 
@@ -162,11 +139,10 @@ class Behaviours(Reestimation):
         quality = {names[k]: (float(parallax[i]) if parallax is not None
                               else parallax_deg(tri.points_world[i], a["T"].t, b["T"].t))
                    for i, k in enumerate(idx) if good[i]}
-        induction = self._induce(points, quality)
+        induction = self.car.induce(points, quality)
         if induction is None:
             return HOVER, "failure"
-        self.points_world, self.induction = points, induction
-        self._start_tracks((a, b), quality, obs.time_s)
+        self.car.start(points, induction, (a, b), quality, obs.time_s)
         T_cam = self.ctl.camera_pose(obs.pose)
         start = identify_side(induction, T_cam.t, self.plan.side_names)
         self.progress.route = side_route(self.plan, start)
@@ -175,27 +151,6 @@ class Behaviours(Reestimation):
                    scale=float(induction.scale), start_side=start, route=list(self.progress.route))
         return HOVER, "success"
 
-    def _induce(self, points: dict, quality: dict[str, float] | None = None):
-        """Induction from points, or None (with an event) if it fails or fits badly.
-
-        With ``induction.weight_parallax_deg`` the fit weighs each point by its
-        triangulation quality (``quality``, else the tracks'; mission/reestimate.py)."""
-        c = self.cfg.induction
-        if quality is None:
-            quality = {} if self.tracks is None else self.tracks.quality
-        weights = parallax_weights(points, quality, c.weight_parallax_deg)
-        extra = {} if weights is None else {"weights": weights}
-        try:
-            induction = self.ctl.induce(points, method=c.method, rng=self.rng, **extra)
-        except ValueError as exc:
-            self._emit("induction_failed", reason=str(exc))
-            return None
-        if induction is None or float(induction.residual_m) > self.cfg.induction.max_residual_m:
-            residual = None if induction is None else float(induction.residual_m)
-            self._emit("induction_failed", reason="residual too large", residual_m=residual)
-            return None
-        return induction
-
     # --- PBVS to a side, and back (sec. 6, 7.3) --------------------------------------------
 
     def enter_side_pbvs(self, obs: Observation) -> None:
@@ -203,9 +158,9 @@ class Behaviours(Reestimation):
         waypoints = []
         if p.route_index > 0:
             prev = p.route[p.route_index - 1]
-            v = self.induction.vantage_T_world_cam
+            v = self.car.induction.vantage_T_world_cam
             T_from = v.get(prev) or self.ctl.camera_pose(obs.pose)  # a skipped side: from here
-            waypoints = list(self.ctl.corner_waypoints(self.induction, prev, side, T_from, v[side],
+            waypoints = list(self.ctl.corner_waypoints(self.car.induction, prev, side, T_from, v[side],
                                                        self.cfg.side_pbvs.ellipse_margin_m))
         self.scratch["waypoints"] = waypoints + [self._vantage()]
 
@@ -228,12 +183,12 @@ class Behaviours(Reestimation):
             wps.pop(0)
         elif reached:
             return HOVER, "success"
-        self._reestimate(obs)
+        self.car.reestimate(obs)
         return cmd, None
 
     def tick_reverse_pbvs(self, obs: Observation):
         cmd, reached = self._pbvs_to(obs, self._vantage(), self.cfg.reverse_pbvs, final=True)
-        self._reestimate(obs)
+        self.car.reestimate(obs)
         return (HOVER, "success") if reached else (cmd, None)
 
     # --- image servoing on masks (sec. 6.1, 7.2) -------------------------------------------
@@ -305,10 +260,10 @@ class Behaviours(Reestimation):
 
     def tick_side_ibvs(self, obs: Observation):
         target = self.plan.side(self.side).car_mask_target
-        centre = self.induction.T_world_template.t
+        centre = self.car.induction.T_world_template.t
         cmd, outcome = self._servo_mask(obs, lambda d: d.car_mask, target, self.cfg.side_ibvs,
-                                        lambda T: self._depth_to(centre, T))
-        self._reestimate(obs)
+                                        lambda T: self.car.depth_to(centre, T))
+        self.car.reestimate(obs)
         if outcome == "failure":
             self._emit("side_ibvs_lost", side=self.side)
         return cmd, outcome
@@ -338,11 +293,11 @@ class Behaviours(Reestimation):
         tracker, target = self._part_tracker(), self._part_target(obs.detections)
         guide = KeypointGuide(self.plan.category, part, self.cfg.part_guide)  # two lookups: the live config
         cmd, outcome = self._servo_mask(obs, tracker.mask, target, self._part_spec().servo(self.cfg.part_ibvs),
-                                        lambda T: self._part_depth_m(part, T),
+                                        lambda T: self.car.part_depth_m(part, T),
                                         guide=lambda d, z_m: guide.mask(d, z_m, target.area_pct),
-                                        floor_depth_m=lambda T: self._part_nearest_depth_m(part, T),
+                                        floor_depth_m=lambda T: self.car.part_nearest_depth_m(part, T),
                                         disagrees=guide.keypoint_disagrees)
-        self._reestimate(obs)
+        self.car.reestimate(obs)
         if outcome == "success":
             self.last_part_measurement = self.scratch.get("measurement")
         return cmd, outcome

@@ -19,7 +19,8 @@ from control.geometry import PinholeCamera
 from control.types import VelocityBodyFrd
 
 from .behaviours import Behaviours
-from .controllers import Controllers, face_corrected_hull_world, saturate
+from .car_estimate import CarEstimate
+from .controllers import Controllers, saturate
 from .observation import Action, MissionEvent, MissionOutput, Observation
 from .plan import MissionConfig, MissionPlan
 from .states import (AFTER_TIMEOUT, LANDING, NEXT, RESUME, RETRY_STEREO, SKIP_PART, SKIP_SIDE,
@@ -55,10 +56,7 @@ class Mission(Behaviours):
         self.entered_s = 0.0
         self.scratch: dict = {}  # per-state working data, cleared on entry
         self.progress = Progress()
-        self.induction = None
-        self.points_world: dict[str, np.ndarray] = {}
-        # keypoint -> (uv, T_world_cam) of its first sighting after induction (re-estimation)
-        self.first_sightings: dict[str, tuple[np.ndarray, object]] = {}
+        self.car = CarEstimate(plan, cfg, controllers, camera, self.rng, self._emit)
         self.last_frame_index: int | None = None
         self.previous_state: str | None = None
         self.interrupted: str | None = None  # state PERCEPTION_LOST resumes
@@ -71,7 +69,6 @@ class Mission(Behaviours):
         self.now_s = 0.0
         self._events: list[MissionEvent] = []
         self._action = Action.NONE
-        self._hull_key, self._hull = None, None
 
     # --- public ----------------------------------------------------------------------------
 
@@ -116,19 +113,9 @@ class Mission(Behaviours):
         if command is not None:
             command = saturate(command, self.cfg.speeds)
         finished = self.state in TERMINAL and not obs.vehicle.in_air
-        hull = self._hull_estimate()
+        hull = self.car.hull_world()
         return MissionOutput(command, self._action, self._events, self.state, self.part,
                              self.scratch_error, hull, finished, obs.time_s)
-
-    def _hull_estimate(self) -> np.ndarray | None:
-        """The induced hull with its faces moved to the reconstructed keypoints (cached)."""
-        if self.induction is None:
-            return None
-        key = (id(self.induction), tuple(sorted(self.points_world)))
-        if self._hull_key != key:
-            self._hull_key = key
-            self._hull = face_corrected_hull_world(self.induction, self.points_world, self.ctl.keypoint_world)
-        return self._hull
 
     # --- transitions -----------------------------------------------------------------------
 

@@ -53,7 +53,7 @@ class StateSpec:
 
 
 def _side_has_vantage(machine) -> bool:
-    return machine.side in machine.induction.vantage_T_world_cam
+    return machine.side in machine.car.induction.vantage_T_world_cam
 
 
 def _side_ibvs_applies(machine) -> bool:

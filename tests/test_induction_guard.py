@@ -72,16 +72,16 @@ def test_the_mission_drops_hidden_sightings_and_reports_a_refused_jump():
     m = b.mission
     names = m.plan.category.keypoint_names
     left = T_WORLD_CAR.apply(np.array([0.5, -4.5, -2.0]))
-    kept = m._visible(np.arange(len(names)), Pose(np.eye(3), left))
+    kept = m.car.visible(np.arange(len(names)), Pose(np.eye(3), left))
     dropped = {names[k] for k in set(range(len(names))) - set(kept.tolist())}
     assert {"wheel_rf", "wheel_rb", "mirror_r"} <= dropped and not dropped & {"wheel_lf", "wheel_lb", "mirror_l"}
     assert all(n.endswith(("_r", "_rf", "_rb", "_ur")) for n in dropped)
     event = m._events[-1]
     assert event.kind == "keypoints_hidden" and set(event.data["names"]) == dropped
-    turned = dataclasses.replace(m.induction, T_world_template=Pose(rot_z(0.0), T_WORLD_CAR.t))
-    assert not m._plausible(turned, 10.0, {"mirror_r": None}, {})
+    turned = dataclasses.replace(m.car.induction, T_world_template=Pose(rot_z(0.0), T_WORLD_CAR.t))
+    assert not m.car.plausible(turned, 10.0, {"mirror_r": None}, {})
     event = m._events[-1]
     assert event.kind == "reinduction_refused" and event.data["added"] == ["mirror_r"]
     assert event.data["yaw_change_deg"] == 180.0
-    assert m._plausible(turned, 10.0 + m.cfg.induction.jump_confirm_s, {}, {})
+    assert m.car.plausible(turned, 10.0 + m.cfg.induction.jump_confirm_s, {}, {})
     assert m._events[-1].kind == "reinduction_jump_accepted"

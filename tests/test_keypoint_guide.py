@@ -94,7 +94,7 @@ def bench_without_the_part_mask(**guide) -> tuple[Bench, str]:
 
 
 def depth_m(b: Bench, part: str) -> float:
-    return b.mission._part_depth_m(part, camera_pose(b.pose))
+    return b.mission.car.part_depth_m(part, camera_pose(b.pose))
 
 
 def test_without_its_mask_the_part_is_approached_by_its_keypoint_and_never_captured():

@@ -174,7 +174,7 @@ def test_the_mission_refines_its_keypoints_from_their_sightings_and_reinduces():
     event = b.events("reinduced")[0]
     assert event.data["refined"] and set(event.data["refined"]) <= first and event.data["added"] == []
     assert min(views.calls) >= 3  # only keypoints with three sightings or more were solved
-    tracks = b.mission.tracks
+    tracks = b.mission.car.tracks
     assert all(tracks.quality[n] > 0 for n in event.data["refined"])
     assert b.doubles.induce_calls[-1]["weights"] is None  # weight_parallax_deg 0: no weights
 
