@@ -34,6 +34,7 @@ from config.loader import bounded
 
 from .hull import ConvexHullDistance
 from .ibvs import Limits4, saturate
+from .servo_task import cap_toward
 from .types import PoseNed, VelocityBodyFrd
 
 
@@ -195,7 +196,7 @@ class SafetyFilter:
         if v_toward <= allowed:
             return v_ned
         reasons.append(SafetyReason(lim.name, f"{lim.value}: speed toward it {v_toward:.2f} m/s capped at {allowed:.2f} m/s"))
-        return v_ned - (v_toward - allowed) * lim.toward
+        return cap_toward(v_ned, lim.toward, allowed)
 
 
 def _as_hull(hull_world_m) -> ConvexHullDistance | None:

@@ -14,6 +14,7 @@ import math
 import numpy as np
 
 from control.geometry import Pose
+from control.servo_task import ApproachCap, DepthFloor, ServoContext, ServoTask, SmallMaskHold, SpeedCap
 from control.types import VelocityBodyFrd
 from perception.types import Detections
 
@@ -23,7 +24,6 @@ from .observation import MaskMeasurement, Observation
 from .part_track import PartTracker
 from .plan import ImageServoConfig, MaskTarget, PartSpec, PbvsConfig
 from .reestimate import parallax_deg
-from .servo_caps import approach_capped, depth_floored, small_mask_held, speed_capped
 from .states import identify_side, side_route
 
 HOVER = VelocityBodyFrd.zero()
@@ -210,16 +210,17 @@ class Behaviours:
         mask, m, guided = (None, None, False) if d is None else self._mask_or_guide(d, mask_of, guide, c, z_m)
         if m is not None and m.pixels >= c.min_mask_px:
             s["last_seen_s"], s["measurement"], s["visible"] = obs.time_s, m, True
-            cmd = approach_capped(self.ctl.image_servo(mask, target, z_m), m, target, z_m, c)
+            g = self.cfg.part_guide
+            constraints = [ApproachCap(c.approach_gain_per_s, c.approach_min_speed_m_s)]
             if guided:
-                cmd = speed_capped(cmd, self.cfg.part_guide.max_speed_m_s)
-            z_floor_m = z_m if floor_depth_m is None else floor_depth_m(T)
-            T_now = self.ctl.camera_pose(obs.pose)
-            cmd = depth_floored(cmd, T_now, obs.pose.yaw_rad, z_floor_m, c)
+                constraints.append(SpeedCap(g.max_speed_m_s))
+            constraints.append(DepthFloor(c.min_depth_m, c.approach_gain_per_s))
             if guide is not None and not guided:  # Part-IBVS: a few pixels of mask are not approached
-                g = self.cfg.part_guide
-                cmd = small_mask_held(cmd, T_now, obs.pose.yaw_rad, m, target, z_floor_m, g.standoff_m, g.min_area_frac)
-            s["command"] = cmd
+                constraints.append(SmallMaskHold(g.standoff_m, g.min_area_frac))
+            task = ServoTask(lambda: self.ctl.image_servo(mask, target, z_m), tuple(constraints))
+            ctx = ServoContext(self.ctl.camera_pose(obs.pose), obs.pose.yaw_rad, m.area_pct, target.area_pct, z_m,
+                               z_m if floor_depth_m is None else floor_depth_m(T))
+            s["command"] = task.command(ctx)
             offset = m.offset_from_pct(target.x_g, target.y_g, self.camera)
             area_err = m.area_error_pct_of_desired(target.area_pct)
             s["error"] = float(np.linalg.norm([m.x_g - target.x_g, m.y_g - target.y_g,

@@ -164,7 +164,7 @@ def face_corrected_hull_world(induction: Any, points_world: dict[str, np.ndarray
             continue
         # Both ways: outward only left scale errors of the fit (x1.2 measured) blocking every
         # part of a side. A keypoint triangulated along the face's normal errs most along it, so
-        # the part approach does not rely on this hull alone (mission.servo_caps.approach_capped).
+        # the part approach does not rely on this hull alone (control.servo_task.ApproachCap).
         ratio = float(np.clip((face + sign * np.mean(shifts)) / face, *FACE_STRETCH_LIMITS))
         side = sign * rel > 0
         out[side, axis] = centre[axis] + rel[side] * ratio

@@ -202,7 +202,7 @@ class KeypointGuideConfig:
     # brake on), and at 0.6-0.8 m/s a coupe flight coasted 0.5 m past the guide's end into the mirror.
     max_speed_m_s: float = bounded(0.3, lo=0.01, hi=10.0)
     # Inside standoff_m (the part's depth), Part-IBVS approaches only a mask of at least this fraction
-    # of its target area (mission/servo_caps.py small_mask_held; 0: no check).
+    # of its target area (control/servo_task.py SmallMaskHold; 0: no check).
     min_area_frac: float = bounded(0.0, lo=0.0, hi=1.0)
     # A capture needs the part's confident keypoint within this many equivalent radii (sqrt(area / pi))
     # of the mask's centroid (mission/keypoint_guide.py keypoint_disagrees; 0: no check).

@@ -119,16 +119,22 @@ def test_at_the_standoff_without_a_mask_the_part_is_lost_as_before():
     assert "CAPTURE" not in b.states()
 
 
-# --- the depth floor of Part-IBVS (mission/behaviours.py depth_floored) ----------------------
+# --- the depth floor of Part-IBVS (control/servo_task.py DepthFloor) -------------------------
 
 def floor_cfg(min_depth_m=0.35, gain=0.6):
     from mission.plan import ImageServoConfig
     return ImageServoConfig(min_depth_m=min_depth_m, approach_gain_per_s=gain)
 
 
+def depth_floored(cmd, T, yaw_rad, depth_m, c):
+    """The Part-IBVS depth floor of config ``c`` on ``cmd``, the target ``depth_m`` ahead."""
+    from control.servo_task import DepthFloor, ServoContext
+    return DepthFloor(c.min_depth_m, c.approach_gain_per_s).apply(cmd, ServoContext(T, yaw_rad, 0.0, 1.0, depth_m,
+                                                                                    depth_m))
+
+
 def test_at_the_floor_the_approach_goes_and_the_centring_stays():
     from control.types import PoseNed
-    from mission.servo_caps import depth_floored
     pose = PoseNed(0.0, 0.0, -1.0, 0.3)
     T = camera_pose(pose)
     cmd = VelocityBodyFrd(0.4, 0.1, 0.05, 0.02)
@@ -143,7 +149,6 @@ def test_at_the_floor_the_approach_goes_and_the_centring_stays():
 
 def test_moving_away_or_far_or_without_a_floor_is_untouched():
     from control.types import PoseNed
-    from mission.servo_caps import depth_floored
     pose = PoseNed(0.0, 0.0, -1.0, 0.0)
     T = camera_pose(pose)
     back = VelocityBodyFrd(-0.3, 0.0, 0.0, 0.0)
@@ -213,16 +218,18 @@ def test_inside_the_standoff_a_mask_of_a_few_pixels_is_not_approached():
 
 
 def test_the_small_mask_hold_only_acts_inside_the_standoff_and_below_the_fraction():
+    from control.servo_task import ServoContext, SmallMaskHold
     from control.types import PoseNed
-    from mission.observation import MaskMeasurement
-    from mission.plan import MaskTarget
-    from mission.servo_caps import small_mask_held
     pose = PoseNed(0.0, 0.0, -1.0, 0.0)
     T = camera_pose(pose)
-    fwd, target = VelocityBodyFrd(0.3, 0.1, 0.0, 0.0), MaskTarget(0.0, 0.0, 1.0)
-    tiny, real = MaskMeasurement(0.0, 0.0, 0.05, 10, 0.0), MaskMeasurement(0.0, 0.0, 0.2, 40, 0.0)
-    held = small_mask_held(fwd, T, 0.0, tiny, target, 0.8, 1.2, 0.1)
+    fwd, target_pct = VelocityBodyFrd(0.3, 0.1, 0.0, 0.0), 1.0
+    tiny, real = 0.05, 0.2  # mask areas, percent of the image
+
+    def small_mask_held(cmd, T, yaw_rad, area_pct, target_pct, depth_m, standoff_m, min_area_frac):
+        ctx = ServoContext(T, yaw_rad, area_pct, target_pct, depth_m, depth_m)
+        return SmallMaskHold(standoff_m, min_area_frac).apply(cmd, ctx)
+    held = small_mask_held(fwd, T, 0.0, tiny, target_pct, 0.8, 1.2, 0.1)
     assert abs(held.to_ned(0.0) @ T.R[:, 2]) < 1e-9 and held.right_m_s == pytest.approx(0.1)
-    assert small_mask_held(fwd, T, 0.0, real, target, 0.8, 1.2, 0.1) == fwd
-    assert small_mask_held(fwd, T, 0.0, tiny, target, 1.5, 1.2, 0.1) == fwd
-    assert small_mask_held(fwd, T, 0.0, tiny, target, 0.8, 1.2, 0.0) == fwd
+    assert small_mask_held(fwd, T, 0.0, real, target_pct, 0.8, 1.2, 0.1) == fwd
+    assert small_mask_held(fwd, T, 0.0, tiny, target_pct, 1.5, 1.2, 0.1) == fwd
+    assert small_mask_held(fwd, T, 0.0, tiny, target_pct, 0.8, 1.2, 0.0) == fwd

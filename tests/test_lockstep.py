@@ -174,16 +174,18 @@ def test_hull_faces_move_to_their_keypoints_on_every_evaluation_car():
 
 
 def test_the_part_approach_slows_with_the_distance_left():
-    from mission.servo_caps import approach_capped
-    from mission.observation import MaskMeasurement
-    from mission.plan import ImageServoConfig, MaskTarget
+    from control.geometry import Pose
+    from control.servo_task import ApproachCap, ServoContext
+    from mission.plan import ImageServoConfig
 
     c = ImageServoConfig(approach_gain_per_s=0.8, approach_min_speed_m_s=0.1)
-    target = MaskTarget(0.0, 0.0, 1.0)
     fast = VelocityBodyFrd(0.9, 0.3, 0.1, 0.2)
 
+    def ctx(area_pct, depth_m):  # a 1 % target
+        return ServoContext(Pose(np.eye(3), np.zeros(3)), 0.0, area_pct, 1.0, depth_m, depth_m)
+
     def capped(area_pct, depth_m):
-        return approach_capped(fast, MaskMeasurement(0, 0, area_pct, 100, 0.0), target, depth_m, c)
+        return ApproachCap(c.approach_gain_per_s, c.approach_min_speed_m_s).apply(fast, ctx(area_pct, depth_m))
 
     far = capped(0.04, 3.0)  # A = A*/25: 4/5 of the 3 m left -> 2.4 m -> 1.92 m/s, no cap
     assert far == fast
@@ -191,5 +193,6 @@ def test_the_part_approach_slows_with_the_distance_left():
     v = near.as_array()
     assert np.linalg.norm(v[:3]) == pytest.approx(0.1) and v[3] == pytest.approx(0.2)
     assert v[0] / v[1] == pytest.approx(3.0)  # direction kept
-    off = approach_capped(fast, MaskMeasurement(0, 0, 0.64, 100, 0.0), target, 0.5, ImageServoConfig())
+    d = ImageServoConfig()
+    off = ApproachCap(d.approach_gain_per_s, d.approach_min_speed_m_s).apply(fast, ctx(0.64, 0.5))
     assert off == fast
