@@ -1,7 +1,7 @@
 """``MavsdkLink``: the ``VehicleLink`` over MAVSDK 4.x (asyncio API, native binding).
 
-Works against a real PX4, PX4 SITL and our simulator's MAVLink face. Facts it
-relies on are in ``shared/notes/mavsdk-v4.md``: ``first_autopilot`` returns None
+Works against a real PX4, PX4 SITL, ArduCopter (SITL too) and our simulator's MAVLink
+face. Facts it relies on are in ``shared/notes/mavsdk-v4.md``: ``first_autopilot`` returns None
 on timeout; ``offboard.start()`` needs a setpoint first; MAVSDK re-sends the
 last setpoint at ~20 Hz by itself; yaw rate is deg/s in
 ``VelocityBodyYawspeed`` (converted here, and only here); PX4 explains a refused
@@ -11,6 +11,16 @@ Telemetry streams (position_velocity_ned, attitude_euler, armed, in_air,
 landed_state, flight_mode, battery, status_text, distance_sensor) run as background tasks that
 fill a :class:`app.telemetry.TelemetryCache`; ``close()`` cancels them.
 MAVSDK's own log goes to ``logging`` (logger ``mavsdk``), not coloured stderr.
+
+The autopilot is recognised from its HEARTBEAT (MAVSDK's ``System.autopilot_type()``) and kept in
+``link.autopilot`` (``Autopilot.PX4`` / ``ARDUPILOT`` / ``UNKNOWN``; its value "px4", "ardupilot",
+"unknown"). On ArduPilot (app/autopilot_modes.py) the flight mode comes from the HEARTBEAT's
+custom_mode, not MAVSDK's PX4-shaped ``flight_mode`` (GUIDED is OFFBOARD, or TAKEOFF during the
+link's own take-off; BRAKE and LOITER are HOLD; LAND; RTL is RETURN); ``arm`` switches to GUIDED
+first (ArduCopter refuses to arm in LAND or BRAKE, where a landing leaves it); the take-off altitude
+travels in the take-off command (``set_takeoff_altitude`` is MAVSDK's, no parameter); and the link
+asks for the streams the app needs with SET_MESSAGE_INTERVAL (``ARDUPILOT_RATES_HZ``): ArduCopter
+streams only what its MAVn_* / SRn_* parameters say, by default nothing but HEARTBEAT.
 """
 
 from __future__ import annotations
@@ -18,6 +28,7 @@ from __future__ import annotations
 import asyncio
 import collections
 import contextlib
+import json
 import logging
 import math
 import time
@@ -25,11 +36,13 @@ import time
 import mavsdk
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, MavsdkConnectionError
 from mavsdk.asyncio.plugins.action import ActionAsync, ActionError
+from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync, MavlinkDirectError, MavlinkMessage
 from mavsdk.asyncio.plugins.offboard import OffboardAsync, OffboardError, VelocityBodyYawspeed
 from mavsdk.asyncio.plugins.telemetry import LandedState, TelemetryAsync
 
 from control.types import PoseNed, VelocityBodyFrd
 
+from .autopilot_modes import ARDUPILOT_ARM_MODE, Autopilot, CopterMode, GuidedRole, copter_mode_name
 from .links import CommandDenied, LinkConnectError, LinkError, LinkTimeout, OffboardRejected
 from .telemetry import LinkFlightMode, Predicate, TelemetryCache, VehicleTelemetry
 
@@ -39,6 +52,22 @@ DEFAULT_URL = "udpin://0.0.0.0:14540"  # PX4 SITL sends its offboard link to 127
 # After a refusal, wait this long for the autopilot's STATUSTEXT explaining it.
 REASON_WAIT_S = 0.3
 _STATUS_KEEP = 32
+# What the app reads, and how often ArduPilot is asked to send it (SET_MESSAGE_INTERVAL on this link):
+# message id -> Hz. The tick runs at 20 Hz and pairs frames with odometry (position, attitude); the
+# altitude floor reads the downward rangefinder; MAVSDK's health needs SYS_STATUS (pre-arm), GPS and
+# GLOBAL_POSITION_INT; the battery comes from SYS_STATUS / BATTERY_STATUS; home from HOME_POSITION.
+ARDUPILOT_RATES_HZ = {
+    32: 30.0,   # LOCAL_POSITION_NED: position and velocity (MAVSDK position_velocity_ned)
+    30: 30.0,   # ATTITUDE: heading (attitude_euler)
+    132: 20.0,  # DISTANCE_SENSOR: rangefinders (distance_sensor)
+    1: 2.0,     # SYS_STATUS: pre-arm health, battery
+    147: 2.0,   # BATTERY_STATUS: remaining percent
+    33: 5.0,    # GLOBAL_POSITION_INT
+    24: 2.0,    # GPS_RAW_INT: fix (health's global position)
+    242: 0.5,   # HOME_POSITION
+}
+MAV_CMD_DO_SET_MODE, MAV_CMD_SET_MESSAGE_INTERVAL = 176, 511
+MODE_SWITCH_WAIT_S = 5.0  # ArduPilot shows a new mode in its next heartbeat (1 Hz)
 
 _LOG_LEVELS = {mavsdk.LogLevel.DEBUG: logging.DEBUG, mavsdk.LogLevel.INFO: logging.INFO,
                mavsdk.LogLevel.WARN: logging.WARNING, mavsdk.LogLevel.ERROR: logging.ERROR}
@@ -74,6 +103,12 @@ class MavsdkLink:
         self._tasks: list[asyncio.Task] = []
         self._status_arrived = asyncio.Event()
         self.action = self.offboard = self.tel = None
+        self.direct: MavlinkDirectAsync | None = None
+        self.autopilot = Autopilot.UNKNOWN
+        self.system_id = 1
+        self.custom_mode: int | None = None  # the raw HEARTBEAT custom_mode (ArduPilot only)
+        self.guided = GuidedRole()
+        self.rate_errors: list[str] = []  # stream requests the autopilot refused (ArduPilot)
 
     # --- connection ----------------------------------------------------------------------
 
@@ -93,7 +128,14 @@ class MavsdkLink:
             await self.close()
             raise LinkConnectError(f"no autopilot heard on {self.url} within {timeout_s:g} s")
         self.action, self.offboard, self.tel = ActionAsync(system), OffboardAsync(system), TelemetryAsync(system)
+        self.autopilot = Autopilot.from_mavsdk(await system.autopilot_type())
+        self.system_id = int(await system.get_system_id())
+        log.info("autopilot on %s: %s (system %d)", self.url, self.autopilot.value, self.system_id)
+        if self.autopilot is Autopilot.ARDUPILOT:
+            self.direct = MavlinkDirectAsync(system)
         self._start_streams()
+        if self.autopilot is Autopilot.ARDUPILOT:
+            await self._request_rates(ARDUPILOT_RATES_HZ)
         ok = await self.cache.wait_for(lambda t: t.has_position and t.flight_mode != LinkFlightMode.UNKNOWN,
                                        max(0.1, end - time.monotonic()))
         if ok and self.require_armable:
@@ -128,8 +170,65 @@ class MavsdkLink:
             "status_text": (tel.subscribe_status_text, self._on_status_text),
             "distance_sensor": (tel.subscribe_distance_sensor, self._on_distance),
         }
+        if self.direct is not None:  # ArduPilot: the mode from its heartbeat (app/autopilot_modes.py)
+            streams["flight_mode"] = (lambda: self.direct.subscribe_message("HEARTBEAT"), self._on_heartbeat)
         for name, (subscribe, handle) in streams.items():
             self._tasks.append(asyncio.create_task(_consume(subscribe(), handle), name=f"mavsdk-{name}"))
+
+    def _on_heartbeat(self, msg) -> None:
+        """ArduPilot's HEARTBEAT (its autopilot component's): custom_mode -> the app's flight mode."""
+        if msg.system_id != self.system_id or msg.component_id != 1:
+            return
+        try:
+            fields = json.loads(msg.fields_json)
+            custom_mode = int(fields["custom_mode"])
+        except (ValueError, KeyError, TypeError):
+            return
+        if custom_mode != self.custom_mode:
+            log.info("ArduPilot mode %s", copter_mode_name(custom_mode))
+        self.custom_mode = custom_mode
+        self.cache.update(flight_mode=self.guided.mode(custom_mode))
+
+    @property
+    def autopilot_mode(self) -> str:
+        """The autopilot's own name of its mode (ArduPilot: ``GUIDED``, ``BRAKE``...), else the app's."""
+        if self.autopilot is Autopilot.ARDUPILOT and self.custom_mode is not None:
+            return copter_mode_name(self.custom_mode)
+        return self.telemetry().flight_mode.value
+
+    async def _request_rates(self, rates_hz: dict[int, float]) -> None:
+        """SET_MESSAGE_INTERVAL for each message on this link; a refusal is logged and kept in
+        ``rate_errors`` (an autopilot without a rangefinder may still accept its interval)."""
+        for msg_id, hz in rates_hz.items():
+            why = await self._direct_command(MAV_CMD_SET_MESSAGE_INTERVAL, float(msg_id), 1e6 / hz)
+            if why:
+                self.rate_errors.append(f"message {msg_id} at {hz:g} Hz: {why}")
+                log.warning("autopilot on %s: stream request %s", self.url, self.rate_errors[-1])
+
+    async def _direct_command(self, command: int, *params: float) -> str:
+        """One COMMAND_LONG through MAVSDK's mavlink_direct; "" when accepted, else why not."""
+        p = [float(x) for x in params] + [0.0] * (7 - len(params))
+        fields = {"target_system": self.system_id, "target_component": 1, "command": int(command),
+                  "confirmation": 0, **{f"param{i + 1}": v for i, v in enumerate(p)}}
+        try:
+            ack = await self.direct.send_command(MavlinkMessage("COMMAND_LONG", 0, 0, self.system_id, 1,
+                                                                json.dumps(fields)))
+        except MavlinkDirectError as exc:
+            return f"no answer ({exc})"
+        try:
+            result = int(json.loads(ack.fields_json).get("result", -1))
+        except (ValueError, TypeError):
+            return f"unreadable ack {ack.fields_json!r}"
+        return "" if result == 0 else f"MAV_RESULT {result}"
+
+    async def _set_copter_mode(self, mode: CopterMode) -> None:
+        """DO_SET_MODE to an ArduCopter mode, then wait for its heartbeat to show it."""
+        why = await self._direct_command(MAV_CMD_DO_SET_MODE, 1.0, float(mode))
+        if why:
+            raise CommandDenied(f"set mode {mode.name}", why, await self._reason_since(time.monotonic() - REASON_WAIT_S))
+        if not await self.cache.wait_for(lambda t: self.custom_mode == mode, MODE_SWITCH_WAIT_S):
+            raise LinkTimeout(f"set mode {mode.name}: the heartbeat still shows "
+                              f"{copter_mode_name(self.custom_mode or 0)} after {MODE_SWITCH_WAIT_S:g} s")
 
     def _on_position_velocity(self, pv) -> None:
         p, v = pv.position, pv.velocity
@@ -168,6 +267,7 @@ class MavsdkLink:
         for t in tasks:
             t.cancel()
         await asyncio.gather(*tasks, return_exceptions=True)
+        self.direct = None
         m, self._mavsdk = self._mavsdk, None
         if m is not None:
             await m.__aexit__(None, None, None)
@@ -176,11 +276,36 @@ class MavsdkLink:
     # --- commands ------------------------------------------------------------------------
 
     async def arm(self) -> None:
-        await self._command("arm", self._need().arm)
+        """Arm. ArduPilot: in GUIDED, where MAVSDK's take-off and offboard fly it (it refuses to arm in
+        LAND or BRAKE); the link then reports GUIDED as TAKEOFF until it sends a setpoint."""
+        self._need()
+        if self.autopilot is Autopilot.ARDUPILOT:
+            self.guided.took_off()
+            try:
+                if self.custom_mode != ARDUPILOT_ARM_MODE:
+                    await self._set_copter_mode(ARDUPILOT_ARM_MODE)
+                await self._command("arm", self.action.arm)
+            except LinkError:
+                self.guided.cancel()
+                raise
+            return
+        await self._command("arm", self.action.arm)
 
     async def takeoff(self, altitude_m: float | None = None) -> None:
+        """Take off to ``altitude_m`` above home (None: the autopilot's own). PX4 takes it from its
+        MIS_TAKEOFF_ALT parameter (which MAVSDK's ``set_takeoff_altitude`` sets); ArduPilot from the
+        take-off command, in GUIDED (MAVSDK keeps the altitude and sends it there)."""
+        self._need()
         if altitude_m is not None:
-            await self._command("set takeoff altitude", self._need().set_takeoff_altitude, float(altitude_m))
+            await self._command("set takeoff altitude", self.action.set_takeoff_altitude, float(altitude_m))
+        if self.autopilot is Autopilot.ARDUPILOT:
+            self.guided.took_off()
+            try:
+                await self._command("takeoff", self.action.takeoff)
+            except LinkError:
+                self.guided.cancel()
+                raise
+            return
         await self._command("takeoff", self.action.takeoff)
 
     async def start_offboard(self) -> None:
@@ -196,6 +321,7 @@ class MavsdkLink:
         self._need()
         sp = VelocityBodyYawspeed(float(cmd.forward_m_s), float(cmd.right_m_s), float(cmd.down_m_s),
                                   math.degrees(cmd.yaw_rate_rad_s))  # MAVSDK wants deg/s
+        self.guided.sent_setpoint()  # ArduPilot: GUIDED now flies the setpoints (OFFBOARD), not a take-off
         await self._command("set velocity", self.offboard.set_velocity_body, sp)
 
     async def hold(self) -> None:
