@@ -1,5 +1,9 @@
 """Test-wide setup: render off-screen through EGL (the GL backend is fixed at mujoco's first import,
-and some test modules import mujoco before any sitl module); the real PX4 SITL fixture."""
+and some test modules import mujoco before any sitl module); the real PX4 and ArduPilot SITL fixtures.
+
+Both autopilots use UDP 14540 and 14550: each fixture is module-scoped and stops its autopilot at its
+module's end (pytest runs modules one after another), so a PX4 module and an ArduPilot module never fly
+at once; tests/ardupilot_sitl.py also waits for the ports and holds PX4's own while ArduPilot runs."""
 
 import os
 import signal
@@ -33,3 +37,35 @@ def px4(tmp_path_factory):
 
 def _interrupt(signum, frame):
     raise KeyboardInterrupt(f"signal {signum}")
+
+
+# The tests' ArduCopter: the shared build's parameters plus these (tests/ardupilot_sitl.py appends them).
+ARDUPILOT_TEST_PARAMS = (
+    # A downward rangefinder (SITL's simulated one, 0.1-8 m, pitch 270), as the app's altitude floor reads.
+    "RNGFND1_TYPE 100", "RNGFND1_ORIENT 25", "RNGFND1_MIN 0.1", "RNGFND1_MAX 8",
+    # No streams on the API link (SERIAL0 -> 14540), as ArduCopter's own defaults: the link must ask for
+    # what it reads (app/link_mavsdk.py ARDUPILOT_RATES_HZ). The ground-station link keeps its rates.
+    "MAV1_RAW_SENS 0", "MAV1_EXT_STAT 0", "MAV1_RC_CHAN 0", "MAV1_POSITION 0", "MAV1_EXTRA1 0", "MAV1_EXTRA2 0",
+    "MAV1_EXTRA3 0",
+)
+
+
+@pytest.fixture(scope="module")
+def ardupilot(tmp_path_factory):
+    """An ``ardupilot_sitl.ArduPilotSession`` for the module: ``ardupilot.shared()`` gives a running ArduCopter
+    SITL from ``MAVINSPECT_ARDUPILOT_SITL`` (started once, ~40 s, in a tmp workdir, with
+    ``ARDUPILOT_TEST_PARAMS``); it is killed at the module's end. Skips, saying how to enable it, when the
+    variable or the build is missing."""
+    from ardupilot_sitl import ArduPilotSession, ardupilot_or_skip
+
+    session = ArduPilotSession(ardupilot_or_skip(), lambda: tmp_path_factory.mktemp("ardupilot"),
+                               ARDUPILOT_TEST_PARAMS)
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, _interrupt)  # as for PX4: a SIGTERM still stops ArduPilot
+    try:
+        yield session
+    finally:
+        session.close()
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
