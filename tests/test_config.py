@@ -99,7 +99,7 @@ FLY_CONFIGS = sorted(config_path("fly").glob("*.yaml"))
 
 
 def test_there_are_fly_configs_to_load():
-    assert any(p.name == "px4_sitl.yaml" for p in FLY_CONFIGS), FLY_CONFIGS
+    assert {"px4_sitl.yaml", "ardupilot_sitl.yaml"} <= {p.name for p in FLY_CONFIGS}, FLY_CONFIGS
 
 
 @pytest.mark.parametrize("path", FLY_CONFIGS, ids=lambda p: p.name)
@@ -119,11 +119,12 @@ def test_every_fly_config_loads_as_mavinspect_fly_loads_it(path):
             assert getattr(cfg, section) == values, section
 
 
-def test_the_px4_sitl_fly_config_carries_the_simulators_margins():
+@pytest.mark.parametrize("name", ["px4_sitl.yaml", "ardupilot_sitl.yaml"])
+def test_the_sitl_fly_configs_carry_the_simulators_margins(name):
     from app.lockstep import default_safety
     from app.mission_cmd import load_fly_config
 
-    cfg = load_fly_config(config_path("fly/px4_sitl.yaml"))
+    cfg = load_fly_config(config_path(f"fly/{name}"))
     sim = load_sim_config()
     cnn = default_safety(sim, "cnn")  # what the simulator's CNN flights keep
     assert (cfg.safety.min_clearance_m, cfg.safety.drone_radius_m, cfg.safety.min_height_m) == \
