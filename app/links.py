@@ -5,7 +5,7 @@
 - ``SimLink`` (``app/link_sim.py``): in-process lockstep on a ``sitl.world.SimWorld``;
   time moves only in ``advance`` / ``wait_for`` (simulation seconds, no wall clock).
 
-Both follow one contract (``tests/test_links.py``): commands answer when the
+Both follow one contract (``tests/integration/test_links.py``): commands answer when the
 autopilot acknowledged them, a refusal raises a ``LinkError`` subclass naming
 the autopilot's reason; ``telemetry()`` is the latest cached snapshot and
 ``wait_for`` waits on telemetry updates in the link's own clock. Like MAVSDK,

@@ -6,7 +6,7 @@ the camera twist (optical frame) is ``J @ (forward, right, down, yaw_rate)`` wit
 ``L_4 = L_6 @ J`` (3x4) and the command is ``-lambda pinv(L_4) (s - s*)`` (minimum norm).
 
 Default features (``DEFAULT_FEATURES``), chosen by measurement (``PYTHONPATH=. python
-tests/test_ibvs_pbvs.py``: kinematic loop, 640x480, fx 320, tilt 10 deg, a 0.33 m disc, A* = 10 %,
+tests/integration/test_ibvs_pbvs.py``: kinematic loop, 640x480, fx 320, tilt 10 deg, a 0.33 m disc, A* = 10 %,
 40 seeded random starts with the centroid up to 0.45 / 0.35 off and the area 1.5-5x too small,
 gain 0.8, 1 m/s / 0.6 rad/s saturation, converged = |A - A*| <= 5 % and centroid within 0.02):
 

@@ -192,7 +192,7 @@ def raycast_pixels(scene: Scene, T_world_cam: Pose, uv, camera: PinholeCamera | 
 
     Rays go through the pixel centres of ``camera`` (PinholeCamera.backproject);
     no GL is needed. Depth is inf where nothing is hit. Renders agree with this
-    pixel for pixel (tests/test_render.py), which checks the intrinsics.
+    pixel for pixel (tests/integration/test_render.py), which checks the intrinsics.
     """
     camera = scene.camera if camera is None else camera
     data = scene.make_data() if data is None else data

@@ -9,7 +9,7 @@ Camera intrinsics: MuJoCo 4.0.1 cameras accept ``resolution``, ``focalpixel``,
 principal point) renders exactly. Measured here: MuJoCo's ``principalpixel``
 is the offset of the image centre from the principal point, in OpenCV pixel
 coordinates with pixel centres at integers, i.e. ``((W-1)/2 - cx, (H-1)/2 - cy)``
-(tests/test_render.py checks projections against renders).
+(tests/integration/test_render.py checks projections against renders).
 
 Geoms in groups 0-2 are rendered; give the drone's own geoms ``group="3"`` in
 ``extra_worldbody_xml`` so its camera does not see them.

@@ -1,5 +1,14 @@
 """Test-wide setup: render off-screen through EGL (the GL backend is fixed at mujoco's first import,
-and some test modules import mujoco before any sitl module); the real PX4 and ArduPilot SITL fixtures.
+and some test modules import mujoco before any sitl module); the layers' markers; the real PX4 and
+ArduPilot SITL fixtures.
+
+The tests are in three layers, each marked by its folder: ``unit`` (pure functions and the mission on
+its kinematic bench, no simulator, process or network), ``integration`` (one process: the MuJoCo
+simulator, the CNNs, MAVLink on the loopback, the lockstep runner), ``e2e`` (whole programs in real
+time: the CLI, the real-time runner over MAVSDK, the real autopilots). ``slow`` marks what takes more
+than a few seconds (every e2e module, and integration modules that fly or train): ``pytest -m "not
+slow"`` is the quick loop. Shared helpers live beside this file (tests/ is on ``sys.path``):
+mission_bench, fake_autopilot, cnn_doubles, recordings, px4_sitl, ardupilot_sitl, autopilot_flights.
 
 Both autopilots use UDP 14540 and 14550: each fixture is module-scoped and stops its autopilot at its
 module's end (pytest runs modules one after another), so a PX4 module and an ArduPilot module never fly
@@ -12,6 +21,17 @@ import threading
 import pytest
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+
+LAYERS = ("unit", "integration", "e2e")
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        layer = item.path.parent.name
+        if layer in LAYERS:
+            item.add_marker(layer)
+        if layer == "e2e":
+            item.add_marker("slow")
 
 
 @pytest.fixture(scope="module")

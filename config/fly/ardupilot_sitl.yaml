@@ -12,8 +12,8 @@
 # offboard in GUIDED, holds in BRAKE, lands in LAND, returns in RTL, arms in GUIDED, sends the take-off
 # altitude in the take-off command and asks ArduPilot for the streams it reads (app/link_mavsdk.py).
 # A partial file would do (keys left out keep config/schema.py's defaults, app/mission_cmd.py FlyConfig);
-# every key that matters is spelled out. tests/test_config.py loads every file in config/fly/,
-# tests/test_ardupilot_sitl.py flies this one.
+# every key that matters is spelled out. tests/unit/test_config.py loads every file in config/fly/,
+# tests/e2e/test_ardupilot_sitl.py flies this one.
 
 # The camera `sim follow` renders: config/sim.yaml's (follow takes the same --config). A real drone puts
 # its own intrinsics here, or `calibration_file:` (an OpenCV calibration YAML).

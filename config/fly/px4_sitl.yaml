@@ -8,8 +8,8 @@
 #   kill "$(cat /tmp/px4/px4.pid)"
 #
 # A partial file would do (keys left out keep config/schema.py's defaults, app/mission_cmd.py FlyConfig);
-# every key that matters here is spelled out. tests/test_config.py loads every file in config/fly/,
-# tests/test_px4_sitl.py flies this one.
+# every key that matters here is spelled out. tests/unit/test_config.py loads every file in config/fly/,
+# tests/e2e/test_px4_sitl.py flies this one.
 
 # The camera `sim follow` renders: config/sim.yaml's (follow takes the same --config). A real drone puts
 # its own intrinsics here, or `calibration_file:` (an OpenCV calibration YAML).

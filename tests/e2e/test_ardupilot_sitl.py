@@ -40,12 +40,12 @@ from control.types import VelocityBodyFrd
 
 from ardupilot_sitl import GCS_PORT, OFFBOARD_PORT
 from px4_sitl import SetpointCutRelay
-from test_px4_sitl import (ModeLog, _events, _spawn, _stop, _wait_until, body_velocity, describe, horizontal_speed,
-                           mean_body_velocity)
+from autopilot_flights import (ModeLog, _events, _spawn, _stop, _wait_until, body_velocity, describe, horizontal_speed,
+                               mean_body_velocity)
 
 pytestmark = pytest.mark.ardupilot
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 URL = f"udpin://0.0.0.0:{OFFBOARD_PORT}"
 FLY_CONFIG = ROOT / "config" / "fly" / "ardupilot_sitl.yaml"
 CONNECT_S = 30.0

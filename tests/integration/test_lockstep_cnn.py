@@ -13,6 +13,8 @@ from app.eval import format_table, run_eval
 from app.lockstep import CNN_SPHERE_CLEARANCE_M, CnnOptions
 from app.lockstep_perception import EveryFrame, WorkerEmulation
 
+pytestmark = pytest.mark.slow
+
 
 class Recorder:
     def __init__(self):

@@ -15,7 +15,7 @@ from perception.focus import FocusConfig, FocusPlanner
 from perception.models.bundle import Network, NetworkBundle
 from perception.models.common import CropBox
 from perception.models.hourglass import heatmap_targets
-from test_cnn_perception import CLASS_RGB, GREY, ColourSegmenter, _NotGrey, _rgb, iou
+from cnn_doubles import CLASS_RGB, GREY, ColourSegmenter, _NotGrey, _rgb, iou
 
 CAT = car_category()
 W, H = 640, 480

@@ -37,7 +37,7 @@ def test_a_part_kind_stands_for_its_sided_classes_and_unknown_names_are_refused(
 
 
 def test_part_ibvs_aims_at_the_calibrated_area():
-    from test_mission_harness import CAMERA, Bench
+    from mission_bench import CAMERA, Bench
 
     b = Bench()
     b.run_to_state("PART_IBVS")
@@ -55,7 +55,7 @@ def test_part_ibvs_aims_at_the_calibrated_area():
 
 def test_the_bench_converges_where_the_calibrated_target_says(monkeypatch):
     """With a perception that reports ratio 0.8, the mission captures when the mask is 0.8 A*."""
-    from test_mission_harness import Bench
+    from mission_bench import Bench
 
     b = Bench()
     real = b.observation

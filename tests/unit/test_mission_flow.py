@@ -7,7 +7,7 @@ import pytest
 
 from mission.observation import Action
 from mission.plan import MaskTarget
-from test_mission_harness import Bench, Doubles, vantage
+from mission_bench import Bench, Doubles, vantage
 
 
 def finished_bench(**kw) -> Bench:
@@ -196,7 +196,7 @@ def test_events_are_json_lines(happy):
 def test_takeoff_counts_the_height_from_where_the_drone_rests_not_from_the_odometry_origin():
     # A real PX4 (SIH, loaded machine): the EKF origin lay 0.84 m above the ground the drone stood on, and
     # PX4 climbed to MIS_TAKEOFF_ALT above that home; the mission waited for 2.2 m above the origin until
-    # its takeoff timeout (tests/test_px4_sitl.py).
+    # its takeoff timeout (tests/e2e/test_px4_sitl.py).
     b = Bench()
     rest_down = 0.84
     b.pose = dataclasses.replace(b.pose, down_m=rest_down)

@@ -1,7 +1,7 @@
 """Which autopilot a link talks to, and ArduCopter's modes as the app's (app/autopilot_modes.py), without SITL.
 
 The mission relies on OFFBOARD (offboard_active), HOLD, LAND, RETURN and TAKEOFF; on ArduPilot they come
-from HEARTBEAT.custom_mode, where GUIDED is both MAVSDK's offboard and the take-off (tests/test_ardupilot_sitl.py
+from HEARTBEAT.custom_mode, where GUIDED is both MAVSDK's offboard and the take-off (tests/e2e/test_ardupilot_sitl.py
 flies the real one).
 """
 

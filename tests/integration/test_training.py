@@ -19,7 +19,9 @@ from perception.train.data import class_weights
 from perception.train.loop import train
 from perception.types import Detections
 
-REPO = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.slow
+
+REPO = Path(__file__).resolve().parents[2]
 TINY = {1: "40x30", 2: "32"}  # input sizes small enough for seconds-long runs
 
 

@@ -20,7 +20,7 @@ import yaml
 from app.runlog import read_jsonl, read_run
 from config import config_path
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def front_only_mission(tmp_path: Path) -> Path:

@@ -1,5 +1,5 @@
 """The real-time runner and its safety paths, on the real MAVLink face + SimWorld in a thread
-(as tests/test_links.py), flown through MavsdkLink; each path ends in a safe state.
+(as tests/integration/test_links.py), flown through MavsdkLink; each path ends in a safe state.
 
 Scenarios: perception lost (every frame detects nothing: the mission hovers in place, gives up,
 lands), link lost (telemetry stops: the runner lands and ends), stale controller (the mission

@@ -138,7 +138,7 @@ def test_induction_weights_let_good_points_outvote_a_bad_one(template):
     assert err[1] < 0.01 < err[0]
 
 
-# --- the mission's use of it (kinematic bench of tests/test_mission_harness.py) ----------------
+# --- the mission's use of it (kinematic bench of tests/mission_bench.py) ----------------
 
 
 class ViewsDouble:
@@ -149,7 +149,7 @@ class ViewsDouble:
 
     def __call__(self, camera, Ts, uv):
         from types import SimpleNamespace
-        from test_mission_harness import T_WORLD_CAR
+        from mission_bench import T_WORLD_CAR
         self.calls.append(len(Ts))
         spread = max(np.linalg.norm(a.t - b.t) for a in Ts for b in Ts)
         return SimpleNamespace(point_world=T_WORLD_CAR.t.copy(), ok=True, n_views=len(Ts),
@@ -158,7 +158,7 @@ class ViewsDouble:
 
 def bench_with_views(**induction):
     import dataclasses
-    from test_mission_harness import Bench, Doubles
+    from mission_bench import Bench, Doubles
     doubles, views = Doubles(), ViewsDouble()
     controllers = doubles.controllers
     doubles.controllers = lambda: dataclasses.replace(controllers(), triangulate_views=views)

@@ -7,7 +7,7 @@ import pytest
 
 from control.types import VelocityBodyFrd
 from mission.observation import Action
-from test_mission_harness import Bench, FakeInduction
+from mission_bench import Bench, FakeInduction
 
 FLYING = ["OFFBOARD_START", "STEREO_INIT", "SIDE_PBVS", "PART_IBVS", "CAPTURE", "REVERSE_PBVS"]
 

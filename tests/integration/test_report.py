@@ -1,6 +1,6 @@
 """The run report (app/report.py, app/plots.py) and `mavinspect report`, checked structurally.
 
-The run folders are real recordings (tests/test_replay.py::record_flight: the
+The run folders are real recordings (tests/recordings.py record_flight: the
 mission flown on the simulator, suv_a's front, oracle perception), one flown
 to the landing and one cut short as a killed process leaves it; plus
 hand-made folders for the degenerate cases (nothing but run.json, an aborted
@@ -27,7 +27,9 @@ from app.report import write_report
 from app.report_data import (RunFolderError, convex_hull_2d, load_run, logged_hulls, polygon_area_centroid,
                              true_car_outline, truth_in_odometry_frame, truth_to_odometry)
 from app.runlog import RunFolder
-from test_replay import record_flight, recorded_copy
+from recordings import record_flight, recorded_copy
+
+pytestmark = pytest.mark.slow
 
 SVG_NS = "{http://www.w3.org/2000/svg}"
 

@@ -59,7 +59,7 @@ def test_the_jump_guard_refuses_a_sudden_turn_until_it_persists():
 
 
 def test_the_mission_drops_hidden_sightings_and_reports_a_refused_jump():
-    from test_mission_harness import T_WORLD_CAR, Bench, Doubles, FakeInduction
+    from mission_bench import T_WORLD_CAR, Bench, Doubles, FakeInduction
 
     t = TemplateModel.load()
     doubles = Doubles()

@@ -242,7 +242,7 @@ def test_part_features_builds_both_sets():
 def measure_feature_sets(n_starts: int = 40, seed: int = 0, gain=0.8) -> None:
     """The measurement behind ``control.ibvs.DEFAULT_FEATURES``: convergence over random starts.
 
-    Run: ``python tests/test_ibvs_pbvs.py``. Starts: centroid up to 0.45 / 0.35 (normalised) off,
+    Run: ``python tests/integration/test_ibvs_pbvs.py``. Starts: centroid up to 0.45 / 0.35 (normalised) off,
     area 1.5-5x too small, yaw -0.3..0.3 rad; depth (or Z*) wrong by -30 % and +30 %.
     """
     rng = np.random.default_rng(seed)

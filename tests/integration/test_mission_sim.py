@@ -17,6 +17,8 @@ import pytest
 
 from app.lockstep import run_lockstep
 
+pytestmark = pytest.mark.slow
+
 SMALL_CAMERA = {"width_px": 320, "height_px": 240, "fx_px": 160.0, "fy_px": 160.0,
                 "cx_px": 160.0, "cy_px": 120.0, "rate_hz": 10.0}
 

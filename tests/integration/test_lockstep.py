@@ -18,6 +18,8 @@ from app.start_pose import _car_model, car_in_view, draw_start
 from config import load_sim_config
 from control.types import VelocityBodyFrd
 
+pytestmark = pytest.mark.slow
+
 TICK_KEYS = {"t_s", "state", "part", "pose_ned", "truth_ned", "cmd", "cmd_raw", "feature_error",
              "clearance_m", "safety", "range_height_m"}
 

@@ -7,6 +7,10 @@ import json
 from perception.models import build_keypoint_net, save_checkpoint
 from perception.train.card import network_section
 
+import pytest
+
+pytestmark = pytest.mark.slow
+
 
 def test_a_fine_tuned_network_names_its_start_its_selection_and_both_trainings(tmp_path):
     folder = tmp_path / "segmentation-stage2"

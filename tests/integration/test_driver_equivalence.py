@@ -31,6 +31,8 @@ from mission.observation import Action
 from mission.plan import load_mission
 from mission.wiring import controllers_from_control
 
+pytestmark = pytest.mark.slow
+
 SMALL_CAMERA = {"width_px": 320, "height_px": 240, "fx_px": 160.0, "fy_px": 160.0,
                 "cx_px": 160.0, "cy_px": 120.0, "rate_hz": 10.0}
 CAR, SEED, START = "suv_a", 1, (7.0, 0.5, float(np.pi))

@@ -12,7 +12,7 @@ from control.types import VelocityBodyFrd
 from mission.keypoint_guide import KeypointGuide
 from mission.plan import KeypointGuideConfig, load_mission
 from perception.types import Detections
-from test_mission_harness import CAMERA, Bench, Doubles, camera_pose
+from mission_bench import CAMERA, Bench, Doubles, camera_pose
 
 CAT = load_category()
 ON = KeypointGuideConfig(enabled=True, min_conf=0.5, standoff_m=1.2, standoff_tol_m=0.1)

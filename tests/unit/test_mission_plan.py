@@ -11,7 +11,7 @@ from mission.controllers import ellipse_corner_waypoints, optical_heading_rad
 from mission.machine import Mission
 from mission.plan import load_mission
 from mission.states import PSEUDO_TARGETS, build_state_table, identify_side, side_route
-from test_mission_harness import SIDE_BEARING_RAD, T_WORLD_CAR, Bench, Doubles, FakeInduction, vantage
+from mission_bench import SIDE_BEARING_RAD, T_WORLD_CAR, Bench, Doubles, FakeInduction, vantage
 
 SHIPPED = config_path("missions/car_inspection.yaml")
 

@@ -71,7 +71,7 @@ def test_thirteen_shipped_cars_load_and_build():
 
 
 def test_load_car_accepts_a_path():
-    path = Path(__file__).resolve().parents[1] / "config" / "cars" / "van_a.yaml"
+    path = Path(__file__).resolve().parents[2] / "config" / "cars" / "van_a.yaml"
     assert load_car(path) == load_car("van_a") == load_car("van_a.yaml")
     with pytest.raises(ConfigError, match="file not found"):
         load_car("no/such/car.yaml")

@@ -16,6 +16,8 @@ from sitl.dataset import read_info, read_samples
 from sitl.dataset_sequences import PathRanges, PathSampler, follow_heading, shake_offsets, synthesize_sequences
 from sitl.viewpoints import CarExtent, aim_in_image, clear_of_car
 
+pytestmark = pytest.mark.slow
+
 PERIOD_S = 1 / 30
 TILT_RAD = math.radians(10.0)
 CAMERA = PinholeCamera.from_intrinsics(80.0, 80.0, 79.5, 59.5, 160, 120)  # the default camera at 160x120

@@ -331,6 +331,8 @@ def test_scene_randomisation_has_clutter_in_about_30_percent_and_varied_light():
 from sitl.dataset_closeups import CloseupOptions  # noqa: E402
 from sitl.viewpoints import RandomViewRanges, view_proportions  # noqa: E402
 
+pytestmark = pytest.mark.slow
+
 
 def test_close_ups_aim_only_at_the_named_keypoints_from_the_given_distances():
     ext = box_extent()
