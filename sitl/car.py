@@ -21,6 +21,7 @@ the rear; the windshield and rear window rise over ``windshield_run_m`` and
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -189,6 +190,16 @@ def load_car(name_or_path: str | Path) -> CarSpec:
         raise ConfigError(str(CARS_DIR), text,
                           f"unknown car (shipped: {', '.join(shipped_car_names())})")
     return load_file(CarSpec, path)
+
+
+def car_yaml(spec: CarSpec, header: str = "") -> str:
+    """``spec`` as a car YAML that :func:`load_car` reads back to an equal spec (floats at full
+    precision, so a drawn car re-loads bit for bit); ``header`` lines become ``# `` comments."""
+    import yaml
+
+    doc = {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(spec).items()}
+    lines = "".join(f"# {line}\n" for line in header.splitlines())
+    return lines + yaml.safe_dump(doc, sort_keys=False, default_flow_style=None, width=100)
 
 
 # --- the model -----------------------------------------------------------------------------
@@ -404,5 +415,5 @@ def _random_body_rgb(rng) -> RGB:
     return tuple(float(c) for c in np.clip(rgb, 0.0, 1.0))
 
 
-__all__ = ["CarModel", "CarSpec", "STYLES", "TEMPLATE_CAR", "build_car", "evaluation_car_names",
+__all__ = ["CarModel", "CarSpec", "STYLES", "TEMPLATE_CAR", "build_car", "car_yaml", "evaluation_car_names",
            "load_car", "random_car", "shipped_car_names"]

@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from scipy.spatial import ConvexHull, Delaunay
 
 from config import ConfigError
-from sitl.car import (STYLES, TEMPLATE_CAR, CarSpec, build_car, evaluation_car_names, load_car,
+from sitl.car import (STYLES, TEMPLATE_CAR, CarSpec, build_car, car_yaml, evaluation_car_names, load_car,
                       random_car, shipped_car_names)
 from config.category import car_category
 
@@ -134,6 +134,15 @@ def test_random_cars_are_valid_and_cover_the_distribution():
     assert max(lengths) - min(lengths) > 1.5
     for s in specs[:40]:
         build_car(s)
+
+
+def test_car_yaml_loads_back_bit_for_bit(tmp_path):
+    for i, style in enumerate(STYLES):
+        spec = random_car(np.random.default_rng([i, 9]), style)
+        path = tmp_path / f"{style}.yaml"
+        path.write_text(car_yaml(spec, "a random car\nsecond line"))
+        assert path.read_text().startswith("# a random car\n# second line\nstyle: ")
+        assert load_car(path) == spec
 
 
 # --- geometry --------------------------------------------------------------------------------
