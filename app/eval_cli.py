@@ -13,8 +13,23 @@ def add_eval_arguments(p) -> None:
     p.add_argument("--cnn-latency-ms", type=float, default=None, metavar="MS",
                    help="cnn: the worker's modelled time per frame (default 90, what real-time flights achieve here)")
     p.add_argument("--out", required=True, metavar="DIR", help="DIR/summary.json and one run folder per run")
-    p.add_argument("--cars", nargs="*", metavar="CAR", help="default: the 12 shipped non-template cars")
-    p.add_argument("--seed", type=int, nargs="+", default=[0], metavar="S", help="one run per car and seed")
+    p.add_argument("--cars", nargs="*", metavar="CAR",
+                   help="shipped car names (config/cars/) and/or car YAML files in that format, each flown with "
+                        "every --seed; a YAML car goes by its file's stem (default: the 12 shipped non-template "
+                        "cars, or none with --random-cars)")
+    p.add_argument("--seed", type=int, nargs="+", default=[0], metavar="S",
+                   help="one run per car and seed (default 0); with --random-cars each S also draws its own cars")
+    p.add_argument("--random-cars", type=int, default=None, metavar="N",
+                   help="for each --seed S, draw N procedural cars and fly each once, with seed S (the run's start "
+                        "and odometry noise come from S as for any car). Car i (0..N-1) of S is sitl.car.random_car "
+                        "on numpy default_rng([S, 100, i]), uniform over its style's whole range of proportions; the "
+                        "styles are balanced (every 5 consecutive cars are one of each, in an order drawn from S). "
+                        "The same S gives the same cars, and car i the same for any N. Never an evaluation car, and "
+                        "never a car of `dataset synth` (which the shipped networks were trained on: it draws from "
+                        "default_rng([seed, 0-4, ...])), whatever the seed. Names random-S-ii-STYLE; each spec is "
+                        "written to OUT/cars/NAME.yaml and flown from that file: re-fly one with --cars "
+                        "OUT/cars/NAME.yaml --seed S (the same file path gives the same start). With --cars too, "
+                        "those cars are flown as well")
     p.add_argument("--jobs", type=int, default=2, help="parallel runs (default 2)")
     p.add_argument("--sides", default=None, metavar="SIDE,...", help="inspect only these sides' parts")
     p.add_argument("--camera-size", choices=("default", "small"), default="default",
@@ -29,6 +44,7 @@ def cmd_eval(args, noise) -> int:
 
     sides = tuple(args.sides.split(",")) if args.sides else None
     summary = run_eval(Path(args.out), cars=args.cars, seeds=args.seed, jobs=args.jobs, sides=sides,
+                       random_cars=args.random_cars,
                        camera=camera_overrides(args.camera_size, args.camera_rate), max_time_s=args.max_time,
                        noise=noise, perception=args.perception, cnn=cnn_options(args))
     return 0 if summary["completed_runs"] == len(summary["runs"]) else 1
