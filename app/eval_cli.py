@@ -18,7 +18,8 @@ def add_eval_arguments(p) -> None:
                         "every --seed; a YAML car goes by its file's stem (default: the 12 shipped non-template "
                         "cars, or none with --random-cars)")
     p.add_argument("--seed", type=int, nargs="+", default=[0], metavar="S",
-                   help="one run per car and seed (default 0); with --random-cars each S also draws its own cars")
+                   help="one run per car and seed (default 0); with --random-cars each S also draws its own N cars, "
+                        "flown with S only")
     p.add_argument("--random-cars", type=int, default=None, metavar="N",
                    help="for each --seed S, draw N procedural cars and fly each once, with seed S (the run's start "
                         "and odometry noise come from S as for any car). Car i (0..N-1) of S is sitl.car.random_car "
@@ -28,8 +29,9 @@ def add_eval_arguments(p) -> None:
                         "never a car of `dataset synth` (which the shipped networks were trained on: it draws from "
                         "default_rng([seed, 0-4, ...])), whatever the seed. Names random-S-ii-STYLE; each spec is "
                         "written to OUT/cars/NAME.yaml and flown from that file: re-fly one with --cars "
-                        "OUT/cars/NAME.yaml --seed S (the same file path gives the same start). With --cars too, "
-                        "those cars are flown as well")
+                        "OUT/cars/NAME.yaml --seed S (a YAML car's start and noise hash its absolute path, "
+                        "app/lockstep.py run_seed, so the file where the evaluation wrote it flies the same "
+                        "flight). With --cars too, those cars are flown as well, with every seed")
     p.add_argument("--jobs", type=int, default=2, help="parallel runs (default 2)")
     p.add_argument("--sides", default=None, metavar="SIDE,...", help="inspect only these sides' parts")
     p.add_argument("--camera-size", choices=("default", "small"), default="default",
