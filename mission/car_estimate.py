@@ -14,6 +14,7 @@ from typing import Callable
 
 import numpy as np
 
+from control.alignment import RANSAC_THRESHOLD_M
 from control.geometry import Pose
 
 from .controllers import face_corrected_hull_world
@@ -61,12 +62,28 @@ class CarEstimate:
         return self.depth_to(point, T_world_cam)
 
     def part_nearest_depth_m(self, part: str, T_world_cam: Pose) -> float:
-        """The nearer of the part's triangulated and placed-template keypoint depths (the depth floor's:
-        a keypoint triangulated with little parallax can sit decimetres behind the part)."""
+        """The depth floor's depth: the nearer of the part's triangulated and placed-template keypoint
+        depths (a keypoint triangulated with little parallax can sit decimetres behind the part), the
+        template's pulling it at most the induction's outlier distance (RANSAC_THRESHOLD_M) in front
+        of the triangulated one.
+
+        Why the bound: a uniformly scaled template fitted to a car of other proportions misplaces the
+        keypoints far from those it was fitted on, and past the induction's own outlier distance its
+        keypoint says nothing of this car's part. Measured (lockstep, oracle): a tall city car with a
+        0.45 m hood, induced on its left side, had its template headlight 0.72 m in front of the
+        triangulated one (itself 0.09 m short of the truth); the floor, on the template's depth, held
+        the drone 1.02 m from the headlight, centred, at 1.4 % of the 2 % target, with no safety
+        limit acting, until Part-IBVS timed out (40 s) and skipped the part."""
         kp = self.plan.category.keypoint_of_instance(part)
-        points = [] if kp is None else [self.points_world.get(kp), self.ctl.keypoint_world(self.induction, kp)]
-        depths = [self.depth_to(p, T_world_cam) for p in points if p is not None]
-        return min(depths) if depths else self.part_depth_m(part, T_world_cam)
+        if kp is None:
+            return self.part_depth_m(part, T_world_cam)
+        tri, tmpl = self.points_world.get(kp), self.ctl.keypoint_world(self.induction, kp)
+        if tri is None:
+            return self.part_depth_m(part, T_world_cam) if tmpl is None else self.depth_to(tmpl, T_world_cam)
+        z_tri = self.depth_to(tri, T_world_cam)
+        if tmpl is None:
+            return z_tri
+        return max(min(z_tri, self.depth_to(tmpl, T_world_cam)), z_tri - RANSAC_THRESHOLD_M)
 
     def hull_world(self) -> np.ndarray | None:
         """The induced hull with its faces moved to the reconstructed keypoints (cached)."""

@@ -191,6 +191,47 @@ def test_a_part_of_the_plan_with_its_own_floor_stops_there():
     approach_stops_at_the_floor(b, 3.0)
 
 
+def part_ibvs_with_template_ahead(tri_depth_m: float, ahead_m: float):
+    """Part-IBVS (floor 0.35 m) on a centred mask at 0.7 A*, the part triangulated ``tri_depth_m`` down
+    the optical axis and its placed-template keypoint ``ahead_m`` nearer; (bench, part, axis)."""
+    b = Bench(plan=plan_with_floors(None), doubles=Approaching(), part_ibvs=dict(min_depth_m=0.35))
+    b.run_to_state("PART_IBVS")
+    part, T = b.mission.part, camera_pose(b.pose)
+    kp, axis = b.plan.category.keypoint_of_instance(part), T.R[:, 2]
+    b.mission.car.points_world[kp] = T.t + tri_depth_m * axis
+    template = T.t + (tri_depth_m - ahead_m) * axis
+    ctl = dataclasses.replace(b.mission.ctl, keypoint_world=lambda induction, name: template if name == kp else None)
+    b.mission.ctl = b.mission.car.ctl = ctl
+    b.part_area_pct = 0.7 * next(p.area_pct for s in b.plan.sides for p in s.parts if p.name == part)
+    return b, part, axis
+
+
+def toward_part_m_s(b: Bench, axis) -> float:
+    yaw = b.pose.yaw_rad
+    return float(b.tick().command.to_ned(yaw) @ axis)
+
+
+def test_a_template_keypoint_far_in_front_of_the_triangulated_one_does_not_stop_the_approach():
+    # The tall short-hood city car (issue 13): the template's headlight 0.7 m in front of the triangulated
+    # one put the floor's depth at 0.3 m while the part was 0.93 m away; the drone hovered, centred, at
+    # 0.7 A* until the 40 s timeout. The template now pulls the floor at most RANSAC_THRESHOLD_M (0.3 m)
+    # nearer: 0.63 m, so the servo's capped 0.1 m/s approach goes through.
+    from control.alignment import RANSAC_THRESHOLD_M
+
+    b, part, axis = part_ibvs_with_template_ahead(0.93, 0.70)
+    T = camera_pose(b.pose)
+    assert b.mission.car.part_nearest_depth_m(part, T) == pytest.approx(0.93 - RANSAC_THRESHOLD_M)
+    assert toward_part_m_s(b, axis) > 0.09
+
+
+def test_a_template_keypoint_a_little_in_front_still_holds_the_floor():
+    # within the outlier distance the nearer keypoint (the template's) is the floor's, as before: a
+    # keypoint triangulated with little parallax can sit decimetres behind the part
+    b, part, axis = part_ibvs_with_template_ahead(0.60, 0.20)
+    assert b.mission.car.part_nearest_depth_m(part, camera_pose(b.pose)) == pytest.approx(0.40)
+    assert toward_part_m_s(b, axis) == pytest.approx(1.0 * (0.40 - 0.35), abs=1e-6)  # gain max(0.6, 1)
+
+
 def test_a_guided_approach_is_slower_than_the_servo_asks():
     b, part = bench_without_the_part_mask(standoff_m=1.2, max_speed_m_s=0.2)
     speeds = [b.tick().command.speed_m_s for _ in range(20)]
