@@ -41,12 +41,15 @@ def px4(tmp_path_factory):
     module's end. Skips, saying how to enable it, when the variable or the build is missing."""
     from px4_sitl import Px4Session, px4_or_skip
 
-    session = Px4Session(px4_or_skip(), lambda: tmp_path_factory.mktemp("px4"))
+    yield from _stopped_at_the_end(Px4Session(px4_or_skip(), lambda: tmp_path_factory.mktemp("px4")))
+
+
+def _stopped_at_the_end(session):
+    """Yield ``session``, closing it at the end, also on a SIGTERM (e.g. `timeout`), which would otherwise
+    end pytest without this finally and leave the autopilot (its own session) running on the ports."""
     previous = None
     if threading.current_thread() is threading.main_thread():
-        # A SIGTERM (e.g. `timeout`) would end pytest without this finally, leaving PX4 (its own session)
-        # running on the ports: make it an interrupt, which tears the fixtures down.
-        previous = signal.signal(signal.SIGTERM, _interrupt)
+        previous = signal.signal(signal.SIGTERM, _interrupt)  # an interrupt tears the fixtures down
     try:
         yield session
     finally:
@@ -78,14 +81,5 @@ def ardupilot(tmp_path_factory):
     variable or the build is missing."""
     from ardupilot_sitl import ArduPilotSession, ardupilot_or_skip
 
-    session = ArduPilotSession(ardupilot_or_skip(), lambda: tmp_path_factory.mktemp("ardupilot"),
-                               ARDUPILOT_TEST_PARAMS)
-    previous = None
-    if threading.current_thread() is threading.main_thread():
-        previous = signal.signal(signal.SIGTERM, _interrupt)  # as for PX4: a SIGTERM still stops ArduPilot
-    try:
-        yield session
-    finally:
-        session.close()
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
+    yield from _stopped_at_the_end(ArduPilotSession(ardupilot_or_skip(), lambda: tmp_path_factory.mktemp("ardupilot"),
+                                                    ARDUPILOT_TEST_PARAMS))
