@@ -10,7 +10,8 @@ from pathlib import Path
 
 from .loader import ConfigError, bounded, from_dict, load_file, read_yaml, replace_from_dict
 from .schema import (AutopilotConfig, BatteryConfig, CameraConfig, DroneConfig, ForwardRangefinderConfig,
-                     MavlinkConfig, OdometryConfig, RangefinderConfig, SimConfig, VideoConfig, WorldConfig)
+                     MavlinkConfig, OdometryConfig, RangefinderConfig, SimConfig, VideoConfig, WindConfig,
+                     WorldConfig)
 
 CONFIG_DIR = Path(__file__).resolve().parent
 
@@ -28,6 +29,6 @@ def load_sim_config(path: str | Path | None = None) -> SimConfig:
 __all__ = [
     "AutopilotConfig", "BatteryConfig", "CONFIG_DIR", "CameraConfig", "ConfigError", "DroneConfig",
     "ForwardRangefinderConfig", "MavlinkConfig", "OdometryConfig", "RangefinderConfig", "SimConfig", "VideoConfig",
-    "WorldConfig", "bounded",
+    "WindConfig", "WorldConfig", "bounded",
     "config_path", "from_dict", "load_file", "load_sim_config", "read_yaml", "replace_from_dict",
 ]

@@ -208,12 +208,32 @@ class WorldConfig:
     clutter: bool = False
     light_azimuth_deg: float = bounded(30.0, lo=-360.0, hi=360.0)
     light_elevation_deg: float = bounded(60.0, lo=5.0, hi=90.0)
+    # The sun's and the sky's (ambient) intensity, the camera-borne fill light, and whether the
+    # sun casts shadows (a cost of the live render: off unless a condition asks for it).
+    light_diffuse: float = bounded(0.65, lo=0.0, hi=1.0)
+    light_ambient: float = bounded(0.45, lo=0.0, hi=1.0)
+    light_headlight: float = bounded(0.15, lo=0.0, hi=1.0)
+    light_shadows: bool = False
 
     def __post_init__(self):
         ratio = self.control_dt_s / self.physics_dt_s
         if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
             raise ValueError(f"control_dt_s ({self.control_dt_s}) must be a whole number "
                              f"of physics_dt_s ({self.physics_dt_s})")
+
+
+@dataclass(frozen=True)
+class WindConfig:
+    """A steady wind and its gusts, as the drone's drag feels them (sitl/wind.py); 0: still air.
+
+    The air moves toward ``toward_deg`` (NED heading: 0 north, 90 east) at ``speed_m_s``; gusts add a
+    horizontal first-order Gauss-Markov velocity with this standard deviation and correlation time
+    (the Dryden model's low-frequency part), drawn from the world's seed on a stream of its own."""
+
+    speed_m_s: float = bounded(0.0, lo=0.0, hi=20.0)
+    toward_deg: float = bounded(0.0, lo=-360.0, hi=360.0)
+    gust_std_m_s: float = bounded(0.0, lo=0.0, hi=10.0)
+    gust_time_s: float = bounded(3.0, lo=0.05, hi=600.0)
 
 
 @dataclass(frozen=True)
@@ -228,5 +248,6 @@ class SimConfig:
     rangefinder_forward: ForwardRangefinderConfig = field(default_factory=ForwardRangefinderConfig)
     battery: BatteryConfig = field(default_factory=BatteryConfig)
     autopilot: AutopilotConfig = field(default_factory=AutopilotConfig)
+    wind: WindConfig = field(default_factory=WindConfig)
     mavlink: MavlinkConfig = field(default_factory=MavlinkConfig)
     video: VideoConfig = field(default_factory=VideoConfig)

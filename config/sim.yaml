@@ -6,6 +6,10 @@ world:
   clutter: false
   light_azimuth_deg: 30.0
   light_elevation_deg: 60.0
+  light_diffuse: 0.65
+  light_ambient: 0.45
+  light_headlight: 0.15
+  light_shadows: false
 drone:
   mass_kg: 1.5
   inertia_kg_m2:
@@ -115,3 +119,9 @@ video:
   host: 127.0.0.1
   port: 8554
   jpeg_quality: 85
+# Still air by default; `mavinspect eval --condition wind` sets a steady wind with gusts.
+wind:
+  speed_m_s: 0.0
+  toward_deg: 0.0
+  gust_std_m_s: 0.0
+  gust_time_s: 3.0

@@ -133,15 +133,17 @@ class QuadrotorBody:
 
     # --- forces ----------------------------------------------------------------------------
 
-    def apply_wrench(self, thrust_n: float, torque_body_frd_nm) -> None:
+    def apply_wrench(self, thrust_n: float, torque_body_frd_nm, air_velocity_ned=None) -> None:
         """Collective thrust along body up (-z FRD), body torques (FRD), and linear drag.
 
         Written to ``data.xfrc_applied`` (world frame, at the centre of mass),
         which persists over the following ``mj_step`` calls; drag uses the
-        velocity at the time of this call.
+        velocity through the air at the time of this call (``air_velocity_ned``: the
+        wind, sitl/wind.py; None: still air).
         """
         R_enu_flu = self._xmat.reshape(3, 3)
-        force_enu = R_enu_flu[:, 2] * float(thrust_n) - self.cfg.linear_drag_n_s_m * self._v[0:3]
+        v_air = self._v[0:3] if air_velocity_ned is None else self._v[0:3] - R_ENU_NED @ np.asarray(air_velocity_ned)
+        force_enu = R_enu_flu[:, 2] * float(thrust_n) - self.cfg.linear_drag_n_s_m * v_air
         torque_enu = R_enu_flu @ (R_FLU_FRD @ np.asarray(torque_body_frd_nm, dtype=float))
         self._xfrc[0:3] = force_enu
         self._xfrc[3:6] = torque_enu

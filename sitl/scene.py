@@ -37,6 +37,7 @@ PIXEL_PITCH_M = 3e-6  # nominal sensor pixel size; only focalpixel/resolution ma
 STAT_EXTENT_M = 10.0  # fixes MuJoCo's clip planes: znear, zfar = map.znear/zfar * extent
 ZNEAR_M, ZFAR_M = 0.01, 400.0
 GROUND_HALF_M = 200.0
+SHADOW_MAP_PX = 2048  # the sun's shadow map, when it casts shadows
 
 
 @dataclass(frozen=True)
@@ -48,6 +49,7 @@ class Lighting:
     diffuse: float = 0.65
     ambient: float = 0.45
     headlight: float = 0.15  # diffuse light from the camera, as MuJoCo's headlight
+    shadows: bool = False  # the sun casts shadows (costs a shadow-map pass per render)
 
     def dir_enu(self) -> np.ndarray:
         """Unit direction the light travels, in MuJoCo's ENU world."""
@@ -97,7 +99,8 @@ def build_scene(car: CarModel, car_pose_ned=(0.0, 0.0, 0.0), world_cfg: WorldCon
     if clutter and rng is None:
         raise ValueError("build_scene: clutter=True needs an rng (np.random.default_rng(seed))")
     if lighting is None:
-        lighting = Lighting(world_cfg.light_azimuth_deg, world_cfg.light_elevation_deg)
+        lighting = Lighting(world_cfg.light_azimuth_deg, world_cfg.light_elevation_deg, world_cfg.light_diffuse,
+                            world_cfg.light_ambient, world_cfg.light_headlight, world_cfg.light_shadows)
     north, east, yaw = (float(v) for v in car_pose_ned)
     T_world_car = Pose(rot_z(yaw), (north, east, 0.0))
     body = [_camera_xml(camera), _car_xml(car, T_world_car)]
@@ -132,7 +135,7 @@ def _scene_xml(world_cfg: WorldConfig, camera: PinholeCamera, light: Lighting, r
   <option timestep="{world_cfg.physics_dt_s:.6g}"/>
   <statistic extent="{STAT_EXTENT_M}" center="0 0 1"/>
   <visual>
-    <quality shadowsize="0" offsamples="0"/>
+    <quality shadowsize="{SHADOW_MAP_PX if light.shadows else 0}" offsamples="0"/>
     <global offwidth="{camera.width_px}" offheight="{camera.height_px}"/>
     <map znear="{ZNEAR_M / STAT_EXTENT_M:.6g}" zfar="{ZFAR_M / STAT_EXTENT_M:.6g}"/>
     <headlight ambient="{amb:.3g} {amb:.3g} {amb:.3g}" diffuse="{hl:.3g} {hl:.3g} {hl:.3g}" specular="0 0 0"/>
@@ -143,7 +146,8 @@ def _scene_xml(world_cfg: WorldConfig, camera: PinholeCamera, light: Lighting, r
     {tex}
   </asset>
   <worldbody>
-    <light name="sun" directional="true" castshadow="false" pos="0 0 50" dir="{_f(light.dir_enu())}"
+    <light name="sun" directional="true" castshadow="{str(light.shadows).lower()}" pos="{_f(-25 * light.dir_enu()) if light.shadows else '0 0 50'}"
+           dir="{_f(light.dir_enu())}"
            diffuse="{_f([light.diffuse] * 3)}" specular="0.15 0.15 0.15"/>
     <geom name="ground" type="plane" size="{GROUND_HALF_M} {GROUND_HALF_M} 2" material="ground_mat"
           contype="1" conaffinity="1" group="0"/>

@@ -24,6 +24,7 @@ from .px4_control import CascadeController, ControlTarget
 from .quadrotor import QuadrotorBody, collisions, minimal_world_mjcf
 from .rangefinder import FORWARD_BODY, Rangefinder, cone_directions
 from .types import (CommandReply, FlightMode, OffboardSetpoint, SimEvent, Telemetry, VehicleState)
+from .wind import Wind
 
 
 class SimVehicle:
@@ -43,6 +44,8 @@ class SimVehicle:
         fwd = sim_cfg.rangefinder_forward
         self.rangefinder_forward = Rangefinder(fwd, model, data, self.body.body_id, rng.spawn(1)[0],
                                                cone_directions(FORWARD_BODY, fwd.fov_deg, fwd.rays))
+        # spawned last, and only for gusts: still air leaves every other stream as it was
+        self.wind = Wind(sim_cfg.wind, rng.spawn(1)[0] if sim_cfg.wind.gust_std_m_s > 0 else None)
         w = sim_cfg.world
         self.control_dt_s = w.control_dt_s
         self.physics_steps = round(w.control_dt_s / w.physics_dt_s)
@@ -76,7 +79,8 @@ class SimVehicle:
             self.thrust_n, self.torque_nm = 0.0, np.zeros(3)
         else:
             self.thrust_n, self.torque_nm = self.controller.update(dt, est.as_state(), self.target)
-        self.body.apply_wrench(self.thrust_n, self.torque_nm)
+        self.wind.step(dt)
+        self.body.apply_wrench(self.thrust_n, self.torque_nm, None if self.wind.still else self.wind.velocity_ned())
 
     def step(self, now_s: float) -> None:
         """:meth:`control_step` then the control period's whole number of ``mj_step`` calls."""

@@ -199,3 +199,56 @@ def test_mixer_gives_up_yaw_before_roll_pitch():
     assert w[1] == pytest.approx(roll[0], rel=1e-6)  # roll kept
     assert w[3] < ctl.torque_scale_nm[2]  # yaw reduced
     assert f.max() <= ctl.motor_max_n + 1e-9
+
+
+# --- wind (sitl/wind.py) -------------------------------------------------------------------
+
+
+def _wind_fly(body, ctl, wind, seconds, target):
+    states = []
+    for _ in range(int(round(seconds / DT))):
+        s = body.state()
+        states.append(s)
+        wind.step(DT)
+        body.apply_wrench(*ctl.update(DT, s, target), wind.velocity_ned())
+        for _ in range(2):
+            mujoco.mj_step(body.model, body.data)
+    return states
+
+
+def test_a_steady_wind_pushes_the_drone_downwind_until_the_position_loop_takes_it_up():
+    from config import WindConfig
+    from sitl.wind import Wind
+
+    _, _, body = make_body()
+    body.set_pose(np.array([0, 0, -3.0]), 0.0)
+    ctl = CascadeController(CFG)
+    hold = ControlTarget(position_m=(0, 0, -3.0), yaw_rad=0.0)
+    fly(body, ctl, lambda t, s: hold, 2.0)  # settled in still air
+    wind = Wind(WindConfig(speed_m_s=3.0, toward_deg=90.0))  # toward the east
+    states = _wind_fly(body, ctl, wind, 12.0, hold)
+    east = np.array([s.position_m[1] for s in states])
+    assert east.max() > 0.05  # blown east: drag 0.35 N s/m x 3 m/s on 1.5 kg
+    assert abs(east[-1]) < 0.5 * east.max()  # the integrator took the wind up again
+    assert np.all(np.abs([s.position_m[0] for s in states]) < 0.05)  # nothing north-south
+
+
+def test_gusts_are_stationary_seeded_and_still_air_draws_nothing():
+    from config import WindConfig
+    from sitl.wind import Wind
+
+    cfg = WindConfig(gust_std_m_s=1.0, gust_time_s=3.0)
+    a, b = (Wind(cfg, np.random.default_rng(5)) for _ in range(2))
+    samples = []
+    for _ in range(40000):  # 160 s at 250 Hz
+        a.step(DT)
+        b.step(DT)
+        samples.append(a.velocity_ned().copy())
+    assert np.array_equal(a.velocity_ned(), b.velocity_ned())
+    g = np.array(samples)
+    assert np.all(g[:, 2] == 0) and 0.6 < g[:, :2].std() < 1.4
+    still = Wind(WindConfig())
+    still.step(DT)
+    assert still.still and np.array_equal(still.velocity_ned(), np.zeros(3))
+    with pytest.raises(ValueError, match="gusts .* need a generator"):
+        Wind(cfg)

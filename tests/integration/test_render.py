@@ -246,6 +246,27 @@ def test_lighting_changes_the_image_not_the_labels(rig):
     assert a == b and a != random_lighting(np.random.default_rng(2))
 
 
+def test_a_shadow_casting_sun_darkens_the_ground_beside_the_car_only(rig):
+    """``world.light_shadows`` (the lowsun condition): the car's shadow falls on the ground away from
+    the sun; labels and the car's own lit faces stay as they are."""
+    scene = rig["template"][0]
+    T = look_at(*VIEWS[0])
+    images = []
+    for shadows in (False, True):
+        cfg = WorldConfig(light_azimuth_deg=90.0, light_elevation_deg=15.0, light_shadows=shadows)
+        s = build_scene(scene.car, (0, 0, 0), cfg, CAM, rng=np.random.default_rng(2))
+        with SceneRenderer(s) as r:
+            images.append(r.render(s.make_data(), T, what=("rgb", "labels")))
+    ground = images[0].labels == 0
+    darker = (images[0].rgb.astype(int).sum(axis=2) - images[1].rgb.astype(int).sum(axis=2)) > 30
+    assert np.array_equal(images[0].labels, images[1].labels)
+    assert (darker & ground).sum() > 2000  # a long shadow on the ground
+    west = darker & ground
+    cols = np.nonzero(west.any(axis=0))[0]
+    car_cols = np.nonzero((~ground).any(axis=0))[0]
+    assert np.median(cols) < np.median(car_cols)  # sun from the east (seen from the south): shadow to the west
+
+
 def test_snapshot_writes_png_and_rejects_bad_poses(tmp_path):
     cfg = SimConfig()
     plain = write_snapshot("sedan", (-6.0, 0.0, -1.5, 0.0), tmp_path / "a.png", sim_cfg=cfg)
