@@ -158,7 +158,7 @@ def run_lockstep(car: str, seed: int, sim_cfg: SimConfig | None = None, mission_
         if video:
             log.open_video(sim_cfg.camera.rate_hz, (sim_cfg.camera.width_px, sim_cfg.camera.height_px))
         try:
-            summary = flight.fly(max_time_s)
+            summary = flight.fly(max_time_s, video)
         finally:
             flight.perceiver.close()
         summary["run_dir"] = str(out)
@@ -173,7 +173,7 @@ class _Flight:
 
     def __init__(self, car, seed, sim_cfg, plan, mcfg, perceiver, safety_cfg, start, log: RunFolder, mission_dt_s):
         self.car = car
-        self.world = SimWorld(sim_cfg, car, start=start, seed=run_seed(car, seed))
+        self.world = SimWorld(sim_cfg, car, start=start, seed=run_seed(car, seed), lazy_frames=True)
         self.link = SimLink(self.world)
         run_now(self.link.connect())
         self.truth = SimWorldTruth(self.world)
@@ -190,7 +190,7 @@ class _Flight:
         self.pending: collections.deque[tuple] = collections.deque()  # (available_s, det, det_pose), in order
         self.started_wall_s = time.perf_counter()
 
-    def fly(self, max_time_s: float) -> dict:
+    def fly(self, max_time_s: float, video: bool = False) -> dict:
         world, det, det_pose, next_s, last_tick_s = self.world, None, None, 0.0, None
         while world.time_s < max_time_s:
             self.link.step()
@@ -198,7 +198,8 @@ class _Flight:
             self.history.add(now, tel.pose)
             for f in self.truth.poll_frames():
                 self.perceiver.offer(f)
-                self.log.video.write(_video_frame(f))
+                if video:
+                    self.log.video.write(_video_frame(f))
             for available_s, perceived, f in self.perceiver.ready(now):
                 self.pending.append((available_s, perceived, self.history.at(f.stamp_s)))
                 self.frames[f.index] = (f, perceived)

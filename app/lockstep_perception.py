@@ -22,7 +22,17 @@ perceived over 206 s of a van_b flight (11 Hz, i.e. ~0.09 s each; summary.json
 
 from __future__ import annotations
 
+import numpy as np
+
 CNN_LATENCY_S = 0.09
+
+
+def _pixels(f, perception):
+    """The frame's image, or, for a perception that reads no pixels (``reads_pixels`` False: the oracle),
+    a blank of its shape that costs no render and no memory."""
+    if getattr(perception, "reads_pixels", True) or getattr(f, "rendered", True):
+        return f.rgb
+    return np.broadcast_to(np.zeros((1, 1, 1), np.uint8), f.shape)
 
 
 class EveryFrame:
@@ -35,7 +45,7 @@ class EveryFrame:
         self.frames_processed = 0
 
     def offer(self, f) -> None:
-        det = self.perception.process(f.rgb, f.stamp_s, f.index)
+        det = self.perception.process(_pixels(f, self.perception), f.stamp_s, f.index)
         self.frames_processed += 1
         self._done.append((self.perception.available_at_s(f.stamp_s) + self.extra_latency_s, det, f))
 

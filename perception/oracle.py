@@ -76,6 +76,10 @@ class OraclePerception:
     """``perception.types.Perception`` from ground truth. ``category`` is the car category
     (``instance_names`` and ``keypoint_instance_ids()``, as ``config.category.Category`` has)."""
 
+    # It reads the simulator's truth for the frame, never its pixels (only the image's shape): a
+    # lockstep run need not render a frame the oracle alone looks at (sitl.world.CameraFrame).
+    reads_pixels = False
+
     def __init__(self, truth_provider: TruthProvider, category, noise: OracleNoise = OracleNoise()):
         self.provider = truth_provider
         self.instance_names = tuple(category.instance_names)

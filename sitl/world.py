@@ -12,7 +12,6 @@ from __future__ import annotations
 import collections
 import os
 import time
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -34,14 +33,38 @@ GROUND_IMPACT_SPEED_M_S = 1.5
 START_CLEARANCE_M = 0.5
 
 
-@dataclass(frozen=True)
 class CameraFrame:
-    """One camera image with its capture time (simulation seconds) and the true camera pose."""
+    """One camera image with its capture time (simulation seconds) and the true camera pose.
 
-    index: int
-    stamp_s: float
-    rgb: np.ndarray
-    T_world_cam: Pose
+    ``rgb`` may be rendered on first read (``render``: a callable of no argument). That is exact: the
+    scene is static but for the drone, whose own geoms the camera never renders (sitl/render.py
+    ``RENDERED_GROUPS``), so the image depends on the camera pose alone; a frame nobody looks at is
+    then never rendered (the lockstep runner: the oracle reads the simulator's labels, not pixels,
+    and the CNN's worker drops the frames it has no time for)."""
+
+    __slots__ = ("index", "stamp_s", "T_world_cam", "shape", "_rgb", "_render")
+
+    def __init__(self, index: int, stamp_s: float, rgb: np.ndarray | None, T_world_cam: Pose, render=None,
+                 shape: tuple[int, int, int] | None = None):
+        """``rgb`` the image, or None with ``render`` and ``shape`` (rows, columns, 3) to render it later."""
+        if rgb is None and (render is None or shape is None):
+            raise ValueError("CameraFrame: needs the image, or a way to render it and its shape")
+        self.index, self.stamp_s, self.T_world_cam = index, stamp_s, T_world_cam
+        self.shape = tuple(rgb.shape) if rgb is not None else tuple(shape)
+        self._rgb, self._render = rgb, render
+
+    @property
+    def rgb(self) -> np.ndarray:
+        if self._rgb is None:
+            self._rgb, self._render = self._render(), None
+        return self._rgb
+
+    @property
+    def rendered(self) -> bool:
+        return self._rgb is not None
+
+    def __repr__(self) -> str:
+        return f"CameraFrame(index={self.index}, stamp_s={self.stamp_s:.3f}, rendered={self.rendered})"
 
 
 class SimWorld:
@@ -54,7 +77,7 @@ class SimWorld:
 
     def __init__(self, sim_cfg: SimConfig, car: str | CarSpec, start: tuple[float, float, float],
                  seed: int = 0, car_pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
-                 render: bool = True):
+                 render: bool = True, lazy_frames: bool = False):
         self.cfg = sim_cfg
         self.rng = np.random.default_rng(seed)
         spec = load_car(car) if isinstance(car, str) else car
@@ -82,6 +105,7 @@ class SimWorld:
         self._renderer = None
         self.render_time_s = 0.0
         self._render = render
+        self.lazy_frames = bool(lazy_frames)  # frames render their pixels when first read (CameraFrame)
         self._next_frame_s = 0.0
         self._frame_index = 0
         self._pending: collections.deque[CameraFrame] = collections.deque()
@@ -131,12 +155,20 @@ class SimWorld:
         """Render the camera now (ground truth labels and depth included)."""
         return self.renderer.render(self.data, self.T_world_cam(), what=what)
 
-    def _capture(self) -> None:
-        T = self.T_world_cam()
+    def _render_rgb(self, T: Pose) -> np.ndarray:
         t0 = time.perf_counter()
         rgb = self.renderer.render(self.data, T, what=("rgb",)).rgb
         self.render_time_s += time.perf_counter() - t0  # for `sim bench`; not simulation time
-        self._pending.append(CameraFrame(self._frame_index, self.time_s, rgb, T))
+        return rgb
+
+    def _capture(self) -> None:
+        T = self.T_world_cam()
+        if self.lazy_frames:
+            frame = CameraFrame(self._frame_index, self.time_s, None, T, render=lambda: self._render_rgb(T),
+                                shape=(self.camera.height_px, self.camera.width_px, 3))
+        else:
+            frame = CameraFrame(self._frame_index, self.time_s, self._render_rgb(T), T)
+        self._pending.append(frame)
         self._frame_index += 1
         self._next_frame_s += 1.0 / self.cfg.camera.rate_hz
         if self._next_frame_s < self.time_s:  # never queue a burst after a stall

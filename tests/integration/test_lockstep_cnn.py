@@ -79,3 +79,14 @@ def test_cnn_options_are_refused_for_the_oracle(capsys, tmp_path):
     assert main(["eval", "--out", str(tmp_path / "x"), "--perception", "cnn", "--cnn-latency-ms", "0"]) == 2
     assert "--cnn-latency-ms: must be > 0" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+def test_the_oracle_reads_no_pixels_so_a_lockstep_oracle_run_renders_only_what_it_saves():
+    from app.lockstep_perception import _pixels
+    from perception.oracle import OraclePerception
+    from sitl.world import CameraFrame
+
+    f = CameraFrame(0, 0.0, None, None, render=lambda: 1 / 0, shape=(4, 6, 3))
+    blank = _pixels(f, OraclePerception.__new__(OraclePerception))
+    assert blank.shape == (4, 6, 3) and not f.rendered and blank.strides == (0, 0, 0)
+    assert OraclePerception.reads_pixels is False

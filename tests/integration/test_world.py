@@ -40,6 +40,21 @@ def test_takeoff_hover_and_camera_frames_with_latency(cfg):
     assert "armed" in kinds or "mode" in kinds
 
 
+def test_a_lazy_frame_renders_on_first_read_the_image_an_eager_one_had(cfg):
+    """Lockstep worlds render a frame's pixels only when something reads them (sitl.world.CameraFrame):
+    the same image, rendered later, since the camera sees nothing that moves but itself."""
+    eager, lazy = (SimWorld(cfg, "sedan", (-7.0, 0.0, 0.0), seed=1, lazy_frames=lz) for lz in (False, True))
+    for w in (eager, lazy):
+        fly_to_hover(w, 3.0)
+    a, b = eager.poll_frames(), lazy.poll_frames()
+    assert [f.index for f in a] == [f.index for f in b] and lazy.render_time_s == 0.0
+    assert all(not f.rendered for f in b) and b[5].shape == (120, 160, 3)
+    lazy.advance_to(lazy.time_s + 2.0)  # the drone has moved on since those frames were taken
+    for i in (5, len(b) - 1):
+        assert np.array_equal(a[i].rgb, b[i].rgb) and b[i].rendered
+    assert not b[6].rendered
+
+
 def test_flying_into_the_car_is_a_collision_event(cfg):
     world = SimWorld(cfg, "sedan", (-5.0, 0.0, 0.0), seed=2)
     port = world.port
