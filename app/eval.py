@@ -26,7 +26,11 @@ import numpy as np
 
 from perception.oracle import OracleNoise
 
-from .runlog import utc_now, write_json_atomic
+from .eval_progress import Progress, RunTicker
+from .eval_report import write_eval_report
+from .eval_stats import aggregate
+from .eval_tables import format_table, table6_markdown, table7_markdown
+from .runlog import utc_now, write_json_atomic, write_text_atomic
 
 SMALL_CAMERA = {"width_px": 320, "height_px": 240, "fx_px": 160.0, "fy_px": 160.0,
                 "cx_px": 160.0, "cy_px": 120.0}
@@ -46,6 +50,9 @@ class EvalJob:
     cnn: object = None  # app.lockstep.CnnOptions of a CNN evaluation
     name: str | None = None  # the car's name in the table when ``car`` is a YAML path
     style: str | None = None
+    variant: str = "nominal"  # app/eval_variants.py Variant.name
+    index: int = 0  # the job's place in the evaluation (its summary's place in ``runs``)
+    progress: object = None  # a queue taking RunTicker's messages (app/eval_progress.py)
 
 
 def camera_overrides(size: str | None, rate_hz: float | None) -> dict | None:
@@ -62,40 +69,88 @@ def camera_overrides(size: str | None, rate_hz: float | None) -> dict | None:
     return cam or None
 
 
-def run_job(job: EvalJob) -> dict:
-    """One lockstep run (in a worker process); a crash becomes an 'aborted' summary."""
+def run_job(job: EvalJob) -> tuple[int, dict]:
+    """One lockstep run (in a worker process): (its index, its summary); a crash becomes an 'aborted'
+    summary with the traceback, so the other runs go on."""
+    from .eval_variants import variant_named
     from .lockstep import run_lockstep
 
+    ticker = RunTicker(job.index, job.progress.put) if job.progress is not None else None
     try:
         r = run_lockstep(job.car, job.seed, mission_file=job.mission_file, out_dir=job.out_dir,
                          max_time_s=job.max_time_s, sides=job.sides, camera=job.camera, noise=job.noise,
-                         perception=job.perception, cnn=job.cnn, argv=["mavinspect", "eval"])
+                         perception=job.perception, cnn=job.cnn, argv=["mavinspect", "eval"],
+                         variant=variant_named(job.variant), on_tick=ticker)
     except Exception as exc:  # noqa: BLE001 - one bad run must not lose the others
         r = {"outcome": f"aborted: {type(exc).__name__}: {exc}", "car": job.car, "seed": job.seed,
              "run_dir": job.out_dir, "parts": [], "collisions": 0, "min_clearance_m": None,
              "error": traceback.format_exc()}
     if job.name is not None and job.name != job.car:
         r["car"], r["car_file"] = job.name, job.car
-    r["style"] = job.style
-    return r
+    r.update(style=job.style, seed=job.seed, variant=job.variant)
+    return job.index, r
+
+
+class _Inline:
+    """The progress queue of an evaluation run in this process (``--jobs 1``)."""
+
+    def __init__(self, progress: Progress):
+        self.progress = progress
+
+    def put(self, message) -> None:
+        self.progress.update(message)
+
+
+def _fly(work: list[EvalJob], jobs: int, progress: Progress) -> list[dict]:
+    """Every job's summary, in the jobs' order whatever order they finish in (so the figures do not
+    depend on ``jobs``)."""
+    runs: dict[int, dict] = {}
+    if jobs == 1:
+        for j in work:
+            i, r = run_job(dataclasses.replace(j, progress=_Inline(progress)))
+            runs[i] = r
+            progress.finished(i, r)
+        return [runs[i] for i in range(len(work))]
+    ctx = mp.get_context("spawn")
+    with ctx.Manager() as manager, ctx.Pool(min(jobs, len(work))) as pool:
+        queue = manager.Queue()
+        pending = pool.imap_unordered(run_job, [dataclasses.replace(j, progress=queue) for j in work])
+        while len(runs) < len(work):
+            try:
+                i, r = pending.next(timeout=0.5)
+            except mp.TimeoutError:
+                pass
+            else:
+                runs[i] = r
+                progress.finished(i, r)
+            while not queue.empty():
+                progress.update(queue.get_nowait())
+    return [runs[i] for i in range(len(work))]
 
 
 def run_eval(out_dir: str | Path, cars: list[str] | None = None, seeds: list[int] = (0,), jobs: int = 2,
              sides: tuple[str, ...] | None = None, camera: dict | None = None,
              max_time_s: float = 400.0, mission_file: str | None = None, noise: OracleNoise = OracleNoise(),
-             echo=print, perception: str = "oracle", cnn=None, random_cars: int | None = None) -> dict:
-    """Run the evaluation and write ``out_dir/summary.json``; returns that summary. ``cars``: shipped
-    names and car YAML paths (default: the 12 evaluation cars, or none with ``random_cars``), each
-    flown with every seed; ``random_cars`` N: N procedural cars drawn from each seed
-    (app/eval_cars.py), written to ``out_dir/cars/NAME.yaml`` and flown once, with that seed.
+             echo=print, perception: str = "oracle", cnn=None, random_cars: int | None = None,
+             conditions: list[str] | None = None, ablations: list[str] | None = None,
+             command: str = "mavinspect eval", progress_stream=None) -> dict:
+    """Run the evaluation and write ``out_dir/summary.json``, ``table6.md``, ``table7.md`` and
+    ``report.html``; returns the summary. ``cars``: shipped names and car YAML paths (default: the 12
+    evaluation cars, or none with ``random_cars``), each flown with every seed; ``random_cars`` N: N
+    procedural cars drawn from each seed (app/eval_cars.py), written to ``out_dir/cars/NAME.yaml`` and
+    flown once, with that seed. ``conditions`` / ``ablations``: app/eval_variants.py (every condition
+    alone, then each ablation under each condition; default nominal only); a nominal run's folder is
+    ``out_dir/<car>-s<seed>``, another variant's ``out_dir/<variant>/<car>-s<seed>``.
     ``noise``: the oracle's noise of every run (app.lockstep.run_lockstep seeds it with the run's
     seed); ``perception`` "cnn" flies the trained networks instead (``cnn``: app.lockstep.CnnOptions;
     with several jobs each run gets one torch thread unless ``cnn.threads`` says otherwise)."""
     from .eval_cars import check_names, random_cars as draw, resolve_cars, write_random_cars
+    from .eval_variants import inert_ablations, variants as make_variants
 
     out = Path(out_dir)
     if (out / "summary.json").exists():
         raise ValueError(f"--out {out}: already holds an evaluation (summary.json exists)")
+    groups = make_variants(conditions, ablations, perception)
     given = resolve_cars(cars, default_all=random_cars is None)
     # every draw checked (1 <= N <= 999, seeds >= 0) before anything is written
     drawn_names = [n for s in seeds for n, _ in draw(random_cars, s)] if random_cars is not None else []
@@ -108,34 +163,49 @@ def run_eval(out_dir: str | Path, cars: list[str] | None = None, seeds: list[int
     out.mkdir(parents=True, exist_ok=True)
     drawn = write_random_cars(out / "cars", random_cars, seeds) if random_cars is not None else []
 
-    def job(c, s):
-        return EvalJob(c.ref, int(s), str(out / f"{c.name}-s{s}"), sides, camera, max_time_s, mission_file, noise,
-                       perception, cnn, name=c.name, style=c.spec.style)
+    def job(v, c, s, i):
+        folder = out if v.is_nominal else out / v.name
+        return EvalJob(c.ref, int(s), str(folder / f"{c.name}-s{s}"), sides, camera, max_time_s, mission_file, noise,
+                       perception, cnn, name=c.name, style=c.spec.style, variant=v.name, index=i)
 
-    work = [job(c, s) for s in seeds for c in given + [d for d in drawn if d.seed == int(s)]]
+    pairs = [(v, c, s) for v in groups for s in seeds for c in given + [d for d in drawn if d.seed == int(s)]]
+    work = [job(v, c, s, i) for i, (v, c, s) in enumerate(pairs)]
+    labels = [(f"{v.name}/" if len(groups) > 1 else "") + f"{c.name}-s{s}" for v, c, s in pairs]
     names = list(dict.fromkeys(c.name for c in given + drawn))
+    from mission.plan import load_mission
+
+    inert = inert_ablations(ablations, *load_mission(mission_file))
+    for name, why in inert.items():
+        echo(f"note: --ablation {name}: {why}")
     t0, started = time.perf_counter(), utc_now()
-    if jobs == 1:
-        runs = []
-        for j in work:
-            runs.append(run_job(j))
-            echo(f"  {runs[-1].get('car')}: {runs[-1]['outcome']} ({len(runs)}/{len(work)})")
-    else:
-        with mp.get_context("spawn").Pool(min(jobs, len(work))) as pool:
-            runs = []
-            for r in pool.imap(run_job, work):
-                runs.append(r)
-                echo(f"  {r.get('car')}: {r['outcome']} ({len(runs)}/{len(work)})")
-    summary = aggregate(runs)
+    progress = Progress(len(work), labels, echo=echo, stream=progress_stream)
+    echo(f"mavinspect eval: {len(work)} runs ({len(names)} cars x {len(seeds)} seeds x {len(groups)} variants: "
+         f"{', '.join(v.name for v in groups)}), {min(jobs, len(work))} at a time, {perception} perception")
+    try:
+        runs = _fly(work, jobs, progress)
+    finally:
+        progress.close()
+    per_variant = {v.name: {**{k: x for k, x in aggregate([r for r in runs if r["variant"] == v.name]).items()
+                               if k != "runs"}, **v.describe()} for v in groups}
+    first = per_variant[groups[0].name]
+    summary = {**{k: x for k, x in first.items() if k not in ("name", "condition_doc", "ablation_doc")},
+               "variant": groups[0].name, "variants": per_variant, "runs": runs,
+               "completed_runs": sum(r["outcome"] == "completed" for r in runs),
+               "crashed_runs": sum(bool(r.get("error")) for r in runs)}
     summary.update(started_utc=started, finished_utc=utc_now(), wall_time_s=time.perf_counter() - t0,
-                   cars=names, seeds=list(seeds), camera=camera,
+                   command=command, inert_ablations=inert, cars=names, seeds=list(seeds), camera=camera,
                    car_files={c.name: c.file for c in given + drawn if c.file},
-                   random_cars={"per_seed": random_cars, "cars": [d.describe() for d in drawn]} if drawn else None, sides=sides, perception=perception,
+                   random_cars={"per_seed": random_cars, "cars": [d.describe() for d in drawn]} if drawn else None,
+                   sides=sides, perception=perception,
                    cnn=dataclasses.asdict(cnn) if cnn is not None else None,
                    oracle_noise={k: v for k, v in dataclasses.asdict(noise).items() if k != "seed"}
                    if perception == "oracle" else None)
     write_json_atomic(out / "summary.json", summary)
+    write_text_atomic(out / "table6.md", table6_markdown(summary, command))
+    write_text_atomic(out / "table7.md", table7_markdown(summary, command))
+    write_eval_report(summary, out)
     echo(format_table(summary))
+    echo(f"wrote {out / 'summary.json'}, {out / 'table6.md'}, {out / 'table7.md'}, {out / 'report.html'}")
     return summary
 
 
@@ -156,68 +226,3 @@ def _cnn_options(perception: str, cnn, jobs: int):
     if cnn.threads is None and jobs > 1:
         cnn = dataclasses.replace(cnn, threads=1)
     return cnn
-
-
-def aggregate(runs: list[dict]) -> dict:
-    """Totals over runs: convergence rate, residual error, collisions, per part kind."""
-    parts = [p for r in runs for p in r.get("parts", [])]
-    asked = sum(len(r.get("parts", [])) for r in runs)
-    conv = sum(bool(p["converged"]) for p in parts)
-    errors = [abs(p["area_pct"] - p["area_target_pct"]) for p in parts]
-    by_kind: dict[str, dict] = {}
-    for p in parts:
-        kind = p["name"].split("_")[0]
-        k = by_kind.setdefault(kind, {"parts": 0, "converged": 0, "errors": []})
-        k["parts"] += 1
-        k["converged"] += bool(p["converged"])
-        k["errors"].append(abs(p["area_pct"] - p["area_target_pct"]))
-    clearances = [r["min_clearance_m"] for r in runs if r.get("min_clearance_m") is not None]
-    return {
-        "convergence_rate": conv / asked if asked else 0.0, "converged": conv, "parts": asked,
-        "residual_error_pct": float(np.mean(errors)) if errors else None,
-        "collisions": int(sum(r.get("collisions", 0) for r in runs)),
-        "min_clearance_m": float(min(clearances)) if clearances else None,
-        "completed_runs": sum(r["outcome"] == "completed" for r in runs),
-        "per_part_kind": {k: {"parts": v["parts"], "converged": v["converged"],
-                              "residual_error_pct": float(np.mean(v["errors"]))} for k, v in by_kind.items()},
-        "mean_mission_time_s": float(np.mean([r["mission_time_s"] for r in runs if "mission_time_s" in r]))
-        if any("mission_time_s" in r for r in runs) else None,
-        "runs": runs,
-    }
-
-
-def _fmt(v, spec: str) -> str:
-    return "-" if v is None else format(v, spec)
-
-
-def format_table(summary: dict) -> str:
-    """Per car and part: converged, A vs A*, centroid offset; then totals (tables 6-7)."""
-    w = max([12] + [len(str(r.get("car", "?"))) for r in summary["runs"]])  # random-1000-03-hatchback
-    lines = [f"{'car':{w}s} {'part':12s} {'conv':>4s} {'A %':>7s} {'A* %':>5s} {'|dA| %':>7s} {'offset':>7s}",
-             "-" * (w + 48)]
-    for r in summary["runs"]:
-        car = str(r.get("car", "?"))
-        for p in r.get("parts", []):
-            lines.append(f"{car:{w}s} {p['name']:12s} {'yes' if p['converged'] else 'NO':>4s} "
-                         f"{p['area_pct']:7.3f} {p['area_target_pct']:5.1f} "
-                         f"{abs(p['area_pct'] - p['area_target_pct']):7.3f} {_fmt(p.get('centroid_offset'), '7.3f')}")
-        lines.append(f"{car:{w}s} -> {r['outcome']}, {r.get('collisions', 0)} collisions, "
-                     f"min clearance {_fmt(r.get('min_clearance_m'), '.2f')} m, "
-                     f"{_fmt(r.get('mission_time_s'), '.0f')} s")
-    lines.append("-" * (w + 48))
-    for kind, k in sorted(summary["per_part_kind"].items()):
-        lines.append(f"{kind:12s} {k['converged']}/{k['parts']} converged, mean |A - A*| "
-                     f"{k['residual_error_pct']:.3f} % of the image")
-    lines.append(f"TOTAL: convergence {100 * summary['convergence_rate']:.2f} % ({summary['converged']}/"
-                 f"{summary['parts']}), residual error {_fmt(summary['residual_error_pct'], '.4f')} % of the "
-                 f"image, collisions {summary['collisions']}, min clearance "
-                 f"{_fmt(summary['min_clearance_m'], '.2f')} m, completed runs {summary['completed_runs']}/"
-                 f"{len(summary['runs'])}")
-    if summary.get("perception") == "cnn":
-        c = summary.get("cnn") or {}
-        lines.append(f"perception: cnn, fusion {c.get('fusion', 'as configured')}, modelled worker latency "
-                     f"{1e3 * c.get('latency_s', 0):.0f} ms per frame")
-        return "\n".join(lines)
-    noise = {k: v for k, v in (summary.get("oracle_noise") or {}).items() if v}
-    lines.append("oracle noise: " + (", ".join(f"{k} {v:g}" for k, v in noise.items()) if noise else "none"))
-    return "\n".join(lines)

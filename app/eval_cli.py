@@ -38,17 +38,31 @@ def add_eval_arguments(p) -> None:
                    help="small: 320x240 with the same field of view (faster)")
     p.add_argument("--camera-rate", type=float, default=None, metavar="HZ", help="camera rate (default 30)")
     p.add_argument("--max-time", type=float, default=400.0, metavar="S", help="simulated seconds per run")
+    from .eval_variants import help_text
+
+    conditions, ablations = help_text()
+    p.add_argument("--condition", action="append", default=None, metavar="NAME",
+                   help="fly every car under this condition (repeatable; default nominal). " + conditions)
+    p.add_argument("--ablation", action="append", default=None, metavar="NAME",
+                   help="also fly every car and condition with this part of the method removed or swapped "
+                        "(repeatable; each ablation alone). " + ablations + ". Runs of a variant other than "
+                        "nominal go to DIR/VARIANT/CAR-sSEED (VARIANT: CONDITION or CONDITION+ABLATION)")
 
 
 def cmd_eval(args, noise) -> int:
     """Run it; exit status 1 unless every run completed. ``noise``: the oracle's, from ``--oracle-*``."""
+    import shlex
+    import sys
+
     from .eval import camera_overrides, run_eval
 
     sides = tuple(args.sides.split(",")) if args.sides else None
     summary = run_eval(Path(args.out), cars=args.cars, seeds=args.seed, jobs=args.jobs, sides=sides,
                        random_cars=args.random_cars,
                        camera=camera_overrides(args.camera_size, args.camera_rate), max_time_s=args.max_time,
-                       noise=noise, perception=args.perception, cnn=cnn_options(args))
+                       noise=noise, perception=args.perception, cnn=cnn_options(args),
+                       conditions=args.condition, ablations=args.ablation,
+                       command=shlex.join(["mavinspect", *sys.argv[1:]]))
     return 0 if summary["completed_runs"] == len(summary["runs"]) else 1
 
 

@@ -42,6 +42,7 @@ from perception.oracle import OracleNoise, OraclePerception
 from sitl.world import SimWorld
 
 from .lockstep_perception import CNN_LATENCY_S, EveryFrame, WorkerEmulation, cnn_for_lockstep
+from .eval_variants import NOMINAL, Variant
 from .link_sim import SimLink
 from .mission_tick import capture_meta, part_entries, percentile_ms, perform_action, planned_parts
 from .pose_history import PoseHistory
@@ -126,21 +127,28 @@ def run_lockstep(car: str, seed: int, sim_cfg: SimConfig | None = None, mission_
                  safety_cfg: SafetyConfig | None = None, video: bool = False,
                  sides: tuple[str, ...] | None = None, camera: dict | None = None,
                  mission_dt_s: float = MISSION_DT_S, argv: list[str] | None = None,
-                 cnn: CnnOptions | None = None, start: tuple[float, float, float] | None = None) -> dict:
+                 cnn: CnnOptions | None = None, start: tuple[float, float, float] | None = None,
+                 variant: Variant = NOMINAL, on_tick=None) -> dict:
     """Fly one simulated inspection in lockstep; returns the run's summary (also summary.json).
 
     ``perception`` "oracle" (``noise``) or "cnn" (``cnn``: fusion, perception YAML, torch threads and
     the worker's modelled latency; app/lockstep_perception.py). ``start``: the drone's ground start
-    (north_m, east_m, yaw_rad); None draws one facing the car from ``seed`` (app/start_pose.py)."""
+    (north_m, east_m, yaw_rad); None draws one facing the car from ``seed`` (app/start_pose.py).
+    ``variant``: the evaluation's condition and ablation (app/eval_variants.py), applied to the
+    simulator's and the mission's configuration, the mission's camera, the servo tuning and the CNN.
+    ``on_tick(t_s, state, parts_captured)``: called after every mission tick (progress reports)."""
     if perception not in ("oracle", "cnn"):
         raise ValueError(f"--perception: expected oracle or cnn, got {perception!r}")
     cnn = CnnOptions() if cnn is None and perception == "cnn" else cnn
     sim_cfg = load_sim_config() if sim_cfg is None else sim_cfg
     if camera:
         sim_cfg = replace_from_dict(sim_cfg, {"camera": camera}, source="--camera")
+    sim_cfg = variant.sim(sim_cfg)
+    cnn = variant.cnn(cnn)
     safety_cfg = default_safety(sim_cfg, perception) if safety_cfg is None else safety_cfg
     plan, mcfg = load_mission(mission_file)
     plan = restrict_sides(plan, sides)
+    mcfg = variant.mission(mcfg)
     if start is None:
         start = draw_start(car, run_seed(car, seed), sim_cfg.camera, altitude_m=mcfg.takeoff.altitude_m)
     out = Path(out_dir) if out_dir is not None else default_run_dir(car, seed)
@@ -150,11 +158,13 @@ def run_lockstep(car: str, seed: int, sim_cfg: SimConfig | None = None, mission_
               "safety": safety_cfg,
               "runner": {"max_time_s": max_time_s, "mission_dt_s": mission_dt_s, "watchdog_s": WATCHDOG_S,
                          "setpoint_hz": SETPOINT_HZ,
-                         "video": video, "sides": sides, "start_ned": start}}
+                         "video": video, "sides": sides, "start_ned": start},
+              "variant": variant.describe()}
     perceiver = _perceiver(perception, noise, cnn, seed, sim_cfg)
     with RunFolder(out, mode="lockstep", car=car, seed=seed, perception=perception,
                    config=to_jsonable(config), argv=argv) as log:
-        flight = _Flight(car, seed, sim_cfg, plan, mcfg, perceiver, safety_cfg, start, log, mission_dt_s)
+        flight = _Flight(car, seed, sim_cfg, plan, mcfg, perceiver, safety_cfg, start, log, mission_dt_s, variant)
+        flight.on_tick = on_tick
         if video:
             log.open_video(sim_cfg.camera.rate_hz, (sim_cfg.camera.width_px, sim_cfg.camera.height_px))
         try:
@@ -171,17 +181,18 @@ class _Flight:
     """The loop of one lockstep flight: the world behind a ``SimLink``, its perceiver, the tick core
     (app/tick_core.py) and the setpoint stream (app/setpoints.py), all on simulated time."""
 
-    def __init__(self, car, seed, sim_cfg, plan, mcfg, perceiver, safety_cfg, start, log: RunFolder, mission_dt_s):
+    def __init__(self, car, seed, sim_cfg, plan, mcfg, perceiver, safety_cfg, start, log: RunFolder, mission_dt_s,
+                 variant: Variant = NOMINAL):
         self.car = car
         self.world = SimWorld(sim_cfg, car, start=start, seed=run_seed(car, seed), lazy_frames=True)
         self.link = SimLink(self.world)
         run_now(self.link.connect())
         self.truth = SimWorldTruth(self.world)
         self.perceiver = perceiver(self.truth)
-        self.camera = PinholeCamera.from_config(sim_cfg.camera)
+        self.camera = variant.mission_camera(PinholeCamera.from_config(sim_cfg.camera))  # what the mission believes
         self.plan, self.mcfg, self.log, self.dt_s = plan, mcfg, log, mission_dt_s
-        self.mission = Mission(plan, mcfg, self.camera, controllers_from_control(self.camera, sim_cfg.camera),
-                               seed=seed)
+        self.mission = Mission(plan, mcfg, self.camera,
+                               controllers_from_control(self.camera, sim_cfg.camera, tuning=variant.tuning()), seed=seed)
         self.core = TickCore(self.mission, SafetyFilter(safety_cfg))
         self.streamer = LockstepSetpoints(lambda now_s, cmd: run_now(self.link.send_velocity_body(cmd)),
                                           on_event=self.log.event)
@@ -189,6 +200,7 @@ class _Flight:
         self.frames: collections.OrderedDict[int, tuple] = collections.OrderedDict()  # index -> (frame, det)
         self.pending: collections.deque[tuple] = collections.deque()  # (available_s, det, det_pose), in order
         self.started_wall_s = time.perf_counter()
+        self.on_tick = None
 
     def fly(self, max_time_s: float, video: bool = False) -> dict:
         world, det, det_pose, next_s, last_tick_s = self.world, None, None, 0.0, None
@@ -215,8 +227,14 @@ class _Flight:
             next_s += self.dt_s
             result = self._tick(now, self.dt_s if last_tick_s is None else now - last_tick_s, tel, det, det_pose)
             last_tick_s = now
+            if self.on_tick is not None:
+                self.on_tick(now, self.mission.state, len(self.mission.progress.captured))
             if result.out.finished:
                 break
+        m = self.mission
+        for part in planned_parts(self.plan):  # parts the run never got to: its last view
+            if part.name not in m.progress.captured and part.name not in m.progress.skipped:
+                self._last_view(part.name, world.time_s, "not reached")
         return self._summary(world.time_s >= max_time_s)
 
     def _tick(self, now, dt_s, tel, det, det_pose):
@@ -226,6 +244,8 @@ class _Flight:
             truth_ned=PoseNed(*truth.position_m, yaw_of(truth.R_world_body)), clearance_m=self.world.clearance_m()))
         for e in result.events:
             self.log.event(e)
+            if e.get("kind") == "part_skipped":
+                self._last_view(e["part"], now, e.get("reason"))
         for request in result.captures:
             self._capture(request)
         self.log.tick(result.tick)
@@ -247,6 +267,15 @@ class _Flight:
         meta = capture_meta(request.t_s, f.index, f.stamp_s, self.history.at(f.stamp_s), request.area_pct,
                             request.centroid_offset, target, score.as_dict())
         self.log.capture(request.part, f.rgb, mask, meta)
+
+    def _last_view(self, part: str, now: float, why) -> None:
+        """Save the newest kept frame and its mask of ``part``: what the run saw when it gave the part up."""
+        if not self.frames:
+            return
+        f, det = next(reversed(self.frames.values()))
+        mask = det.mask_of(self.plan.category.instance_id(part)) if det is not None else None
+        self.log.last_view(part, f.rgb, mask, {"t_s": now, "frame_index": f.index, "frame_stamp_s": f.stamp_s,
+                                               "state": self.mission.state, "reason": why})
 
     def _summary(self, ran_out: bool) -> dict:
         m = self.mission

@@ -43,6 +43,7 @@ EVENTS_JSONL = "events.jsonl"
 TICKS_JSONL = "ticks.jsonl"
 CONFIG_YAML = "config.yaml"
 CAPTURES_DIR = "captures"
+LAST_VIEWS_DIR = "last_views"  # the last frame of each part given up (the evaluation's failure report)
 VIDEO_AVI = "video.avi"
 MODES = ("lockstep", "realtime")
 
@@ -93,6 +94,29 @@ def write_json_atomic(path: Path, data: Mapping[str, Any]) -> None:
     with open(tmp, "w") as fh:
         json.dump(to_jsonable(data), fh, indent=2, allow_nan=False)
         fh.write("\n")
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def write_png_atomic(path: Path, image: np.ndarray) -> None:
+    """Encode ``image`` (BGR or grey) as PNG and write it as :func:`write_json_atomic` does."""
+    ok, buf = cv2.imencode(".png", image)
+    if not ok:
+        raise OSError(f"cannot encode {path} as PNG (image shape {np.shape(image)})")
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as fh:
+        fh.write(buf.tobytes())
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` as :func:`write_json_atomic` does (tmp file, fsync, replace)."""
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w") as fh:
+        fh.write(text)
         fh.flush()
         os.fsync(fh.fileno())
     os.replace(tmp, path)
@@ -215,6 +239,20 @@ class RunFolder:
         write_json_atomic(cap / f"{stem}.json", record)
         self.captures.append(record)
         return img_path
+
+    def last_view(self, name: str, rgb: np.ndarray, mask: np.ndarray | None, meta: Mapping[str, Any]) -> Path:
+        """Write ``last_views/<name>.png`` (+ ``_mask.png``, + ``.json``), each atomically: the last frame the
+        run saw when it gave ``name`` (a part) up, for the evaluation's failure report; returns the PNG path."""
+        folder = self.path / LAST_VIEWS_DIR
+        folder.mkdir(exist_ok=True)
+        stem = _safe_name(name)
+        write_png_atomic(folder / f"{stem}.png", cv2.cvtColor(np.asarray(rgb).astype(np.uint8), cv2.COLOR_RGB2BGR))
+        record = {"name": name, **dict(meta), "image": f"{LAST_VIEWS_DIR}/{stem}.png", "mask": None}
+        if mask is not None:
+            write_png_atomic(folder / f"{stem}_mask.png", np.where(np.asarray(mask) > 0, 255, 0).astype(np.uint8))
+            record["mask"] = f"{LAST_VIEWS_DIR}/{stem}_mask.png"
+        write_json_atomic(folder / f"{stem}.json", record)
+        return folder / f"{stem}.png"
 
     def write_summary(self, summary: Mapping[str, Any]) -> Path:
         """Write ``summary.json`` atomically."""

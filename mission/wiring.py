@@ -18,7 +18,7 @@ import numpy as np
 
 from config import CameraConfig
 from control.geometry import PinholeCamera, Pose, T_world_cam, wrap_angle
-from control.ibvs import AdaptiveGain, J_cam_body4, Limits4, servo_command
+from control.ibvs import DEFAULT_FEATURES, FEATURE_SETS, AdaptiveGain, J_cam_body4, Limits4, part_features, servo_command
 from control.moments import MomentFeatures, pct_to_area
 from control.pbvs import PbvsGains, ellipse_waypoints, pbvs_velocity
 from control.pose_induction import TemplateModel, induce_vantage_poses
@@ -37,6 +37,17 @@ class ServoTuning:
     ibvs_gain: AdaptiveGain = AdaptiveGain(gain_at_zero=1.0, gain_at_infinity=0.4, slope_at_zero=5.0)
     limits: Limits4 = Limits4()
     corner_step_rad: float = np.pi / 4
+    # Image-servo features: "centroid_area" ([x_g, y_g, a], eq. 13) or "normalised" (Tahri &
+    # Chaumette's decoupled [x_n, y_n, a_n]); the moments' interaction matrix: "classical"
+    # (Chaumette 2004) or "simplified" (eq. 13 as the paper prints it). control/ibvs.py.
+    features: str = DEFAULT_FEATURES
+    moments_variant: str = "classical"
+
+    def __post_init__(self):
+        if self.features not in FEATURE_SETS:
+            raise ValueError(f"ServoTuning.features: {self.features!r} not in {FEATURE_SETS}")
+        if self.moments_variant not in ("classical", "simplified"):
+            raise ValueError(f"ServoTuning.moments_variant: {self.moments_variant!r} not classical or simplified")
 
 
 def mount_pose_fn(camera_cfg: CameraConfig):
@@ -53,9 +64,18 @@ def image_servo_fn(camera: PinholeCamera, J: np.ndarray, tuning: ServoTuning):
     """(mask, MaskTarget, depth_m) -> command: features [x_g, y_g, a] toward the target (eq. 11-13)."""
 
     def image_servo(mask: np.ndarray, target: MaskTarget, depth_m: float) -> VelocityBodyFrd:
-        features = MomentFeatures.from_mask(mask, camera)
-        desired = np.array([target.x_g, target.y_g, pct_to_area(target.area_pct, camera)])
-        return servo_command(features, desired, depth_m, J, tuning.ibvs_gain, limits=tuning.limits)
+        desired_area = pct_to_area(target.area_pct, camera)
+        if tuning.features == "normalised":
+            # Z*: the depth where the mask would measure a* (area ~ 1 / Z^2 from the depth now)
+            m = MomentFeatures.from_mask(mask, camera)
+            features, desired = part_features(mask, camera, desired_area, depth_m * np.sqrt(m.area / desired_area),
+                                              kind="normalised")
+            desired = desired + np.array([target.x_g, target.y_g, 0.0]) * desired[2]
+        else:
+            features = MomentFeatures.from_mask(mask, camera)
+            desired = np.array([target.x_g, target.y_g, desired_area])
+        return servo_command(features, desired, depth_m, J, tuning.ibvs_gain, variant=tuning.moments_variant,
+                             limits=tuning.limits)
     return image_servo
 
 
