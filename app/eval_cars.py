@@ -6,10 +6,12 @@ a YAML car goes by its file's stem in the table and the run folder names.
 ``--random-cars N`` draws, for each ``--seed S``, N procedural cars that no shipped network was
 trained on and that are none of the 12 evaluation cars:
 
-- car ``i`` (0..N-1) is ``sitl.car.random_car(np.random.default_rng([S, STREAM_EVAL_CARS, i]), style)``:
-  the generator's whole per-style range (``sitl.car._STYLE_RANGES``), drawn uniformly;
-- its style is the ``i``-th of a sequence of seeded permutations of ``sitl.car.STYLES`` (rng
-  ``default_rng([S, STREAM_EVAL_CARS])``): every 5 consecutive cars are one of each style, and a
+- car ``i`` (0..N-1) is ``sitl.car.random_car(np.random.default_rng([S, STREAM_EVAL_CARS, i]), style,
+  extended=True)``: the generator's evaluation ranges (``sitl.car_random.EXTENDED_RANGES``: each
+  training style widened to its kind's extremes, plus a low sports car and a tiny city car), drawn
+  uniformly;
+- its style is the ``i``-th of a sequence of seeded permutations of ``sitl.car.ALL_STYLES`` (rng
+  ``default_rng([S, STREAM_EVAL_CARS])``): every 7 consecutive cars are one of each style, and a
   shorter run draws its styles evenly;
 - ``mavinspect dataset synth`` (every set the shipped weights were trained on) draws its cars from
   ``default_rng([seed, 1, block])`` and ``[seed, 3, k]`` (sitl/dataset.py, sitl/dataset_sequences.py:
@@ -32,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sitl.car import (CARS_DIR, STYLES, TEMPLATE_CAR, CarSpec, car_yaml, evaluation_car_names, load_car,
+from sitl.car import (ALL_STYLES, CARS_DIR, TEMPLATE_CAR, CarSpec, car_yaml, evaluation_car_names, load_car,
                       random_car)
 
 # The random-car stream's second entropy word: sitl.dataset uses 0-2 (plan, car, view), the image
@@ -118,11 +120,11 @@ def resolve_cars(entries: list[str] | None, default_all: bool = True) -> list[Ev
 
 
 def random_styles(n: int, seed: int) -> list[str]:
-    """The styles of random cars 0..n-1 of ``seed``: consecutive seeded permutations of STYLES."""
+    """The styles of random cars 0..n-1 of ``seed``: consecutive seeded permutations of ALL_STYLES."""
     rng = np.random.default_rng([seed, STREAM_EVAL_CARS])
     styles: list[str] = []
     while len(styles) < n:
-        styles.extend(STYLES[int(k)] for k in rng.permutation(len(STYLES)))
+        styles.extend(ALL_STYLES[int(k)] for k in rng.permutation(len(ALL_STYLES)))
     return styles[:n]
 
 
@@ -142,7 +144,7 @@ def draw_random_car(seed: int, index: int, style: str) -> CarSpec:
     taken = _shipped_specs()
     for attempt in range(MAX_REDRAWS):
         entropy = [seed, STREAM_EVAL_CARS, index] + ([attempt] if attempt else [])
-        spec = random_car(np.random.default_rng(entropy), style)
+        spec = random_car(np.random.default_rng(entropy), style, extended=True)
         if spec not in taken:
             return spec
     raise RuntimeError(f"random car {index} of seed {seed} drew a shipped car {MAX_REDRAWS} times")

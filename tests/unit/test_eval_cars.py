@@ -17,7 +17,7 @@ import yaml
 
 import app.eval_cars as eval_cars
 from app.eval_cars import STREAM_EVAL_CARS, random_cars, random_styles, resolve_car, write_random_cars
-from sitl.car import STYLES, TEMPLATE_CAR, evaluation_car_names, load_car, shipped_car_names
+from sitl.car import ALL_STYLES, STYLES, TEMPLATE_CAR, evaluation_car_names, load_car, shipped_car_names
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -31,27 +31,27 @@ def test_the_same_seed_draws_the_same_cars_and_car_i_does_not_depend_on_n():
     assert random_cars(3, 1000) == a[:3] and random_cars(12, 1000)[:8] == a
     other = random_cars(8, 1001)
     assert not {s for _, s in a} & {s for _, s in other}
-    assert [n for n, _ in a][:2] == ["random-1000-00-suv", "random-1000-01-hatchback"]
-    assert all(re.fullmatch(rf"random-1000-{i:02d}-({'|'.join(STYLES)})", n) for i, (n, _) in enumerate(a))
+    assert all(re.fullmatch(rf"random-1000-{i:02d}-({'|'.join(ALL_STYLES)})", n) for i, (n, _) in enumerate(a))
     assert all(n.endswith(s.style) for n, s in a)
 
 
 @pytest.mark.parametrize("seed", [0, 7, 1000, 123456])
-@pytest.mark.parametrize("n", [5, 8, 13])
+@pytest.mark.parametrize("n", [7, 9, 15])
 def test_styles_are_balanced(seed, n):
     counts = Counter(s.style for _, s in random_cars(n, seed))
-    assert set(counts) == set(STYLES)  # n >= 5: every style
+    assert set(counts) == set(ALL_STYLES) > set(STYLES)  # n >= 7: every style, the sports and city cars too
     assert max(counts.values()) - min(counts.values()) <= 1
     assert Counter(random_styles(n, seed)) == counts
 
 
 def test_the_draw_covers_each_styles_whole_range():
-    """Car i draws sitl.car.random_car uniformly over its style's _STYLE_RANGES: over many seeds the
-    heights and lengths reach both ends of each style's range."""
-    from sitl.car import _STYLE_RANGES
+    """Car i draws sitl.car.random_car uniformly over its style's EXTENDED_RANGES: over many seeds the
+    heights and lengths reach both ends of each style's range (a 1.1 m sports car, a 2.5 m city car,
+    a 2.8 m tall van, a 2.8 m bed)."""
+    from sitl.car_random import EXTENDED_RANGES
 
-    specs = [s for seed in range(60) for _, s in random_cars(10, seed)]
-    for style, ranges in _STYLE_RANGES.items():
+    specs = [s for seed in range(80) for _, s in random_cars(14, seed)]
+    for style, ranges in EXTENDED_RANGES.items():
         mine = [s for s in specs if s.style == style]
         for key, field in (("height", "height_m"), ("length", "length_m"), ("belt", "belt_height_m")):
             lo, hi = ranges[key]
@@ -94,14 +94,14 @@ def test_random_cars_are_never_an_evaluation_car(monkeypatch):
     # a draw that happened to be an evaluation car is drawn again, from its own stream
     real, calls = eval_cars.random_car, []
 
-    def first_suv_a(rng, style):
+    def first_suv_a(rng, style, extended):
         calls.append(rng)
-        return load_car("suv_a") if len(calls) == 1 else real(rng, style)
+        return load_car("suv_a") if len(calls) == 1 else real(rng, style, extended)
 
     monkeypatch.setattr(eval_cars, "random_car", first_suv_a)
     spec = eval_cars.draw_random_car(5, 0, "suv")
     assert len(calls) == 2 and spec != load_car("suv_a") and spec.style == "suv"
-    assert spec == real(np.random.default_rng([5, STREAM_EVAL_CARS, 0, 1]), "suv")
+    assert spec == real(np.random.default_rng([5, STREAM_EVAL_CARS, 0, 1]), "suv", extended=True)
 
 
 def test_bad_counts_and_seeds_are_refused():
