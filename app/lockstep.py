@@ -41,6 +41,7 @@ from mission.wiring import controllers_from_control
 from perception.oracle import OracleNoise, OraclePerception
 from sitl.world import SimWorld
 
+from .safety_margins import CNN_SPHERE_CLEARANCE_M, MIN_HEIGHT_ABOVE_HOME_M, SPHERE_CLEARANCE_M, simulated_safety  # noqa: F401 (re-exported)
 from .lockstep_perception import CNN_LATENCY_S, EveryFrame, WorkerEmulation, cnn_for_lockstep
 from .eval_variants import NOMINAL, Variant
 from .link_sim import SimLink
@@ -56,21 +57,11 @@ from .start_pose import draw_start
 MISSION_DT_S = 1.0 / TICK_HZ
 
 
-# The safety filter of simulated flights (why these values: docs/decisions.md "Simulated safety margins"):
-# the drone's collision sphere (the sim's drone radius) is kept this far from the mission's hull estimate,
-SPHERE_CLEARANCE_M = 0.05
-# and this far when the CNN's keypoints built the estimate (it errs more near small parts);
-CNN_SPHERE_CLEARANCE_M = 0.25
-# the altitude band's floor, above home (the drone's resting position, its centre 0.3 m up).
-MIN_HEIGHT_ABOVE_HOME_M = 0.05
-
-
 def default_safety(sim_cfg: SimConfig, perception: str = "oracle", **overrides) -> SafetyConfig:
     """The SafetyConfig for the simulated drone (its radius from ``sim_cfg.drone``); the margin to the
-    hull estimate is wider when the CNN's keypoints built it."""
-    clearance = CNN_SPHERE_CLEARANCE_M if perception == "cnn" else SPHERE_CLEARANCE_M
-    return dataclasses.replace(SafetyConfig(min_clearance_m=clearance, drone_radius_m=sim_cfg.drone.radius_m,
-                                            min_height_m=MIN_HEIGHT_ABOVE_HOME_M), **overrides)
+    hull estimate is wider when the CNN's keypoints built it (app/safety_margins.py, shared with
+    ``mavinspect fly``'s defaults)."""
+    return dataclasses.replace(simulated_safety(sim_cfg.drone.radius_m, perception), **overrides)
 
 
 def run_now(coro):
