@@ -26,17 +26,18 @@ import socket
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import yaml
 
-from config import CameraConfig, ConfigError, SimConfig, from_dict, load_sim_config, read_yaml
+from config import CameraConfig, ConfigError, SimConfig, load_sim_config
 from control.geometry import PinholeCamera, rot_z
-from control.safety import SafetyConfig, SafetyFilter
+from control.safety import SafetyFilter
 from control.types import PoseNed
 
+from .fly_config import DEFAULTS_SOURCE, FlyConfig, check_flyable, load_fly_config, mission_config_for
 from .perception_worker import PerceptionUnavailable, check_cnn_weights, cnn_perception, stream_oracle
 from .runner import RunnerConfig, run_realtime
 from .status import summary_text
@@ -228,22 +229,16 @@ class SimTruth:
 # --- the commands ----------------------------------------------------------------------------
 
 
-@dataclass(frozen=True)
-class FlyConfig:
-    """``mavinspect fly --config FILE``: the drone's camera, the mission file, the safety limits."""
-
-    camera: CameraConfig = field(default_factory=CameraConfig)
-    mission_file: str | None = None
-    safety: SafetyConfig = field(default_factory=SafetyConfig)
-    runner: RunnerConfig = field(default_factory=RunnerConfig)
-
-
 def _mission(camera_cfg: CameraConfig, seed: int, mission_file=None):
-    from mission.machine import Mission
     from mission.plan import load_mission
+
+    return _build_mission(*load_mission(mission_file), camera_cfg, seed)
+
+
+def _build_mission(plan, cfg, camera_cfg: CameraConfig, seed: int):
+    from mission.machine import Mission
     from mission.wiring import controllers_from_control
 
-    plan, cfg = load_mission(mission_file)
     camera = PinholeCamera.from_config(camera_cfg)
     return Mission(plan, cfg, camera, controllers_from_control(camera, camera_cfg), seed=seed), camera
 
@@ -336,29 +331,26 @@ def cmd_sim(args) -> int:
     return _finish(run, summary)
 
 
-def load_fly_config(path) -> FlyConfig:
-    if path is None:
-        return FlyConfig()
-    raw = read_yaml(path)
-    return from_dict(FlyConfig, {} if raw is None else raw, source=str(path))
-
-
 def cmd_fly(args) -> int:
     """``mavinspect fly``: the inspection on a real drone or PX4 SITL (MAVLink + a video URL)."""
     from .link_mavsdk import MavsdkLink
     from .runlog import RunFolder, default_run_dir
     from .video import OpenCvVideoSource
     from .video_mjpeg import MjpegVideoSource
+    from mission.plan import load_mission
 
     cfg = load_fly_config(args.config)
+    plan, mission_cfg = load_mission(cfg.mission_file)
+    # refused here, before any link, camera or worker starts: placeholders, calibration, margins (app/fly_config.py)
+    check_flyable(cfg, DEFAULTS_SOURCE if args.config is None else str(args.config), plan, mission_cfg)
     factory = perception_factory(args.perception, None, fusion_choice(args), None,
                                  getattr(args, "perception_config", None))  # no oracle outside the simulator
-    mission, camera = _mission(cfg.camera, args.seed, cfg.mission_file)
+    mission, camera = _build_mission(plan, mission_config_for(cfg, mission_cfg), cfg.camera, args.seed)
     out = Path(args.out) if args.out else default_run_dir("drone", args.seed)
     run = RunFolder(out, mode="realtime", car="unknown", seed=args.seed, perception=args.perception,
                     config=_config_record(args, fly=cfg, mission_plan=mission.plan, mission=mission.cfg))
     video = (MjpegVideoSource(args.video) if args.video.startswith("http://") and args.mjpeg
-             else OpenCvVideoSource(args.video, realtime=True))
+             else OpenCvVideoSource(args.video, realtime=True, latency_s=cfg.camera.latency_s))  # arrival - latency
     try:
         summary = asyncio.run(_fly(MavsdkLink(args.connect), video, factory, mission, camera,
                                    SafetyFilter(cfg.safety), run, cfg.runner))
@@ -368,4 +360,5 @@ def cmd_fly(args) -> int:
     return _finish(run, summary)
 
 
-__all__ = ["cmd_sim", "cmd_fly", "perception_factory", "MissionCommandError", "ConfigError"]
+__all__ = ["cmd_sim", "cmd_fly", "perception_factory", "MissionCommandError", "ConfigError", "FlyConfig",
+           "load_fly_config"]

@@ -11,7 +11,7 @@
 # Nothing here names the autopilot: MavsdkLink recognises ArduPilot from its heartbeat and flies MAVSDK's
 # offboard in GUIDED, holds in BRAKE, lands in LAND, returns in RTL, arms in GUIDED, sends the take-off
 # altitude in the take-off command and asks ArduPilot for the streams it reads (app/link_mavsdk.py).
-# A partial file would do (keys left out keep config/schema.py's defaults, app/mission_cmd.py FlyConfig);
+# A partial file would do (keys left out keep mavinspect fly's defaults, app/fly_config.py FlyConfig);
 # every key that matters is spelled out. tests/unit/test_config.py loads every file in config/fly/,
 # tests/e2e/test_ardupilot_sitl.py flies this one.
 
@@ -40,10 +40,10 @@ camera:
 # last line.
 mission_file: null
 
-# The simulator's measured margins, as config/fly/px4_sitl.yaml (app/lockstep.py default_safety for CNN
-# flights): the schema's defaults (min_clearance_m 1.0 from a drone of radius 0) keep the drone's centre 1 m
-# off the hull estimate, where no headlight or mirror reaches its target area, and still let a 0.3 m drone
-# touch a car whose hull the CNN estimated short.
+# The simulator's measured margins, as config/fly/px4_sitl.yaml (app/safety_margins.py, the lockstep's CNN
+# flights; also mavinspect fly's defaults): SafetyConfig's own defaults (min_clearance_m 1.0 from a drone of
+# radius 0) keep the drone's centre 1 m off the hull estimate, where no headlight or mirror reaches its target
+# area, and still let a 0.3 m drone touch a car whose hull the CNN estimated short.
 safety:
   drone_radius_m: 0.3       # the collision sphere `sim follow` checks (config/sim.yaml drone.radius_m)
   min_clearance_m: 0.25     # sphere to the CNN-built hull estimate: it misses real mirrors by up to ~0.15 m

@@ -7,7 +7,7 @@
 #       --config config/fly/px4_sitl.yaml                                 # Ctrl-C: hover, Hold, land
 #   kill "$(cat /tmp/px4/px4.pid)"
 #
-# A partial file would do (keys left out keep config/schema.py's defaults, app/mission_cmd.py FlyConfig);
+# A partial file would do (keys left out keep mavinspect fly's defaults, app/fly_config.py FlyConfig);
 # every key that matters here is spelled out. tests/unit/test_config.py loads every file in config/fly/,
 # tests/e2e/test_px4_sitl.py flies this one.
 
@@ -30,10 +30,12 @@ camera:
 # its low-battery abort (20 %) lies below the 50 % that SIH's simulated battery drains to and stays at.
 mission_file: null
 
-# The simulator's measured margins (app/lockstep.py default_safety for CNN flights). The schema's defaults
-# (min_clearance_m 1.0 from a drone of radius 0) keep the drone's centre 1 m off the hull estimate, where
-# no headlight or mirror reaches its target area, and still let a 0.3 m drone touch a car whose hull the
-# CNN estimated short (a PX4 SIH flight with them: `sim follow` saw a collision 0.13 m deep).
+# The simulator's measured margins (app/safety_margins.py, the lockstep's CNN flights; also mavinspect fly's
+# defaults, spelled out here). control/safety.py SafetyConfig's own defaults (min_clearance_m 1.0 from a drone
+# of radius 0) keep the drone's centre 1 m off the hull estimate, where no headlight or mirror reaches its
+# target area, and still let a 0.3 m drone touch a car whose hull the CNN estimated short (a PX4 SIH flight
+# with them: `sim follow` saw a collision 0.13 m deep). `mavinspect fly` refuses margins wider than the
+# mission's closest planned approach (app/fly_config.py: 0.57 m here, radius + clearance 0.55 m).
 safety:
   drone_radius_m: 0.3       # the collision sphere `sim follow` checks (config/sim.yaml drone.radius_m)
   min_clearance_m: 0.25     # sphere to the CNN-built hull estimate: it misses real mirrors by up to ~0.15 m

@@ -116,7 +116,7 @@ def test_every_fly_config_loads_as_mavinspect_fly_loads_it(path):
                 got = getattr(getattr(cfg, section), key)
                 assert got == (tuple(value) if isinstance(value, list) else value), (section, key, got)
         else:
-            assert getattr(cfg, section) == values, section
+            assert getattr(cfg, section) == (tuple(values) if isinstance(values, list) else values), section
 
 
 @pytest.mark.parametrize("name", ["px4_sitl.yaml", "ardupilot_sitl.yaml"])
