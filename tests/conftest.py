@@ -12,7 +12,7 @@ mission_bench, fake_autopilot, cnn_doubles, recordings, px4_sitl, ardupilot_sitl
 
 Both autopilots use UDP 14540 and 14550: each fixture is module-scoped and stops its autopilot at its
 module's end (pytest runs modules one after another), so a PX4 module and an ArduPilot module never fly
-at once; tests/ardupilot_sitl.py also waits for the ports and holds PX4's own while ArduPilot runs."""
+at once; sitl/ardupilot_build.py also waits for the ports and holds PX4's own while ArduPilot runs."""
 
 import os
 import signal
@@ -62,7 +62,7 @@ def _interrupt(signum, frame):
     raise KeyboardInterrupt(f"signal {signum}")
 
 
-# The tests' ArduCopter: the shared build's parameters plus these (tests/ardupilot_sitl.py appends them).
+# The tests' ArduCopter: the shared build's parameters plus these (sitl/ardupilot_build.py appends them).
 ARDUPILOT_TEST_PARAMS = (
     # A downward rangefinder (SITL's simulated one, 0.1-8 m, pitch 270), as the app's altitude floor reads.
     "RNGFND1_TYPE 100", "RNGFND1_ORIENT 25", "RNGFND1_MIN 0.1", "RNGFND1_MAX 8",

@@ -4,12 +4,10 @@
 ``../shared/autopilots/px4-sih``; a relative path is taken from the repository root). Without it,
 or without ``run`` in it, :func:`px4_or_skip` skips the test and says how to fly the real one.
 
-:class:`Px4Sitl` starts one PX4 instance into a temporary workdir (``run --workdir DIR --wait S``
-returns once PX4 says "Ready for takeoff"), and :meth:`Px4Sitl.stop` always ends it and its process
-group (``run`` starts PX4 under ``setsid``): SIGTERM, then SIGKILL. PX4's own ports are fixed
-(offboard link to 127.0.0.1:14540, ground-station link to 127.0.0.1:14550, local 14580 and 18570):
-a second PX4 or another client already on them would mix two vehicles, so :meth:`Px4Sitl.start`
-refuses to start while any of them is taken, naming the port.
+Starting and stopping one PX4 (``Px4Sitl``, the repair of a build copy's broken ``bin/px4-*`` stubs,
+the port checks) is sitl/px4_build.py, shared with ``mavinspect autopilot start px4-sih``; this file
+adds what only the tests need: the skip, one PX4 per test module (``Px4Session``) and a relay that
+cuts the offboard setpoints on the wire.
 
 PX4's lockstep SIH runs at 0.6-1.0x the wall clock on a busy machine: tests built on it assert
 behaviour (directions, modes, landed, disarmed) with generous timeouts, never speed.
@@ -17,39 +15,21 @@ behaviour (directions, modes, landed, disarmed) with generous timeouts, never sp
 
 from __future__ import annotations
 
-import os
-import signal
 import socket
-import subprocess
-import time
 from pathlib import Path
 
 import pytest
 
-ENV_VAR = "MAVINSPECT_PX4_SITL"
-ROOT = Path(__file__).resolve().parent.parent
-SKIP_HINT = (f"set {ENV_VAR}=DIR (a PX4 SIH build with its `run` script, here ../shared/autopilots/px4-sih) "
-             "to fly the real PX4 SITL")
+from sitl.autopilot_builds import BUILDS, GCS_PORT, OFFBOARD_PORT, locate  # noqa: F401 (GCS_PORT: for the tests)
+from sitl.px4_build import Px4Sitl
 
-OFFBOARD_PORT = 14540  # PX4 sends its offboard/API link here (MAVSDK: udpin://0.0.0.0:14540)
-GCS_PORT = 14550  # and its ground-station link here (`mavinspect sim follow --mavlink udpin:0.0.0.0:14550`)
-PX4_LOCAL_PORTS = (14580, 18570)  # what PX4 instance 0 binds itself
-READY_WAIT_S = 60
-STOP_WAIT_S = 5.0
+ENV_VAR = BUILDS["px4-sih"].env_var
+SKIP_HINT = BUILDS["px4-sih"].skip_hint()
 
 
 def px4_sitl_dir() -> tuple[Path | None, str]:
     """(the PX4 SITL folder, "") when ``MAVINSPECT_PX4_SITL`` names one with ``run``; else (None, why not)."""
-    value = os.environ.get(ENV_VAR, "").strip()
-    if not value:
-        return None, f"{ENV_VAR} is not set: {SKIP_HINT}"
-    folder = Path(value).expanduser()
-    if not folder.is_absolute():
-        folder = ROOT / folder
-    run = folder / "run"
-    if not (run.is_file() and os.access(run, os.X_OK)):
-        return None, f"{ENV_VAR}={value}: no executable `run` in {folder}: {SKIP_HINT}"
-    return folder.resolve(), ""
+    return locate("px4-sih", use_default=False)
 
 
 def px4_or_skip() -> Path:
@@ -58,125 +38,6 @@ def px4_or_skip() -> Path:
     if folder is None:
         pytest.skip(why)
     return folder
-
-
-def udp_port_taken(port: int) -> bool:
-    """True when something on this machine already holds UDP ``port`` (any address)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        try:
-            s.bind(("0.0.0.0", port))
-        except OSError:
-            return True
-    return False
-
-
-def module_stubs_broken(folder: Path) -> bool:
-    """True when ``bin/px4-<module>`` are not runnable: PX4's build makes them symlinks to ``px4``, and a
-    copy that does not keep symlinks (this machine's shared/ folder) leaves 3-byte text files "px4"."""
-    stubs = [p for p in (folder / "bin").glob("px4-*") if p.name != "px4-alias.sh"]
-    return any(not (p.is_symlink() or os.access(p, os.X_OK)) for p in stubs)
-
-
-def runnable_folder(folder: Path, scratch: Path) -> Path:
-    """``folder`` itself when its module stubs work; else a copy in ``scratch`` that PX4 can run from:
-    ``run`` and ``etc`` linked, ``bin/px4`` copied (PX4 puts the directory of its real binary on PATH),
-    ``bin/px4-<module>`` made the symlinks to ``px4`` they were."""
-    if not module_stubs_broken(folder):
-        return folder
-    import shutil
-
-    out = Path(scratch)
-    bin_dir = out / "bin"
-    bin_dir.mkdir(parents=True, exist_ok=True)
-    (out / "run").symlink_to(folder / "run")  # ``run`` finds bin/ and etc/ beside the path it was called by
-    (out / "etc").symlink_to(folder / "etc")
-    shutil.copy2(folder / "bin" / "px4", bin_dir / "px4")
-    os.chmod(bin_dir / "px4", 0o755)
-    for stub in (folder / "bin").glob("px4-*"):
-        target = bin_dir / stub.name
-        if stub.name == "px4-alias.sh":
-            target.symlink_to(stub)
-        else:
-            target.symlink_to("px4")
-    return out
-
-
-class Px4Sitl:
-    """One PX4 SITL instance (``run`` in ``folder``) in ``workdir``; ``stop()`` always kills it."""
-
-    def __init__(self, folder: Path, workdir: Path):
-        self.folder, self.workdir = Path(folder), Path(workdir)
-        self.pid: int | None = None
-        self.log_path = self.workdir / "px4.log"
-
-    def start(self, wait_s: int = READY_WAIT_S) -> "Px4Sitl":
-        taken = [p for p in (OFFBOARD_PORT, GCS_PORT, *PX4_LOCAL_PORTS) if udp_port_taken(p)]
-        if taken:
-            raise RuntimeError(f"PX4 SITL not started: UDP port(s) {taken} already in use (another PX4 or "
-                               "MAVLink client runs on this machine; one autopilot at a time on these ports)")
-        self.workdir.mkdir(parents=True, exist_ok=True)
-        folder = runnable_folder(self.folder, self.workdir.with_name(self.workdir.name + "-build"))
-        try:
-            done = subprocess.run([str(folder / "run"), "--workdir", str(self.workdir), "--wait", str(wait_s)],
-                                  capture_output=True, text=True, timeout=wait_s + 30)
-        finally:
-            pid_file = self.workdir / "px4.pid"
-            if pid_file.is_file():
-                self.pid = int(pid_file.read_text().split()[0])
-        if done.returncode != 0:
-            self.stop()
-            raise RuntimeError(f"PX4 SITL did not become ready (run exited {done.returncode}): "
-                               f"{done.stderr.strip()}\n--- px4.log ---\n{self.log_tail()}")
-        return self
-
-    def alive(self) -> bool:
-        if self.pid is None:
-            return False
-        try:
-            with open(f"/proc/{self.pid}/stat") as fh:
-                state = fh.read().rsplit(")", 1)[1].split()[0]
-        except OSError:
-            return False
-        return state != "Z"
-
-    def _is_ours(self) -> bool:
-        """The pid is still our PX4 (not a reused pid): its command line names our bin/px4 and workdir."""
-        try:
-            cmdline = Path(f"/proc/{self.pid}/cmdline").read_bytes().split(b"\0")
-        except OSError:
-            return False
-        args = [a.decode(errors="replace") for a in cmdline]
-        return bool(args) and args[0].endswith("bin/px4") and str(self.workdir) in args
-
-    def stop(self) -> None:
-        """SIGTERM PX4's process group (``run`` made PX4 its leader), then SIGKILL if it lingers."""
-        if self.pid is None or not self._is_ours():
-            return
-        for sig, wait_s in ((signal.SIGTERM, STOP_WAIT_S), (signal.SIGKILL, STOP_WAIT_S)):
-            try:
-                if os.getpgid(self.pid) == self.pid:
-                    os.killpg(self.pid, sig)
-                else:
-                    os.kill(self.pid, sig)
-            except ProcessLookupError:
-                return
-            end = time.monotonic() + wait_s
-            while time.monotonic() < end and self.alive():
-                time.sleep(0.1)
-            if not self.alive():
-                return
-
-    def log_tail(self, lines: int = 30) -> str:
-        try:
-            return "\n".join(self.log_path.read_text(errors="replace").splitlines()[-lines:])
-        except OSError:
-            return "(no px4.log)"
-
-    def log_text(self) -> str:
-        try:
-            return self.log_path.read_text(errors="replace")
-        except OSError:
-            return ""
 
 
 class Px4Session:
