@@ -285,6 +285,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="DIR", help="run folder (default runs/YYYYmmdd-HHMMSS-drone-s<seed>/)")
     p.set_defaults(func=cmd_fly)
 
+    from app.autopilot_cmd import add_parser as add_autopilot_parser
+
+    add_autopilot_parser(sub)  # `mavinspect autopilot start px4-sih|ardupilot --dir DIR`
+
     ds = sub.add_parser("dataset", help="training data")
     dssub = ds.add_subparsers(dest="dataset_command", metavar="SUBCOMMAND", required=True)
     p = dssub.add_parser("synth", help="render a synthetic training set")

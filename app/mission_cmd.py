@@ -108,18 +108,12 @@ def child_sim_config(sim_cfg: SimConfig, ports: SimPorts) -> SimConfig:
     return dataclasses.replace(sim_cfg, mavlink=mav, video=dataclasses.replace(sim_cfg.video, port=ports.video))
 
 
-class SimChild:
-    """``python -m app.cli sim serve ...`` as a child process, its output in ``log_path``."""
+class ChildProcess:
+    """``cmd`` (a simulator command: it prints ``READY_LINE`` once up) as a child process in its own session,
+    its output in ``log_path``; ``stop()`` ends it whatever state it is in."""
 
-    def __init__(self, car: str, start, seed: int, config_file: Path, ports: SimPorts, events_path: Path,
-                 log_path: Path, truth: bool):
-        north, east, yaw_rad = start
-        self.cmd = [sys.executable, "-m", "app.cli", "sim", "serve", "--car", car,
-                    f"--start={north:.4f},{east:.4f},{math.degrees(yaw_rad):.3f}", "--seed", str(seed),
-                    "--config", str(config_file), "--events", str(events_path)]
-        if truth:
-            self.cmd += ["--truth", str(ports.truth)]
-        self.log_path = log_path
+    def __init__(self, cmd: list[str], log_path: Path):
+        self.cmd, self.log_path = cmd, log_path
         self.proc: subprocess.Popen | None = None
 
     def start(self, timeout_s: float = SERVE_START_TIMEOUT_S) -> None:
@@ -155,6 +149,18 @@ class SimChild:
                 p.wait(wait_s)
         self._log.close()
         return p.returncode
+
+
+class SimChild(ChildProcess):
+    """``python -m app.cli sim serve ...`` as a child process, its output in ``log_path``."""
+
+    def __init__(self, car: str, start, seed: int, config_file: Path, ports: SimPorts, events_path: Path,
+                 log_path: Path, truth: bool):
+        north, east, yaw_rad = start
+        cmd = [sys.executable, "-m", "app.cli", "sim", "serve", "--car", car,
+               f"--start={north:.4f},{east:.4f},{math.degrees(yaw_rad):.3f}", "--seed", str(seed),
+               "--config", str(config_file), "--events", str(events_path)]
+        super().__init__(cmd + (["--truth", str(ports.truth)] if truth else []), log_path)
 
 
 # --- ground truth of the simulated run -----------------------------------------------------
