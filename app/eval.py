@@ -15,8 +15,11 @@ name, style, seed, index, file and main proportions).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import multiprocessing as mp
+import signal
+import threading
 import time
 import traceback
 from dataclasses import dataclass
@@ -101,6 +104,24 @@ class _Inline:
         self.progress.update(message)
 
 
+@contextlib.contextmanager
+def _terminate_on_sigterm():
+    """SIGTERM raises SystemExit here, so the pool's context terminates its workers (Python's default
+    SIGTERM kills this process alone and leaves them flying their runs, orphaned); restored on exit."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def stop(signum, frame):
+        raise SystemExit(128 + signum)
+
+    previous = signal.signal(signal.SIGTERM, stop)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def _fly(work: list[EvalJob], jobs: int, progress: Progress) -> list[dict]:
     """Every job's summary, in the jobs' order whatever order they finish in (so the figures do not
     depend on ``jobs``)."""
@@ -112,7 +133,7 @@ def _fly(work: list[EvalJob], jobs: int, progress: Progress) -> list[dict]:
             progress.finished(i, r)
         return [runs[i] for i in range(len(work))]
     ctx = mp.get_context("spawn")
-    with ctx.Manager() as manager, ctx.Pool(min(jobs, len(work))) as pool:
+    with _terminate_on_sigterm(), ctx.Manager() as manager, ctx.Pool(min(jobs, len(work))) as pool:
         queue = manager.Queue()
         pending = pool.imap_unordered(run_job, [dataclasses.replace(j, progress=queue) for j in work])
         while len(runs) < len(work):

@@ -87,3 +87,33 @@ def test_a_run_that_crashes_is_reported_and_the_others_go_on(tmp_path, monkeypat
     assert summary["crashed_runs"] == 1 and "boom" in summary["runs"][0]["error"]
     assert summary["runs"][1]["outcome"].startswith("aborted: max_time_s")  # flown, cut short by --max-time 1
     assert any("CRASHED suv_a-s0: aborted: RuntimeError: boom" in line for line in lines)
+
+
+def test_sigterm_stops_the_evaluation_and_its_workers(tmp_path):
+    """A SIGTERM to `mavinspect eval` ends its pool's workers too (no orphan flies on)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "eval", "--out", str(tmp_path / "ev"), "--cars", "suv_a",
+                             "sedan", "--jobs", "2", "--camera-size", "small", "--max-time", "300"],
+                            cwd=os.getcwd(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not list(tmp_path.glob("ev/*/run.json")):
+            time.sleep(0.5)
+        assert list(tmp_path.glob("ev/*/run.json")), "no run started"
+        children = subprocess.run(["pgrep", "-P", str(proc.pid)], capture_output=True, text=True).stdout.split()
+        assert children
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=60) != 0
+        time.sleep(2)
+        alive = [c for c in children if os.path.exists(f"/proc/{c}") and
+                 "zombie" not in open(f"/proc/{c}/status").read().lower()]
+        assert not alive, f"workers left running: {alive}"
+        assert not (tmp_path / "ev" / "summary.json").exists()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
