@@ -16,7 +16,11 @@ real-time runner (app/runner.py), on simulated time. Per control step (``world.c
    a command older than ``watchdog_s`` is replaced by hover and raises a ``watchdog`` event;
 4. every ``mission_dt_s`` the tick core runs (app/tick_core.py: observation, mission step,
    safety filter, the log's lines, captures), its command goes to the stream and its action
-   through ``perform_action`` to the link, exactly as in real time.
+   through ``perform_action`` to the link, exactly as in real time;
+5. what the real-time runner catches and the mission cannot (a step that raises or stalls, a link
+   silent for ``link_end_s``) starts the runner's emergency on simulated time (app/lockstep_emergency.py).
+
+``faults`` (app/flight_hooks.py) is where `mavinspect faults` injects one fault; the default is the identity.
 
 Captures are scored against ground truth (app/scoring.py) at the TRUE camera pose of the
 frame the mission converged on. Everything is written to a run folder (app/runlog.py).
@@ -27,6 +31,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import time
+import traceback
 import zlib
 from pathlib import Path
 
@@ -41,6 +46,8 @@ from mission.wiring import controllers_from_control
 from perception.oracle import OracleNoise, OraclePerception
 from sitl.world import SimWorld
 
+from .flight_hooks import NO_FAULTS, FlightHooks
+from .lockstep_emergency import LockstepEmergency
 from .lockstep_perception import CNN_LATENCY_S, EveryFrame, WorkerEmulation, cnn_for_lockstep
 from .link_sim import SimLink
 from .mission_tick import capture_meta, part_entries, percentile_ms, perform_action, planned_parts
@@ -126,12 +133,14 @@ def run_lockstep(car: str, seed: int, sim_cfg: SimConfig | None = None, mission_
                  safety_cfg: SafetyConfig | None = None, video: bool = False,
                  sides: tuple[str, ...] | None = None, camera: dict | None = None,
                  mission_dt_s: float = MISSION_DT_S, argv: list[str] | None = None,
-                 cnn: CnnOptions | None = None, start: tuple[float, float, float] | None = None) -> dict:
+                 cnn: CnnOptions | None = None, start: tuple[float, float, float] | None = None,
+                 faults: FlightHooks = NO_FAULTS) -> dict:
     """Fly one simulated inspection in lockstep; returns the run's summary (also summary.json).
 
     ``perception`` "oracle" (``noise``) or "cnn" (``cnn``: fusion, perception YAML, torch threads and
     the worker's modelled latency; app/lockstep_perception.py). ``start``: the drone's ground start
-    (north_m, east_m, yaw_rad); None draws one facing the car from ``seed`` (app/start_pose.py)."""
+    (north_m, east_m, yaw_rad); None draws one facing the car from ``seed`` (app/start_pose.py).
+    ``faults``: where an injected fault enters the flight (app/flight_hooks.py; `mavinspect faults`)."""
     if perception not in ("oracle", "cnn"):
         raise ValueError(f"--perception: expected oracle or cnn, got {perception!r}")
     cnn = CnnOptions() if cnn is None and perception == "cnn" else cnn
@@ -154,7 +163,7 @@ def run_lockstep(car: str, seed: int, sim_cfg: SimConfig | None = None, mission_
     perceiver = _perceiver(perception, noise, cnn, seed, sim_cfg)
     with RunFolder(out, mode="lockstep", car=car, seed=seed, perception=perception,
                    config=to_jsonable(config), argv=argv) as log:
-        flight = _Flight(car, seed, sim_cfg, plan, mcfg, perceiver, safety_cfg, start, log, mission_dt_s)
+        flight = _Flight(car, seed, sim_cfg, plan, mcfg, perceiver, safety_cfg, start, log, mission_dt_s, faults)
         if video:
             log.open_video(sim_cfg.camera.rate_hz, (sim_cfg.camera.width_px, sim_cfg.camera.height_px))
         try:
@@ -171,7 +180,8 @@ class _Flight:
     """The loop of one lockstep flight: the world behind a ``SimLink``, its perceiver, the tick core
     (app/tick_core.py) and the setpoint stream (app/setpoints.py), all on simulated time."""
 
-    def __init__(self, car, seed, sim_cfg, plan, mcfg, perceiver, safety_cfg, start, log: RunFolder, mission_dt_s):
+    def __init__(self, car, seed, sim_cfg, plan, mcfg, perceiver, safety_cfg, start, log: RunFolder, mission_dt_s,
+                 hooks: FlightHooks = NO_FAULTS):
         self.car = car
         self.world = SimWorld(sim_cfg, car, start=start, seed=run_seed(car, seed))
         self.link = SimLink(self.world)
@@ -189,6 +199,13 @@ class _Flight:
         self.frames: collections.OrderedDict[int, tuple] = collections.OrderedDict()  # index -> (frame, det)
         self.pending: collections.deque[tuple] = collections.deque()  # (available_s, det, det_pose), in order
         self.started_wall_s = time.perf_counter()
+        # what the real-time runner does when the mission cannot (a raising or stalled step, a dead link)
+        self.emergency = LockstepEmergency(lambda: self.link, self.streamer, log, mcfg.takeoff.altitude_m, run_now,
+                                           low_battery_pct=mcfg.abort.low_battery_pct)
+        self.busy_since_s: float | None = None  # a mission step that has not returned (a hook's hang)
+        self.stopped_by_hooks = False
+        self.hooks = hooks
+        hooks.attach(self)
 
     def fly(self, max_time_s: float) -> dict:
         world, det, det_pose, next_s, last_tick_s = self.world, None, None, 0.0, None
@@ -196,10 +213,10 @@ class _Flight:
             self.link.step()
             now, tel = world.time_s, self.link.telemetry()
             self.history.add(now, tel.pose)
-            for f in self.truth.poll_frames():
+            for f in self.hooks.frames(now, self.truth.poll_frames()):
                 self.perceiver.offer(f)
                 self.log.video.write(_video_frame(f))
-            for available_s, perceived, f in self.perceiver.ready(now):
+            for available_s, perceived, f in self.hooks.perceived(now, self.perceiver.ready(now)):
                 self.pending.append((available_s, perceived, self.history.at(f.stamp_s)))
                 self.frames[f.index] = (f, perceived)
                 while len(self.frames) > KEEP_FRAMES:
@@ -209,10 +226,23 @@ class _Flight:
             for e in world.pop_events():
                 self.log.event({"t_s": e.time_s, "kind": e.kind, "source": "sim", **to_jsonable(e.detail)})
             self.streamer.step(now)
+            self.emergency.step(now)
+            if self.emergency.finished:
+                break
+            if self.hooks.done(now):
+                self.stopped_by_hooks = True
+                break
             if now + 1e-9 < next_s:
                 continue
             next_s += self.dt_s
+            last = self.core.last
+            self.emergency.watch(now, tel, None if last is None else last.out.state,
+                                 None if self.busy_since_s is None else now - self.busy_since_s)
+            if self.emergency.active:
+                continue
             result = self._tick(now, self.dt_s if last_tick_s is None else now - last_tick_s, tel, det, det_pose)
+            if result is None:  # the step has not returned (a hang): no new command, the watchdog ages it
+                continue
             last_tick_s = now
             if result.out.finished:
                 break
@@ -220,9 +250,22 @@ class _Flight:
 
     def _tick(self, now, dt_s, tel, det, det_pose):
         truth = self.world.vehicle.truth()
-        result = self.core.step(TickInput(
-            now, tel, det, det_pose if det is not None else None, dt_s,
-            truth_ned=PoseNed(*truth.position_m, yaw_of(truth.R_world_body)), clearance_m=self.world.clearance_m()))
+        tick = TickInput(now, tel, det, det_pose if det is not None else None, dt_s,
+                         truth_ned=PoseNed(*truth.position_m, yaw_of(truth.R_world_body)),
+                         clearance_m=self.world.clearance_m())
+        try:
+            result = self.hooks.tick(now, self.core.step, tick)
+        except Exception as exc:  # as the real-time runner: an event, then its emergency (hover, hold, land)
+            error = f"{type(exc).__name__}: {exc}"
+            self.log.event({"t_s": now, "kind": "mission_error", "source": "runner", "error": error,
+                            "traceback": traceback.format_exc(limit=-4)})
+            self.busy_since_s = None
+            self.emergency.start(now, f"mission error: {error}")
+            return None
+        if result is None:
+            self.busy_since_s = now if self.busy_since_s is None else self.busy_since_s
+            return None
+        self.busy_since_s = None
         for e in result.events:
             self.log.event(e)
         for request in result.captures:
@@ -249,7 +292,12 @@ class _Flight:
 
     def _summary(self, ran_out: bool) -> dict:
         m = self.mission
-        if ran_out:
+        if self.emergency.active:
+            outcome = f"aborted: {self.emergency.reason}"
+        elif self.stopped_by_hooks:
+            outcome = f"stopped in {m.state}: the fault case was decided" + (
+                f" (mission aborted: {m.abort_reason})" if m.abort_reason else "")
+        elif ran_out:
             outcome = f"aborted: max_time_s {self.world.time_s:.0f} s reached in {m.state}"
         elif m.abort_reason is not None:
             outcome = f"aborted: {m.abort_reason}"
