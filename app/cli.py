@@ -169,6 +169,12 @@ def cmd_eval(args) -> int:
     return run(args, _oracle_noise(args))
 
 
+def cmd_faults(args) -> int:
+    from app.faults import cmd_faults as run
+
+    return run(args)
+
+
 def cmd_bench_perception(args) -> int:
     from perception.bench import bench_main
 
@@ -320,6 +326,12 @@ def build_parser() -> argparse.ArgumentParser:
     _add_cnn_options(p)
     _add_oracle_options(p)
     p.set_defaults(func=cmd_eval)
+
+    from app.faults import add_faults_arguments  # argparse only
+
+    p = sub.add_parser("faults", help="the fault matrix: every injected fault in every phase ends safe, its run folder intact")
+    add_faults_arguments(p)
+    p.set_defaults(func=cmd_faults)
 
     p = sub.add_parser("eval-perception", help="score the CNN perception on a held-out set (PCK, IoU)")
     p.add_argument("--data", required=True, type=Path, metavar="DIR", help="a `mavinspect dataset synth` set")
