@@ -66,6 +66,9 @@ class Mission(Behaviours):
         self.timed_out: str | None = None  # state whose timeout TIMEOUT is handling
         self.link_lost_since: float | None = None
         self.abort_reason: str | None = None
+        self.guarding: str | None = None  # why commands are held back now (link down, no new frame)
+        self.newest_frame: tuple[int, float] | None = None  # (frame index, when the mission first had it)
+        self.last_pose: tuple[float, np.ndarray] | None = None  # (time, position) of the last finite odometry
         self.now_s = 0.0
         self._events: list[MissionEvent] = []
         self._action = Action.NONE
@@ -92,6 +95,9 @@ class Mission(Behaviours):
             raise ValueError(f"Mission.step: time went back from {self.now_s} s to {obs.time_s} s")
         self._events, self._action, self.now_s = [], Action.NONE, obs.time_s
         self.scratch_error = None
+        d = obs.detections
+        if d is not None and (self.newest_frame is None or d.frame_index != self.newest_frame[0]):
+            self.newest_frame = (d.frame_index, obs.time_s)
         started = self.state is None
         if started:  # the first state's entry action goes out alone; it ticks from the next step
             self._enter("TAKEOFF", obs)
@@ -110,6 +116,8 @@ class Mission(Behaviours):
         spec = self.table[self.state]
         if command is None and spec.commands:
             command = VelocityBodyFrd.zero()
+        if command is not None and spec.commands:
+            command = self._guard(command, obs)
         if command is not None:
             command = saturate(command, self.cfg.speeds)
         finished = self.state in TERMINAL and not obs.vehicle.in_air
@@ -198,17 +206,56 @@ class Mission(Behaviours):
 
     # --- safety pre-emption ----------------------------------------------------------------
 
+    def _guard(self, command: VelocityBodyFrd, obs: Observation) -> VelocityBodyFrd:
+        """While the link is down (its telemetry is stale, until the abort): hover. While no new perception
+        result came for ``abort.frame_gap_s``: the command without its horizontal part toward the car's
+        estimated centre (backing off and turning go on; before the induction: hover). An event on change."""
+        gap = None if self.newest_frame is None else obs.time_s - self.newest_frame[1]
+        why = ("link down" if not obs.vehicle.link_ok else
+               "no new frame" if gap is None or gap > self.cfg.abort.frame_gap_s else None)
+        if why != self.guarding:
+            self._emit("guard", reason=why or "cleared", **({} if gap is None else {"frame_age_s": round(gap, 3)}))
+            self.guarding = why
+        if why is None:
+            return command
+        p = obs.pose.position_m
+        if why == "link down" or self.car.induction is None or not np.all(np.isfinite(p)):
+            return VelocityBodyFrd.zero()
+        to_car = (self.car.induction.T_world_template.t - p)[:2]
+        dist = float(np.linalg.norm(to_car))
+        v = command.to_ned(obs.pose.yaw_rad)
+        toward = float(v[:2] @ to_car) / dist if dist > 1e-6 else 0.0
+        if toward > 0.0:
+            v[:2] -= toward * to_car / dist
+        return VelocityBodyFrd.from_ned(v, obs.pose.yaw_rad, command.yaw_rate_rad_s)
+
+    def _odometry_jump(self, obs: Observation) -> float | None:
+        """How far the odometry jumped since its last finite pose (None: no jump)."""
+        p = obs.pose.position_m
+        if not np.all(np.isfinite(p)):
+            return None
+        last, self.last_pose = self.last_pose, (obs.time_s, p.copy())
+        if last is None:
+            return None
+        moved = float(np.linalg.norm(p - last[1]))
+        s = self.cfg.speeds
+        allowed = self.cfg.abort.odometry_jump_m + 2.0 * max(s.max_xy_m_s, s.max_z_m_s) * (obs.time_s - last[0])
+        return moved if moved > allowed else None
+
     def _check_abort(self, obs: Observation) -> bool:
         """Go to ABORT (and say why) on operator abort, low battery, link or offboard loss."""
         if self.state in ("ABORT",) + TERMINAL:
             return False
         v, reason = obs.vehicle, None
+        jump = self._odometry_jump(obs)
         if v.link_ok:
             self.link_lost_since = None
         elif self.link_lost_since is None:
             self.link_lost_since = obs.time_s
         if v.operator_abort:
             reason = "operator abort"
+        elif jump is not None and v.in_air and self.table[self.state].commands:  # where it steers on odometry
+            reason = f"odometry jumped {jump:.1f} m"
         elif v.battery_pct < self.cfg.abort.low_battery_pct:
             reason = f"battery {v.battery_pct:.0f} % < {self.cfg.abort.low_battery_pct:.0f} %"
         elif (self.link_lost_since is not None

@@ -233,8 +233,14 @@ class TimeoutConfig:
 @dataclass(frozen=True)
 class AbortConfig:
     low_battery_pct: float = bounded(20.0, lo=0.0, hi=100.0)
-    link_lost_s: float = bounded(1.0, lo=0.0, lo_open=True)
+    link_lost_s: float = bounded(1.0, lo=0.0, lo_open=True)  # while shorter: hover (the telemetry is stale)
     hold_s: float = bounded(3.0, lo=0.0)
+    # No new perception result for this long (video stopped or frozen, perception stalled): no command
+    # toward the car's estimated centre (before the induction: hover) until one comes.
+    frame_gap_s: float = bounded(0.5, lo=0.0, lo_open=True)
+    # The odometry moving further than this plus twice the speed limit times the time since the last pose
+    # is a jump (an EKF reset, a glitch): abort, the car estimate no longer matches where the drone is.
+    odometry_jump_m: float = bounded(1.0, lo=0.0, lo_open=True)
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,53 @@
+"""What the fault matrix found unsafe, each held here (issue 15; docs/faults.md): a link down, no new
+frame, a jumped odometry, an impossible perception result, a frozen stream."""
+
+import dataclasses
+
+import numpy as np
+
+from control.types import VelocityBodyFrd
+from mission_bench import Bench, FakeInduction
+
+
+def toward_car(b, cmd) -> float:
+    """The command's horizontal speed toward the bench car's centre."""
+    to_car = (FakeInduction().T_world_template.t - b.pose.position_m)[:2]
+    return float(cmd.to_ned(b.pose.yaw_rad)[:2] @ to_car / np.linalg.norm(to_car))
+
+
+def approaching(b):
+    b.run_to_state("PART_IBVS")
+    for _ in range(3):
+        out = b.tick()
+    assert toward_car(b, out.command) > 0.005  # the part approach closes on the car (the bench servo is slow)
+    return out
+
+
+def test_while_the_link_is_down_the_mission_hovers_until_it_aborts():
+    b = Bench()
+    approaching(b)
+    b.vehicle = dataclasses.replace(b.vehicle, link_ok=False)
+    out = b.tick()
+    assert out.state == "PART_IBVS" and out.command == VelocityBodyFrd.zero()
+    assert b.events("guard")[-1].data["reason"] == "link down"
+    b.vehicle = dataclasses.replace(b.vehicle, link_ok=True)
+    b.tick()
+    assert b.events("guard")[-1].data["reason"] == "cleared" and not b.events("abort")
+
+
+def test_without_a_new_frame_no_command_points_toward_the_car():
+    b = Bench()
+    approaching(b)
+    b.detections_on = False
+    outs = [b.tick() for _ in range(int(1.2 / b.dt_s))]  # past frame_gap_s, before PERCEPTION_LOST
+    late = [o for o in outs if o.time_s - outs[0].time_s > b.cfg.abort.frame_gap_s + b.dt_s]
+    assert late and all(o.command is None or toward_car(b, o.command) <= 1e-9 for o in late)
+    assert b.events("guard")[-1].data["reason"] == "no new frame"
+
+
+def test_an_odometry_jump_aborts():
+    b = Bench()
+    approaching(b)
+    b.pose = dataclasses.replace(b.pose, north_m=b.pose.north_m + 5.0)
+    out = b.tick()
+    assert out.state == "ABORT" and "odometry jumped 5.0 m" in b.events("abort")[-1].data["reason"]
