@@ -36,6 +36,25 @@ def vehicle_status(tel: VehicleTelemetry, operator_abort: bool = False) -> Vehic
                          battery_pct=battery, link_ok=tel.link_alive, operator_abort=operator_abort)
 
 
+def implausible(detections) -> str | None:
+    """Why a perception result cannot be right (None: it may be): a confidence that is not a finite number,
+    a detected keypoint (confidence > 0) that is not, or one more than an image's size outside the image
+    (an undetected keypoint may be anything: the oracle's are NaN). Such a result is withheld whole (its
+    masks came from the same broken computation): the mission sees no new result and holds back."""
+    uv = np.asarray(detections.keypoints_px, dtype=float)
+    conf = np.asarray(detections.keypoint_conf, dtype=float)
+    if not np.all(np.isfinite(conf)):
+        return "keypoint confidences not finite"
+    seen = conf > 0
+    if not np.all(np.isfinite(uv[seen])):
+        return "keypoints not finite"
+    w, h = detections.image_size
+    u, v = uv[seen, 0], uv[seen, 1]
+    if np.any((u < -w) | (u > 2 * w) | (v < -h) | (v > 2 * h)):
+        return "detected keypoints far outside the image"
+    return None
+
+
 def build_observation(time_s: float, tel: VehicleTelemetry, detections=None, pose_at_capture: PoseNed | None = None,
                       operator_abort: bool = False) -> Observation:
     """The mission's input; detections without a pose at their capture time are withheld."""

@@ -28,7 +28,7 @@ from control.safety import SafetyFilter, SafetyReason
 from control.types import PoseNed, VelocityBodyFrd
 from mission.observation import Action, MissionOutput, Observation
 
-from .mission_tick import HullLog, ReasonLog, build_observation, safe_command, tick_record
+from .mission_tick import HullLog, ReasonLog, build_observation, implausible, safe_command, tick_record
 from .telemetry import VehicleTelemetry
 
 TICK_HZ = 20.0  # the mission's rate, in every driver
@@ -101,9 +101,13 @@ class TickCore:
         self.time_per_state_s: dict[str, float] = collections.defaultdict(float)
         self.min_clearance_m = math.inf
         self.last: TickResult | None = None
+        self.rejecting: str | None = None  # why the perception's results are withheld now
 
     def step(self, t: TickInput) -> TickResult:
-        obs = build_observation(t.t_s, t.tel, t.detections, t.pose_at_capture, t.operator_abort)
+        detections, rejected = t.detections, None
+        if detections is not None and (rejected := implausible(detections)) is not None:
+            detections = None  # never given to the mission (app/mission_tick.py implausible)
+        obs = build_observation(t.t_s, t.tel, detections, t.pose_at_capture, t.operator_abort)
         out = self.mission.step(obs)
         if self.last is not None:  # the time since the previous tick was spent in the state it left
             self.time_per_state_s[self.last.out.state] += t.dt_s
@@ -116,6 +120,10 @@ class TickCore:
         cmd, reasons = safe_command(self.safety, out.command, tel.pose, hull, max(t.dt_s, 1e-3), self.home_down_m or 0.0,
                                     height, ahead)
         events = [{"t_s": e.time_s, "source": "mission", **e.as_dict()} for e in out.events]
+        if rejected != self.rejecting:
+            self.rejecting = rejected
+            events.append({"t_s": t.t_s, "kind": "perception_rejected" if rejected else "perception_accepted",
+                           "source": "runner", **({"reason": rejected} if rejected else {})})
         hull_event = self.hulls.update(t.t_s, out)
         if hull_event is not None:
             events.append({**hull_event, "source": "mission"})

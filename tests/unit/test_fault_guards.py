@@ -5,8 +5,10 @@ import dataclasses
 
 import numpy as np
 
+from app.mission_tick import implausible
 from control.types import VelocityBodyFrd
 from mission_bench import Bench, FakeInduction
+from perception.types import Detections
 
 
 def toward_car(b, cmd) -> float:
@@ -51,3 +53,17 @@ def test_an_odometry_jump_aborts():
     b.pose = dataclasses.replace(b.pose, north_m=b.pose.north_m + 5.0)
     out = b.tick()
     assert out.state == "ABORT" and "odometry jumped 5.0 m" in b.events("abort")[-1].data["reason"]
+
+
+def _det(uv, conf=None):
+    k = len(uv)
+    return Detections(1, 0.0, (320, 240), np.zeros((240, 320), np.uint8), np.asarray(uv, float),
+                      np.ones(k) if conf is None else np.asarray(conf, float))
+
+
+def test_impossible_keypoints_are_withheld_whole():
+    assert implausible(_det([[10.0, 20.0], [300.0, 200.0]])) is None
+    assert implausible(_det([[np.nan, 20.0], [300.0, 200.0]])) == "keypoints not finite"
+    assert "outside" in implausible(_det([[-1600.0, 1680.0], [300.0, 200.0]]))
+    assert implausible(_det([[-1600.0, 1680.0], [300.0, 200.0]], conf=[0.0, 1.0])) is None  # not detected
+    assert implausible(_det([[np.nan, np.nan], [300.0, 200.0]], conf=[0.0, 1.0])) is None  # the oracle's unseen
