@@ -47,6 +47,7 @@ from perception.oracle import OracleNoise, OraclePerception
 from sitl.world import SimWorld
 
 from .flight_hooks import NO_FAULTS, FlightHooks
+from .frame_guard import RepeatedFrames
 from .lockstep_emergency import LockstepEmergency
 from .lockstep_perception import CNN_LATENCY_S, EveryFrame, WorkerEmulation, cnn_for_lockstep
 from .link_sim import SimLink
@@ -204,6 +205,7 @@ class _Flight:
                                            low_battery_pct=mcfg.abort.low_battery_pct)
         self.busy_since_s: float | None = None  # a mission step that has not returned (a hook's hang)
         self.stopped_by_hooks = False
+        self.repeated = RepeatedFrames(log.event)
         self.hooks = hooks
         hooks.attach(self)
 
@@ -214,7 +216,8 @@ class _Flight:
             now, tel = world.time_s, self.link.telemetry()
             self.history.add(now, tel.pose)
             for f in self.hooks.frames(now, self.truth.poll_frames()):
-                self.perceiver.offer(f)
+                if not self.repeated.repeat(f.rgb, now):  # a frozen stream's repeats are not perceived
+                    self.perceiver.offer(f)
                 self.log.video.write(_video_frame(f))
             for available_s, perceived, f in self.hooks.perceived(now, self.perceiver.ready(now)):
                 self.pending.append((available_s, perceived, self.history.at(f.stamp_s)))

@@ -42,6 +42,7 @@ from mission.observation import Action
 
 from .mission_tick import capture_meta, part_entries, percentile_ms, perform_action, planned_parts
 from .perception_worker import PerceptionUnavailable, PerceptionWorker
+from .frame_guard import RepeatedFrames
 from .pose_history import PoseHistory
 from .runner_parts import ClockMap, DelayLine, FrameRecorderThread, MissionThread, SignalAborts, TelemetryWatch, TruthMonitor
 from .setpoints import SETPOINT_HZ, WATCHDOG_S, SetpointStreamer
@@ -105,6 +106,7 @@ class RealtimeRunner:
         self.collisions = 0
         self.watch = TelemetryWatch(cfg.link_end_s, cfg.stall_s, cfg.max_duration_s, mission.cfg.abort.low_battery_pct)
         self.signals = SignalAborts(self.request_abort)
+        self.repeated = RepeatedFrames(self.event)  # app/frame_guard.py
 
     # --- clock and log ------------------------------------------------------------------------
 
@@ -203,8 +205,8 @@ class RealtimeRunner:
             self.frames[frame.index] = frame
             while len(self.frames) > self.cfg.keep_frames:
                 self.frames.pop(next(iter(self.frames)))
-            if self.worker is not None:
-                self.worker.submit(frame.image, frame.stamp_s, frame.index)
+            if self.worker is not None and not self.repeated.repeat(frame.image, self.now()):
+                self.worker.submit(frame.image, frame.stamp_s, frame.index)  # a frozen stream's repeats are not
 
     async def _detections(self) -> None:
         if self.worker is None:

@@ -5,6 +5,7 @@ import dataclasses
 
 import numpy as np
 
+from app.frame_guard import RepeatedFrames
 from app.mission_tick import implausible
 from control.types import VelocityBodyFrd
 from mission_bench import Bench, FakeInduction
@@ -67,3 +68,11 @@ def test_impossible_keypoints_are_withheld_whole():
     assert "outside" in implausible(_det([[-1600.0, 1680.0], [300.0, 200.0]]))
     assert implausible(_det([[-1600.0, 1680.0], [300.0, 200.0]], conf=[0.0, 1.0])) is None  # not detected
     assert implausible(_det([[np.nan, np.nan], [300.0, 200.0]], conf=[0.0, 1.0])) is None  # the oracle's unseen
+
+
+def test_a_repeated_frame_is_seen_as_frozen():
+    events = []
+    g = RepeatedFrames(events.append)
+    a, b = np.zeros((4, 4, 3), np.uint8), np.ones((4, 4, 3), np.uint8)
+    assert [g.repeat(x, t) for t, x in enumerate([a, b, b.copy(), b, a])] == [False, False, True, True, False]
+    assert [e["kind"] for e in events] == ["video_frozen", "video_unfrozen"] and events[1]["repeated_frames"] == 2
