@@ -208,11 +208,14 @@ class Mission(Behaviours):
 
     def _guard(self, command: VelocityBodyFrd, obs: Observation) -> VelocityBodyFrd:
         """While the link is down (its telemetry is stale, until the abort): hover. While no new perception
-        result came for ``abort.frame_gap_s``: the command without its horizontal part toward the car's
-        estimated centre (backing off and turning go on; before the induction: hover). An event on change."""
+        result came for ``abort.frame_gap_s``, or the newest sees no car: the command without its horizontal
+        part toward the car's estimated centre (backing off and turning go on; before the induction:
+        hover). An event on change."""
         gap = None if self.newest_frame is None else obs.time_s - self.newest_frame[1]
+        d = obs.detections
         why = ("link down" if not obs.vehicle.link_ok else
-               "no new frame" if gap is None or gap > self.cfg.abort.frame_gap_s else None)
+               "no new frame" if gap is None or gap > self.cfg.abort.frame_gap_s else
+               "no car in view" if d is not None and not np.any(d.instance_labels) else None)
         if why != self.guarding:
             self._emit("guard", reason=why or "cleared", **({} if gap is None else {"frame_age_s": round(gap, 3)}))
             self.guarding = why

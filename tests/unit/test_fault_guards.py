@@ -76,3 +76,12 @@ def test_a_repeated_frame_is_seen_as_frozen():
     a, b = np.zeros((4, 4, 3), np.uint8), np.ones((4, 4, 3), np.uint8)
     assert [g.repeat(x, t) for t, x in enumerate([a, b, b.copy(), b, a])] == [False, False, True, True, False]
     assert [e["kind"] for e in events] == ["video_frozen", "video_unfrozen"] and events[1]["repeated_frames"] == 2
+
+
+def test_when_the_newest_result_sees_no_car_no_command_points_toward_it():
+    b = Bench()
+    approaching(b)
+    b.labels = lambda: np.zeros((b.mission.camera.height_px, b.mission.camera.width_px), np.uint8)
+    out = b.tick()
+    assert b.events("guard")[-1].data["reason"] == "no car in view"
+    assert out.command is None or toward_car(b, out.command) <= 1e-9
