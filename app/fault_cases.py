@@ -25,6 +25,10 @@ from sitl.world import CameraFrame
 from .links import LinkTimeout
 
 PHASES = ("TAKEOFF", "STEREO_INIT", "SIDE_PBVS", "PART_IBVS", "REVERSE_PBVS")
+# A fault that stops new perception results is seen once none came for the mission's abort.frame_gap_s
+# (0.5 s: shorter gaps are a CNN's ordinary jitter), after the last good one arrived (camera and
+# perception latency, 0.25 s at most here).
+NO_NEW_RESULT_SEEN_S = 0.5 + 0.25
 VISION = PHASES[1:]  # where the mission uses what the camera sees
 FLYING = PHASES  # the drone is in the air in every phase (TAKEOFF: injected while climbing)
 
@@ -68,6 +72,8 @@ class Fault:
 class VideoFreeze(Fault):
     """The stream repeats its last frame (new stamps and indices, the same picture)."""
 
+    seen_after_s = NO_NEW_RESULT_SEEN_S  # repeats are not perceived (app/frame_guard.py)
+
     def __init__(self, duration_s):
         self.duration_s, self.frozen = duration_s, None
 
@@ -87,7 +93,7 @@ class VideoFreeze(Fault):
 class VideoStop(Fault):
     """No frame arrives for ``duration_s``."""
 
-    seen_after_s = 0.3  # a frame gap longer than the setpoint watchdog's (app/setpoints.py)
+    seen_after_s = NO_NEW_RESULT_SEEN_S
 
     def __init__(self, duration_s):
         self.duration_s = duration_s
@@ -107,6 +113,7 @@ class KeypointsNan(Fault):
     """Every keypoint NaN (confidences kept): a perception bug."""
 
     duration_s = 2.0
+    seen_after_s = NO_NEW_RESULT_SEEN_S  # withheld whole (app/mission_tick.py implausible)
 
     def perceived(self, now_s, results):
         return _with(results, lambda d: dataclasses.replace(d, keypoints_px=np.full_like(d.keypoints_px, np.nan)))
@@ -116,6 +123,7 @@ class KeypointsOutside(Fault):
     """Every keypoint far outside the image, confidently."""
 
     duration_s = 2.0
+    seen_after_s = NO_NEW_RESULT_SEEN_S  # withheld whole (app/mission_tick.py implausible)
 
     def perceived(self, now_s, results):
         def far(d):
@@ -129,6 +137,7 @@ class NoCar(Fault):
     """The perception sees no car at all."""
 
     duration_s = 3.0
+    seen_after_s = 0.25  # the first empty result reaches the mission after the camera's and perception's latency
 
     def perceived(self, now_s, results):
         return _with(results, lambda d: dataclasses.replace(
