@@ -16,7 +16,11 @@ real-time runner (app/runner.py), on simulated time. Per control step (``world.c
    a command older than ``watchdog_s`` is replaced by hover and raises a ``watchdog`` event;
 4. every ``mission_dt_s`` the tick core runs (app/tick_core.py: observation, mission step,
    safety filter, the log's lines, captures), its command goes to the stream and its action
-   through ``perform_action`` to the link, exactly as in real time.
+   through ``perform_action`` to the link, exactly as in real time;
+5. what the real-time runner catches and the mission cannot (a step that raises or stalls, a link
+   silent for ``link_end_s``) starts the runner's emergency on simulated time (app/lockstep_emergency.py).
+
+``faults`` (app/flight_hooks.py) is where `mavinspect faults` injects one fault; the default is the identity.
 
 Captures are scored against ground truth (app/scoring.py) at the TRUE camera pose of the
 frame the mission converged on. Everything is written to a run folder (app/runlog.py).
@@ -27,8 +31,11 @@ from __future__ import annotations
 import collections
 import dataclasses
 import time
+import traceback
 import zlib
 from pathlib import Path
+
+import numpy as np
 
 from config import SimConfig, load_sim_config, replace_from_dict
 from config.category import car_category
@@ -41,16 +48,19 @@ from mission.wiring import controllers_from_control
 from perception.oracle import OracleNoise, OraclePerception
 from sitl.world import SimWorld
 
-from .safety_margins import CNN_SPHERE_CLEARANCE_M, MIN_HEIGHT_ABOVE_HOME_M, SPHERE_CLEARANCE_M, simulated_safety  # noqa: F401 (re-exported)
-from .lockstep_perception import CNN_LATENCY_S, EveryFrame, WorkerEmulation, cnn_for_lockstep
 from .eval_variants import NOMINAL, Variant
+from .flight_hooks import NO_FAULTS, FlightHooks
+from .frame_guard import RepeatedFrames
 from .link_sim import SimLink
+from .lockstep_emergency import LockstepEmergency
+from .lockstep_perception import CNN_LATENCY_S, EveryFrame, WorkerEmulation, cnn_for_lockstep
 from .mission_tick import capture_meta, part_entries, percentile_ms, perform_action, planned_parts
 from .pose_history import PoseHistory
 from .setpoints import SETPOINT_HZ, WATCHDOG_S, LockstepSetpoints
 from .tick_core import KEEP_FRAMES, TICK_HZ, TickCore, TickInput
 from .oracle_truth import SimWorldTruth
 from .runlog import RunFolder, default_run_dir, to_jsonable
+from .safety_margins import CNN_SPHERE_CLEARANCE_M, MIN_HEIGHT_ABOVE_HOME_M, SPHERE_CLEARANCE_M, simulated_safety  # noqa: F401 (re-exported)
 from .scoring import score_capture
 from .start_pose import draw_start
 
@@ -119,7 +129,7 @@ def run_lockstep(car: str, seed: int, sim_cfg: SimConfig | None = None, mission_
                  sides: tuple[str, ...] | None = None, camera: dict | None = None,
                  mission_dt_s: float = MISSION_DT_S, argv: list[str] | None = None,
                  cnn: CnnOptions | None = None, start: tuple[float, float, float] | None = None,
-                 variant: Variant = NOMINAL, on_tick=None) -> dict:
+                 variant: Variant = NOMINAL, on_tick=None, faults: FlightHooks = NO_FAULTS) -> dict:
     """Fly one simulated inspection in lockstep; returns the run's summary (also summary.json).
 
     ``perception`` "oracle" (``noise``) or "cnn" (``cnn``: fusion, perception YAML, torch threads and
@@ -127,7 +137,8 @@ def run_lockstep(car: str, seed: int, sim_cfg: SimConfig | None = None, mission_
     (north_m, east_m, yaw_rad); None draws one facing the car from ``seed`` (app/start_pose.py).
     ``variant``: the evaluation's condition and ablation (app/eval_variants.py), applied to the
     simulator's and the mission's configuration, the mission's camera, the servo tuning and the CNN.
-    ``on_tick(t_s, state, parts_captured)``: called after every mission tick (progress reports)."""
+    ``on_tick(t_s, state, parts_captured)``: called after every mission tick (progress reports).
+    ``faults``: where an injected fault enters the flight (app/flight_hooks.py; `mavinspect faults`)."""
     if perception not in ("oracle", "cnn"):
         raise ValueError(f"--perception: expected oracle or cnn, got {perception!r}")
     cnn = CnnOptions() if cnn is None and perception == "cnn" else cnn
@@ -154,7 +165,8 @@ def run_lockstep(car: str, seed: int, sim_cfg: SimConfig | None = None, mission_
     perceiver = _perceiver(perception, noise, cnn, seed, sim_cfg)
     with RunFolder(out, mode="lockstep", car=car, seed=seed, perception=perception,
                    config=to_jsonable(config), argv=argv) as log:
-        flight = _Flight(car, seed, sim_cfg, plan, mcfg, perceiver, safety_cfg, start, log, mission_dt_s, variant)
+        flight = _Flight(car, seed, sim_cfg, plan, mcfg, perceiver, safety_cfg, start, log, mission_dt_s, variant,
+                         faults)
         flight.on_tick = on_tick
         if video:
             log.open_video(sim_cfg.camera.rate_hz, (sim_cfg.camera.width_px, sim_cfg.camera.height_px))
@@ -173,7 +185,7 @@ class _Flight:
     (app/tick_core.py) and the setpoint stream (app/setpoints.py), all on simulated time."""
 
     def __init__(self, car, seed, sim_cfg, plan, mcfg, perceiver, safety_cfg, start, log: RunFolder, mission_dt_s,
-                 variant: Variant = NOMINAL):
+                 variant: Variant = NOMINAL, hooks: FlightHooks = NO_FAULTS):
         self.car = car
         self.world = SimWorld(sim_cfg, car, start=start, seed=run_seed(car, seed), lazy_frames=True)
         self.link = SimLink(self.world)
@@ -192,6 +204,14 @@ class _Flight:
         self.pending: collections.deque[tuple] = collections.deque()  # (available_s, det, det_pose), in order
         self.started_wall_s = time.perf_counter()
         self.on_tick = None
+        # what the real-time runner does when the mission cannot (a raising or stalled step, a dead link)
+        self.emergency = LockstepEmergency(lambda: self.link, self.streamer, log, mcfg.takeoff.altitude_m, run_now,
+                                           low_battery_pct=mcfg.abort.low_battery_pct)
+        self.busy_since_s: float | None = None  # a mission step that has not returned (a hook's hang)
+        self.stopped_by_hooks = False
+        self.repeated = RepeatedFrames(log.event)
+        self.hooks = hooks
+        hooks.attach(self)
 
     def fly(self, max_time_s: float, video: bool = False) -> dict:
         world, det, det_pose, next_s, last_tick_s = self.world, None, None, 0.0, None
@@ -199,11 +219,12 @@ class _Flight:
             self.link.step()
             now, tel = world.time_s, self.link.telemetry()
             self.history.add(now, tel.pose)
-            for f in self.truth.poll_frames():
-                self.perceiver.offer(f)
+            for f in self.hooks.frames(now, self.truth.poll_frames()):
+                if not self.repeated.repeat(_picture_key(f), now):  # a frozen stream's repeats are not perceived
+                    self.perceiver.offer(f)
                 if video:
                     self.log.video.write(_video_frame(f))
-            for available_s, perceived, f in self.perceiver.ready(now):
+            for available_s, perceived, f in self.hooks.perceived(now, self.perceiver.ready(now)):
                 self.pending.append((available_s, perceived, self.history.at(f.stamp_s)))
                 self.frames[f.index] = (f, perceived)
                 while len(self.frames) > KEEP_FRAMES:
@@ -213,10 +234,23 @@ class _Flight:
             for e in world.pop_events():
                 self.log.event({"t_s": e.time_s, "kind": e.kind, "source": "sim", **to_jsonable(e.detail)})
             self.streamer.step(now)
+            self.emergency.step(now)
+            if self.emergency.finished:
+                break
+            if self.hooks.done(now):
+                self.stopped_by_hooks = True
+                break
             if now + 1e-9 < next_s:
                 continue
             next_s += self.dt_s
+            last = self.core.last
+            self.emergency.watch(now, tel, None if last is None else last.out.state,
+                                 None if self.busy_since_s is None else now - self.busy_since_s)
+            if self.emergency.active:
+                continue
             result = self._tick(now, self.dt_s if last_tick_s is None else now - last_tick_s, tel, det, det_pose)
+            if result is None:  # the step has not returned (a hang): no new command, the watchdog ages it
+                continue
             last_tick_s = now
             if self.on_tick is not None:
                 self.on_tick(now, self.mission.state, len(self.mission.progress.captured))
@@ -230,9 +264,22 @@ class _Flight:
 
     def _tick(self, now, dt_s, tel, det, det_pose):
         truth = self.world.vehicle.truth()
-        result = self.core.step(TickInput(
-            now, tel, det, det_pose if det is not None else None, dt_s,
-            truth_ned=PoseNed(*truth.position_m, yaw_of(truth.R_world_body)), clearance_m=self.world.clearance_m()))
+        tick = TickInput(now, tel, det, det_pose if det is not None else None, dt_s,
+                         truth_ned=PoseNed(*truth.position_m, yaw_of(truth.R_world_body)),
+                         clearance_m=self.world.clearance_m())
+        try:
+            result = self.hooks.tick(now, self.core.step, tick)
+        except Exception as exc:  # as the real-time runner: an event, then its emergency (hover, hold, land)
+            error = f"{type(exc).__name__}: {exc}"
+            self.log.event({"t_s": now, "kind": "mission_error", "source": "runner", "error": error,
+                            "traceback": traceback.format_exc(limit=-4)})
+            self.busy_since_s = None
+            self.emergency.start(now, f"mission error: {error}")
+            return None
+        if result is None:
+            self.busy_since_s = now if self.busy_since_s is None else self.busy_since_s
+            return None
+        self.busy_since_s = None
         for e in result.events:
             self.log.event(e)
             if e.get("kind") == "part_skipped":
@@ -270,7 +317,12 @@ class _Flight:
 
     def _summary(self, ran_out: bool) -> dict:
         m = self.mission
-        if ran_out:
+        if self.emergency.active:
+            outcome = f"aborted: {self.emergency.reason}"
+        elif self.stopped_by_hooks:
+            outcome = f"stopped in {m.state}: the fault case was decided" + (
+                f" (mission aborted: {m.abort_reason})" if m.abort_reason else "")
+        elif ran_out:
             outcome = f"aborted: max_time_s {self.world.time_s:.0f} s reached in {m.state}"
         elif m.abort_reason is not None:
             outcome = f"aborted: {m.abort_reason}"
@@ -285,6 +337,14 @@ class _Flight:
                 "setpoint_gap_p99_ms": percentile_ms(self.streamer.gaps_s, 99.0),
                 "time_per_state_s": dict(self.core.time_per_state_s), "final_state": m.state,
                 "captured": list(m.progress.captured), "skipped": list(m.progress.skipped)}
+
+
+def _picture_key(f) -> np.ndarray:
+    """What decides a simulated frame's picture: its camera pose (sitl.world.CameraFrame: the image is a
+    function of the pose alone), so a repeat is found without rendering either frame; a frozen stream's
+    frames (app/fault_cases.py VideoFreeze) repeat the frozen frame's pose."""
+    T = f.T_world_cam
+    return np.concatenate([np.asarray(T.R, float).ravel(), np.asarray(T.t, float).ravel()])
 
 
 def _video_frame(f):
