@@ -5,6 +5,7 @@ weights_dir: weights/{arch}   # keypoints.pt, car_segmenter.pt, part_segmenter.p
 torch_threads: 1        # measured here (2 shared cores, load 6-9): lite 112 ms/iteration at 1 thread,
                         # 1268 ms at 2 (OpenMP threads spin against the other processes; 213 ms with
                         # OMP_WAIT_POLICY=PASSIVE). Use 2 only on cores the perception worker owns.
+backend: torch          # torch | onnxruntime (perception/backends.py)
 category_file: null     # null: config/categories/car.yaml
 crop:
   pad_frac: 0.1

@@ -19,7 +19,9 @@ Keypoints are the heatmap peaks in frame pixels whatever their confidence (NaN o
 no car was found); ``keypoint_conf`` says which to trust. ``car_box_px`` is the box of
 the final car mask. ``timings_ms`` holds each stage (names above) and ``total``. ``torch.set_num_threads``
 is set to ``torch_threads`` of the configuration: the process is the perception worker
-and owns that many cores.
+and owns that many cores. The networks run through the configured ``backend``
+(``perception/backends.py``: torch or ONNX Runtime, the same folded networks either way); all
+else (pre-processing, decoding, fusion, instances) is the same code for both.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ from torch.nn import functional as F
 
 from config.category import Category, load_category
 
+from .backends import make_runner
 from .config import PerceptionConfig
 from .focus import FocusPlanner
 from .fusion import log_softmax, make_fusion
@@ -61,8 +64,12 @@ class CnnPerception:
             weights = load_bundle(config.weights_path() if weights is None else weights, config.arch)
         self.nets = weights
         self._check_names()
-        for net in (weights.keypoints, weights.car, weights.parts) + ((weights.focus,) if weights.focus else ()):
-            fold_batchnorm(net.model.eval()).to(memory_format=torch.channels_last)
+        self._runners = {}  # Network -> its runner (backends.Runner)
+        roles = {"keypoints": weights.keypoints, "car_segmenter": weights.car, "part_segmenter": weights.parts,
+                 "focus_segmenter": weights.focus}
+        for role, net in ((r, n) for r, n in roles.items() if n is not None):
+            fold_batchnorm(net.model.eval())
+            self._runners[net] = make_runner(net, config.backend, config.torch_threads, role == "keypoints", role)
         self.fusion = make_fusion(config.fusion, fusion)
         self.resolver = InstanceResolver(self.category, config.instances)
         self.focus = FocusPlanner(self.category, config.focus)
@@ -121,8 +128,7 @@ class CnnPerception:
     def _run_segmenter(self, net: Network, image: np.ndarray) -> torch.Tensor:
         """(C, h, w) logits (with the checkpoint's logit bias) of ``image`` at the network's input;
         (N, C, h, w) for a batch (N, H, W, 3)."""
-        x = preprocess(image).contiguous(memory_format=torch.channels_last)
-        logits = net.model(x)
+        logits = self._runners[net](preprocess(image))
         if net.logit_bias is not None:
             logits = logits + net.logit_bias.view(1, -1, 1, 1)
         return logits if image.ndim == 4 else logits[0]
@@ -204,8 +210,8 @@ class CnnPerception:
 
     def _keypoints(self, image_rgb: np.ndarray, box: CropBox) -> tuple[np.ndarray, np.ndarray]:
         size = self.nets.keypoints.input_size[0]
-        x = preprocess(crop_image(image_rgb, box, size)).contiguous(memory_format=torch.channels_last)
-        uv_crop, conf = decode_heatmaps(self.nets.keypoints.model(x)[-1][0])
+        heatmaps = self._runners[self.nets.keypoints](preprocess(crop_image(image_rgb, box, size)))
+        uv_crop, conf = decode_heatmaps(heatmaps[0])
         return crop_to_frame_px(uv_crop, box, size), conf
 
 

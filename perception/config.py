@@ -82,10 +82,15 @@ class PerceptionConfig:
     # Folder of keypoints.pt, car_segmenter.pt (stage 1) and part_segmenter.pt (stage 2); "{arch}"
     # is replaced by the arch; relative paths are relative to the repository root.
     weights_dir: str = "weights/{arch}"
-    # torch.set_num_threads for the perception process. 1 by default: on 2 cores shared with the app
+    # torch.set_num_threads for the perception process (and ONNX Runtime's intra-op threads). 1 by default: on 2 cores shared with the app
     # and the simulator, 2 OpenMP threads spin against the other processes (config/perception.yaml
     # has the measurement); 2 pays only on cores the worker owns.
     torch_threads: int = bounded(1, lo=1, hi=256)
+    # Who runs the networks (perception/backends.py): "torch" (the reference and training's path; any
+    # module) or "onnxruntime" (each network exported to ONNX, cached in an ``onnx`` folder next to its
+    # checkpoint and keyed by its hash; torch_threads threads). The shipped config/perception.yaml
+    # picks onnxruntime: measured 3x faster networks at 1 thread (the YAML has the iteration).
+    backend: Literal["torch", "onnxruntime"] = "torch"
     # None: the shipped car category (config/categories/car.yaml).
     category_file: str | None = None
     crop: CropConfig = field(default_factory=CropConfig)
