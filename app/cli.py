@@ -340,7 +340,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", metavar="FILE", help="perception YAML (default: config/perception.yaml)")
     p.add_argument("--iterations", type=int, default=30, help="timed lite iterations (0: skip lite)")
     p.add_argument("--paper-iterations", type=int, default=3, help="timed paper iterations (0: skip paper)")
-    p.add_argument("--threads", type=int, default=None, help="torch threads (default: the config's torch_threads)")
+    p.add_argument("--threads", type=int, default=None,
+                   help="inference threads (default: the config's torch_threads)")
+    p.add_argument("--backends", nargs="+", choices=("torch", "onnxruntime"), default=None,
+                   help="inference backends to time, interleaved frame by frame (default: the config's backend)")
     p.add_argument("--no-fusion", action="store_true", help="time without the multiview fusion")
     p.add_argument("--data", metavar="DIR", default=None,
                    help="time on this `mavinspect dataset synth` set's images, in order (default: synthetic "

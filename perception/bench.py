@@ -5,7 +5,11 @@ segmentation, crop, stage-2 parts, keypoints, optical flow, fusion and instance
 resolution (``timings_ms`` names each). Frames are a seeded synthetic scene (a
 textured background and a car-like blob) moving two pixels per frame, so that the flow
 and the fusion do real work. Both archs run in the same process, one after the other,
-with the same ``torch.set_num_threads``.
+with the same ``torch.set_num_threads``. ``backends`` (``--backends torch onnxruntime``) times several
+inference backends (perception/backends.py) of each arch on the same frames, interleaved: frame i
+goes through every backend before frame i + 1 (the order alternating frame to frame), so a load that
+comes and goes on a shared machine weighs on all alike; ``{arch}.by_backend`` holds each one's
+timings, ``{arch}`` itself the first one's.
 
 Trained weights are used where ``config/perception.yaml``'s ``weights_dir`` has them;
 otherwise the networks are untrained (``"weights": "random"`` in the output), and the
@@ -43,8 +47,11 @@ from .models.common import count_parameters
 
 def bench_perception(out_path: str | Path | None = None, config: PerceptionConfig | None = None,
                      iterations: dict[str, int] | None = None, camera_wh: tuple[int, int] = (640, 480),
-                     warmup: int = 2, fusion: bool = True, seed: int = 0, data: str | Path | None = None) -> dict:
+                     warmup: int = 2, fusion: bool = True, seed: int = 0, data: str | Path | None = None,
+                     backends: tuple[str, ...] | None = None) -> dict:
     """Time ``iterations[arch]`` frames per arch (default lite 30, paper 3); write JSON to ``out_path``.
+
+    ``backends``: the inference backends to interleave (None: the config's ``backend`` alone).
 
     ``data``: a synthetic set whose images (in order, resized to ``camera_wh``) are the frames;
     None: :func:`synthetic_frames`."""
@@ -53,16 +60,22 @@ def bench_perception(out_path: str | Path | None = None, config: PerceptionConfi
     category = load_category(config.category_file)
     count = warmup + max(iterations.values())
     frames = synthetic_frames(camera_wh, count, seed) if data is None else dataset_frames(data, camera_wh, count)
-    result = {"camera_px": list(camera_wh), "torch_threads": config.torch_threads, "fusion": fusion,
+    backends = tuple(backends or (config.backend,))
+    result = {"camera_px": list(camera_wh), "torch_threads": config.torch_threads, "backends": list(backends),
+              "fusion": fusion,
               "frames": "synthetic" if data is None else str(data),
               "fusion_size_px": list(config.fusion.size_px), "machine": _machine(), "load_avg_start": _load()}
     for arch, n in iterations.items():
         bundle = _bundle(config, arch, category, seed)
-        perception = CnnPerception(replace(config, arch=arch), bundle, category, fusion=fusion)
-        timing = _time(perception, frames, warmup if arch == "lite" else min(warmup, 1), n)
-        result[arch] = timing | {"weights": bundle.weights, "networks": _describe(bundle)}
-        perception.close()
-        del perception, bundle
+        perceptions = {b: CnnPerception(replace(config, arch=arch, backend=b), bundle, category, fusion=fusion)
+                       for b in backends}
+        timings = _time(perceptions, frames, warmup if arch == "lite" else min(warmup, 1), n)
+        result[arch] = timings[backends[0]] | {"weights": bundle.weights, "networks": _describe(bundle)}
+        if len(backends) > 1:
+            result[arch]["by_backend"] = timings
+        for perception in perceptions.values():
+            perception.close()
+        del perceptions, bundle
     result["load_avg_end"] = _load()
     weights = {result[a]["weights"] for a in iterations}
     result["weights"] = weights.pop() if len(weights) == 1 else "mixed"
@@ -110,19 +123,22 @@ def _car_everywhere(model: nn.Module) -> None:
         classifier.bias[1:] += 50.0
 
 
-def _time(perception: CnnPerception, frames: list[np.ndarray], warmup: int, n: int) -> dict:
-    totals, cpu, stages = [], [], {}
+def _time(perceptions: dict[str, CnnPerception], frames: list[np.ndarray], warmup: int, n: int) -> dict[str, dict]:
+    """Per backend, the timings of ``n`` frames after ``warmup``; each frame through every backend in turn."""
+    totals, cpu, stages = ({b: [] for b in perceptions}, {b: [] for b in perceptions}, {b: {} for b in perceptions})
+    order = list(perceptions)
     for i, frame in enumerate(frames[:warmup + n]):
-        c0 = time.process_time()
-        d = perception.process(frame, i / 30.0, i)
-        if i < warmup:
-            continue
-        cpu.append(1e3 * (time.process_time() - c0))
-        totals.append(d.timings_ms["total"])
-        for name, ms in d.timings_ms.items():
-            stages.setdefault(name, []).append(ms)
-    return {"iterations": n, "warmup": warmup, **_stats(totals), "cpu_median_ms": float(np.median(cpu)),
-            "stages": {k: _stats(v) for k, v in stages.items() if k != "total"}}
+        for b in order if i % 2 == 0 else order[::-1]:
+            c0 = time.process_time()
+            d = perceptions[b].process(frame, i / 30.0, i)
+            if i < warmup:
+                continue
+            cpu[b].append(1e3 * (time.process_time() - c0))
+            totals[b].append(d.timings_ms["total"])
+            for name, ms in d.timings_ms.items():
+                stages[b].setdefault(name, []).append(ms)
+    return {b: {"iterations": n, "warmup": warmup, **_stats(totals[b]), "cpu_median_ms": float(np.median(cpu[b])),
+                "stages": {k: _stats(v) for k, v in stages[b].items() if k != "total"}} for b in perceptions}
 
 
 def _stats(ms: list[float]) -> dict:
@@ -157,12 +173,14 @@ def bench_main(args) -> int:
     if not iterations:
         raise ValueError("--iterations and --paper-iterations are both 0: nothing to time")
     t0 = time.perf_counter()
+    backends = tuple(getattr(args, "backends", None) or (config.backend,))
     result = bench_perception(args.out, config, iterations, fusion=not args.no_fusion, seed=args.seed,
-                              data=getattr(args, "data", None))
+                              data=getattr(args, "data", None), backends=backends)
     for arch in iterations:
-        r = result[arch]
-        stages = ", ".join(f"{k} {v['median_ms']:.1f}" for k, v in r["stages"].items())
-        print(f"{arch}: median {r['median_ms']:.1f} ms, p90 {r['p90_ms']:.1f} ms over {r['iterations']} "
-              f"({r['weights']} weights; {stages})")
-    print(f"wrote {args.out} ({time.perf_counter() - t0:.0f} s; torch threads {config.torch_threads})")
+        for backend, r in result[arch].get("by_backend", {backends[0]: result[arch]}).items():
+            stages = ", ".join(f"{k} {v['median_ms']:.1f}" for k, v in r["stages"].items())
+            label = arch if len(backends) == 1 else f"{arch} ({backend})"
+            print(f"{label}: median {r['median_ms']:.1f} ms, p90 {r['p90_ms']:.1f} ms over "
+                  f"{r['iterations']} ({result[arch]['weights']} weights; {stages})")
+    print(f"wrote {args.out} ({time.perf_counter() - t0:.0f} s; threads {config.torch_threads})")
     return 0

@@ -121,3 +121,20 @@ def test_a_retrained_checkpoint_never_runs_a_stale_export(tmp_path):
         got = make_runner(net, "onnxruntime", 1, keypoints=False)(x)
     assert float((got - want).abs().max()) < 1e-4  # the new weights ran, not the cached old ones
     assert cache_path(path).is_file() and not first.exists()  # the stale export is gone
+
+
+def test_the_bench_interleaves_backends_on_the_same_frames(tmp_path, capsys):
+    from app.cli import main
+
+    cfg = tmp_path / "perception.yaml"
+    cfg.write_text(f"weights_dir: {tmp_path / 'none'}\n")  # random weights
+    out = tmp_path / "b.json"
+    assert main(["bench", "perception", "--out", str(out), "--config", str(cfg), "--iterations", "2",
+                 "--paper-iterations", "0", "--backends", "torch", "onnxruntime"]) == 0
+    printed = capsys.readouterr().out
+    assert "lite (torch): median" in printed and "lite (onnxruntime): median" in printed
+    saved = __import__("json").loads(out.read_text())
+    assert saved["backends"] == ["torch", "onnxruntime"]
+    by = saved["lite"]["by_backend"]
+    assert set(by) == {"torch", "onnxruntime"} and saved["lite"]["median_ms"] == by["torch"]["median_ms"]
+    assert all(t["iterations"] == 2 and {"keypoints", "part_segmenter"} <= set(t["stages"]) for t in by.values())
