@@ -5,7 +5,12 @@ weights_dir: weights/{arch}   # keypoints.pt, car_segmenter.pt, part_segmenter.p
 torch_threads: 1        # measured here (2 shared cores, load 6-9): lite 112 ms/iteration at 1 thread,
                         # 1268 ms at 2 (OpenMP threads spin against the other processes; 213 ms with
                         # OMP_WAIT_POLICY=PASSIVE). Use 2 only on cores the perception worker owns.
-backend: torch          # torch | onnxruntime (perception/backends.py)
+backend: onnxruntime    # torch | onnxruntime (perception/backends.py; torch: the reference, training's path).
+                        # Measured (`mavinspect bench perception --data D --iterations 200 --backends torch
+                        # onnxruntime`, interleaved, 640x480, 1 thread, load 10-12, D: 20 rendered sedan/coupe
+                        # views): median 78.3 / 98.7 ms torch, 58.5 / 75.0 ms onnxruntime in two runs (1.34x /
+                        # 1.32x; CPU 48.0 / 47.5 vs 37.0 / 36.9 ms); the same masks, keypoints within 2e-4 px.
+                        # First load exports the networks (~6 s) to weights/{arch}/*/onnx/ (cached by hash).
 category_file: null     # null: config/categories/car.yaml
 crop:
   pad_frac: 0.1

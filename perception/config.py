@@ -89,7 +89,9 @@ class PerceptionConfig:
     # Who runs the networks (perception/backends.py): "torch" (the reference and training's path; any
     # module) or "onnxruntime" (each network exported to ONNX, cached in an ``onnx`` folder next to its
     # checkpoint and keyed by its hash; torch_threads threads). The shipped config/perception.yaml
-    # picks onnxruntime: measured 3x faster networks at 1 thread (the YAML has the iteration).
+    # picks onnxruntime: its networks ran 1.6-2.8x faster at 1 thread, the iteration 1.3x (the YAML has
+    # the measurement). The default here stays torch: a PerceptionConfig built in code (stand-in
+    # networks in tests) needs no export.
     backend: Literal["torch", "onnxruntime"] = "torch"
     # None: the shipped car category (config/categories/car.yaml).
     category_file: str | None = None
