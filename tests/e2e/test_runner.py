@@ -276,7 +276,9 @@ class MuteFace:
 
 
 class BlankVideo:
-    """Grey frames at ``rate_hz`` stamped on time.monotonic (what an OpenCV stream source does)."""
+    """Grey frames at ``rate_hz`` stamped on time.monotonic (what an OpenCV stream source does), each
+    with its own sensor noise in one pixel: a stream repeating a frame exactly is a frozen one, which the
+    runner does not perceive (app/frame_guard.py)."""
 
     frames_dropped = 0
 
@@ -289,7 +291,9 @@ class BlankVideo:
     async def __anext__(self) -> Frame:
         await asyncio.sleep(self.period_s)
         self.index += 1
-        return Frame(np.full((self.size[1], self.size[0], 3), 90, np.uint8), time.monotonic(), self.index)
+        image = np.full((self.size[1], self.size[0], 3), 90, np.uint8)
+        image[0, 0, 0] = self.index % 256
+        return Frame(image, time.monotonic(), self.index)
 
 
 class NoTruth:
