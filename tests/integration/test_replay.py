@@ -59,13 +59,14 @@ def test_replay_without_pairing_fields_infers_them_and_still_agrees(recorded_fro
 
 
 def test_a_perturbed_recording_is_reported_as_divergent(recorded_front, tmp_path):
-    """Shift the recorded odometry by 1.5 m east after induction: the replayed PBVS must diverge."""
+    """Drift the recorded odometry 1.5 m east after induction (0.5 m/s: a step would be an odometry jump,
+    which the mission aborts on): the replayed PBVS must diverge."""
     run = _copy(recorded_front, tmp_path / "run")
     lines = [json.loads(l) for l in (run / "ticks.jsonl").read_text().splitlines()]
     t_induced = next(t["t_s"] for t in lines if t["state"] == "SIDE_PBVS")
     for t in lines:
         if t["t_s"] > t_induced:
-            t["pose_ned"][1] += 1.5
+            t["pose_ned"][1] += min(1.5, 0.5 * (t["t_s"] - t_induced))
     (run / "ticks.jsonl").write_text("".join(json.dumps(t) + "\n" for t in lines))
     result = replay_run(run, perception="oracle")
     assert result["first_divergence"] is not None
