@@ -302,9 +302,14 @@ class OpenCvVideoSource(_ThreadedSource):
                 del os.environ["OPENCV_FFMPEG_CAPTURE_OPTIONS"]
 
     def _run(self, opened) -> None:
+        t0 = time.monotonic()
         cap = self._capture()
         try:
             if not cap.isOpened():
+                # FFmpeg gives up at the same open timeout as ours: a server that never answered is
+                # reported as that, whichever of the two timeouts a loaded machine fires first
+                if time.monotonic() - t0 >= 0.9 * self.open_timeout_s and not self._is_file and self._device is None:
+                    raise VideoSourceError(self.url, f"not opened within {self.open_timeout_s:g} s")
                 raise VideoSourceError(self.url, "cv2.VideoCapture cannot open it")
             if self.buffer_size > 0:
                 cap.set(cv2.CAP_PROP_BUFFERSIZE, self.buffer_size)  # honoured by some backends only
