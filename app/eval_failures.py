@@ -18,23 +18,17 @@ last view the lockstep runner saved when the part was given up (``last_views/``)
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
+
+from .runlog import read_jsonl
 
 STAGES = ("no car found", "alignment", "side navigation", "part never seen", "timeout", "wrong mask",
           "not reached")
 
 
 def _jsonl(path: Path) -> list[dict]:
-    if not path.exists():
-        return []
-    out = []
-    for line in path.read_text().splitlines():
-        try:
-            out.append(json.loads(line))
-        except json.JSONDecodeError:  # a run cut short mid-line: what is there still counts
-            break
-    return out
+    """The complete lines of a run's log (none when the run never wrote it)."""
+    return read_jsonl(path) if path.exists() else []
 
 
 def _image(run_dir: Path, rel: str | None) -> str | None:

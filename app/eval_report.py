@@ -13,7 +13,7 @@ from html import escape
 from pathlib import Path
 
 from .eval_failures import STAGES, failures
-from .eval_tables import PAPER_TABLE6, runs_of
+from .eval_tables import PAPER_TABLE6, _fmt, runs_of
 from .plots import PALETTE, nice_ticks
 from .runlog import write_text_atomic
 
@@ -22,10 +22,6 @@ _STYLE = ("body{font-family:sans-serif;margin:1.5em;max-width:1200px}table{borde
           "td,th{border:1px solid #ccc;padding:3px 7px;font-size:13px;text-align:right}th{background:#f3f3f3}"
           "td.l,th.l{text-align:left}img{height:120px;margin-right:4px;border:1px solid #ccc}"
           ".paper{color:#555;font-style:italic}")
-
-
-def _fmt(v, spec: str) -> str:
-    return "-" if v is None else format(v, spec)
 
 
 def convergence_plot(groups: dict[str, dict], width_px: int = 760) -> str:

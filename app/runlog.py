@@ -88,38 +88,32 @@ def to_jsonable(value: Any) -> Any:
     return value
 
 
-def write_json_atomic(path: Path, data: Mapping[str, Any]) -> None:
+def write_bytes_atomic(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` through a tmp file, fsync, ``os.replace`` (never half a file)."""
     tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as fh:
-        json.dump(to_jsonable(data), fh, indent=2, allow_nan=False)
-        fh.write("\n")
+    with open(tmp, "wb") as fh:
+        fh.write(data)
         fh.flush()
         os.fsync(fh.fileno())
     os.replace(tmp, path)
+
+
+def write_json_atomic(path: Path, data: Mapping[str, Any]) -> None:
+    """``data`` as indented JSON, written by :func:`write_bytes_atomic`."""
+    write_bytes_atomic(path, (json.dumps(to_jsonable(data), indent=2, allow_nan=False) + "\n").encode())
 
 
 def write_png_atomic(path: Path, image: np.ndarray) -> None:
-    """Encode ``image`` (BGR or grey) as PNG and write it as :func:`write_json_atomic` does."""
+    """``image`` (BGR or grey) encoded as PNG, written by :func:`write_bytes_atomic`."""
     ok, buf = cv2.imencode(".png", image)
     if not ok:
         raise OSError(f"cannot encode {path} as PNG (image shape {np.shape(image)})")
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as fh:
-        fh.write(buf.tobytes())
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    write_bytes_atomic(path, buf.tobytes())
 
 
 def write_text_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` as :func:`write_json_atomic` does (tmp file, fsync, replace)."""
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as fh:
-        fh.write(text)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    """``text`` (UTF-8), written by :func:`write_bytes_atomic`."""
+    write_bytes_atomic(path, text.encode("utf-8"))
 
 
 def read_run(path: str | Path) -> dict:

@@ -18,8 +18,8 @@ import numpy as np
 
 from config import CameraConfig
 from control.geometry import PinholeCamera, Pose, T_world_cam, wrap_angle
-from control.ibvs import DEFAULT_FEATURES, FEATURE_SETS, AdaptiveGain, J_cam_body4, Limits4, part_features, servo_command
-from control.moments import MomentFeatures, pct_to_area
+from control.ibvs import DEFAULT_FEATURES, FEATURE_SETS, AdaptiveGain, J_cam_body4, Limits4, servo_command
+from control.moments import MomentFeatures, NormalisedMomentFeatures, pct_to_area
 from control.pbvs import PbvsGains, ellipse_waypoints, pbvs_velocity
 from control.pose_induction import TemplateModel, induce_vantage_poses
 from control.triangulation import triangulate, triangulate_views
@@ -65,15 +65,13 @@ def image_servo_fn(camera: PinholeCamera, J: np.ndarray, tuning: ServoTuning):
 
     def image_servo(mask: np.ndarray, target: MaskTarget, depth_m: float) -> VelocityBodyFrd:
         desired_area = pct_to_area(target.area_pct, camera)
+        features = MomentFeatures.from_mask(mask, camera)
+        desired = np.array([target.x_g, target.y_g, desired_area])
         if tuning.features == "normalised":
             # Z*: the depth where the mask would measure a* (area ~ 1 / Z^2 from the depth now)
-            m = MomentFeatures.from_mask(mask, camera)
-            features, desired = part_features(mask, camera, desired_area, depth_m * np.sqrt(m.area / desired_area),
-                                              kind="normalised")
-            desired = desired + np.array([target.x_g, target.y_g, 0.0]) * desired[2]
-        else:
-            features = MomentFeatures.from_mask(mask, camera)
-            desired = np.array([target.x_g, target.y_g, desired_area])
+            z_star = depth_m * np.sqrt(features.area / desired_area)
+            features = NormalisedMomentFeatures.from_moments(features, desired_area, z_star)
+            desired = np.array([target.x_g * z_star, target.y_g * z_star, z_star])
         return servo_command(features, desired, depth_m, J, tuning.ibvs_gain, variant=tuning.moments_variant,
                              limits=tuning.limits)
     return image_servo

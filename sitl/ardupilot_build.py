@@ -19,14 +19,14 @@ from __future__ import annotations
 
 import os
 import shutil
-import signal
 import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
 
-from .autopilot_builds import GCS_PORT, OFFBOARD_PORT, PX4_LOCAL_PORTS, process_alive, read_pid, udp_port_taken
+from .autopilot_builds import (GCS_PORT, OFFBOARD_PORT, PX4_LOCAL_PORTS, process_alive, read_pid, terminate,
+                              udp_port_taken)
 
 READY_PORT = 14555  # SERIAL2: `run --wait`'s readiness check
 READY_WAIT_S = 120
@@ -132,16 +132,7 @@ class ArduPilotSitl:
             self._read_pid()  # interrupted before start() read it
         try:
             if self.pid is not None and self._is_ours():
-                for sig in (signal.SIGTERM, signal.SIGKILL):
-                    try:
-                        os.kill(self.pid, sig)
-                    except ProcessLookupError:
-                        break
-                    end = time.monotonic() + STOP_WAIT_S
-                    while time.monotonic() < end and self.alive():
-                        time.sleep(0.1)
-                    if not self.alive():
-                        break
+                terminate(self.pid, self.alive, STOP_WAIT_S)
         finally:
             for s in self._guards:
                 s.close()

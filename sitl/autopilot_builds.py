@@ -18,7 +18,9 @@ lost its symlinks) and sitl/ardupilot_build.py (``ArduPilotSitl``). This module 
 from __future__ import annotations
 
 import os
+import signal
 import socket
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -115,3 +117,21 @@ def read_pid(path: Path) -> int | None:
     except OSError:
         return None
     return int(text[0]) if text and text[0].isdigit() else None
+
+
+def terminate(pid: int, alive, wait_s: float, group: bool = False) -> None:
+    """SIGTERM ``pid`` (its process group when ``group`` and it leads one), then SIGKILL if it lingers
+    ``wait_s``; ``alive()`` says whether it still runs."""
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        try:
+            if group and os.getpgid(pid) == pid:
+                os.killpg(pid, sig)
+            else:
+                os.kill(pid, sig)
+        except ProcessLookupError:
+            return
+        end = time.monotonic() + wait_s
+        while time.monotonic() < end and alive():
+            time.sleep(0.1)
+        if not alive():
+            return

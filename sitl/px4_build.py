@@ -16,12 +16,11 @@ from __future__ import annotations
 
 import os
 import shutil
-import signal
 import subprocess
-import time
 from pathlib import Path
 
-from .autopilot_builds import GCS_PORT, OFFBOARD_PORT, PX4_LOCAL_PORTS, process_alive, read_pid, udp_port_taken
+from .autopilot_builds import (GCS_PORT, OFFBOARD_PORT, PX4_LOCAL_PORTS, process_alive, read_pid, terminate,
+                              udp_port_taken)
 
 READY_WAIT_S = 60
 STOP_WAIT_S = 5.0
@@ -102,19 +101,7 @@ class Px4Sitl:
             self.pid = read_pid(self.workdir / "px4.pid")  # interrupted before start() read it
         if self.pid is None or not self._is_ours():
             return
-        for sig, wait_s in ((signal.SIGTERM, STOP_WAIT_S), (signal.SIGKILL, STOP_WAIT_S)):
-            try:
-                if os.getpgid(self.pid) == self.pid:
-                    os.killpg(self.pid, sig)
-                else:
-                    os.kill(self.pid, sig)
-            except ProcessLookupError:
-                return
-            end = time.monotonic() + wait_s
-            while time.monotonic() < end and self.alive():
-                time.sleep(0.1)
-            if not self.alive():
-                return
+        terminate(self.pid, self.alive, STOP_WAIT_S, group=True)
 
     def log_tail(self, lines: int = 30) -> str:
         try:
