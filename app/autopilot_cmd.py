@@ -48,6 +48,7 @@ def add_parser(sub) -> None:
     p.add_argument("--car-at", default="7,0,0", metavar="N,E,YAW_DEG",
                    help="where the car stands in the autopilot's local NED frame (default 7,0,0: ahead of it)")
     p.add_argument("--video-port", type=int, default=8554, help="follow's MJPEG port (default 8554)")
+    p.add_argument("--seed", type=int, default=0, help="follow's scene (ground colours), as `mavinspect sim --seed`")
     p.add_argument("--config", metavar="FILE", help="simulator YAML for `sim follow` (default: config/sim.yaml)")
     p.add_argument("--wait", type=int, default=None, metavar="S",
                    help="seconds to wait for the autopilot to be ready (default 60 for PX4, 120 for ArduPilot)")
@@ -92,7 +93,7 @@ def _follow_child(args, log_path: Path):
 
     cmd = [sys.executable, "-m", "app.cli", "sim", "follow", "--mavlink", f"udpin:0.0.0.0:{GCS_PORT}",
            "--car", str(Path(args.car).resolve()) if args.car.endswith((".yaml", ".yml")) else args.car,
-           f"--car-at={args.car_at}", "--video-port", str(args.video_port)]  # the child runs in the repository root
+           f"--car-at={args.car_at}", "--video-port", str(args.video_port), "--seed", str(args.seed)]  # the child runs in the repository root
     if args.config:
         cmd += ["--config", str(Path(args.config).resolve())]
     return ChildProcess(cmd, log_path)  # its start waits for follow's ready line; stop: SIGINT, SIGTERM, SIGKILL

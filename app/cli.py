@@ -196,6 +196,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="where the car stands in that autopilot's local NED frame")
     p.add_argument("--video-port", type=int, default=None)
     p.add_argument("--duration", type=float, default=None)
+    p.add_argument("--seed", type=int, default=0,
+                   help="the scene's ground colours and clutter, as `sim serve --seed`: the same seed renders "
+                        "the same scene (default 0)")
     _add_common(p)
     p.set_defaults(func=cmd_sim_follow)
 

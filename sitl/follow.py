@@ -122,12 +122,14 @@ class CameraFollower:
     def __init__(self, mavlink_url: str, car: str, car_at: tuple[float, float, float],
                  video: VideoConfig, camera: CameraConfig, world: WorldConfig | None = None,
                  drone_radius_m: float = DroneConfig().radius_m,
-                 on_event: Callable[[SimEvent], None] | None = None):
+                 on_event: Callable[[SimEvent], None] | None = None, seed: int = 0):
         north, east, yaw_deg = (float(v) for v in car_at)
         self.camera_cfg = camera
         self.camera = PinholeCamera.from_config(camera)
         self.car = build_car(load_car(car))
-        self.scene = build_scene(self.car, (north, east, math.radians(yaw_deg)), world, self.camera)
+        # the scene `sim serve --seed` renders: its ground (and clutter) drawn first from default_rng(seed)
+        self.scene = build_scene(self.car, (north, east, math.radians(yaw_deg)), world, self.camera,
+                                 np.random.default_rng(seed))
         self.T_car_world = self.scene.T_world_car.inverse()
         self.drone_radius_m = float(drone_radius_m)
         self.on_event = on_event or (lambda event: None)
@@ -257,14 +259,15 @@ def run_follow(mavlink_url: str, car: str, car_at: tuple[float, float, float], v
                camera: CameraConfig, stop_event: threading.Event, *, world: WorldConfig | None = None,
                drone_radius_m: float = DroneConfig().radius_m, duration_s: float | None = None,
                on_event: Callable[[SimEvent], None] | None = None,
-               on_ready: Callable[[CameraFollower], None] | None = None) -> FollowResult:
+               on_ready: Callable[[CameraFollower], None] | None = None, seed: int = 0) -> FollowResult:
     """Camera-follow until ``stop_event`` is set: listen on ``mavlink_url`` (pymavlink URL,
     e.g. ``udpin:0.0.0.0:14550``), serve the car scene at ``video`` (MJPEG over HTTP).
 
     ``car_at`` is (north_m, east_m, yaw_deg) of the car in the autopilot's local
-    NED frame. ``on_ready(follower)`` runs once the server is up (its URL is known).
+    NED frame. ``on_ready(follower)`` runs once the server is up (its URL is known). ``seed``: the
+    scene's ground colours (and clutter), the same scene as the built-in simulator's with that seed.
     """
-    follower = CameraFollower(mavlink_url, car, car_at, video, camera, world, drone_radius_m, on_event)
+    follower = CameraFollower(mavlink_url, car, car_at, video, camera, world, drone_radius_m, on_event, seed)
     try:
         if on_ready is not None:
             on_ready(follower)
@@ -288,7 +291,8 @@ def follow_main(mavlink_url: str, car: str, car_at, sim_cfg: SimConfig, args=Non
     with stop_on_signals(stop):
         result = run_follow(mavlink_url, car, car_at, video, sim_cfg.camera, stop, world=sim_cfg.world,
                             drone_radius_m=sim_cfg.drone.radius_m,
-                            duration_s=getattr(args, "duration", None), on_ready=_ready)
+                            duration_s=getattr(args, "duration", None), on_ready=_ready,
+                            seed=int(getattr(args, "seed", 0) or 0))
     print(f"mavinspect follow: {result.frames_published} frames, {result.pose_messages} pose messages, "
           f"{len(result.collisions)} collisions, min clearance {result.min_clearance_m:.2f} m", flush=True)
     return 0

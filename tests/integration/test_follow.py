@@ -134,7 +134,9 @@ def test_follow_serves_frames_rendered_from_reported_pose(follow_run):
     away = expected_render(box.follower, START_NED, math.pi).astype(float)
     got = frames[-1].image.astype(float)
     assert np.abs(got - want).mean() < 6.0  # JPEG's error only
-    assert np.abs(got - away).mean() > 4 * np.abs(got - want).mean()
+    differ = np.abs(want - away).max(axis=-1) > 30  # where the two poses show other things (the car)
+    assert differ.mean() > 0.02
+    assert np.abs(got - away)[differ].mean() > 4 * np.abs(got - want)[differ].mean()
     assert "HEARTBEAT" in fake.heard and "COMMAND_LONG" in fake.heard  # a GCS heartbeat, stream requests
 
 
@@ -171,3 +173,27 @@ def test_pose_tracker_folds_messages():
     p = t.pose(5.0)
     assert p.time_s == 1.2 and np.allclose(p.T_world_body.t, [1, 2, -3])
     assert math.isclose(p.T_world_body.yaw, 0.5) and t.messages == 2
+
+
+def test_follow_renders_the_scene_the_simulator_renders_for_the_same_seed():
+    """`sim follow --seed S` and `sim serve --seed S` put the car on the same ground (issue 16: follow
+    rendered a grey checker where the built-in simulator's ground is coloured by its seed)."""
+    from config import load_sim_config
+    from sitl.follow import CameraFollower
+    from sitl.world import SimWorld
+
+    sim_cfg = load_sim_config()
+
+    def ground(xml: str) -> str:
+        return next(line for line in xml.splitlines() if "ground_tex" in line)
+
+    for seed in (0, 7):
+        world = SimWorld(sim_cfg, "sedan", start=(-8.0, 0.0, 0.0), seed=seed, render=False)
+        follower = CameraFollower(f"udpin:127.0.0.1:{free_udp_port()}", "sedan", (8.0, 0.0, 0.0),
+                                  VideoConfig(port=0), sim_cfg.camera, sim_cfg.world, seed=seed)
+        try:
+            assert ground(follower.scene.xml) == ground(world.scene.xml)
+        finally:
+            follower.close()
+    a, b = (SimWorld(sim_cfg, "sedan", start=(-8.0, 0.0, 0.0), seed=s, render=False) for s in (0, 7))
+    assert ground(a.scene.xml) != ground(b.scene.xml)  # the seed matters
