@@ -64,7 +64,7 @@ def bench_main(car: str, seconds: float, seed: int, sim_cfg: SimConfig, video_so
     print(f"  flight: offboard {'on' if r['offboard'] else 'OFF'}, altitude {r['altitude_m']} m, "
           f"collisions {r['collisions']}")
     if video_source_factory is not None and video_seconds > 0:
-        from .video_server import measure_stream_latency
+        from .video_latency import measure_stream_latency
 
         c = sim_cfg.camera
         v = measure_stream_latency(video_seconds, c.width_px, c.height_px, c.rate_hz,

@@ -19,8 +19,8 @@ import pytest
 from app.recording import NoVideoRecorder, RecordedVideoSource, VideoRecorder, sidecar_path
 from app.video import ArrayVideoSource, Frame, OpenCvVideoSource, VideoSource, VideoSourceError
 from app.video_mjpeg import MjpegVideoSource
-from sitl.video_server import (MjpegServer, PortInUseError, draw_counter, measure_stream_latency,
-                               read_counter)
+from sitl.video_latency import draw_counter, measure_stream_latency, read_counter
+from sitl.video_server import MjpegServer, PortInUseError
 
 W, H = 160, 120
 RED_RGB = (220, 30, 30)
