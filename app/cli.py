@@ -85,7 +85,8 @@ def cmd_report(args) -> int:
 
 
 def cmd_replay(args) -> int:
-    from app.replay import format_summary, replay_run
+    from app.replay import replay_run
+    from app.replay_compare import format_summary
 
     result = replay_run(Path(args.run_dir), perception=args.perception, out_dir=args.out,
                         noise_overrides=oracle_overrides(args), fusion=args.fusion,
