@@ -6,9 +6,9 @@ viewpoint grid plus oblique and close-up views (sec. 7.1.2, ``sitl.viewpoints``)
 and writes RGB images, instance-label PNGs and one JSON line per image. The
 format is documented in ``docs/dataset-format.md``; :func:`read_samples` and
 :func:`read_info` (``sitl.dataset_io``) read it back. Image sequences
-(``--sequences``) are ``sitl.dataset_sequences``; they share this module's car
-pool, scene building (:func:`open_block`) and per-sample rendering
-(:func:`render_sample`).
+(``--sequences``) are ``sitl.dataset_sequences``; they share the car pool
+(``sitl.dataset_cars``), the scene building (:func:`open_block`) and the
+per-sample rendering (:func:`render_sample`, both ``sitl.dataset_render``).
 
 Deterministic for a seed: every car block and every view draws from its own
 stream ``np.random.default_rng([seed, stream, index])``, so the same command
@@ -28,20 +28,20 @@ import logging  # noqa: E402
 import math  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
-from dataclasses import dataclass  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
 from config import SimConfig, load_sim_config  # noqa: E402
-from control.geometry import PinholeCamera, Pose  # noqa: E402
+from control.geometry import PinholeCamera  # noqa: E402
 
-from .car import (TEMPLATE_CAR, CarModel, CarSpec, build_car, evaluation_car_names, load_car,  # noqa: E402
-                  random_car, shipped_car_names)
+from .car import build_car  # noqa: E402
+from .dataset_cars import CarChoice, CarPool  # noqa: E402
 from .dataset_closeups import CloseupOptions  # noqa: E402
 from .dataset_io import JPEG_QUALITY, DatasetWriter, Progress, read_info, read_samples  # noqa: E402
-from .render import SceneRenderer, project_keypoints  # noqa: E402
-from .scene import Lighting, Scene, build_scene, random_lighting  # noqa: E402
+from .dataset_render import (CLUTTER_FRACTION, CLUTTER_MARGIN_M, BlockScene, open_block,  # noqa: E402
+                             random_setup, render_sample)
+from .render import SceneRenderer  # noqa: E402
 from .viewpoints import (CarExtent, RandomViewRanges, ViewGrid, ViewRequest, ViewSampler,  # noqa: E402
                          plan_views, view_proportions)
 
@@ -51,70 +51,10 @@ DEFAULT_COUNT = 1000  # --count
 # A new car (MuJoCo model and renderer) every this many images: a new renderer costs ~0.15-0.3 s here
 # (its GL context), as much as ~10 renders at 320x240; see docs/dataset-format.md for the measurements.
 VIEWS_PER_CAR = 16
-TEMPLATE_EVERY = 10  # by default, every 10th car block is the template car (``--exclude template``)
-CLUTTER_FRACTION = 0.3  # of car blocks (scenes) with clutter on the ground
-CLUTTER_MARGIN_M = 1.5  # clutter stands this much beyond the farthest view from the car
 SIZE_RANGE_PX = (16, 4096)
 STREAM_PLAN, STREAM_CAR, STREAM_VIEW = 0, 1, 2
 # PyOpenGL logs "No OpenGL_accelerate module loaded" at INFO when the renderer starts; it is not news.
 logging.getLogger("OpenGL.acceleratesupport").setLevel(logging.WARNING)
-
-
-# --- which cars ----------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class CarChoice:
-    """One car block's car: its name (``random_NNNNN`` for generated ones) and its spec."""
-
-    name: str
-    spec: CarSpec
-    file: str  # where the spec is written, relative to the dataset folder
-
-
-class CarPool:
-    """The cars of a set: the given ones (cycled block by block), or random cars.
-
-    By default each block gets a new car from ``random_car`` (the generator's
-    whole distribution) and every ``TEMPLATE_EVERY``-th block the template car;
-    the named evaluation cars are only used when ``cars`` names them.
-    """
-
-    def __init__(self, cars: list[str] | None = None, exclude: tuple[str, ...] | list[str] = ()):
-        excluded = {_car_key(c) for c in exclude}
-        for c in exclude:  # an unknown name in --exclude is as wrong as in --cars
-            load_car(c)
-        self.given: list[tuple[str, CarSpec]] | None = None
-        if cars:
-            keep = [c for c in dict.fromkeys(cars) if _car_key(c) not in excluded]
-            if not keep:
-                raise ValueError(f"--exclude {' '.join(exclude)} leaves none of --cars {' '.join(cars)}")
-            self.given = [(_car_key(c), load_car(c)) for c in keep]
-            names = [n for n, _ in self.given]
-            if len(set(names)) < len(names):
-                raise ValueError(f"--cars: two cars share a name ({', '.join(names)}); rename a YAML file")
-        self.use_template = TEMPLATE_CAR not in excluded and TEMPLATE_CAR in shipped_car_names()
-        self.template = load_car(TEMPLATE_CAR) if self.use_template else None
-
-    def describe(self) -> dict:
-        if self.given is not None:
-            return {"mode": "given", "names": [n for n, _ in self.given]}
-        return {"mode": "random", "template_every": TEMPLATE_EVERY if self.use_template else None,
-                "never_used": evaluation_car_names()}
-
-    def choose(self, block: int, rng: np.random.Generator) -> CarChoice:
-        if self.given is not None:
-            name, spec = self.given[block % len(self.given)]
-            return CarChoice(name, spec, f"cars/{name}.yaml")
-        if self.use_template and block % TEMPLATE_EVERY == TEMPLATE_EVERY - 1:
-            return CarChoice(TEMPLATE_CAR, self.template, f"cars/{TEMPLATE_CAR}.yaml")
-        name = f"random_{block:05d}"
-        return CarChoice(name, random_car(rng), f"cars/{name}.yaml")
-
-
-def _car_key(name_or_path: str) -> str:
-    """The name a car goes by in the set: a shipped name, or a YAML file's stem."""
-    return Path(str(name_or_path)).stem
 
 
 # --- camera --------------------------------------------------------------------------------
@@ -276,68 +216,7 @@ def equivalent_command(count, seed, cars, exclude, size, grid, closeups=CloseupO
     return " ".join(parts)
 
 
-# --- rendering --------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class SceneSetup:
-    """The randomised scene of one car block (recorded in every sample's line)."""
-
-    car_yaw_rad: float
-    lighting: Lighting
-    clutter: bool
-
-    def describe(self) -> dict:
-        return {"car_yaw_deg": round(math.degrees(self.car_yaw_rad), 4), "clutter": self.clutter,
-                "lighting": {k: round(v, 5) for k, v in dataclasses.asdict(self.lighting).items()}}
-
-
-def random_setup(rng: np.random.Generator) -> SceneSetup:
-    return SceneSetup(float(rng.uniform(-math.pi, math.pi)), random_lighting(rng),
-                      bool(rng.random() < CLUTTER_FRACTION))
-
-
-@dataclass(frozen=True, eq=False)
-class BlockScene:
-    """One car block's world: the car, its box, the randomised setup, the MuJoCo scene and its data."""
-
-    choice: CarChoice
-    block: int
-    car: CarModel
-    extent: CarExtent
-    setup: SceneSetup
-    scene: Scene
-    data: object  # the scene's mujoco.MjData
-
-    def car_info(self) -> dict:
-        c = self.choice
-        return {"name": c.name, "file": c.file, "style": c.spec.style, "block": self.block}
-
-
-def open_block(choice: CarChoice, block: int, car: CarModel, extent: CarExtent, setup: SceneSetup,
-               rng: np.random.Generator, camera: PinholeCamera, sim_cfg: SimConfig, keepout_m: float,
-               writer: DatasetWriter) -> BlockScene:
-    """Build the block's scene (clutter beyond ``keepout_m`` from the hull) and write its car's spec."""
-    scene = build_scene(car, (0.0, 0.0, setup.car_yaw_rad), sim_cfg.world, camera, rng, clutter=setup.clutter,
-                        lighting=setup.lighting, clutter_keepout_m=keepout_m)
-    writer.add_car(choice)
-    return BlockScene(choice, block, car, extent, setup, scene, scene.make_data())
-
-
-def render_sample(bs: BlockScene, renderer: SceneRenderer, T_car_cam: Pose, index: int, view_info: dict,
-                  writer: DatasetWriter, timings: dict, lead: dict | None = None) -> None:
-    """Render, label and write one view of the block; ``lead`` keys go first in its line."""
-    t1 = time.perf_counter()
-    T_world_cam = bs.scene.T_world_car @ T_car_cam
-    frame = renderer.render(bs.data, T_world_cam)  # depth comes with the labels' pass
-    uv, visible = project_keypoints(bs.scene, T_world_cam, renderer.camera, depth=frame.depth)
-    t2 = time.perf_counter()
-    record = {**(lead or {}), "car": bs.car_info(), "scene": bs.setup.describe(), "view": view_info,
-              "T_world_cam": _matrix(T_world_cam), "T_world_car": _matrix(bs.scene.T_world_car),
-              **label_summary(frame.labels, uv, visible, bs.car.category)}
-    writer.add_sample(index, frame.rgb, frame.labels, record)
-    timings["render_s"] += t2 - t1
-    timings["write_s"] += time.perf_counter() - t2
+# --- one car block's views -----------------------------------------------------------------
 
 
 def render_block(choice: CarChoice, block: int, start: int, requests: list[ViewRequest],
@@ -360,23 +239,6 @@ def render_block(choice: CarChoice, block: int, start: int, requests: list[ViewR
             view = sampler.sample(request, np.random.default_rng([seed, STREAM_VIEW, index]))
             render_sample(bs, renderer, view.T_car_cam, index, view.describe(sampler.grid, extent), writer, timings)
             yield index
-
-
-def label_summary(labels: np.ndarray, uv: np.ndarray, visible: np.ndarray, category) -> dict:
-    """Keypoints (uv, visibility), the car's pixel box and the pixel count of each visible instance."""
-    counts = np.bincount(labels.ravel(), minlength=len(category.instances))
-    ys, xs = np.nonzero(labels)
-    bbox = [int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1] if len(xs) else None
-    return {
-        "keypoints": {"uv_px": [[round(float(c), 3) for c in p] if np.isfinite(p).all() else None for p in uv],
-                      "visible": [bool(v) for v in visible]},
-        "bbox_px": bbox,
-        "visible_parts": {category.instances[i].name: int(counts[i]) for i in np.flatnonzero(counts[1:]) + 1},
-    }
-
-
-def _matrix(T: Pose) -> list[list[float]]:
-    return [[round(float(x), 7) for x in row] for row in T.as_matrix()]
 
 
 # --- command line --------------------------------------------------------------------------

@@ -21,7 +21,7 @@ A path is kept only if every frame is ``sitl.viewpoints.clear_of_car`` (above
 of the image (:func:`sitl.viewpoints.aim_in_image`); otherwise it is redrawn.
 Each sample line carries ``"sequence": {"id": k, "frame": j}`` and ``stamp_s``
 (``j`` frame periods); labels and keypoints are those of single views
-(``sitl.dataset.render_sample``). Randomness: sequence ``k``'s car and scene draw
+(``sitl.dataset_render.render_sample``). Randomness: sequence ``k``'s car and scene draw
 from ``default_rng([seed, 3, k])``, its path from ``default_rng([seed, 4, k])``.
 """
 
@@ -40,8 +40,10 @@ from config import SimConfig, load_sim_config
 from control.geometry import PinholeCamera, Pose
 
 from .car import build_car
-from .dataset import (CLUTTER_MARGIN_M, MAX_COUNT, CarChoice, CarPool, DatasetWriter, car_and_size_options,
-                      dataset_camera, info_header, open_block, random_setup, render_sample, write_blocks)
+from .dataset import MAX_COUNT, car_and_size_options, dataset_camera, info_header, write_blocks
+from .dataset_cars import CarChoice, CarPool
+from .dataset_io import DatasetWriter
+from .dataset_render import CLUTTER_MARGIN_M, open_block, random_setup, render_sample
 from .render import SceneRenderer
 from .viewpoints import (MIN_CLEARANCE_M, MIN_HEIGHT_M, CarExtent, aim_in_image, camera_pose_car,
                          clear_of_car, ray_distance_for_clearance)

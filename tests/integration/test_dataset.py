@@ -317,7 +317,7 @@ def test_progress_bar_without_a_terminal_prints_every_tenth():
 
 
 def test_scene_randomisation_has_clutter_in_about_30_percent_and_varied_light():
-    from sitl.dataset import CLUTTER_FRACTION, random_setup
+    from sitl.dataset_render import CLUTTER_FRACTION, random_setup
 
     setups = [random_setup(np.random.default_rng([0, 1, b])) for b in range(400)]
     clutter = np.mean([s.clutter for s in setups])
