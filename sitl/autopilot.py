@@ -18,6 +18,8 @@ per control period. What it follows from PX4 (commander, navigator, land detecto
   ``offboard_fresh_s``; no setpoint for COM_OF_LOSS_T -> COM_OBL_RC_ACT
   (hold by default) with a "failsafe" event;
 - battery low -> RETURN, critical -> LAND (each once, with events).
+
+What each mode flies (the target per period) is sitl/autopilot_targets.py.
 """
 
 from __future__ import annotations
@@ -29,20 +31,16 @@ import numpy as np
 from config import AutopilotConfig, DroneConfig
 from control.geometry import rot_z
 
+from .autopilot_targets import LAND_MAX_VXY_M_S, ModeTargets
 from .odometry import OdometryEstimate
 from .px4_control import G_M_S2, ControlTarget
 from .types import (CommandReply, CommandResult, FlightMode, LandedState, OffboardSetpoint, SetpointFrame,
                     SimEvent)
 
 LAND_DETECT_S = 1.0  # land detector: conditions held this long -> landed
-LAND_MAX_VZ_M_S = 0.15
-LAND_MAX_VXY_M_S = 0.3
+LAND_MAX_VZ_M_S = 0.15  # and LAND_MAX_VXY_M_S horizontally (sitl/autopilot_targets.py: RETURN uses it too)
 LAND_MAX_THRUST_RATIO = 0.8  # of hover thrust
 AIRBORNE_HEIGHT_M = 0.3  # above the touchdown point: in the air
-TAKEOFF_ACCEPT_M = 0.15
-RTL_ALT_ACCEPT_M = 0.3
-RTL_HOME_ACCEPT_M = 0.5
-BRAKE_DECEL_M_S2 = 2.0  # HOLD entered while moving: brake at this rate, hold where it stops
 ARMABLE = (FlightMode.POSCTL, FlightMode.HOLD, FlightMode.TAKEOFF, FlightMode.OFFBOARD)
 SUPPORTED = ARMABLE + (FlightMode.LAND, FlightMode.RETURN)
 OBL_ACTIONS = {3.0: "return", 4.0: "land", 5.0: "hold"}  # COM_OBL_RC_ACT values
@@ -70,8 +68,9 @@ def _params(cfg: AutopilotConfig, drone: DroneConfig) -> dict[str, list]:
     }
 
 
-class Autopilot:
-    """Modes, arming, failsafes and params; ``update()`` once per control period."""
+class Autopilot(ModeTargets):
+    """Modes, arming, failsafes and params; ``update()`` once per control period (what each mode
+    flies: :class:`sitl.autopilot_targets.ModeTargets`)."""
 
     def __init__(self, cfg: AutopilotConfig, drone_cfg: DroneConfig):
         self.cfg, self.drone_cfg = cfg, drone_cfg
@@ -339,74 +338,3 @@ class Autopilot:
             self._enter_land()
         else:
             self._switch(FlightMode.HOLD, "offboard loss")
-
-    # --- targets per mode ----------------------------------------------------------------
-
-    def _limits(self, **over) -> dict:
-        lim = dict(max_speed_xy_m_s=self.p("MPC_XY_VEL_MAX"), max_speed_up_m_s=self.p("MPC_Z_VEL_MAX_UP"),
-                   max_speed_down_m_s=self.p("MPC_Z_VEL_MAX_DN"))
-        lim.update(over)
-        return lim
-
-    def _target_hold(self, est: OdometryEstimate) -> ControlTarget:
-        """Brake along a constant-deceleration path from the entry point, then hold its end."""
-        pos, yaw = self._hold
-        v0, t0 = self._brake
-        speed = float(np.linalg.norm(v0))
-        vff, aff = np.zeros(3), np.zeros(3)
-        if speed > 1e-3:
-            t_stop = speed / BRAKE_DECEL_M_S2
-            tau = min(self.now_s - t0, t_stop)
-            pos = pos + v0 * tau - 0.5 * (v0 / t_stop) * tau ** 2
-            vff = v0 * (1.0 - tau / t_stop)
-            aff = -v0 / t_stop if tau < t_stop else aff
-        return ControlTarget(position_m=tuple(pos), velocity_m_s=tuple(vff), acceleration_m_s2=tuple(aff),
-                             yaw_rad=yaw, **self._limits())
-
-    _target_posctl = _target_hold
-
-    def _target_takeoff(self, est: OdometryEstimate) -> ControlTarget:
-        target, yaw = self._takeoff
-        if not self.on_ground and abs(est.position_m[2] - target[2]) < TAKEOFF_ACCEPT_M:
-            self._switch(FlightMode.HOLD, "takeoff complete")
-            self._hold, self._brake = (target.copy(), yaw), (np.zeros(3), self.now_s)
-            return self._target_hold(est)
-        return ControlTarget(position_m=tuple(target), yaw_rad=yaw,
-                             **self._limits(max_speed_up_m_s=self.p("MPC_TKO_SPEED")))
-
-    def _descend(self, xy: np.ndarray, yaw: float) -> ControlTarget:
-        speed = self.p("MPC_LAND_SPEED")
-        return ControlTarget(position_m=(xy[0], xy[1], math.nan), velocity_m_s=(0.0, 0.0, speed),
-                             yaw_rad=yaw, **self._limits(max_speed_down_m_s=speed))
-
-    def _target_land(self, est: OdometryEstimate) -> ControlTarget:
-        pos, yaw = self._hold
-        return self._descend(pos, yaw)
-
-    def _target_return(self, est: OdometryEstimate) -> ControlTarget:
-        start, yaw = self._hold
-        home = self.home_m
-        if self._rtl_phase == "climb":
-            if abs(est.position_m[2] - self._rtl_z) < RTL_ALT_ACCEPT_M:
-                self._rtl_phase = "cruise"
-            return ControlTarget(position_m=(start[0], start[1], self._rtl_z), yaw_rad=yaw, **self._limits())
-        if self._rtl_phase == "cruise":
-            near = math.hypot(*(est.position_m[:2] - home[:2])) < RTL_HOME_ACCEPT_M
-            if near and math.hypot(*est.velocity_m_s[:2]) < LAND_MAX_VXY_M_S:
-                self._rtl_phase = "land"
-            return ControlTarget(position_m=(home[0], home[1], self._rtl_z), yaw_rad=yaw, **self._limits())
-        return self._descend(home, yaw)
-
-    def _target_offboard(self, est: OdometryEstimate) -> ControlTarget:
-        sp = self._sp
-        vel = None if sp.velocity_m_s is None else np.asarray(sp.velocity_m_s, dtype=float)
-        if vel is not None and sp.frame == SetpointFrame.BODY_NED:
-            vel = rot_z(est.yaw_rad) @ vel  # forward/right/down of the current heading
-        pos = self._sp_position_m
-        if pos is None and vel is None:
-            vel = np.zeros(3)
-        # A yaw wins over a yaw rate; with neither, the heading is held (rate 0).
-        yaw_rate = None if sp.yaw_rad is not None else (sp.yaw_rate_rad_s or 0.0)
-        return ControlTarget(position_m=None if pos is None else tuple(pos),
-                             velocity_m_s=None if vel is None else tuple(vel),
-                             yaw_rad=sp.yaw_rad, yaw_rate_rad_s=yaw_rate, **self._limits())
