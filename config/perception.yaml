@@ -22,8 +22,8 @@ instances:
   conf_cost_frac: 0.25   # of two keypoints on one component the surer wins (perception/config.py)
   doubt_sibling_keypoints: true   # a keypoint on another instance of its part (a hidden wheel) -> conf 0
 # Stage 2 again on full-resolution windows around small parts' keypoints when the car crop shrinks
-# the frame at least 2x (perception/focus.py); a window only adds its own part. CNN flight frame 4360
-# (coupe, 1.2 m from mirror_l): mirror pixels 0 without, 32 with 192 px windows.
+# the frame at least 2x (perception/focus.py); a window only adds its own part. 1.2 m from a coupe's
+# mirror_l, a CNN flight's frame has 0 mirror pixels without windows, 32 with 192 px windows.
 focus:
   enabled: true
   keypoints: [mirror_l, mirror_r, headlight_l, headlight_r, taillight_l, taillight_r]

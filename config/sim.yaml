@@ -60,7 +60,7 @@ camera:
   rate_hz: 30.0
   latency_s: 0.04
   tilt_deg: 20.0          # down from level: a mirror or headlight is centred from above it, where
-                          # its top face shows (10 deg: body-coloured mirrors seen level were lost)
+                          # its top face shows (at 10 deg, body-coloured mirrors seen level are lost)
   mount: stabilised
   position_body_m:
   - 0.12

@@ -1,13 +1,13 @@
 """Height above home from a downward rangefinder, for the safety filter's altitude floor.
 
 Odometry's height drifts (a random walk: 0.3-0.4 m after 260 s measured in a lockstep CNN flight
-of the coupe, where the floor, checked in odometry, then kept the drone too high for the low
+of the coupe, enough for a floor checked in odometry to keep the drone too high for the low
 wheels). A rangefinder measures the distance to what is below, which drift cannot move.
 ``RangeHeight`` averages the readings while the drone stands disarmed at home (the sensor's
 height above the ground there, e.g. 0.3 m at the body's centre) and turns later readings into
 height above home: ``range - rest``. Only disarmed readings count: a landed state can still say
 "on the ground" while the motors lift the drone (measured in a lockstep coupe flight: a rest
-updated until the take-off was detected came out 0.23 m high, and the floor kept the wheels'
+updated until the take-off is detected comes out 0.23 m high, and the floor keeps the wheels'
 approach 0.3 m up). Over the car the range is shorter, so the floor keeps the drone that
 much higher above the roof than above the ground: the safe side.
 """

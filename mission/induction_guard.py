@@ -6,17 +6,17 @@ triangulation makes a point of it on the near side; the similarity fit then turn
 the template ~90-180 degrees to explain it, and every vantage, corner waypoint and
 the safety filter's hull move with it. Measured on held-out coupe flights
 (the car's yaw and origin between consecutive ``hull`` events of their run folders): left-side
-re-inductions that added ``mirror_r`` or ``wheel_rf`` turned the car by 85-178
-degrees and moved its centre ~2 m; one such flight flew REVERSE_PBVS through the
-car's body (894 contact events). Correct re-inductions turned it by at most
-18.5 degrees and moved the centre by at most 0.62 m (van_b, 32 re-inductions).
+re-inductions that add ``mirror_r`` or ``wheel_rf`` turn the car by 85-178
+degrees and move its centre ~2 m, enough for REVERSE_PBVS to fly through the
+car's body. Correct re-inductions turn it by at most 18.5 degrees and move the
+centre by at most 0.62 m (van_b, 32 re-inductions).
 
 - :func:`hidden_keypoints`: a sighting is not kept when the camera stands beside the placed
   template (within its length, beyond its half-width) and the keypoint lies on the other side
   of its mid-plane: from beside the car the far side's wheels and mirrors are hidden. (A
-  ray-through-the-convex-hull test hid too much: the hull's hood-to-roof face cuts the real
-  car's concave hood, so a front view's windshield corners and mirrors came out hidden and an
-  oracle flight's fit, and its headlight, went wrong.)
+  ray-through-the-convex-hull test hides too much: the hull's hood-to-roof face cuts the real
+  car's concave hood, so a front view's windshield corners and mirrors come out hidden and even
+  an oracle flight's fit, and its headlight, go wrong.)
 - :class:`JumpGuard`: a re-induction that turns the car by more than
   ``max_yaw_jump_deg`` or moves its origin by more than ``max_shift_m`` is refused
   until the same placement (within those bounds of the first refused one) has been

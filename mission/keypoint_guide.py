@@ -2,9 +2,9 @@
 
 Part-IBVS (paper sec. 7.2) servos on the part's mask: its centroid to the image centre, its
 area to A*. From a side's vantage a mirror is a few pixels wide, often the body's colour,
-and a CNN does not segment it there (measured in ``mavinspect sim --car coupe --seed 2
---perception cnn``: mirror_l keypoint confidence 0.81 at the vantage, ~4 m away, but no
-mirror pixel; the part was lost within 1.5 s and skipped). The keypoint network does find it
+and a CNN does not segment it there (measured in a CNN flight of the coupe: mirror_l's keypoint
+at confidence 0.81 at the vantage, ~4 m away, but no mirror pixel; without the guide the part is
+lost within 1.5 s and skipped). The keypoint network does find it
 (on the car crop, sec. 5.1), so until the mask appears the servo follows the keypoint:
 
 - the guide is a disc centred on the keypoint whose area is the part's A* scaled by
@@ -19,9 +19,9 @@ mirror pixel; the part was lost within 1.5 s and skipped). The keypoint network 
 - nor does a mask whose centroid lies farther from the part's confident keypoint than
   ``max_keypoint_offset`` equivalent radii (``keypoint_disagrees``): the centre of a convex part
   projects inside its silhouette, so a mask beside the keypoint is a fragment of the part.
-  Measured in a lockstep CNN flight (compact seed 0, a stage 2 fine-tuned on focus windows):
-  mirror_r was captured on a 0.97 % mask while the mirror covered 3.3 % of the frame and its
-  true centroid was 0.26 half-images off centre; headlight_r on 1.86 % of 2.69 %.
+  Measured in a lockstep CNN flight (a stage 2 fine-tuned on focus windows), such fragments are
+  what gets captured without this check: a 0.97 % mask of a mirror covering 3.3 % of the frame,
+  its true centroid 0.26 half-images off centre; a headlight on 1.86 % of 2.69 %.
 
 With the oracle a visible part always has its mask, so the guide is not used.
 """

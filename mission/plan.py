@@ -111,9 +111,9 @@ class StereoConfig:
     min_conf: float = bounded(0.5, lo=0.0, hi=1.0)
     min_keypoints: int = bounded(4, lo=2)
     # View b is the first settled frame with min_keypoints in common with view a, looked for this
-    # long (0: the first settled frame only). A CNN seeing a car side-on flickers between the left
-    # and right labelling (coupe, seed 2: wheel_rf/rb in one frame, wheel_lf/lb 3.5 s later), and one
-    # flipped frame failed the baseline.
+    # long (0: the first settled frame only). A CNN seeing a car side-on can flicker between the left
+    # and right labelling (wheel_rf/rb in one frame, wheel_lf/lb seconds later), and one flipped frame
+    # fails the baseline.
     view_b_wait_s: float = bounded(0.0, lo=0.0, hi=30.0)
     timeout_s: float = bounded(30.0, lo=0.1)
 
@@ -185,8 +185,9 @@ class ImageServoConfig:
     relax_after_s: float | None = None
     relaxed_area_tol_pct: float = bounded(15.0, lo=0.0, lo_open=True, hi=100.0)
     # No approach along the optical axis closer than this depth of the target (the reconstruction's;
-    # 0: off). A CNN that under-segments a part never reaches A*, and chasing it ran a drone into a
-    # mirror (sedan_b seed 3: 11 touches). Oracle captures are taken >= ~0.45 m from a mirror's keypoint.
+    # 0: off). A CNN that under-segments a part never reaches A*, and chasing that area drives the
+    # drone into the part (in CNN flights, into a mirror). Oracle captures are taken >= ~0.45 m from
+    # a mirror's keypoint.
     min_depth_m: float = bounded(0.0, lo=0.0, hi=20.0)
 
 

@@ -3,16 +3,16 @@
 The cascade (paper sec. 7.1.1) cuts the car from the frame and rescales it for stage 2. Close
 to the car the car fills the frame and the crop shrinks it: at 640x480 the lite stage 2
 (192 px) sees the frame at a quarter of its resolution, and a mirror 1.2 m away (~25 px wide,
-often the body's colour) is 6 px wide there. Measured in a CNN flight (`mavinspect sim --car
-coupe --seed 2 --perception cnn`, frame 4360): no mirror pixel on the car crop, while stage 2 on
-a 80-160 px window around the mirror keypoint found 133-345 mirror pixels.
+often the body's colour) is 6 px wide there. Measured on a CNN flight's frame 1.2 m from a
+coupe's mirror: no mirror pixel on the car crop, while stage 2 on a 80-160 px window around the
+mirror keypoint finds 133-345 mirror pixels.
 
 So when the car crop shrinks the frame by at least ``min_downscale``, stage 2 also runs on up
 to ``max_windows`` square windows of ``window_px`` frame pixels centred on the most confident
 keypoints of ``keypoints`` (the small parts), in the same batch as the car crop; a window
 only adds its own part: where it gives a cell to the keypoint's class, its log-probabilities
-replace the car crop's (elsewhere it lacks the context the car crop has, and measured on that
-frame, pasting a whole window cut a wheel it overlapped and flipped the wheel's instance). A window sees too little of the
+replace the car crop's (elsewhere it lacks the context the car crop has: on the same frame,
+pasting a whole window cuts a wheel it overlaps and flips the wheel's instance). A window sees too little of the
 car to tell a left part from a right one, so the mass of a class and its mirror twin (e.g.
 mirror_left / mirror_right) goes to the side of the keypoint that placed the window - the
 keypoint network saw the whole car.

@@ -123,8 +123,8 @@ def sibling_doubt(resolver: "InstanceResolver", labels: np.ndarray, uv: np.ndarr
     """``conf`` with 0 for each keypoint that sits on a sibling instance of its own part and not on it.
 
     A hidden far-side wheel's keypoint is often predicted on the near wheel in front of it
-    (measured in a CNN flight: its triangulated point misplaced the car model and the drone
-    touched the car); once the components are resolved, a ``wheel_rb`` keypoint lying on
+    (measured in a CNN flight: its triangulated point misplaces the car model enough for the
+    drone to touch the car); once the components are resolved, a ``wheel_rb`` keypoint lying on
     ``wheel_lb`` pixels only is that mistake. ``labels`` and ``uv`` are on the same grid."""
     conf = np.asarray(conf, float).copy()
     h, w = labels.shape

@@ -44,8 +44,8 @@ def _widened(style: str, **over: tuple[float, float]) -> dict[str, tuple[float, 
 
 
 # The evaluation's ranges (``mavinspect eval --random-cars``): every training style widened to the
-# extremes of its kind, and two kinds the training sets do not have. Measured against the shape
-# list of issue 13: a tall front and short hood (city, van), a long bed (pickup to 2.8 m), a low sports
+# extremes of its kind, and two kinds the training sets do not have. They reach the shapes the
+# mission must meet: a tall front and short hood (city, van), a long bed (pickup to 2.8 m), a low sports
 # car (to 1.1 m), a tiny city car (to 2.5 m), a wide tall van (to 2.2 m wide, 2.8 m tall).
 EXTENDED_RANGES: dict[str, dict[str, tuple[float, float]]] = {
     "sedan": _widened("sedan", length=(4.0, 5.3), width=(1.68, 1.95), height=(1.34, 1.56), hood=(0.85, 1.35)),

@@ -112,8 +112,8 @@ class Bench:
                  seed: int = 0, **cfg_overrides):
         base_plan, base_cfg = load_mission()
         self.plan = plan or base_plan
-        # The bench's square masks quantise a 2 % headlight to ~4 % off its area, so it tests the
-        # state machine with the 10 % area band the shipped mission had before issue 3 (4 %).
+        # The bench's square masks quantise a 2 % headlight to ~4 % off its area, more than the shipped
+        # mission's area band, so the bench tests the state machine with a 10 % band.
         cfg = cfg or dataclasses.replace(base_cfg, part_ibvs=dataclasses.replace(base_cfg.part_ibvs,
                                                                                  area_tol_pct=10.0))
         for section, values in cfg_overrides.items():

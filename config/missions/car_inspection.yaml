@@ -10,8 +10,8 @@ template_file: templates/car_template.yaml
 # min_depth_m: the part's own Part-IBVS depth floor (else part_ibvs.min_depth_m). A mirror's keypoint
 # is its housing's centre, up to 0.1 m inboard of its outer end: 0.45 m keeps >= ~0.17 m between
 # the drone's sphere and the widest housing; the oracle's mirror captures come at 0.51-0.68 m.
-# Headlights keep 0.35: at 0.45 a real-time oracle flight (suv_a seed 6) stalled 0.07 m short of its
-# capture on a reconstruction ~0.1 m short (captures come at 0.52-0.84 m); the forward ranger
+# Headlights keep 0.35: with a reconstruction ~0.1 m short, a 0.45 floor holds the drone short of its
+# capture (0.07 m short in a real-time oracle flight; captures come at 0.52-0.84 m); the forward ranger
 # (control/safety.py range_ahead) keeps the sphere off the bumper a 20 deg camera centres them over.
 sides:
   - name: front
@@ -58,23 +58,23 @@ config:
               min_mask_px: 200, timeout_s: 20.0}
   # Part-IBVS converged: centroid within 5 % of the half-image, |A - A*| < 3 % A*, 5 frames running
   # (the evaluation allows 25 %; wheels approach fast and settle from above, so a loose band
-  # captures them too big: with 4 % they came at ~10.3 %, with 3 % at ~10.2 %, the same mission
-  # time; mean |A - A*| 0.150 -> 0.11 % of the image on suv_b, coupe, pickup_b).
+  # captures them too big: with 4 % they come at ~10.3 %, with 3 % at ~10.2 % in the same mission
+  # time; mean |A - A*| 0.150 % of the image with 4 %, 0.11 % with 3 % on suv_b, coupe, pickup_b).
   # min_mask_px 5: a mirror seen from its side's vantage is ~7 px at 320x240 (~27 at 640x480).
-  # approach_gain_per_s 0.6 (was 0.8): with ~0.3 s of lag the 0.8 approach overshot a mirror by
-  # ~0.1 m (coupe: closest approach 0.15 -> 0.20 m; wheels then settle from below, 9.9-10.0 %).
+  # approach_gain_per_s 0.6: with ~0.3 s of lag a 0.8 approach overshoots a mirror by ~0.1 m
+  # (coupe: closest approach 0.15 m at 0.8, 0.20 m at 0.6; wheels then settle from below, 9.9-10.0 %).
   # min_depth_m 0.35: never closer to the part's keypoint along the optical axis (mission/plan.py);
-  # the oracle eval's mirror captures came at 0.24-0.5 m sphere clearance, ~0.45-0.6 m camera depth.
+  # the oracle eval's mirror captures come at 0.24-0.5 m sphere clearance, ~0.45-0.6 m camera depth.
   part_ibvs: {enabled: true, centroid_tol_pct: 5.0, area_tol_pct: 3.0, converged_frames: 5,
               min_mask_px: 5, timeout_s: 40.0, approach_gain_per_s: 0.6, approach_min_speed_m_s: 0.1,
               relax_after_s: 25.0, relaxed_area_tol_pct: 15.0, min_depth_m: 0.35}
   # While the part's mask is missing, follow its keypoint to 1.2 m (mission/keypoint_guide.py): the CNN
   # does not segment a mirror from its side's vantage (~4 m: a few pixels, often the body's colour) but
   # its keypoint is found there (coupe: confidence 0.81). A guided frame never captures.
-  # min_area_frac: inside the standoff, no approach on a mask under 10 % of A* (a CNN's few mirror pixels;
-  # a held-out compact's drone crept into the mirror on them).
+  # min_area_frac: inside the standoff, no approach on a mask under 10 % of A* (a CNN's few mirror pixels,
+  # on which the drone creeps into the mirror).
   # max_keypoint_offset: no capture on a mask whose centroid is more than its equivalent radius from the
-  # part's confident keypoint (a fragment: a CNN's compact mirror_r was captured on 0.97 % of its 3.3 %).
+  # part's confident keypoint (a fragment: a CNN's 0.97 % mask of a mirror covering 3.3 % of the frame).
   part_guide: {enabled: true, min_conf: 0.5, standoff_m: 1.2, standoff_tol_m: 0.1, max_speed_m_s: 0.3,
                min_area_frac: 0.1, max_keypoint_offset: 1.0}
   capture: {hold_s: 0.5, timeout_s: 5.0}

@@ -46,11 +46,11 @@ class FocusSampling:
 
     Close to the car, inference runs stage 2 on a square of ``window_px`` frame pixels around a
     small part's keypoint as well as on the car crop; a net trained on car crops only has never
-    seen such a window. Measured in a lockstep CNN flight (compact seed 0, mirror_r, 46-82 s):
-    the mirror covered 3,000-14,000 px of the 640x480 frame and stage 2 gave 0-30 % of them the
-    mirror class. With probability ``fraction``, a sample whose car square is at least
-    ``min_downscale`` windows wide becomes a window of ``side_frac`` x the image width centred on
-    one of its visible ``keypoint_ids`` (drawn uniformly), then jittered as any crop.
+    seen such a window. Measured in a lockstep CNN flight: over a mirror covering 3,000-14,000 px
+    of the 640x480 frame, such a net gives 0-30 % of them the mirror class. With probability
+    ``fraction``, a sample whose car square is at least ``min_downscale`` windows wide becomes a
+    window of ``side_frac`` x the image width centred on one of its visible ``keypoint_ids`` (drawn
+    uniformly), then jittered as any crop.
     """
 
     fraction: float = 0.0

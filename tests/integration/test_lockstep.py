@@ -147,12 +147,12 @@ def test_the_evaluation_summary_has_the_tables_numbers(front_eval):
         run_eval(out / "x", cars=["tractor"], jobs=1)
 
 
-# --- the mission pieces tuned for issue 3 --------------------------------------------------
+# --- the mission pieces the evaluation cars need -------------------------------------------
 
 
 def test_hull_faces_move_to_their_keypoints_on_every_evaluation_car():
     """With every keypoint reconstructed (3 cm noise), each face of the corrected hull lies within
-    0.15 m of the true car's; the uniformly scaled template was off by up to 1.1 m (van_b's rear)."""
+    0.15 m of the true car's; the uniformly scaled template is off by up to 1.1 m (van_b's rear)."""
     from control.pose_induction import TemplateModel, induce_vantage_poses
     from mission.controllers import face_corrected_hull_world
     from sitl.car import build_car, evaluation_car_names, load_car

@@ -212,10 +212,10 @@ def toward_part_m_s(b: Bench, axis) -> float:
 
 
 def test_a_template_keypoint_far_in_front_of_the_triangulated_one_does_not_stop_the_approach():
-    # The tall short-hood city car (issue 13): the template's headlight 0.7 m in front of the triangulated
-    # one put the floor's depth at 0.3 m while the part was 0.93 m away; the drone hovered, centred, at
-    # 0.7 A* until the 40 s timeout. The template now pulls the floor at most RANSAC_THRESHOLD_M (0.3 m)
-    # nearer: 0.63 m, so the servo's capped 0.1 m/s approach goes through.
+    # A tall short-hood city car: the template's headlight stands 0.7 m in front of the triangulated one.
+    # Taken as it is, it puts the floor's depth at 0.3 m while the part is 0.93 m away, and the drone
+    # hovers, centred, at 0.7 A* until the 40 s timeout. So the template pulls the floor at most
+    # RANSAC_THRESHOLD_M (0.3 m) nearer: 0.63 m, and the servo's capped 0.1 m/s approach goes through.
     from control.alignment import RANSAC_THRESHOLD_M
 
     b, part, axis = part_ibvs_with_template_ahead(0.93, 0.70)

@@ -167,7 +167,7 @@ def test_reestimation_adds_keypoints_seen_later_from_far_enough():
 
 
 def test_reestimation_is_on_in_the_shipped_mission_and_can_be_turned_off():
-    # On by default since issue 3: re-triangulated face keypoints correct the hull estimate
+    # On by default: re-triangulated face keypoints correct the hull estimate
     # (mission.controllers.face_corrected_hull_world) before the drone comes close to a part.
     assert Bench().cfg.induction.reestimate
     b = Bench(induction={"reestimate": False})
