@@ -7,7 +7,7 @@ background). The simulator, the mission and the CNNs all read it through
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
 
@@ -32,13 +32,24 @@ class KeypointSpec:
     instance: str
 
 
+FACE_NAMES = ("front", "back", "left", "right")
+
+
 @dataclass(frozen=True)
 class Category:
-    """Classes, instances and keypoints of an object category; ids are list positions."""
+    """Classes, instances and keypoints of an object category; ids are list positions.
+
+    ``faces``: for each face of the object's hull (front, back, left, right in its own frame:
+    x forward, y right) the keypoints that lie on it; the mission moves a face of its hull
+    estimate to them (mission/controllers.py ``face_corrected_hull_world``). ``small_parts``:
+    keypoints of parts small in the frame, which the CNN also segments on full-resolution
+    windows (perception/focus.py)."""
 
     classes: tuple[str, ...]
     instances: tuple[InstanceSpec, ...]
     keypoints: tuple[KeypointSpec, ...]
+    faces: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    small_parts: tuple[str, ...] = ()
 
     def __post_init__(self):
         for label, names in (("classes", self.classes), ("instances", self.instance_names),
@@ -52,6 +63,15 @@ class Category:
         for kp in self.keypoints:
             if kp.instance not in self.instance_names:
                 raise ValueError(f"keypoints: {kp.name}: unknown instance {kp.instance!r}")
+        for face, names in self.faces.items():
+            if face not in FACE_NAMES:
+                raise ValueError(f"faces: unknown face {face!r} (faces: {', '.join(FACE_NAMES)})")
+            unknown = [n for n in names if n not in self.keypoint_names]
+            if unknown:
+                raise ValueError(f"faces: {face}: unknown keypoint(s) {unknown}")
+        unknown = [n for n in self.small_parts if n not in self.keypoint_names]
+        if unknown:
+            raise ValueError(f"small_parts: unknown keypoint(s) {unknown}")
         if not self.classes or self.classes[0] != "background" or self.instances[0].name != "background":
             raise ValueError("classes and instances must start with 'background' (id 0)")
 

@@ -21,12 +21,12 @@ instances:
   max_match_dist_frac: 0.25
   conf_cost_frac: 0.25   # of two keypoints on one component the surer wins (perception/config.py)
   doubt_sibling_keypoints: true   # a keypoint on another instance of its part (a hidden wheel) -> conf 0
-# Stage 2 again on full-resolution windows around small parts' keypoints when the car crop shrinks
+# Stage 2 again on full-resolution windows around small parts' keypoints (the category's
+# small_parts, or focus.keypoints) when the car crop shrinks
 # the frame at least 2x (perception/focus.py); a window only adds its own part. 1.2 m from a coupe's
 # mirror_l, a CNN flight's frame has 0 mirror pixels without windows, 32 with 192 px windows.
 focus:
   enabled: true
-  keypoints: [mirror_l, mirror_r, headlight_l, headlight_r, taillight_l, taillight_r]
   min_conf: 0.5
   min_downscale: 2.0
   window_px: 192

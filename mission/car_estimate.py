@@ -92,7 +92,8 @@ class CarEstimate:
         key = (id(self.induction), tuple(sorted(self.points_world)))
         if self._hull_key != key:
             self._hull_key = key
-            self._hull = face_corrected_hull_world(self.induction, self.points_world, self.ctl.keypoint_world)
+            self._hull = face_corrected_hull_world(self.induction, self.points_world, self.ctl.keypoint_world,
+                                                   self.plan.category.faces)
         return self._hull
 
     # --- the first induction -------------------------------------------------------------------

@@ -126,19 +126,19 @@ class Controllers:
 
 
 
-# The faces of the car's hull estimate, corrected by the keypoints that lie on them. A uniformly
-# scaled template misplaces the faces of cars whose proportions differ from the template's
-# (measured on the 12 evaluation cars with exact keypoints: faces off by up to 0.4 m, and by 1 m
-# for a van's rear); each half-axis of the placed hull whose face keypoints were reconstructed is
-# stretched so that the face keeps the template's offset from them.
-FACE_KEYPOINTS = {(0, +1.0): ("headlight_l", "headlight_r"), (0, -1.0): ("taillight_l", "taillight_r"),
-                  (1, -1.0): ("mirror_l", "wheel_lf", "wheel_lb"), (1, +1.0): ("mirror_r", "wheel_rf", "wheel_rb")}
+# A face of the hull (config/categories/*.yaml ``faces``) as (axis, sign) in the template frame
+# (x forward, y right). A uniformly scaled template misplaces the faces of an object whose
+# proportions differ from the template's (measured on the 12 evaluation cars with exact keypoints:
+# faces off by up to 0.4 m, and by 1 m for a van's rear); each half-axis of the placed hull whose
+# face keypoints were reconstructed is stretched so that the face keeps the template's offset from them.
+FACE_AXES = {"front": (0, +1.0), "back": (0, -1.0), "left": (1, -1.0), "right": (1, +1.0)}
 FACE_STRETCH_LIMITS = (0.7, 1.4)
 
 
 def face_corrected_hull_world(induction: Any, points_world: dict[str, np.ndarray],
-                              keypoint_world: Callable[[Any, str], np.ndarray | None]) -> np.ndarray:
-    """The induced hull with each face (front, back, left, right) moved to its keypoints.
+                              keypoint_world: Callable[[Any, str], np.ndarray | None],
+                              faces: dict[str, tuple[str, ...]]) -> np.ndarray:
+    """The induced hull with each face (front, back, left, right) moved to its keypoints ``faces[face]``.
 
     In the induced car frame (x forward, y right), for a face with reconstructed keypoints K,
     the face's new position is ``f' = f + mean_K(q_k - p_k)`` along its axis (``q`` the
@@ -150,7 +150,8 @@ def face_corrected_hull_world(induction: Any, points_world: dict[str, np.ndarray
     h = T_inv.apply(hull)
     centre = 0.5 * (h.min(axis=0) + h.max(axis=0))
     out = h.copy()
-    for (axis, sign), names in FACE_KEYPOINTS.items():
+    for face, names in faces.items():
+        axis, sign = FACE_AXES[face]
         shifts = []
         for name in names:
             p, q = keypoint_world(induction, name), points_world.get(name)

@@ -29,15 +29,12 @@ from config.loader import bounded
 from .datasets.augment import mirror_permutation
 from .models.common import CropBox
 
-SMALL_PARTS = ("mirror_l", "mirror_r", "headlight_l", "headlight_r", "taillight_l", "taillight_r")
-
-
 @dataclass(frozen=True)
 class FocusConfig:
     """Stage-2 windows at full resolution around small parts (perception/focus.py)."""
 
     enabled: bool = True
-    keypoints: tuple[str, ...] = SMALL_PARTS  # keypoint names whose parts get a window
+    keypoints: tuple[str, ...] = ()  # keypoint names whose parts get a window; empty: the category's small_parts
     min_conf: float = bounded(0.5, lo=0.0, hi=1.0)
     # Windows only when the car crop's side is at least this many times stage 2's input.
     min_downscale: float = bounded(2.0, lo=1.0, hi=100.0)
@@ -51,10 +48,11 @@ class FocusPlanner:
     def __init__(self, category, config: FocusConfig):
         self.config = config
         names = category.keypoint_names
-        unknown = [k for k in config.keypoints if k not in names]
+        keypoints = config.keypoints or category.small_parts
+        unknown = [k for k in keypoints if k not in names]
         if unknown:
             raise ValueError(f"focus.keypoints: unknown keypoint(s) {unknown} (category keypoints: {list(names)})")
-        self.keypoint_ids = np.array([names.index(k) for k in config.keypoints], int)
+        self.keypoint_ids = np.array([names.index(k) for k in keypoints], int)
         instances = category.instance_names
         self.class_of_keypoint = {
             int(i): category.class_of_instance(instances.index(category.keypoints[i].instance))

@@ -32,3 +32,11 @@ keypoints:
   - {name: windshield_ur, instance: window}
   - {name: rearwindow_ul, instance: window}
   - {name: rearwindow_ur, instance: window}
+# The hull's faces and the keypoints on each (the mission fits its hull estimate's faces to them).
+faces:
+  front: [headlight_l, headlight_r]
+  back: [taillight_l, taillight_r]
+  left: [mirror_l, wheel_lf, wheel_lb]
+  right: [mirror_r, wheel_rf, wheel_rb]
+# Parts small in the frame: the CNN segments them again on full-resolution windows.
+small_parts: [mirror_l, mirror_r, headlight_l, headlight_r, taillight_l, taillight_r]
