@@ -183,12 +183,12 @@ class Behaviours:
             wps.pop(0)
         elif reached:
             return HOVER, "success"
-        self.car.reestimate(obs)
+        self.car.reestimate(obs, self.ticks)
         return cmd, None
 
     def tick_reverse_pbvs(self, obs: Observation):
         cmd, reached = self._pbvs_to(obs, self._vantage(), self.cfg.reverse_pbvs, final=True)
-        self.car.reestimate(obs)
+        self.car.reestimate(obs, self.ticks)
         return (HOVER, "success") if reached else (cmd, None)
 
     # --- image servoing on masks (sec. 6.1, 7.2) -------------------------------------------
@@ -264,7 +264,7 @@ class Behaviours:
         centre = self.car.induction.T_world_template.t
         cmd, outcome = self._servo_mask(obs, lambda d: d.car_mask, target, self.cfg.side_ibvs,
                                         lambda T: self.car.depth_to(centre, T))
-        self.car.reestimate(obs)
+        self.car.reestimate(obs, self.ticks)
         if outcome == "failure":
             self._emit("side_ibvs_lost", side=self.side)
         return cmd, outcome
@@ -298,7 +298,7 @@ class Behaviours:
                                         guide=lambda d, z_m: guide.mask(d, z_m, target.area_pct),
                                         floor_depth_m=lambda T: self.car.part_nearest_depth_m(part, T),
                                         disagrees=guide.keypoint_disagrees)
-        self.car.reestimate(obs)
+        self.car.reestimate(obs, self.ticks)
         if outcome == "success":
             self.last_part_measurement = self.scratch.get("measurement")
         return cmd, outcome

@@ -5,11 +5,15 @@ sec. 5.4, eq. 2: its pose, scale, vantage poses and hull), the reconstructed key
 NED, every sighting of them (mission/reestimate.py ``KeypointTracks``) and the jump guard that
 keeps a bad re-induction from moving the car (mission/induction_guard.py). The behaviours ask it
 for depths, vantages and the hull, and hand it observations to re-estimate from; the estimate
-changes only in :meth:`CarEstimate.start` (the first induction) and :meth:`CarEstimate.reestimate`.
+changes only in :meth:`CarEstimate.start` (the first induction) and :meth:`CarEstimate.take_due` (a
+re-estimation that :meth:`CarEstimate.reestimate` started ``JOB_DELAY_TICKS`` mission ticks earlier
+and that ran off the tick: mission/jobs.py; :func:`refit` is that job).
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from functools import partial
 from typing import Callable
 
 import numpy as np
@@ -19,7 +23,8 @@ from control.geometry import Pose
 
 from .controllers import face_corrected_hull_world
 from .induction_guard import JumpGuard, hidden_keypoints
-from .reestimate import KeypointTracks, parallax_deg, parallax_weights, refine_points
+from .jobs import JOB_DELAY_TICKS, Jobs
+from .reestimate import KeypointTracks, improved_points, parallax_deg, parallax_weights, solve_pending
 
 
 class CarEstimate:
@@ -27,10 +32,13 @@ class CarEstimate:
 
     ``emit(kind, **data)`` reports the estimate's events (``induction_failed``, ``reinduced``,
     ``keypoints_hidden``, ``reinduction_refused`` / ``reinduction_jump_accepted``) through the
-    mission; ``rng`` is the mission's (the fits' RANSAC draws from it)."""
+    mission; ``rng`` is the mission's (the fits' RANSAC draws from it); ``jobs`` computes the
+    re-estimation off the tick (mission/jobs.py)."""
 
-    def __init__(self, plan, cfg, ctl, camera, rng: np.random.Generator, emit: Callable[..., None]):
+    def __init__(self, plan, cfg, ctl, camera, rng: np.random.Generator, emit: Callable[..., None], jobs: Jobs):
         self.plan, self.cfg, self.ctl, self.camera, self.rng, self._emit = plan, cfg, ctl, camera, rng, emit
+        self.jobs = jobs
+        self._job: tuple[int, object] | None = None  # (tick started, handle) of the re-estimation in flight
         self.induction = None
         self.points_world: dict[str, np.ndarray] = {}
         # keypoint -> (uv, T_world_cam) of its first sighting after induction (two-view additions)
@@ -98,24 +106,12 @@ class CarEstimate:
     # --- the first induction -------------------------------------------------------------------
 
     def induce(self, points: dict, quality: dict[str, float] | None = None):
-        """Induction from points, or None (with an event) if it fails or fits badly.
-
-        With ``induction.weight_parallax_deg`` the fit weighs each point by its
-        triangulation quality (``quality``, else the tracks'; mission/reestimate.py)."""
-        c = self.cfg.induction
+        """Induction from points, or None (with an event) if it fails or fits badly (:func:`fit_template`)."""
         if quality is None:
             quality = {} if self.tracks is None else self.tracks.quality
-        weights = parallax_weights(points, quality, c.weight_parallax_deg)
-        extra = {} if weights is None else {"weights": weights}
-        try:
-            induction = self.ctl.induce(points, method=c.method, rng=self.rng, **extra)
-        except ValueError as exc:
-            self._emit("induction_failed", reason=str(exc))
-            return None
-        if induction is None or float(induction.residual_m) > c.max_residual_m:
-            residual = None if induction is None else float(induction.residual_m)
-            self._emit("induction_failed", reason="residual too large", residual_m=residual)
-            return None
+        induction, event = fit_template(self.ctl.induce, points, quality, self.cfg.induction, self.rng)
+        if event is not None:
+            self._emit(event[0], **event[1])
         return induction
 
     def start(self, points: dict, induction, stereo_views, quality: dict[str, float], time_s: float) -> None:
@@ -133,12 +129,19 @@ class CarEstimate:
 
     # --- re-estimation in flight ---------------------------------------------------------------
 
-    def reestimate(self, obs) -> None:
+    def reestimate(self, obs, tick: int) -> None:
         """Keep the frame's sightings; triangulate keypoints first seen earlier from far enough
-        away; every ``refine_every_s`` re-triangulate all from their sightings; re-induce."""
+        away; every ``refine_every_s`` re-triangulate all from their sightings; re-induce.
+
+        The re-triangulation and the fit run as one job (mission/jobs.py), started on a snapshot at
+        mission tick ``tick`` and taken by :meth:`take_due` at tick ``tick + JOB_DELAY_TICKS``, whatever
+        the state then: at most one is in flight, and while it is, no other is started (the estimate it
+        was computed against stays the one it is checked against)."""
         c = self.cfg.induction
+        if not c.reestimate:
+            return
         d = obs.detections
-        if not c.reestimate or d is None or obs.pose_at_capture is None:
+        if d is None or obs.pose_at_capture is None:
             return
         T = self.ctl.camera_pose(obs.pose_at_capture)
         names = self.plan.category.keypoint_names
@@ -147,21 +150,36 @@ class CarEstimate:
             self.tracks.add_frame(d.frame_index, [names[k] for k in seen],
                                   np.asarray(d.keypoints_px, float)[seen], T, obs.time_s)
         added = self._add_new_keypoints(d, seen, T)
-        refined = self._refined(obs.time_s)
-        if not added and not refined:
+        if self._job is not None:
             return
-        changed = {**added, **refined}
-        new = {**self.points_world, **{n: p for n, (p, _) in changed.items()}}
+        pending, cached = self._refine_inputs(obs.time_s)
         quality = {} if self.tracks is None else dict(self.tracks.quality)
-        quality.update({n: q for n, (_, q) in changed.items()})
-        induction = self.induce(new, quality)
-        if induction is None or not self.plausible(induction, obs.time_s, added, refined):
+        if not added and not pending and not improved_points(cached, quality, c.refine_min_views,
+                                                             c.reestimate_min_parallax_deg, c.refine_gain):
+            return  # nothing to solve and nothing better: no job
+        # the job draws from the mission's rng: after the first induction only this one job in flight does
+        self._job = (tick, self.jobs.start(partial(
+            refit, added, pending, cached, dict(self.points_world), quality, self.ctl.induce, self.rng,
+            self.camera, self.ctl.triangulate_views, c)))
+        self.take_due(tick, obs.time_s)  # at once when JOB_DELAY_TICKS is 0
+
+    def take_due(self, tick: int, time_s: float) -> None:
+        """Apply the job in flight if it was started ``JOB_DELAY_TICKS`` ticks ago (waiting for it if need be)."""
+        if self._job is None or tick - self._job[0] < JOB_DELAY_TICKS:
             return
-        self.points_world, self.induction = new, induction
+        r, self._job = self._job[1].result(), None
         if self.tracks is not None:
-            self.tracks.quality.update(quality)
-        self._emit("reinduced", added=sorted(added), refined=sorted(refined),
-                   residual_m=float(induction.residual_m), scale=float(induction.scale))
+            for name, (version, solution) in r.solved.items():
+                self.tracks.store(name, version, solution)
+        for kind, data in r.events:
+            self._emit(kind, **data)
+        if r.induction is None or not self.plausible(r.induction, time_s, r.added, r.refined):
+            return
+        self.points_world, self.induction = r.points, r.induction
+        if self.tracks is not None:
+            self.tracks.quality.update(r.quality)
+        self._emit("reinduced", added=sorted(r.added), refined=sorted(r.refined),
+                   residual_m=float(r.induction.residual_m), scale=float(r.induction.scale))
 
     def visible(self, seen: np.ndarray, T: Pose) -> np.ndarray:
         """The confident keypoints that the placed template does not hide from camera ``T``."""
@@ -208,12 +226,62 @@ class CarEstimate:
                 added[name] = (p, par)
         return added
 
-    def _refined(self, time_s: float) -> dict[str, tuple[np.ndarray, float]]:
-        """Keypoints re-triangulated from all their sightings, when due and better."""
+    def _refine_inputs(self, time_s: float) -> tuple[dict, dict]:
+        """When a refine is due, what it solves (``KeypointTracks.refine_inputs``); else ({}, {})."""
         c, tracks = self.cfg.induction, self.tracks
         if (c.refine_every_s <= 0 or tracks is None or self.ctl.triangulate_views is None
                 or time_s - tracks.last_refine_s < c.refine_every_s):
-            return {}
+            return {}, {}
         tracks.last_refine_s = time_s
-        return refine_points(tracks, self.points_world, self.camera, self.ctl.triangulate_views,
-                             c.refine_min_views, c.reestimate_min_parallax_deg, c.refine_gain)
+        return tracks.refine_inputs(self.points_world, c.refine_min_views)
+
+
+# --- the pure halves (the job runs these off the tick) ---------------------------------------
+
+
+def fit_template(induce, points: dict, quality: dict[str, float], c, rng: np.random.Generator):
+    """(induction, None), or (None, (event kind, data)) when it fails or fits worse than ``c.max_residual_m``.
+
+    With ``c.weight_parallax_deg`` the fit weighs each point by its triangulation quality
+    (mission/reestimate.py ``parallax_weights``)."""
+    weights = parallax_weights(points, quality, c.weight_parallax_deg)
+    extra = {} if weights is None else {"weights": weights}
+    try:
+        induction = induce(points, method=c.method, rng=rng, **extra)
+    except ValueError as exc:
+        return None, ("induction_failed", {"reason": str(exc)})
+    if induction is None or float(induction.residual_m) > c.max_residual_m:
+        residual = None if induction is None else float(induction.residual_m)
+        return None, ("induction_failed", {"reason": "residual too large", "residual_m": residual})
+    return induction, None
+
+
+@dataclass(frozen=True, eq=False)
+class Refit:
+    """A re-estimation job's result: the solutions to cache, the added and refined points, the new
+    points and qualities, the induction on them (None: none was needed, or it failed: ``events``)."""
+
+    solved: dict
+    added: dict
+    refined: dict
+    points: dict
+    quality: dict
+    induction: object | None
+    events: list
+
+
+def refit(added: dict, pending: dict, cached: dict, points_world: dict, quality: dict, induce, rng,
+          camera, triangulate_views, c) -> Refit:
+    """The re-estimation job, a pure function of its snapshot: the changed keypoints solved from all
+    their sightings, those ``c.refine_gain``-fold better kept, and the template fitted to the
+    reconstruction with them and the ``added`` ones."""
+    solved = solve_pending(pending, camera, triangulate_views)
+    solutions = {n: cached[n] if n in cached else solved[n][1] for n in points_world if n in cached or n in solved}
+    refined = improved_points(solutions, quality, c.refine_min_views, c.reestimate_min_parallax_deg, c.refine_gain)
+    changed = {**added, **refined}
+    if not changed:
+        return Refit(solved, added, refined, points_world, quality, None, [])
+    new = {**points_world, **{n: p for n, (p, _) in changed.items()}}
+    quality = {**quality, **{n: q for n, (_, q) in changed.items()}}
+    induction, event = fit_template(induce, new, quality, c, rng)
+    return Refit(solved, added, refined, new, quality, induction, [] if event is None else [event])

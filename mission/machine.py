@@ -21,6 +21,7 @@ from control.types import VelocityBodyFrd
 from .behaviours import Behaviours
 from .car_estimate import CarEstimate
 from .controllers import Controllers, saturate
+from .jobs import Jobs, shared_thread_jobs
 from .observation import Action, MissionEvent, MissionOutput, Observation
 from .plan import MissionConfig, MissionPlan
 from .states import (AFTER_TIMEOUT, LANDING, NEXT, RESUME, RETRY_STEREO, SKIP_PART, SKIP_SIDE,
@@ -46,7 +47,7 @@ class Mission(Behaviours):
     """The hierarchical inspection as a pure state machine; see mission/states.py for the table."""
 
     def __init__(self, plan: MissionPlan, cfg: MissionConfig, camera: PinholeCamera,
-                 controllers: Controllers, seed: int = 0):
+                 controllers: Controllers, seed: int = 0, jobs: Jobs | None = None):
         if plan.category is None:
             raise ValueError("Mission: the plan has no category (load it with load_mission)")
         self.plan, self.cfg, self.camera, self.ctl = plan, cfg, camera, controllers
@@ -56,7 +57,10 @@ class Mission(Behaviours):
         self.entered_s = 0.0
         self.scratch: dict = {}  # per-state working data, cleared on entry
         self.progress = Progress()
-        self.car = CarEstimate(plan, cfg, controllers, camera, self.rng, self._emit)
+        # where the re-estimation is computed (mission/jobs.py): never changes what the mission does
+        self.car = CarEstimate(plan, cfg, controllers, camera, self.rng, self._emit,
+                               shared_thread_jobs() if jobs is None else jobs)
+        self.ticks = 0  # steps so far: the clock of the background jobs (mission/jobs.py)
         self.last_frame_index: int | None = None
         self.previous_state: str | None = None
         self.interrupted: str | None = None  # state PERCEPTION_LOST resumes
@@ -91,6 +95,8 @@ class Mission(Behaviours):
         if self.state is not None and obs.time_s < self.now_s:
             raise ValueError(f"Mission.step: time went back from {self.now_s} s to {obs.time_s} s")
         self._events, self._action, self.now_s = [], Action.NONE, obs.time_s
+        self.ticks += 1
+        self.car.take_due(self.ticks, obs.time_s)  # the re-estimation started JOB_DELAY_TICKS steps ago
         self.scratch_error = None
         started = self.state is None
         if started:  # the first state's entry action goes out alone; it ticks from the next step

@@ -73,14 +73,31 @@ class KeypointTracks:
 
     def triangulated(self, name: str, solve: Callable[[list, np.ndarray], object]):
         """``solve(poses, uv)`` of ``name``'s sightings, solved again only when they changed since the last call
-        (a refine every second re-solved every keypoint: 0.2-0.4 s per mission step, past the real-time
-        runner's 0.3 s command watchdog, though a hovering drone adds no sightings)."""
-        version = self._version.get(name, 0)
-        cached = self._solved.get(name)
-        if cached is None or cached[0] != version:
-            cached = (version, solve(*self.views(name)))
-            self._solved[name] = cached
-        return cached[1]
+        (a hovering drone adds no sightings, and its keypoints are not solved again)."""
+        pending, cached = self.refine_inputs([name], 0)
+        if name in pending:
+            version, poses, uv = pending[name]
+            self.store(name, version, solve(poses, uv))
+        return self._solved[name][1]
+
+    def refine_inputs(self, names, min_views: int) -> tuple[dict[str, tuple[int, list[Pose], np.ndarray]], dict]:
+        """What a refine of ``names`` (those with ``min_views`` sightings) needs, as a snapshot that later
+        sightings do not change: ``({name: (version, poses, uv)}`` of those whose sightings changed since
+        their last solve, ``{name: solution}`` of the others)."""
+        pending, cached = {}, {}
+        for name in names:
+            if len(self.sightings.get(name, ())) < min_views:
+                continue
+            version, solved = self._version.get(name, 0), self._solved.get(name)
+            if solved is not None and solved[0] == version:
+                cached[name] = solved[1]
+            else:
+                pending[name] = (version, *self.views(name))
+        return pending, cached
+
+    def store(self, name: str, version: int, solution) -> None:
+        """The solution of ``name``'s sightings at ``version`` (kept while they stay unchanged)."""
+        self._solved[name] = (version, solution)
 
     def add_frame(self, frame_index, names, uv_px, T_world_cam: Pose, time_s: float) -> None:
         """Sightings of one frame's confident keypoints (each frame once)."""
@@ -106,17 +123,32 @@ def refine_points(tracks: KeypointTracks, points_world: dict[str, np.ndarray], c
 
     Only keypoints already in ``points_world`` are refined (new ones are added by
     the two-view rule of the mission); a refined point needs ``min_views`` used
-    views and a widest parallax of at least ``min_parallax_deg``.
+    views and a widest parallax of at least ``min_parallax_deg``. (The mission
+    does the same in two halves, :meth:`KeypointTracks.refine_inputs` on its tick
+    and :func:`solve_pending` + :func:`improved_points` off it.)
     """
+    pending, cached = tracks.refine_inputs(points_world, min_views)
+    solved = solve_pending(pending, camera, triangulate_views)
+    for name, (version, solution) in solved.items():
+        tracks.store(name, version, solution)
+    solutions = {n: cached[n] if n in cached else solved[n][1] for n in points_world if n in cached or n in solved}
+    return improved_points(solutions, tracks.quality, min_views, min_parallax_deg, gain)
+
+
+def solve_pending(pending: dict, camera: PinholeCamera, triangulate_views: TriangulateViewsFn) -> dict:
+    """``{name: (version, solution)}``: each of :meth:`KeypointTracks.refine_inputs`' changed keypoints solved."""
+    return {name: (version, triangulate_views(camera, poses, uv)) for name, (version, poses, uv) in pending.items()}
+
+
+def improved_points(solutions: dict, quality: dict[str, float], min_views: int, min_parallax_deg: float,
+                    gain: float) -> dict[str, tuple[np.ndarray, float]]:
+    """``{name: (point, quality)}`` of the solutions good enough and ``gain``-fold better than ``quality``."""
     out = {}
-    for name in points_world:
-        if len(tracks.sightings.get(name, ())) < min_views:
-            continue
-        res = tracks.triangulated(name, lambda poses, px: triangulate_views(camera, poses, px))
+    for name, res in solutions.items():
         if not res.ok or res.n_views < min_views or res.parallax_deg < min_parallax_deg:
             continue
         q = quality_of(res.parallax_deg, res.n_views)
-        if q >= gain * tracks.quality.get(name, 0.0):
+        if q >= gain * quality.get(name, 0.0):
             out[name] = (np.asarray(res.point_world, dtype=float), q)
     return out
 

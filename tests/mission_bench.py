@@ -109,7 +109,7 @@ class Bench:
     """Mission in a loop with a kinematic vehicle; ``detector(bench) -> labels | None`` per tick."""
 
     def __init__(self, plan=None, cfg=None, doubles: Doubles | None = None, dt_s: float = 0.05,
-                 seed: int = 0, **cfg_overrides):
+                 seed: int = 0, jobs=None, **cfg_overrides):
         base_plan, base_cfg = load_mission()
         self.plan = plan or base_plan
         # The bench's square masks quantise a 2 % headlight to ~4 % off its area, so it tests the
@@ -121,7 +121,7 @@ class Bench:
                                                                            **values)})
         self.cfg = cfg
         self.doubles = doubles or Doubles()
-        self.mission = Mission(self.plan, cfg, CAMERA, self.doubles.controllers(), seed=seed)
+        self.mission = Mission(self.plan, cfg, CAMERA, self.doubles.controllers(), seed=seed, jobs=jobs)
         self.dt_s, self.time_s, self.frame = dt_s, 0.0, 0
         self.pose = PoseNed(0.0, 0.0, 0.0, 0.0)
         self.vehicle = VehicleStatus()
