@@ -233,6 +233,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--video-port", type=int, default=None, help="MJPEG HTTP port (default 8554)")
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
     p.add_argument("--events", metavar="FILE.jsonl", help="append simulator events (truth) here")
+    p.add_argument("--nice", type=int, default=0, metavar="N",
+                   help="lower the simulator's CPU priority by N (os.nice) before it starts (default 0)")
     p.add_argument("--truth", type=int, nargs="?", const=8555, default=None, metavar="PORT",
                    help="also serve ground-truth labels + keypoints per frame at http://HOST:PORT/truth "
                         "(default port 8555; 0 picks a free one)")

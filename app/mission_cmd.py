@@ -46,6 +46,10 @@ SERVE_START_TIMEOUT_S = 30.0
 CONNECT_TIMEOUT_S = 20.0
 MONITOR_RATE_HZ = 10.0  # the truth monitor's rate (poses, clearance, scoring); the oracle takes every frame
 MAX_SCORE_FRAMES_APART = 3
+# The simulator child's CPU priority below the runner's (os.nice): on a real drone the world costs the
+# companion computer nothing, so on a machine short of CPU the runner's setpoint stream must not lose
+# to the simulator; the perception worker sits lower still (app/perception_worker.py WORKER_NICE).
+SIM_CHILD_NICE = 5
 
 
 class MissionCommandError(ValueError):
@@ -115,7 +119,7 @@ class SimChild:
         north, east, yaw_rad = start
         self.cmd = [sys.executable, "-m", "app.cli", "sim", "serve", "--car", car,
                     f"--start={north:.4f},{east:.4f},{math.degrees(yaw_rad):.3f}", "--seed", str(seed),
-                    "--config", str(config_file), "--events", str(events_path)]
+                    "--config", str(config_file), "--events", str(events_path), "--nice", str(SIM_CHILD_NICE)]
         if truth:
             self.cmd += ["--truth", str(ports.truth)]
         self.log_path = log_path

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import threading
 import time
 from dataclasses import replace
@@ -120,6 +121,8 @@ def serve(car: str, start, seed: int, sim_cfg: SimConfig, args=None) -> int:
     """Entry point of ``mavinspect sim serve``; ``start`` is (north_m, east_m, yaw_deg)."""
     import math
 
+    if getattr(args, "nice", 0):
+        os.nice(args.nice)  # before the simulator's threads start: they inherit it
     cfg = _with_ports(sim_cfg, args)
     north, east, yaw_deg = start
     sim = RealTimeSim(cfg, car, (north, east, math.radians(yaw_deg)), seed=seed,
