@@ -322,6 +322,7 @@ class RealtimeRunner:
     def summary(self) -> dict:
         worker = self.worker
         dropped = int(getattr(self.video, "frames_dropped", 0) or 0) + (worker.frames_dropped if worker else 0)
+        jobs = getattr(getattr(self.mission, "car", None), "jobs", None)  # mission/jobs.py
         mission_time = (None if self.mission_start_s is None
                         else (self.mission_end_s or self.now()) - self.mission_start_s)
         return {
@@ -334,6 +335,9 @@ class RealtimeRunner:
             "setpoint_gap_max_ms": percentile_ms(self.streamer.gaps_s, 100.0),
             "setpoints_sent": self.streamer.sent,
             "watchdog_trips": self.streamer.trips,
+            # re-estimation jobs started, and those a tick had to wait for (not done JOB_DELAY_TICKS later)
+            "mission_jobs_started": getattr(jobs, "started", None),
+            "mission_jobs_late": getattr(jobs, "late", None),
             "time_per_state_s": dict(self.core.time_per_state_s),
             "mission_time_s": mission_time,
             "frames_seen": self.frames_seen,
