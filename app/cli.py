@@ -9,70 +9,13 @@ from __future__ import annotations
 
 import argparse
 import logging
-import math
 import sys
 from pathlib import Path
 
 from config import ConfigError
 
-
-class UsageError(ValueError):
-    """A command-line value is wrong; the message names the option."""
-
-
-def parse_floats(text: str, count: int, option: str) -> tuple[float, ...]:
-    """Parse ``"1,2.5,-3"`` into floats, naming ``option`` when it is not ``count`` numbers."""
-    parts = [p.strip() for p in text.split(",")]
-    try:
-        values = tuple(float(p) for p in parts)
-    except ValueError:
-        raise UsageError(f"{option}: expected {count} comma-separated numbers, got {text!r}") from None
-    if len(values) != count or not all(v == v and abs(v) != float("inf") for v in values):
-        raise UsageError(f"{option}: expected {count} comma-separated finite numbers, got {text!r}")
-    return values
-
-
-# The oracle's noise from the command line: option -> (OracleNoise field, metavar, lower, upper, help).
-ORACLE_OPTIONS = {
-    "--oracle-noise": ("keypoint_px_std", "PX", 0.0, None, "oracle keypoint pixel noise, std per axis (default 0)"),
-    "--oracle-drop": ("drop_prob", "P", 0.0, 1.0, "probability that the oracle detects nothing in a frame (default 0)"),
-    "--oracle-latency": ("latency_s", "S", 0.0, None,
-                         "oracle latency: its result reaches the mission S s after the frame arrives (default 0)"),
-}
-
-
-def _add_oracle_options(p: argparse.ArgumentParser, options=tuple(ORACLE_OPTIONS)) -> None:
-    for option in options:
-        _, metavar, _, _, text = ORACLE_OPTIONS[option]
-        p.add_argument(option, metavar=metavar, default=None, help=text)
-
-
-def oracle_overrides(args) -> dict[str, float]:
-    """``perception.oracle.OracleNoise`` fields given by the ``--oracle-*`` options (parsed here, so that
-    a bad value is one line naming the option); {} when none was given."""
-    out = {}
-    for option, (field, _, lo, hi, _) in ORACLE_OPTIONS.items():
-        text = getattr(args, option[2:].replace("-", "_"), None)
-        if text is None:
-            continue
-        try:
-            value = float(text)
-        except ValueError:
-            raise UsageError(f"{option}: expected a number, got {text!r}") from None
-        if not math.isfinite(value) or value < lo or (hi is not None and value > hi):
-            bounds = f"in [{lo:g}, {hi:g}]" if hi is not None else f">= {lo:g}"
-            raise UsageError(f"{option}: expected a finite number {bounds}, got {text!r}")
-        out[field] = value
-    if out and getattr(args, "perception", "oracle") != "oracle":
-        given = [o for o, spec in ORACLE_OPTIONS.items() if spec[0] in out]
-        raise UsageError(f"{given[0]}: applies only to --perception oracle, not {args.perception!r}")
-    return out
-
-
-def _oracle_noise(args):
-    from perception.oracle import OracleNoise
-
-    return OracleNoise(**oracle_overrides(args))
+from .cli_values import (ORACLE_OPTIONS, UsageError, add_oracle_options as _add_oracle_options,  # noqa: F401
+                         oracle_noise as _oracle_noise, oracle_overrides, parse_floats)
 
 
 def _sim_config(args):
@@ -167,6 +110,12 @@ def cmd_eval(args) -> int:
     from app.eval_cli import cmd_eval as run
 
     return run(args, _oracle_noise(args))
+
+
+def cmd_faults(args) -> int:
+    from app.faults import cmd_faults as run
+
+    return run(args)
 
 
 def cmd_bench_perception(args) -> int:
@@ -287,6 +236,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="DIR", help="run folder (default runs/YYYYmmdd-HHMMSS-drone-s<seed>/)")
     p.set_defaults(func=cmd_fly)
 
+    from app.autopilot_cmd import add_parser as add_autopilot_parser
+
+    add_autopilot_parser(sub)  # `mavinspect autopilot start px4-sih|ardupilot --dir DIR`
+
     ds = sub.add_parser("dataset", help="training data")
     dssub = ds.add_subparsers(dest="dataset_command", metavar="SUBCOMMAND", required=True)
     p = dssub.add_parser("synth", help="render a synthetic training set")
@@ -323,6 +276,12 @@ def build_parser() -> argparse.ArgumentParser:
     _add_oracle_options(p)
     p.set_defaults(func=cmd_eval)
 
+    from app.faults import add_faults_arguments  # argparse only
+
+    p = sub.add_parser("faults", help="the fault matrix: every injected fault in every phase ends safe, its run folder intact")
+    add_faults_arguments(p)
+    p.set_defaults(func=cmd_faults)
+
     p = sub.add_parser("eval-perception", help="score the CNN perception on a held-out set (PCK, IoU)")
     p.add_argument("--data", required=True, type=Path, metavar="DIR", help="a `mavinspect dataset synth` set")
     p.add_argument("--out", required=True, type=Path, metavar="FILE.json")
@@ -342,7 +301,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", metavar="FILE", help="perception YAML (default: config/perception.yaml)")
     p.add_argument("--iterations", type=int, default=30, help="timed lite iterations (0: skip lite)")
     p.add_argument("--paper-iterations", type=int, default=3, help="timed paper iterations (0: skip paper)")
-    p.add_argument("--threads", type=int, default=None, help="torch threads (default: the config's torch_threads)")
+    p.add_argument("--threads", type=int, default=None,
+                   help="inference threads (default: the config's torch_threads)")
+    p.add_argument("--backends", nargs="+", choices=("torch", "onnxruntime"), default=None,
+                   help="inference backends to time, interleaved frame by frame (default: the config's backend)")
     p.add_argument("--no-fusion", action="store_true", help="time without the multiview fusion")
     p.add_argument("--data", metavar="DIR", default=None,
                    help="time on this `mavinspect dataset synth` set's images, in order (default: synthetic "
