@@ -43,6 +43,7 @@ from mission.observation import Action
 from .mission_tick import capture_meta, part_entries, percentile_ms, perform_action, planned_parts
 from .perception_worker import PerceptionUnavailable, PerceptionWorker
 from .frame_guard import RepeatedFrames
+from .gc_pauses import GcPauses
 from .pose_history import PoseHistory
 from .runner_parts import ClockMap, DelayLine, FrameRecorderThread, MissionThread, SignalAborts, TelemetryWatch, TruthMonitor
 from .setpoints import SETPOINT_HZ, WATCHDOG_S, SetpointStreamer
@@ -83,6 +84,7 @@ class RealtimeRunner:
         self._clock = clock
         self.t0 = clock()
         self.history = PoseHistory()
+        self.gc_pauses = GcPauses()
         self.clock_map = ClockMap(min_latency_s=cfg.video_latency_s)
         self.streamer = SetpointStreamer(link.send_velocity_body, self.now, cfg.setpoint_hz, cfg.watchdog_s,
                                          on_event=self.event)
@@ -123,6 +125,7 @@ class RealtimeRunner:
     async def run_mission(self) -> dict:
         self.signals.install()
         self.mission_thread = MissionThread(self._clock)
+        self.gc_pauses.start()
         try:
             if self.factory is not None:
                 self.worker = PerceptionWorker(self.factory)
@@ -141,6 +144,7 @@ class RealtimeRunner:
                 self.event({"t_s": self.now(), "kind": "runner_error", "error": f"{type(error).__name__}: {error}"})
                 await self._emergency_now(f"runner error: {type(error).__name__}: {error}")
         finally:
+            self.gc_pauses.stop()
             self.signals.remove()
             self.mission_thread.close()
             self.status.done()
@@ -337,6 +341,7 @@ class RealtimeRunner:
             "setpoint_gap_max_ms": percentile_ms(self.streamer.gaps_s, 100.0),
             "setpoints_sent": self.streamer.sent,
             "watchdog_trips": self.streamer.trips,
+            "gc_pauses": self.gc_pauses.as_dict(),  # the collector's stop-the-world pauses (app/gc_pauses.py)
             # re-estimation jobs started, and those a tick had to wait for (not done JOB_DELAY_TICKS later)
             "mission_jobs_started": getattr(jobs, "started", None),
             "mission_jobs_late": getattr(jobs, "late", None),
