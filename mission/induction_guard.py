@@ -22,6 +22,14 @@ car's body (894 contact events). Correct re-inductions turned it by at most
   until the same placement (within those bounds of the first refused one) has been
   proposed for ``confirm_s`` seconds running: a mislabel comes and goes, a true
   correction stays.
+- :func:`support_shortfall`: a re-induction whose fit explains fewer than ``min_inliers`` of its
+  points (3: one more than the similarity fit's 2-point sample) is refused while it had that many
+  to fit. Such a fit has no consensus beyond the pair that proposed it, and a car whose
+  proportions a uniformly scaled template cannot match yields exactly such fits: measured on a
+  6.2 m pickup with a 4.1 m wheelbase (`--random-cars 24 --seed 1000`, car 21, oracle), the fit
+  replaced a 3-inlier estimate (scale 1.24) by one resting on mirror_l and windshield_ur alone
+  (scale 1.49, the three right-side points outliers); its hull held the drone 1.0 m (true) from
+  the car at the rear wheel, centred, until Part-IBVS timed out and skipped the wheel.
 """
 
 from __future__ import annotations
@@ -47,6 +55,17 @@ def hidden_keypoints(induction, camera_centre, points) -> np.ndarray:
     k = to_template(np.array([points[i] for i in have], float))
     out[have] = np.sign(k[:, 1]) == -np.sign(c[1])
     return out
+
+
+def support_shortfall(induction, min_inliers: int) -> dict | None:
+    """What to report when ``induction`` explains fewer than ``min_inliers`` of its points although it
+    had at least that many to fit (None: supported; see the module docstring)."""
+    inliers = induction.inliers
+    explained = sum(bool(v) for v in inliers.values())
+    if len(inliers) < min_inliers or explained >= min_inliers:
+        return None
+    return {"reason": "unsupported", "inliers": sorted(k for k, v in inliers.items() if v),
+            "outliers": sorted(k for k, v in inliers.items() if not v), "min_inliers": int(min_inliers)}
 
 
 def placement_change(old, new) -> tuple[float, float]:

@@ -51,6 +51,7 @@ class FakeInduction:
         default_factory=lambda: {s: vantage(b) for s, b in SIDE_BEARING_RAD.items()})
     hull_world_m: np.ndarray = field(default_factory=lambda: T_WORLD_CAR.apply(np.array(
         [[x, y, z] for x in (-2.2, 2.2) for y in (-0.9, 0.9) for z in (0.0, -1.5)])))
+    inliers: dict = field(default_factory=dict)  # {keypoint: inlier?} of the fit; empty: not checked
 
 
 @dataclass(frozen=True)
