@@ -25,11 +25,11 @@ centre by at most 0.62 m (van_b, 32 re-inductions).
 - :func:`support_shortfall`: a re-induction whose fit explains fewer than ``min_inliers`` of its
   points (3: one more than the similarity fit's 2-point sample) is refused while it had that many
   to fit. Such a fit has no consensus beyond the pair that proposed it, and a car whose
-  proportions a uniformly scaled template cannot match yields exactly such fits: measured on a
-  6.2 m pickup with a 4.1 m wheelbase (`--random-cars 24 --seed 1000`, car 21, oracle), the fit
-  replaced a 3-inlier estimate (scale 1.24) by one resting on mirror_l and windshield_ur alone
-  (scale 1.49, the three right-side points outliers); its hull held the drone 1.0 m (true) from
-  the car at the rear wheel, centred, until Part-IBVS timed out and skipped the wheel.
+  proportions a uniformly scaled template cannot match yields exactly such fits. Measured on a
+  6.2 m pickup with a 4.1 m wheelbase (`--random-cars 24 --seed 1000`, car 21, oracle): a fit
+  resting on mirror_l and windshield_ur alone (scale 1.49, the three right-side points outliers)
+  would replace a 3-inlier estimate (scale 1.24), and its hull holds the drone 1.0 m (true) from
+  the car at the rear wheel, centred, until Part-IBVS times out and skips the wheel.
 """
 
 from __future__ import annotations
