@@ -200,6 +200,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0,
                    help="the scene's ground colours and clutter, as `sim serve --seed`: the same seed renders "
                         "the same scene (default 0)")
+    p.add_argument("--truth", type=int, nargs="?", const=8555, default=None, metavar="PORT",
+                   help="also serve each frame's ground truth at http://HOST:PORT/truth, as `sim serve --truth` "
+                        "(for `fly --truth URL --perception oracle`; default port 8555; 0 picks a free one)")
+    p.add_argument("--frames-log", metavar="FILE.jsonl", default=None,
+                   help="append one line per published frame: index, stamp, the pose it shows, its receipt "
+                        "and publish times")
     _add_common(p)
     p.set_defaults(func=cmd_sim_follow)
 
@@ -232,7 +238,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mjpeg", action="store_true", help="read an http:// MJPEG stream natively (keeps X-Timestamp)")
     p.add_argument("--config", metavar="FILE", help="fly YAML: camera, mission_file, safety, runner")
     p.add_argument("--perception", choices=("oracle", "cnn"), default="cnn",
-                   help="the CNNs (the oracle exists only in the simulator)")
+                   help="the CNNs (the oracle exists only in a simulator: needs --truth)")
+    p.add_argument("--truth", metavar="URL", default=None,
+                   help="a dry run through an autopilot's SITL: `sim follow --truth`'s ground-truth stream "
+                        "(http://127.0.0.1:8555/truth) for --perception oracle and the captures' scores")
     _add_cnn_options(p)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", metavar="DIR", help="run folder (default runs/YYYYmmdd-HHMMSS-drone-s<seed>/)")

@@ -68,7 +68,8 @@ def perception_factory(name: str, truth_url: str | None, fusion: bool | None = N
     if name == "oracle":
         if truth_url is None:
             raise MissionCommandError("--perception oracle needs the simulator's ground truth: it exists only "
-                                      "under `mavinspect sim` (use --perception cnn on a real drone)")
+                                      "under `mavinspect sim`, or `mavinspect fly --truth URL` through `sim follow "
+                                      "--truth` (use --perception cnn on a real drone)")
         return functools.partial(stream_oracle, truth_url, noise)  # noise: OracleNoise or None
     if name == "cnn":
         try:
@@ -232,6 +233,33 @@ class SimTruth:
         return [json.loads(line) for line in complete.splitlines() if line.strip()]
 
 
+class FollowTruth(SimTruth):
+    """``app.runner.TruthMonitor`` of a flight through a real autopilot's SITL with ``sim follow --truth``.
+
+    The follower renders each frame from the pose the autopilot reports, in the autopilot's local NED
+    frame, which is the frame of the odometry the app reads: so the truth pose is that frame's camera
+    pose back to the body (no origin shift). The score is the same as the simulator's; clearance and
+    collisions stay with the follower (its log), so none here.
+    """
+
+    def __init__(self, stream, camera_cfg: CameraConfig, camera: PinholeCamera, category):
+        super().__init__(stream, None, camera_cfg, 0.0, camera, category, Path("/nonexistent"))
+        self.origin_m = np.zeros(3)
+
+    def pose_and_clearance(self, frame_index):
+        received = self.stream.received()
+        if not received:
+            return None, None
+        T = self.stream.T_world_cam(received[-1][0] if frame_index is None else frame_index)
+        if T is None:
+            return None, None
+        p, yaw = self._body(T)
+        return PoseNed(float(p[0]), float(p[1]), float(p[2]), yaw), None
+
+    def pop_events(self) -> list[dict]:
+        return []
+
+
 # --- the commands ----------------------------------------------------------------------------
 
 
@@ -349,20 +377,31 @@ def cmd_fly(args) -> int:
     plan, mission_cfg = load_mission(cfg.mission_file)
     # refused here, before any link, camera or worker starts: placeholders, calibration, margins (app/fly_config.py)
     check_flyable(cfg, DEFAULTS_SOURCE if args.config is None else str(args.config), plan, mission_cfg)
-    factory = perception_factory(args.perception, None, fusion_choice(args), None,
-                                 getattr(args, "perception_config", None))  # no oracle outside the simulator
+    truth_url = getattr(args, "truth", None)  # `sim follow --truth`'s stream: a dry run through a SITL
+    factory = perception_factory(args.perception, truth_url, fusion_choice(args), None,
+                                 getattr(args, "perception_config", None))  # no oracle outside a simulator
     mission, camera = _build_mission(plan, mission_config_for(cfg, mission_cfg), cfg.camera, args.seed)
     out = Path(args.out) if args.out else default_run_dir("drone", args.seed)
     run = RunFolder(out, mode="realtime", car="unknown", seed=args.seed, perception=args.perception,
                     config=_config_record(args, fly=cfg, mission_plan=mission.plan, mission=mission.cfg))
     video = (MjpegVideoSource(args.video) if args.video.startswith("http://") and args.mjpeg
              else OpenCvVideoSource(args.video, realtime=True, latency_s=cfg.camera.latency_s))  # arrival - latency
+    truth = None
     try:
+        if truth_url is not None:
+            from config.category import car_category
+
+            from .oracle_truth import StreamTruth
+
+            truth = FollowTruth(StreamTruth(truth_url, rate_hz=MONITOR_RATE_HZ), cfg.camera, camera, car_category())
         summary = asyncio.run(_fly(MavsdkLink(args.connect), video, factory, mission, camera,
-                                   SafetyFilter(cfg.safety), run, cfg.runner))
+                                   SafetyFilter(cfg.safety), run, cfg.runner, truth))
     except BaseException as exc:
         run.__exit__(type(exc), exc, exc.__traceback__)
         raise
+    finally:
+        if truth is not None:
+            truth.stream.close()
     return _finish(run, summary)
 
 

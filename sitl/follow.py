@@ -15,16 +15,28 @@ and reported as ``SimEvent("collision")`` when the sphere enters the hull.
 
 Frames are stamped with the autopilot's ``time_boot_ms`` of the pose they show,
 so a client can pair them with that autopilot's telemetry.
+
+With ``truth_port`` it also serves the ground truth of each published frame as
+``sim serve --truth`` does (sitl/truth_stream.py: instance labels, keypoints and
+the camera pose it was rendered from, under the video stream's frame index), so
+``mavinspect fly --truth URL --perception oracle`` flies through a real autopilot
+with ground-truth perception and scores its captures. With ``frames_log`` it
+writes one JSON line per published frame (index, stamp, the pose it shows, when
+that pose arrived and when the frame was published, on ``time.monotonic``), to
+measure what the app pairs each frame with against what was rendered.
 """
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import os
 import threading
 import time
 from dataclasses import dataclass, replace
+from pathlib import Path
+from types import SimpleNamespace
 from typing import Callable
 
 import numpy as np
@@ -122,7 +134,8 @@ class CameraFollower:
     def __init__(self, mavlink_url: str, car: str, car_at: tuple[float, float, float],
                  video: VideoConfig, camera: CameraConfig, world: WorldConfig | None = None,
                  drone_radius_m: float = DroneConfig().radius_m,
-                 on_event: Callable[[SimEvent], None] | None = None, seed: int = 0):
+                 on_event: Callable[[SimEvent], None] | None = None, seed: int = 0,
+                 truth_port: int | None = None, frames_log: Path | str | None = None):
         north, east, yaw_deg = (float(v) for v in car_at)
         self.camera_cfg = camera
         self.camera = PinholeCamera.from_config(camera)
@@ -139,20 +152,33 @@ class CameraFollower:
         self._inside = False
         self._autopilot: tuple[int, int] | None = None  # (system, component) we follow
         self._next_heartbeat_s = 0.0
+        self._pose_rx_s = 0.0  # time.monotonic() at the newest pose message
         try:
             self.mav = open_mavlink(mavlink_url)
         except Exception as exc:  # noqa: BLE001 (pymavlink raises many kinds)
             raise OSError(f"follow: cannot open MAVLink {mavlink_url!r}: {exc}") from None
         self.mavlink_url = mavlink_url
+        self.truth = None  # sitl.truth_stream.TruthServer, when asked for
+        self._frames_log = None
         try:
             self.server = MjpegServer.from_config(video).start()
+            if truth_port is not None:
+                from .truth_stream import TruthServer
+
+                self.truth = TruthServer(video.host, truth_port).start()
+            if frames_log is not None:
+                self._frames_log = open(frames_log, "a", buffering=1)
         except BaseException:
-            self.mav.close()
+            self.close()
             raise
 
     @property
     def video_url(self) -> str:
         return self.server.url
+
+    @property
+    def truth_url(self) -> str | None:
+        return None if self.truth is None else self.truth.url
 
     # --- MAVLink ---------------------------------------------------------------------------
 
@@ -177,6 +203,8 @@ class CameraFollower:
             self._request_pose_streams()
         if self._autopilot is not None and src != self._autopilot:
             return
+        if kind in POSE_MESSAGES:
+            self._pose_rx_s = time.monotonic()
         if self.tracker.update(msg):
             self._check_collision()
 
@@ -243,15 +271,40 @@ class CameraFollower:
                 elif now - last_rx_s > STALE_POSE_S and not warned_stale:
                     log.warning("follow: no pose from %s for %.1f s", self.mavlink_url, now - last_rx_s)
                     warned_stale = True
-                pose = self.tracker.pose(last_rx_s)
+                pose = self.tracker.pose(self._pose_rx_s)
                 if pose is not None:
-                    rgb = renderer.render(data, self.T_world_cam(pose), what=("rgb",)).rgb
-                    self.server.publish(rgb, pose.time_s)
+                    self._publish(renderer, data, pose)
         return FollowResult(self.server.frames_published, self.tracker.messages, tuple(self.collisions),
                             self.min_clearance_m)
 
+    def _publish(self, renderer, data, pose: ReportedPose) -> None:
+        """Render the frame of ``pose``, publish it, and its truth and log line when asked for."""
+        T = self.T_world_cam(pose)
+        rgb = renderer.render(data, T, what=("rgb",)).rgb
+        encoded = self.server.publish(rgb, pose.time_s)
+        if self.truth is not None and self.truth.wants(pose.time_s):
+            from .truth_stream import render_truth
+
+            world = SimpleNamespace(renderer=renderer, data=data, scene=self.scene)
+            self.truth.publish(encoded.index, pose.time_s, *render_truth(world, T), T)
+        if self._frames_log is not None:
+            b = pose.T_world_body
+            roll, pitch = math.atan2(b.R[2, 1], b.R[2, 2]), -math.asin(max(-1.0, min(1.0, b.R[2, 0])))
+            self._frames_log.write(json.dumps({
+                "index": encoded.index, "stamp_s": round(pose.time_s, 6),
+                "body_ned": [round(float(v), 4) for v in b.t], "yaw_rad": round(float(b.yaw), 5),
+                "roll_rad": round(roll, 5), "pitch_rad": round(pitch, 5),
+                "pose_received_s": round(pose.received_s, 6), "published_s": round(time.monotonic(), 6),
+                "cam_ned": [round(float(v), 4) for v in T.t]}) + "\n")
+
     def close(self) -> None:
-        self.server.stop()
+        if getattr(self, "server", None) is not None:
+            self.server.stop()
+        if self.truth is not None:
+            self.truth.stop()
+        if self._frames_log is not None:
+            self._frames_log.close()
+            self._frames_log = None
         self.mav.close()
 
 
@@ -259,15 +312,19 @@ def run_follow(mavlink_url: str, car: str, car_at: tuple[float, float, float], v
                camera: CameraConfig, stop_event: threading.Event, *, world: WorldConfig | None = None,
                drone_radius_m: float = DroneConfig().radius_m, duration_s: float | None = None,
                on_event: Callable[[SimEvent], None] | None = None,
-               on_ready: Callable[[CameraFollower], None] | None = None, seed: int = 0) -> FollowResult:
+               on_ready: Callable[[CameraFollower], None] | None = None, seed: int = 0,
+               truth_port: int | None = None, frames_log: Path | str | None = None) -> FollowResult:
     """Camera-follow until ``stop_event`` is set: listen on ``mavlink_url`` (pymavlink URL,
     e.g. ``udpin:0.0.0.0:14550``), serve the car scene at ``video`` (MJPEG over HTTP).
 
     ``car_at`` is (north_m, east_m, yaw_deg) of the car in the autopilot's local
     NED frame. ``on_ready(follower)`` runs once the server is up (its URL is known). ``seed``: the
     scene's ground colours (and clutter), the same scene as the built-in simulator's with that seed.
+    ``truth_port``: also serve each frame's ground truth there (0: a free port); ``frames_log``: a JSON
+    line per published frame (:class:`CameraFollower`).
     """
-    follower = CameraFollower(mavlink_url, car, car_at, video, camera, world, drone_radius_m, on_event, seed)
+    follower = CameraFollower(mavlink_url, car, car_at, video, camera, world, drone_radius_m, on_event, seed,
+                              truth_port, frames_log)
     try:
         if on_ready is not None:
             on_ready(follower)
@@ -286,13 +343,17 @@ def follow_main(mavlink_url: str, car: str, car_at, sim_cfg: SimConfig, args=Non
     def _ready(f: CameraFollower) -> None:
         print(f"mavinspect follow: listening for MAVLink on {mavlink_url}; car {car!r} at N {car_at[0]:g} "
               f"E {car_at[1]:g} yaw {car_at[2]:g} deg")
-        print(f"  video (MJPEG over HTTP): {f.video_url}\n  Ctrl-C to stop", flush=True)
+        print(f"  video (MJPEG over HTTP): {f.video_url}")
+        if f.truth_url is not None:
+            print(f"  ground truth (labels PNG + keypoints JSON): {f.truth_url}")
+        print("  Ctrl-C to stop", flush=True)
 
     with stop_on_signals(stop):
         result = run_follow(mavlink_url, car, car_at, video, sim_cfg.camera, stop, world=sim_cfg.world,
                             drone_radius_m=sim_cfg.drone.radius_m,
                             duration_s=getattr(args, "duration", None), on_ready=_ready,
-                            seed=int(getattr(args, "seed", 0) or 0))
+                            seed=int(getattr(args, "seed", 0) or 0), truth_port=getattr(args, "truth", None),
+                            frames_log=getattr(args, "frames_log", None))
     print(f"mavinspect follow: {result.frames_published} frames, {result.pose_messages} pose messages, "
           f"{len(result.collisions)} collisions, min clearance {result.min_clearance_m:.2f} m", flush=True)
     return 0

@@ -70,8 +70,9 @@ class FakePx4:
 
 
 @pytest.fixture
-def follow_run(request):
-    """Start run_follow on a thread with a FakePx4 feeding it; yields (follower, fake, events)."""
+def follow_run(request, tmp_path):
+    """Start run_follow (truth stream and frames log on) on a thread with a FakePx4 feeding it; yields
+    (box with the follower, fake, events)."""
     use_quaternion = getattr(request, "param", True)
     port = free_udp_port()
     ready, stop, events = threading.Event(), threading.Event(), []
@@ -84,7 +85,8 @@ def follow_run(request):
     def target():
         try:
             box.result = run_follow(f"udpin:127.0.0.1:{port}", "sedan", CAR_AT, VideoConfig(port=0), CAMERA,
-                                    stop, on_event=events.append, on_ready=on_ready)
+                                    stop, on_event=events.append, on_ready=on_ready, truth_port=0,
+                                    frames_log=tmp_path / "frames.jsonl")
         except BaseException as exc:  # surfaced in the test thread
             box.error = exc
             ready.set()
@@ -163,6 +165,34 @@ def test_follow_pose_inside_car_raises_one_collision_event(follow_run):
     assert len(events) == 2 and box.follower.min_clearance_m < 0
 
 
+def test_follow_serves_the_truth_of_its_frames_and_logs_them(follow_run, tmp_path):
+    """`sim follow --truth`: per published frame the labels, keypoints and the camera pose it was rendered
+    from, under the video's frame index (what `fly --truth URL --perception oracle` flies and scores by);
+    `--frames-log`: one line per frame with the pose it shows."""
+    import json
+
+    from app.oracle_truth import StreamTruth
+    from sitl.follow import ReportedPose
+
+    box, fake, _ = follow_run
+    frames = read_frames(box.follower.video_url, 3)
+    with StreamTruth(box.follower.truth_url, wait_s=2.0) as truth:
+        frames = read_frames(box.follower.video_url, 3)
+        index = frames[-1].index
+        gt = truth.truth(index, frames[-1].stamp_s)
+        assert gt is not None
+        T = truth.T_world_cam(index)
+    want = box.follower.T_world_cam(ReportedPose(0.0, Pose(euler_to_R(0.0, 0.0, START_YAW_RAD), START_NED), 0.0))
+    assert np.allclose(T, want.as_matrix(), atol=1e-6)
+    assert gt.instance_labels.shape == (CAMERA.height_px, CAMERA.width_px)
+    assert (gt.instance_labels > 0).mean() > 0.01  # the car, seen from the start
+    assert np.count_nonzero(gt.keypoint_visible) >= 3
+    lines = [json.loads(line) for line in (tmp_path / "frames.jsonl").read_text().splitlines()]
+    logged = next(d for d in lines if d["index"] == index)
+    assert np.allclose(logged["body_ned"], START_NED, atol=1e-3) and logged["stamp_s"] == frames[-1].stamp_s
+    assert logged["published_s"] >= logged["pose_received_s"]
+
+
 def test_pose_tracker_folds_messages():
     t = PoseTracker()
     msg = lambda kind, **kw: SimpleNamespace(get_type=lambda: kind, **kw)  # noqa: E731
@@ -197,3 +227,4 @@ def test_follow_renders_the_scene_the_simulator_renders_for_the_same_seed():
             follower.close()
     a, b = (SimWorld(sim_cfg, "sedan", start=(-8.0, 0.0, 0.0), seed=s, render=False) for s in (0, 7))
     assert ground(a.scene.xml) != ground(b.scene.xml)  # the seed matters
+

@@ -1,0 +1,39 @@
+"""app/mission_cmd.py FollowTruth: the truth of a flight through a real autopilot's SITL and `sim follow --truth`."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from app.mission_cmd import FollowTruth
+from config import CameraConfig
+from control.geometry import PinholeCamera, Pose, T_world_cam, rot_z
+
+
+class _Stream:
+    def __init__(self, poses):
+        self.poses = poses  # frame index -> 4x4 T_world_cam
+
+    def received(self):
+        return [(i, 0.0) for i in sorted(self.poses)]
+
+    def T_world_cam(self, index):
+        return self.poses.get(index)
+
+
+def test_follow_truth_pose_is_the_rendered_body_pose_in_the_autopilots_frame():
+    """The follower renders from the autopilot's local NED pose, the frame the app's odometry is in:
+    the truth pose of a frame is the body pose it was rendered from, with no origin shift."""
+    cfg = CameraConfig(tilt_deg=20.0, mount="stabilised", position_body_m=(0.12, 0.0, 0.03))
+    bodies = {5: (np.array([1.0, -2.0, -2.5]), 0.7), 9: (np.array([3.0, 1.0, -1.5]), -2.0)}
+    poses = {i: T_world_cam(Pose(rot_z(yaw), p), math.radians(cfg.tilt_deg), cfg.position_body_m).as_matrix()
+             for i, (p, yaw) in bodies.items()}
+    truth = FollowTruth(_Stream(poses), cfg, PinholeCamera.from_config(cfg), category=None)
+    for i, (p, yaw) in bodies.items():
+        pose, clearance = truth.pose_and_clearance(i)
+        assert np.allclose(pose.position_m, p, atol=1e-9) and math.isclose(pose.yaw_rad, yaw, abs_tol=1e-9)
+        assert clearance is None  # the follower's own log has the clearance and collisions
+    newest, _ = truth.pose_and_clearance(None)
+    assert np.allclose(newest.position_m, bodies[9][0])
+    assert truth.pose_and_clearance(7) == (None, None) and truth.pop_events() == []
