@@ -127,8 +127,9 @@ class CameraFollower:
     """The follow loop's state: MAVLink listener, car scene, renderer, MJPEG server.
 
     Construction opens the MAVLink connection and starts the video server (so
-    :attr:`video_url` is known); :meth:`run` renders on the calling thread (it
-    owns the GL context) until ``stop_event`` is set.
+    :attr:`video_url` is known); :meth:`run` reads MAVLink on a thread of its own
+    (:meth:`read_mavlink`) and renders on the calling thread (it owns the GL
+    context), each frame from the newest pose, until ``stop_event`` is set.
     """
 
     def __init__(self, mavlink_url: str, car: str, car_at: tuple[float, float, float],
@@ -153,6 +154,7 @@ class CameraFollower:
         self._autopilot: tuple[int, int] | None = None  # (system, component) we follow
         self._next_heartbeat_s = 0.0
         self._pose_rx_s = 0.0  # time.monotonic() at the newest pose message
+        self._lock = threading.Lock()  # the reader thread's state (tracker, collisions) against the renderer's
         try:
             self.mav = open_mavlink(mavlink_url)
         except Exception as exc:  # noqa: BLE001 (pymavlink raises many kinds)
@@ -182,16 +184,25 @@ class CameraFollower:
 
     # --- MAVLink ---------------------------------------------------------------------------
 
-    def receive_until(self, deadline_s: float) -> None:
-        """Handle MAVLink messages until ``time.monotonic()`` reaches ``deadline_s``."""
-        while True:
-            left = deadline_s - time.monotonic()
-            if left <= 0:
-                return
-            msg = self.mav.recv_match(blocking=True, timeout=min(left, 0.05))
-            if msg is not None:
-                self._handle(msg)
-            self._heartbeat_if_due()
+    def read_mavlink(self, stop: threading.Event) -> None:
+        """Handle every MAVLink message as it comes until ``stop`` is set (the reader thread's loop).
+
+        Reading has its own thread so that it never waits behind rendering: a render loop that also
+        read the socket between frames stopped reading whenever a frame took longer than the camera
+        period (a busy machine), PX4's ground-station stream piled up in the socket, and the frames
+        showed poses 15-40 s old while the app paired them with its newest odometry.
+        """
+        while not stop.is_set():
+            msg = self.mav.recv_match(blocking=True, timeout=0.05)
+            with self._lock:
+                if msg is not None:
+                    self._handle(msg)
+                self._heartbeat_if_due()
+
+    def newest_pose(self) -> tuple[ReportedPose | None, int]:
+        """(the newest reported pose or None, the pose messages taken so far), read together."""
+        with self._lock:
+            return self.tracker.pose(self._pose_rx_s), self.tracker.messages
 
     def _handle(self, msg) -> None:
         kind = msg.get_type()
@@ -259,23 +270,31 @@ class CameraFollower:
         period_s = 1.0 / self.camera_cfg.rate_hz
         t_end = math.inf if duration_s is None else time.monotonic() + duration_s
         last_rx_messages, last_rx_s, warned_stale = 0, time.monotonic(), False
-        with SceneRenderer(self.scene, self.camera) as renderer:
-            data = self.scene.make_data()
-            next_frame_s = time.monotonic()
-            while not stop_event.is_set() and time.monotonic() < t_end:
-                self.receive_until(next_frame_s)
-                next_frame_s = max(next_frame_s + period_s, time.monotonic())
-                now = time.monotonic()
-                if self.tracker.messages != last_rx_messages:
-                    last_rx_messages, last_rx_s, warned_stale = self.tracker.messages, now, False
-                elif now - last_rx_s > STALE_POSE_S and not warned_stale:
-                    log.warning("follow: no pose from %s for %.1f s", self.mavlink_url, now - last_rx_s)
-                    warned_stale = True
-                pose = self.tracker.pose(self._pose_rx_s)
-                if pose is not None:
-                    self._publish(renderer, data, pose)
-        return FollowResult(self.server.frames_published, self.tracker.messages, tuple(self.collisions),
-                            self.min_clearance_m)
+        reader_stop = threading.Event()
+        reader = threading.Thread(target=self.read_mavlink, args=(reader_stop,), name="follow-mavlink", daemon=True)
+        reader.start()
+        try:
+            with SceneRenderer(self.scene, self.camera) as renderer:
+                data = self.scene.make_data()
+                next_frame_s = time.monotonic()
+                while not stop_event.is_set() and time.monotonic() < t_end:
+                    stop_event.wait(max(0.0, next_frame_s - time.monotonic()))
+                    next_frame_s = max(next_frame_s + period_s, time.monotonic())
+                    now = time.monotonic()
+                    pose, messages = self.newest_pose()  # the pose at this frame's time: the newest one
+                    if messages != last_rx_messages:
+                        last_rx_messages, last_rx_s, warned_stale = messages, now, False
+                    elif now - last_rx_s > STALE_POSE_S and not warned_stale:
+                        log.warning("follow: no pose from %s for %.1f s", self.mavlink_url, now - last_rx_s)
+                        warned_stale = True
+                    if pose is not None and not stop_event.is_set():
+                        self._publish(renderer, data, pose)
+        finally:
+            reader_stop.set()
+            reader.join(2.0)
+        with self._lock:
+            return FollowResult(self.server.frames_published, self.tracker.messages, tuple(self.collisions),
+                                self.min_clearance_m)
 
     def _publish(self, renderer, data, pose: ReportedPose) -> None:
         """Render the frame of ``pose``, publish it, and its truth and log line when asked for."""

@@ -228,3 +228,24 @@ def test_follow_renders_the_scene_the_simulator_renders_for_the_same_seed():
     a, b = (SimWorld(sim_cfg, "sedan", start=(-8.0, 0.0, 0.0), seed=s, render=False) for s in (0, 7))
     assert ground(a.scene.xml) != ground(b.scene.xml)  # the seed matters
 
+
+def test_follow_frames_show_the_newest_pose_when_rendering_is_slower_than_the_camera(follow_run, monkeypatch):
+    """A frame that takes longer than the camera period (a busy machine) must not stop the MAVLink reading
+    (issue 16: follow read the socket only between frames, PX4's stream piled up, and its frames showed
+    poses 15-40 s old): every frame shows a pose at most a few messages old, stamped with its time."""
+    from sitl.follow import CameraFollower
+
+    box, fake, _ = follow_run
+    publish = CameraFollower._publish
+
+    def slow_publish(self, renderer, data, pose):
+        time.sleep(2.0 / CAMERA.rate_hz)  # twice the camera period: the loop never waits for its next frame
+        publish(self, renderer, data, pose)
+
+    monkeypatch.setattr(CameraFollower, "_publish", slow_publish)
+    read_frames(box.follower.video_url, 3)
+    for _ in range(3):
+        frames = read_frames(box.follower.video_url, 4)
+        behind_s = fake.boot_ms() / 1000 - frames[-1].stamp_s
+        assert 0.0 <= behind_s < 0.5, behind_s  # the frame's render time (~0.1 s) + a message period
+        time.sleep(0.5)
