@@ -1,20 +1,25 @@
 """Camera-follow: our car scene rendered from another autopilot's reported pose.
 
 A real PX4 SITL (e.g. SIH, which has no camera) flies; this module listens to
-its MAVLink as a ground station does, takes LOCAL_POSITION_NED and ATTITUDE /
-ATTITUDE_QUATERNION, renders the car scene (the car standing at ``car_at`` in
-that autopilot's local NED frame) from the drone camera's pose, and serves the
-frames as MJPEG over HTTP at the camera rate. The app then flies the real
-autopilot with MAVSDK and sees the car through this stream, exactly as with
-the built-in simulator.
+its MAVLink as a ground station does and renders the car scene (the car
+standing at ``car_at`` in that autopilot's local NED frame) from the drone
+camera's pose, and serves the frames as MJPEG over HTTP at the camera rate.
+The app then flies the real autopilot with MAVSDK and sees the car through
+this stream, exactly as with the built-in simulator.
 
-Collisions come from the reported pose: the drone's collision sphere
+The pose rendered is the simulator's ground truth when the autopilot sends it
+(PX4: HIL_STATE_QUATERNION, placed in the local frame by GPS_GLOBAL_ORIGIN), as
+the built-in simulator renders its camera at the true pose while the app flies
+on odometry; otherwise the autopilot's estimate (LOCAL_POSITION_NED, ATTITUDE /
+ATTITUDE_QUATERNION), the pose the app's odometry reads.
+
+Collisions come from the same pose: the drone's collision sphere
 (``DroneConfig.radius_m``) against the car's convex hull
 (``CarModel.distance_to_hull_m``), checked on every position message, logged
 and reported as ``SimEvent("collision")`` when the sphere enters the hull.
 
-Frames are stamped with the autopilot's ``time_boot_ms`` of the pose they show,
-so a client can pair them with that autopilot's telemetry.
+Frames are stamped with the autopilot's ``time_boot_ms`` of its newest estimate
+message, so a client can pair them with that autopilot's telemetry.
 
 With ``truth_port`` it also serves the ground truth of each published frame as
 ``sim serve --truth`` does (sitl/truth_stream.py: instance labels, keypoints and
@@ -59,18 +64,31 @@ log = logging.getLogger(__name__)
 GCS_HEARTBEAT_PERIOD_S = 1.0
 # Telemetry asked of the autopilot (MAV_CMD_SET_MESSAGE_INTERVAL), as QGroundControl does.
 POSE_STREAM_HZ = 50.0
-POSE_MESSAGES = ("LOCAL_POSITION_NED", "ATTITUDE", "ATTITUDE_QUATERNION")
+ESTIMATE_MESSAGES = ("LOCAL_POSITION_NED", "ATTITUDE", "ATTITUDE_QUATERNION")
+# A simulator's true state: PX4 (SIH, Gazebo) streams its ground truth as HIL_STATE_QUATERNION when asked.
+TRUTH_MESSAGES = ("HIL_STATE_QUATERNION",)
+POSE_MESSAGES = ESTIMATE_MESSAGES + TRUTH_MESSAGES
+# The truth is used while it keeps up: after this many estimate messages without a truth message, the
+# estimate is rendered again (~0.3 s at the asked rates).
+TRUTH_STALE_MESSAGES = 50
+EARTH_RADIUS_M = 6378137.0
 # A pose older than this (receive time) is reported once as stale; frames keep the last pose.
 STALE_POSE_S = 1.0
 
 
 @dataclass(frozen=True)
 class ReportedPose:
-    """The autopilot's latest pose: body FRD in its local NED frame, at its boot time."""
+    """The drone's pose to render: body FRD in the autopilot's local NED frame, at its boot time.
 
-    time_s: float  # autopilot time_boot_ms / 1000 of the newer of position and attitude
+    ``source`` "truth" is the simulator's true pose (where a real camera would be), "estimate" the
+    autopilot's own estimate (LOCAL_POSITION_NED + ATTITUDE), which the app's odometry also reads.
+    """
+
+    time_s: float  # autopilot time_boot_ms / 1000 of its newest estimate message
     T_world_body: Pose
     received_s: float  # time.monotonic() at receipt
+    source: str = "estimate"
+    T_estimate: Pose | None = None  # the estimate at the same moment (for the frames log)
 
 
 @dataclass(frozen=True)
@@ -93,18 +111,63 @@ def open_mavlink(url: str, source_system: int = 255, source_component: int = 190
                                       dialect="ardupilotmega")
 
 
+def global_to_local_ned(lat_deg: float, lon_deg: float, alt_m: float, origin) -> np.ndarray:
+    """(lat, lon, alt) to NED metres from ``origin`` (lat_deg, lon_deg, alt_m): a local tangent plane,
+    within millimetres of PX4's own projection over the tens of metres a car inspection spans."""
+    lat0, lon0, alt0 = origin
+    north = math.radians(lat_deg - lat0) * EARTH_RADIUS_M
+    east = math.radians(lon_deg - lon0) * EARTH_RADIUS_M * math.cos(math.radians(lat0))
+    return np.array([north, east, -(alt_m - alt0)], dtype=float)
+
+
 class PoseTracker:
-    """Folds MAVLink messages into the newest pose (pure: no I/O, no clock of its own)."""
+    """Folds MAVLink messages into the newest pose (pure: no I/O, no clock of its own).
+
+    The autopilot's estimate (LOCAL_POSITION_NED, ATTITUDE / ATTITUDE_QUATERNION) always; a simulator's
+    ground truth (HIL_STATE_QUATERNION, put in the local frame by GPS_GLOBAL_ORIGIN, the origin of the
+    estimate's frame) when it sends one. :meth:`pose` gives the truth while it keeps up: the built-in
+    simulator renders its camera at the true pose too, while the app flies on the estimate. PX4 SIH's
+    estimate is 0.1 m off the truth at the median and 0.5 m at worst (its velocity by 0.25 m/s rms),
+    and a camera rendered there moved with the estimator's corrections, not with the drone.
+    """
 
     def __init__(self):
-        self.position_m: np.ndarray | None = None
+        self.position_m: np.ndarray | None = None  # the estimate
         self.R_world_body = np.eye(3)
         self.time_s = 0.0
         self.messages = 0
+        self.origin: tuple[float, float, float] | None = None  # (lat_deg, lon_deg, alt_m) of the local frame
+        self._truth_global: tuple[float, float, float] | None = None
+        self.truth_R_world_body = np.eye(3)
+        self._estimates_since_truth = math.inf
+
+    @property
+    def truth_position_m(self) -> np.ndarray | None:
+        if self._truth_global is None or self.origin is None:
+            return None
+        return global_to_local_ned(*self._truth_global, self.origin)
+
+    @property
+    def has_truth(self) -> bool:
+        return self.truth_position_m is not None and self._estimates_since_truth <= TRUTH_STALE_MESSAGES
+
+    @property
+    def render_position_m(self) -> np.ndarray | None:
+        """Where the drone is for the camera and collisions: the truth while it keeps up, else the estimate."""
+        return self.truth_position_m if self.has_truth else self.position_m
 
     def update(self, msg) -> bool:
-        """Take one message; True when it changed the position (a collision check is due)."""
+        """Take one message; True when it changed the rendered position (a collision check is due)."""
         kind = msg.get_type()
+        if kind == "GPS_GLOBAL_ORIGIN":
+            self.origin = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
+            return False
+        if kind == "HIL_STATE_QUATERNION":
+            self._truth_global = (msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
+            self.truth_R_world_body = quat_to_R(tuple(msg.attitude_quaternion))
+            self._estimates_since_truth = 0
+            self.messages += 1
+            return self.has_truth
         if kind == "LOCAL_POSITION_NED":
             self.position_m = np.array([msg.x, msg.y, msg.z], dtype=float)
         elif kind == "ATTITUDE":
@@ -114,13 +177,18 @@ class PoseTracker:
         else:
             return False
         self.messages += 1
-        self.time_s = max(self.time_s, msg.time_boot_ms / 1000.0)
-        return kind == "LOCAL_POSITION_NED"
+        self._estimates_since_truth += 1
+        self.time_s = max(self.time_s, msg.time_boot_ms / 1000.0)  # PX4 sends HIL_STATE_QUATERNION with time 0
+        return kind == "LOCAL_POSITION_NED" and not self.has_truth
 
     def pose(self, received_s: float) -> ReportedPose | None:
         if self.position_m is None:
             return None
-        return ReportedPose(self.time_s, Pose(self.R_world_body, self.position_m), received_s)
+        estimate = Pose(self.R_world_body, self.position_m)
+        if self.has_truth:
+            return ReportedPose(self.time_s, Pose(self.truth_R_world_body, self.truth_position_m), received_s,
+                                "truth", estimate)
+        return ReportedPose(self.time_s, estimate, received_s, "estimate", estimate)
 
 
 class CameraFollower:
@@ -216,8 +284,12 @@ class CameraFollower:
             return
         if kind in POSE_MESSAGES:
             self._pose_rx_s = time.monotonic()
+        had_truth = self.tracker.has_truth
         if self.tracker.update(msg):
             self._check_collision()
+        if self.tracker.has_truth != had_truth:
+            log.info("follow: rendering the %s pose", "simulator's true" if self.tracker.has_truth
+                     else "autopilot's estimated")
 
     def _request_pose_streams(self) -> None:
         interval_us = int(1e6 / POSE_STREAM_HZ)
@@ -233,6 +305,10 @@ class CameraFollower:
             return  # udpin learns where to send from the first packet received
         self.mav.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID,
                                     0, 0, mavutil.mavlink.MAV_STATE_ACTIVE)
+        if self.tracker.origin is None:  # the local frame's origin, for the truth (PX4 answers once it has one)
+            self.mav.mav.command_long_send(self._autopilot[0], self._autopilot[1],
+                                           mavutil.mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
+                                           mavutil.mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, 0, 0, 0, 0, 0, 0)
         self._next_heartbeat_s = now + GCS_HEARTBEAT_PERIOD_S
 
     # --- collisions --------------------------------------------------------------------------
@@ -242,7 +318,7 @@ class CameraFollower:
         return float(self.car.distance_to_hull_m(self.T_car_world @ position_m)) - self.drone_radius_m
 
     def _check_collision(self) -> None:
-        p = self.tracker.position_m
+        p = self.tracker.render_position_m
         clearance = self.clearance_m(p)
         self.min_clearance_m = min(self.min_clearance_m, clearance)
         inside = clearance < 0.0
@@ -309,9 +385,11 @@ class CameraFollower:
         if self._frames_log is not None:
             b = pose.T_world_body
             roll, pitch = math.atan2(b.R[2, 1], b.R[2, 2]), -math.asin(max(-1.0, min(1.0, b.R[2, 0])))
+            e = pose.T_estimate if pose.T_estimate is not None else b
             self._frames_log.write(json.dumps({
-                "index": encoded.index, "stamp_s": round(pose.time_s, 6),
+                "index": encoded.index, "stamp_s": round(pose.time_s, 6), "source": pose.source,
                 "body_ned": [round(float(v), 4) for v in b.t], "yaw_rad": round(float(b.yaw), 5),
+                "estimate_ned": [round(float(v), 4) for v in e.t], "estimate_yaw_rad": round(float(e.yaw), 5),
                 "roll_rad": round(roll, 5), "pitch_rad": round(pitch, 5),
                 "pose_received_s": round(pose.received_s, 6), "published_s": round(time.monotonic(), 6),
                 "cam_ned": [round(float(v), 4) for v in T.t]}) + "\n")

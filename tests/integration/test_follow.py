@@ -30,6 +30,17 @@ START_NED = (0.0, 2.0, -1.5)
 START_YAW_RAD = 0.0  # looking north, at the car
 
 
+ORIGIN = (47.397742, 8.545594, 488.0)  # PX4 SIH's home (lat_deg, lon_deg, alt_m)
+
+
+def local_to_global(north_m: float, east_m: float, down_m: float) -> tuple[float, float, float]:
+    from sitl.follow import EARTH_RADIUS_M
+
+    lat = ORIGIN[0] + math.degrees(north_m / EARTH_RADIUS_M)
+    lon = ORIGIN[1] + math.degrees(east_m / (EARTH_RADIUS_M * math.cos(math.radians(ORIGIN[0]))))
+    return lat, lon, ORIGIN[2] - down_m
+
+
 def free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
@@ -42,6 +53,7 @@ class FakePx4:
     def __init__(self, port: int, use_quaternion: bool = True):
         self.mav = open_mavlink(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
         self.pose = (START_NED, START_YAW_RAD)
+        self.truth_pose = None  # ((n, e, d), yaw_rad): also send it as PX4 SIH does (HIL_STATE_QUATERNION)
         self.use_quaternion = use_quaternion
         self.t0 = time.monotonic()
         self.stop = threading.Event()
@@ -63,6 +75,15 @@ class FakePx4:
                 mav.attitude_quaternion_send(ms, *R_to_quat(euler_to_R(0.0, 0.0, yaw)), 0.0, 0.0, 0.0)
             else:
                 mav.attitude_send(ms, 0.0, 0.0, yaw, 0.0, 0.0, 0.0)
+            if self.truth_pose is not None:
+                (tn, te, td), tyaw = self.truth_pose
+                lat, lon, alt = local_to_global(tn, te, td)
+                mav.hil_state_quaternion_send(0, R_to_quat(euler_to_R(0.0, 0.0, tyaw)), 0.0, 0.0, 0.0,
+                                              round(lat * 1e7), round(lon * 1e7), round(alt * 1e3),
+                                              0, 0, 0, 0, 0, 0, 0, 0)  # PX4 sends time_usec 0
+                if n % 25 == 0:
+                    mav.gps_global_origin_send(round(ORIGIN[0] * 1e7), round(ORIGIN[1] * 1e7),
+                                               round(ORIGIN[2] * 1e3), 0)
             while (msg := self.mav.recv_match(blocking=False)) is not None:
                 self.heard.append(msg.get_type())
             n += 1
@@ -191,6 +212,47 @@ def test_follow_serves_the_truth_of_its_frames_and_logs_them(follow_run, tmp_pat
     logged = next(d for d in lines if d["index"] == index)
     assert np.allclose(logged["body_ned"], START_NED, atol=1e-3) and logged["stamp_s"] == frames[-1].stamp_s
     assert logged["published_s"] >= logged["pose_received_s"]
+
+
+def test_follow_renders_the_simulators_true_pose_when_the_autopilot_sends_it(follow_run):
+    """PX4 SIH's estimate is 0.1-0.5 m off its true pose; the built-in simulator renders the camera at the
+    true pose while the app flies on odometry, and so does follow when the autopilot sends its ground
+    truth (HIL_STATE_QUATERNION in the local frame of GPS_GLOBAL_ORIGIN)."""
+    box, fake, _ = follow_run
+    truth_ned = (START_NED[0] + 0.8, START_NED[1] - 0.5, START_NED[2] - 0.3)
+    fake.truth_pose = (truth_ned, START_YAW_RAD + 0.3)
+    deadline = time.monotonic() + 10
+    while not box.follower.tracker.has_truth and time.monotonic() < deadline:
+        time.sleep(0.05)
+    frames = read_frames(box.follower.video_url, 4)
+    want = expected_render(box.follower, truth_ned, START_YAW_RAD + 0.3).astype(float)
+    estimate = expected_render(box.follower, START_NED, START_YAW_RAD).astype(float)
+    got = frames[-1].image.astype(float)
+    differ = np.abs(want - estimate).max(axis=-1) > 30
+    assert differ.mean() > 0.02
+    assert np.abs(got - estimate)[differ].mean() > 4 * np.abs(got - want)[differ].mean()
+    assert np.allclose(box.follower.tracker.truth_position_m, truth_ned, atol=0.02)  # 1e-7 deg: ~1 cm
+
+
+def test_pose_tracker_prefers_the_truth_while_it_keeps_up():
+    from sitl.follow import TRUTH_STALE_MESSAGES
+
+    t = PoseTracker()
+    msg = lambda kind, **kw: SimpleNamespace(get_type=lambda: kind, **kw)  # noqa: E731
+    t.update(msg("LOCAL_POSITION_NED", time_boot_ms=1000, x=1.0, y=2.0, z=-3.0))
+    lat, lon, alt = local_to_global(1.5, 2.5, -3.5)
+    hil = msg("HIL_STATE_QUATERNION", lat=round(lat * 1e7), lon=round(lon * 1e7), alt=round(alt * 1e3),
+              attitude_quaternion=[1.0, 0.0, 0.0, 0.0])
+    t.update(hil)
+    assert t.pose(0.0).source == "estimate"  # no origin yet: the truth cannot be placed
+    t.update(msg("GPS_GLOBAL_ORIGIN", latitude=round(ORIGIN[0] * 1e7), longitude=round(ORIGIN[1] * 1e7),
+                 altitude=round(ORIGIN[2] * 1e3)))
+    p = t.pose(0.0)
+    assert p.source == "truth" and np.allclose(p.T_world_body.t, [1.5, 2.5, -3.5], atol=0.02)
+    assert np.allclose(p.T_estimate.t, [1, 2, -3]) and p.time_s == 1.0  # stamped by the estimate's clock
+    for i in range(TRUTH_STALE_MESSAGES + 1):  # the truth stopped: back to the estimate
+        t.update(msg("ATTITUDE", time_boot_ms=1000 + i, roll=0.0, pitch=0.0, yaw=0.0))
+    assert t.pose(0.0).source == "estimate"
 
 
 def test_pose_tracker_folds_messages():
