@@ -48,6 +48,9 @@ def add_parser(sub) -> None:
     p.add_argument("--car-at", default="7,0,0", metavar="N,E,YAW_DEG",
                    help="where the car stands in the autopilot's local NED frame (default 7,0,0: ahead of it)")
     p.add_argument("--video-port", type=int, default=8554, help="follow's MJPEG port (default 8554)")
+    p.add_argument("--truth-port", type=int, default=8555,
+                   help="follow's ground-truth stream (for `fly --truth URL --perception oracle` and scoring; "
+                        "default 8555)")
     p.add_argument("--seed", type=int, default=0, help="follow's scene (ground colours), as `mavinspect sim --seed`")
     p.add_argument("--config", metavar="FILE", help="simulator YAML for `sim follow` (default: config/sim.yaml)")
     p.add_argument("--wait", type=int, default=None, metavar="S",
@@ -93,7 +96,8 @@ def _follow_child(args, log_path: Path):
 
     cmd = [sys.executable, "-m", "app.cli", "sim", "follow", "--mavlink", f"udpin:0.0.0.0:{GCS_PORT}",
            "--car", str(Path(args.car).resolve()) if args.car.endswith((".yaml", ".yml")) else args.car,
-           f"--car-at={args.car_at}", "--video-port", str(args.video_port), "--seed", str(args.seed)]  # the child runs in the repository root
+           f"--car-at={args.car_at}", "--video-port", str(args.video_port), "--seed", str(args.seed),
+           "--truth", str(args.truth_port)]  # the child runs in the repository root
     if args.config:
         cmd += ["--config", str(Path(args.config).resolve())]
     return ChildProcess(cmd, log_path)  # its start waits for follow's ready line; stop: SIGINT, SIGTERM, SIGKILL
@@ -109,9 +113,10 @@ def cmd_autopilot_start(args) -> int:
     if folder is None:
         raise AutopilotCommandError(why)
     parse_floats(args.car_at, 3, "--car-at")  # a bad value fails here, not in the child
-    if tcp_port_taken(args.video_port):
-        raise AutopilotCommandError(f"--video-port: TCP port {args.video_port} is already in use (another `sim "
-                                    "follow` or `sim serve`?); give another one")
+    for flag, port in (("--video-port", args.video_port), ("--truth-port", args.truth_port)):
+        if tcp_port_taken(port):
+            raise AutopilotCommandError(f"{flag}: TCP port {port} is already in use (another `sim follow` or "
+                                        "`sim serve`?); give another one")
     out = Path(args.dir).expanduser().resolve()
     out.mkdir(parents=True, exist_ok=True)
     sitl, wait_s = _start_autopilot(args.autopilot, folder, out / args.autopilot, args.wait)
@@ -135,6 +140,8 @@ def cmd_autopilot_start(args) -> int:
         print(f"mavinspect autopilot: sim follow pid {follow.proc.pid}, car {args.car!r} at {args.car_at}, "
               f"video http://127.0.0.1:{args.video_port}/video, log {follow.log_path}", flush=True)
         print(f"next, in another terminal:\n  {fly_command(args.autopilot, args.video_port)}\n"
+              f"  (a dry run scored by follow's ground truth: add --truth http://127.0.0.1:{args.truth_port}/truth, "
+              "and --perception oracle for ground-truth perception)\n"
               "Ctrl-C here stops both", flush=True)
         while True:
             if not sitl.alive():

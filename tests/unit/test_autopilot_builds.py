@@ -70,3 +70,15 @@ def test_the_printed_fly_command_names_the_builds_fly_config():
     assert "--video http://127.0.0.1:8600/video --mjpeg --config " in px4 and px4.endswith("config/fly/px4_sitl.yaml")
     assert fly_command("ardupilot", 8554).startswith("mavinspect fly --connect udpin://0.0.0.0:14540 ")
     assert fly_command("ardupilot", 8554).endswith("config/fly/ardupilot_sitl.yaml")
+
+
+def test_autopilot_start_serves_follows_ground_truth_for_a_scored_dry_run(tmp_path):
+    """`autopilot start` runs follow with its truth stream, so `fly --truth URL` can score the captures (and
+    fly the oracle) through the real autopilot, as `mavinspect sim` does on the built-in simulator."""
+    from types import SimpleNamespace
+
+    from app.autopilot_cmd import _follow_child
+
+    args = SimpleNamespace(car="sedan", car_at="7,0,0", video_port=8600, seed=3, truth_port=8601, config=None)
+    cmd = _follow_child(args, tmp_path / "follow.log").cmd
+    assert cmd[cmd.index("--truth") + 1] == "8601" and cmd[cmd.index("--seed") + 1] == "3"
