@@ -97,7 +97,7 @@ def _follow_child(args, log_path: Path):
     cmd = [sys.executable, "-m", "app.cli", "sim", "follow", "--mavlink", f"udpin:0.0.0.0:{GCS_PORT}",
            "--car", str(Path(args.car).resolve()) if args.car.endswith((".yaml", ".yml")) else args.car,
            f"--car-at={args.car_at}", "--video-port", str(args.video_port), "--seed", str(args.seed),
-           "--truth", str(args.truth_port)]  # the child runs in the repository root
+           "--truth", str(args.truth_port), "--events", str(log_path.with_name("follow_events.jsonl"))]  # the child runs in the repository root
     if args.config:
         cmd += ["--config", str(Path(args.config).resolve())]
     return ChildProcess(cmd, log_path)  # its start waits for follow's ready line; stop: SIGINT, SIGTERM, SIGKILL
@@ -140,8 +140,8 @@ def cmd_autopilot_start(args) -> int:
         print(f"mavinspect autopilot: sim follow pid {follow.proc.pid}, car {args.car!r} at {args.car_at}, "
               f"video http://127.0.0.1:{args.video_port}/video, log {follow.log_path}", flush=True)
         print(f"next, in another terminal:\n  {fly_command(args.autopilot, args.video_port)}\n"
-              f"  (a dry run scored by follow's ground truth: add --truth http://127.0.0.1:{args.truth_port}/truth, "
-              "and --perception oracle for ground-truth perception)\n"
+              f"  (a dry run scored by follow's ground truth: add --truth http://127.0.0.1:{args.truth_port}/truth "
+              f"--truth-events {out / 'follow_events.jsonl'}, and --perception oracle for ground-truth perception)\n"
               "Ctrl-C here stops both", flush=True)
         while True:
             if not sitl.alive():

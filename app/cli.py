@@ -206,6 +206,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames-log", metavar="FILE.jsonl", default=None,
                    help="append one line per published frame: index, stamp, the pose it shows, its receipt "
                         "and publish times")
+    p.add_argument("--events", metavar="FILE.jsonl", default=None,
+                   help="append follow's collision events here (as `sim serve --events`), for `fly --truth-events`")
     _add_common(p)
     p.set_defaults(func=cmd_sim_follow)
 
@@ -242,6 +244,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--truth", metavar="URL", default=None,
                    help="a dry run through an autopilot's SITL: `sim follow --truth`'s ground-truth stream "
                         "(http://127.0.0.1:8555/truth) for --perception oracle and the captures' scores")
+    p.add_argument("--truth-events", metavar="FILE.jsonl", default=None,
+                   help="with --truth: `sim follow --events`'s file, so the run counts follow's collisions "
+                        "(without it summary.json's collisions is null)")
     _add_cnn_options(p)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", metavar="DIR", help="run folder (default runs/YYYYmmdd-HHMMSS-drone-s<seed>/)")

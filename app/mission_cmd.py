@@ -236,14 +236,19 @@ class SimTruth:
 class FollowTruth(SimTruth):
     """``app.runner.TruthMonitor`` of a flight through a real autopilot's SITL with ``sim follow --truth``.
 
-    The follower renders each frame from the pose the autopilot reports, in the autopilot's local NED
-    frame, which is the frame of the odometry the app reads: so the truth pose is that frame's camera
-    pose back to the body (no origin shift). The score is the same as the simulator's; clearance and
-    collisions stay with the follower (its log), so none here.
+    The follower renders each frame in the autopilot's local NED frame, the frame of the odometry the
+    app reads: so the truth pose is that frame's camera pose back to the body (no origin shift). The
+    score is the same as the simulator's; the clearance stays with the follower; its collision events
+    come from ``events_path`` (``sim follow --events``), and without one the run does not count them.
     """
 
-    def __init__(self, stream, camera_cfg: CameraConfig, camera: PinholeCamera, category):
-        super().__init__(stream, None, camera_cfg, 0.0, camera, category, Path("/nonexistent"))
+    def __init__(self, stream, camera_cfg: CameraConfig, camera: PinholeCamera, category,
+                 events_path: Path | None = None):
+        super().__init__(stream, None, camera_cfg, 0.0, camera, category,
+                         Path(events_path) if events_path else Path("/nonexistent"))
+        self.counts_collisions = events_path is not None
+        if self.events_path.exists():  # a long-running follower's file: only what happens from now on
+            self._offset = self.events_path.stat().st_size
         self.origin_m = np.zeros(3)
 
     def pose_and_clearance(self, frame_index):
@@ -255,9 +260,6 @@ class FollowTruth(SimTruth):
             return None, None
         p, yaw = self._body(T)
         return PoseNed(float(p[0]), float(p[1]), float(p[2]), yaw), None
-
-    def pop_events(self) -> list[dict]:
-        return []
 
 
 # --- the commands ----------------------------------------------------------------------------
@@ -393,9 +395,13 @@ def cmd_fly(args) -> int:
 
             from .oracle_truth import StreamTruth
 
-            truth = FollowTruth(StreamTruth(truth_url, rate_hz=MONITOR_RATE_HZ), cfg.camera, camera, car_category())
+            truth = FollowTruth(StreamTruth(truth_url, rate_hz=MONITOR_RATE_HZ), cfg.camera, camera, car_category(),
+                                getattr(args, "truth_events", None))
         summary = asyncio.run(_fly(MavsdkLink(args.connect), video, factory, mission, camera,
                                    SafetyFilter(cfg.safety), run, cfg.runner, truth))
+        if truth is not None and not truth.counts_collisions:
+            summary["collisions"] = None  # follow counted them (its log); this run did not see them
+            run.write_summary(summary)
     except BaseException as exc:
         run.__exit__(type(exc), exc, exc.__traceback__)
         raise

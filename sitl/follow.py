@@ -430,12 +430,23 @@ def run_follow(mavlink_url: str, car: str, car_at: tuple[float, float, float], v
         follower.close()
 
 
+def event_line(event: SimEvent) -> str:
+    """One ``--events`` line, as ``sim serve --events`` writes them (``time_s``: the autopilot's seconds)."""
+    return json.dumps({"time_s": round(event.time_s, 4), "kind": event.kind, **event.detail}) + "\n"
+
+
 def follow_main(mavlink_url: str, car: str, car_at, sim_cfg: SimConfig, args=None) -> int:
     """Entry point of ``mavinspect sim follow``; ``car_at`` is (north_m, east_m, yaw_deg)."""
     video = sim_cfg.video
     if getattr(args, "video_port", None) is not None:
         video = replace(video, port=args.video_port)
     stop = threading.Event()
+    events_path = getattr(args, "events", None)
+    events_file = open(events_path, "a", buffering=1) if events_path else None
+
+    def _event(event: SimEvent) -> None:  # called on the reader thread
+        if events_file is not None:
+            events_file.write(event_line(event))
 
     def _ready(f: CameraFollower) -> None:
         print(f"mavinspect follow: listening for MAVLink on {mavlink_url}; car {car!r} at N {car_at[0]:g} "
@@ -445,12 +456,16 @@ def follow_main(mavlink_url: str, car: str, car_at, sim_cfg: SimConfig, args=Non
             print(f"  ground truth (labels PNG + keypoints JSON): {f.truth_url}")
         print("  Ctrl-C to stop", flush=True)
 
-    with stop_on_signals(stop):
-        result = run_follow(mavlink_url, car, car_at, video, sim_cfg.camera, stop, world=sim_cfg.world,
-                            drone_radius_m=sim_cfg.drone.radius_m,
-                            duration_s=getattr(args, "duration", None), on_ready=_ready,
-                            seed=int(getattr(args, "seed", 0) or 0), truth_port=getattr(args, "truth", None),
-                            frames_log=getattr(args, "frames_log", None))
+    try:
+        with stop_on_signals(stop):
+            result = run_follow(mavlink_url, car, car_at, video, sim_cfg.camera, stop, world=sim_cfg.world,
+                                drone_radius_m=sim_cfg.drone.radius_m,
+                                duration_s=getattr(args, "duration", None), on_event=_event, on_ready=_ready,
+                                seed=int(getattr(args, "seed", 0) or 0), truth_port=getattr(args, "truth", None),
+                                frames_log=getattr(args, "frames_log", None))
+    finally:
+        if events_file is not None:
+            events_file.close()
     print(f"mavinspect follow: {result.frames_published} frames, {result.pose_messages} pose messages, "
           f"{len(result.collisions)} collisions, min clearance {result.min_clearance_m:.2f} m", flush=True)
     return 0

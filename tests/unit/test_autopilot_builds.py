@@ -82,3 +82,4 @@ def test_autopilot_start_serves_follows_ground_truth_for_a_scored_dry_run(tmp_pa
     args = SimpleNamespace(car="sedan", car_at="7,0,0", video_port=8600, seed=3, truth_port=8601, config=None)
     cmd = _follow_child(args, tmp_path / "follow.log").cmd
     assert cmd[cmd.index("--truth") + 1] == "8601" and cmd[cmd.index("--seed") + 1] == "3"
+    assert cmd[cmd.index("--events") + 1] == str(tmp_path / "follow_events.jsonl")  # for fly --truth-events

@@ -37,3 +37,22 @@ def test_follow_truth_pose_is_the_rendered_body_pose_in_the_autopilots_frame():
     newest, _ = truth.pose_and_clearance(None)
     assert np.allclose(newest.position_m, bodies[9][0])
     assert truth.pose_and_clearance(7) == (None, None) and truth.pop_events() == []
+    assert not truth.counts_collisions  # no events file: the run says it did not count them (null)
+
+
+def test_follow_truth_counts_the_followers_collisions_from_now_on(tmp_path):
+    """`sim follow --events` appends its collision events; a flight's FollowTruth takes only those after it
+    started (a follower serves several flights), so summary.json counts that flight's collisions."""
+    from sitl.follow import event_line
+    from sitl.types import SimEvent
+
+    events = tmp_path / "follow_events.jsonl"
+    events.write_text(event_line(SimEvent(3.0, "collision", {"source": "follow"})))
+    cfg = CameraConfig()
+    truth = FollowTruth(_Stream({}), cfg, PinholeCamera.from_config(cfg), None, events)
+    assert truth.counts_collisions and truth.pop_events() == []
+    with open(events, "a") as fh:
+        fh.write(event_line(SimEvent(40.5, "collision", {"penetration_m": 0.01, "source": "follow"})))
+    got = truth.pop_events()
+    assert [e["time_s"] for e in got] == [40.5] and got[0]["kind"] == "collision"
+    assert truth.pop_events() == []
