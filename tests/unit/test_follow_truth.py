@@ -56,3 +56,19 @@ def test_follow_truth_counts_the_followers_collisions_from_now_on(tmp_path):
     got = truth.pop_events()
     assert [e["time_s"] for e in got] == [40.5] and got[0]["kind"] == "collision"
     assert truth.pop_events() == []
+
+
+def test_follow_pairing_report_separates_the_apps_pairing_from_the_autopilots_error():
+    """sitl/follow_pairing.py: per tick, pose_at_capture against the pose the frame was rendered from
+    (the truth) and against the autopilot's estimate then (the app's own pairing)."""
+    from sitl.follow_pairing import pairing_report
+
+    frames = [{"index": i, "source": "truth", "body_ned": [float(i), 0.0, -2.0], "yaw_rad": 0.1,
+               "estimate_ned": [float(i) + 0.3, 0.0, -2.0], "estimate_yaw_rad": 0.0,
+               "pose_received_s": 10.0 + i, "published_s": 10.05 + i} for i in range(5)]
+    ticks = [{"frame_index": i, "pose_at_capture": [float(i) + 0.3, 0.0, -2.0, 0.0]} for i in range(5)]
+    ticks.append({"frame_index": None, "pose_at_capture": None})
+    r = pairing_report(frames, ticks)
+    assert r["estimate"]["ticks"] == 5 and r["estimate"]["position_m"]["max"] == 0.0
+    assert r["rendered"]["position_m"]["p50"] == 0.3 and abs(r["rendered"]["yaw_deg"]["p50"] - 5.73) < 0.01
+    assert abs(r["pose_age_at_publish_ms"]["p50"] - 50.0) < 0.1 and r["sources"] == ["truth"]
