@@ -144,6 +144,11 @@ class PerceptionWorker:
             self.frames_submitted += 1
             self._cond.notify()
 
+    @property
+    def pid(self) -> int | None:
+        """The child's process id (None before start)."""
+        return None if self._proc is None else self._proc.pid
+
     async def get(self) -> WorkerResult:
         """The next result (raises ``PerceptionUnavailable`` once the child has died)."""
         result = await self._results.get()

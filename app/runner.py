@@ -16,6 +16,9 @@ Tasks of one ``asyncio.TaskGroup``:
 - watcher: telemetry into the pose history, then ``runner_parts.TelemetryWatch``: flight-mode
   changes, battery, link loss, a stalled mission, the run's time limit;
 
+The take-off (the mission's first step) waits, at most ``takeoff_wait_s``, for a video frame and a
+perception result; without both nothing is armed and the outcome is ``not flown: ...``.
+
 Failures the mission handles itself (state ABORT, then land): vehicle left offboard, low
 battery, a short link drop. Failures the runner handles (:meth:`RealtimeRunner.emergency`:
 hover, stop offboard (PX4: Hold), land, wait for the ground): operator abort (SIGINT),
@@ -71,6 +74,8 @@ class RunnerConfig:
     video_latency_s: float = 0.0  # known capture-to-send delay of the camera (the simulator's camera.latency_s)
     perception_delay_s: float = 0.0  # a latency to simulate: results reach the mission this long after the
     #   frame's nominal arrival (capture + video_latency_s), as in lockstep (the oracle's latency_s)
+    takeoff_wait_s: float = 30.0  # the take-off waits at most this long for a video frame and a perception
+    #   result; without both it is refused (never armed): a drone does not leave the ground blind
 
 
 class RealtimeRunner:
@@ -107,6 +112,8 @@ class RealtimeRunner:
         self.watch = TelemetryWatch(cfg.link_end_s, cfg.stall_s, cfg.max_duration_s, mission.cfg.abort.low_battery_pct)
         self.signals = SignalAborts(self.request_abort)
         self.repeated = RepeatedFrames(self.event)  # app/frame_guard.py
+        self.first_frame = asyncio.Event()  # the video delivered a frame to perceive
+        self.first_answer = asyncio.Event()  # the perception answered one
 
     # --- clock and log ------------------------------------------------------------------------
 
@@ -127,7 +134,7 @@ class RealtimeRunner:
             if self.factory is not None:
                 self.worker = PerceptionWorker(self.factory)
                 await self.worker.start()
-                self.event({"t_s": self.now(), "kind": "perception_ready"})
+                self.event({"t_s": self.now(), "kind": "perception_ready", "pid": self.worker.pid})
             try:
                 async with asyncio.TaskGroup() as tg:
                     tasks = [tg.create_task(c, name=n) for n, c in (
@@ -140,6 +147,8 @@ class RealtimeRunner:
                 error = group.exceptions[0]
                 self.event({"t_s": self.now(), "kind": "runner_error", "error": f"{type(error).__name__}: {error}"})
                 await self._emergency_now(f"runner error: {type(error).__name__}: {error}")
+                if self.mission_start_s is None:  # the mission never stepped: nothing was armed
+                    self.outcome = f"not flown: {type(error).__name__}: {error}"
         finally:
             self.signals.remove()
             self.mission_thread.close()
@@ -205,8 +214,11 @@ class RealtimeRunner:
             self.frames[frame.index] = frame
             while len(self.frames) > self.cfg.keep_frames:
                 self.frames.pop(next(iter(self.frames)))
-            if self.worker is not None and not self.repeated.repeat(frame.image, self.now()):
+            if self.worker is None:
+                self.first_frame.set()
+            elif not self.repeated.repeat(frame.image, self.now()):
                 self.worker.submit(frame.image, frame.stamp_s, frame.index)  # a frozen stream's repeats are not
+                self.first_frame.set()
 
     async def _detections(self) -> None:
         if self.worker is None:
@@ -219,6 +231,7 @@ class RealtimeRunner:
                 return  # the mission sees no detections: it hovers, skips, then lands
             if res.detections is None or not self.clock_map.ready:
                 continue
+            self.first_answer.set()
             stamp = self.clock_map.local(res.stamp_s) - self.t0
             det = dataclasses.replace(res.detections, stamp_s=stamp)
             self.latencies_s.append(res.received_s - self.t0 - stamp)
@@ -234,7 +247,34 @@ class RealtimeRunner:
         if det is not None and (self.detections is None or det.frame_index > self.detections.frame_index):
             self.detections = det
 
+    async def _ready_for_takeoff(self) -> bool:
+        """The first mission step arms and takes off: it waits (at most ``takeoff_wait_s``) until the video
+        delivered a frame and the perception answered one. Without both the take-off is refused, nothing is
+        armed, and the run ends with outcome ``not flown: ...`` (a drone never leaves the ground blind)."""
+        needs = [("video frame", self.first_frame)]
+        if self.worker is not None:
+            needs.append(("perception result", self.first_answer))
+        waited = asyncio.gather(*(e.wait() for _, e in needs))
+        try:
+            await asyncio.wait_for(waited, self.cfg.takeoff_wait_s)
+        except TimeoutError:
+            missing = " and no ".join(what for what, e in needs if not e.is_set())
+            source = getattr(self.video, "url", None)
+            reason = (f"not flown: no {missing} within {self.cfg.takeoff_wait_s:g} s"
+                      + (f" (video {source})" if source is not None else "") + "; the drone was not armed")
+            self.event({"t_s": self.now(), "kind": "takeoff_refused", "reason": reason,
+                        "frames_seen": self.frames_seen,
+                        "perception_results": 0 if self.worker is None else self.worker.frames_done})
+            self.outcome = reason
+            self.mission_end_s = self.now()
+            self.done.set()
+            return False
+        self.event({"t_s": self.now(), "kind": "takeoff_ready", "frames_seen": self.frames_seen})
+        return True
+
     async def _ticks(self) -> None:
+        if not await self._ready_for_takeoff():
+            return
         period, next_s, last_s = 1.0 / self.cfg.tick_hz, self.now(), None
         while not self.done.is_set():
             if self.emergency_reason is None:

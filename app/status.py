@@ -53,6 +53,8 @@ class StatusLine:
 
 def summary_text(summary: dict, run_dir) -> str:
     """A few human lines from ``summary.json`` (outcome, time, parts, collisions, setpoint gaps)."""
+    if str(summary.get("outcome", "")).startswith("not flown"):  # one line: why, and where the record is
+        return f"mavinspect: {summary['outcome']}; run folder {run_dir}"
     parts = summary.get("parts", [])
     ok = sum(1 for p in parts if p.get("converged"))
     lines = [f"mavinspect: {summary.get('outcome')} in {summary.get('duration_s', 0):.1f} s "

@@ -73,6 +73,8 @@ runner:
   command_timeout_s: 5.0    # an autopilot command (arm, take-off, hold, land) not acknowledged in this long fails
   land_timeout_s: 60.0      # landing from the altitude band's top at the autopilot's landing speed
   video_fps: 30.0           # frame rate written into the run folder's video.avi
+  takeoff_wait_s: 30.0      # the take-off waits this long for a video frame and a perception result; without
+                            # both it is refused and nothing is armed (a drone never leaves the ground blind)
 
 # The keys above whose values are placeholders. Delete each entry once you have set that key for your drone;
 # `mavinspect fly` starts only when this list is empty (or absent).

@@ -301,6 +301,25 @@ class NoTruth:
         return None
 
 
+class SilentVideo(BlankVideo):
+    """A stream that opened but never delivers a frame (a camera still booting, a server with nothing yet)."""
+
+    url = "http://127.0.0.1:9/video"
+
+    async def __anext__(self) -> Frame:
+        await asyncio.Event().wait()
+
+
+class MutePerception:
+    """A perception that never answers (picklable into the worker)."""
+
+    def process(self, image, stamp_s, index):
+        time.sleep(3600.0)
+
+    def close(self):
+        pass
+
+
 def blind_oracle():
     """A perception that never detects anything (picklable into the worker)."""
     from config.category import car_category
@@ -332,7 +351,7 @@ class Flight:
         return w.time_s
 
     def fly(self, mission, factory=None, safety=None, runner_cfg=RunnerConfig(hover_s=0.5), during=None,
-            timeout_s=45.0):
+            timeout_s=45.0, video=None):
         run = RunFolder(self.tmp_path / "run", mode="realtime", car="sedan", seed=0, perception="test")
         safety = SafetyFilter(safety or SafetyConfig(drone_radius_m=0.3, min_clearance_m=0.3, min_height_m=0.3))
         camera = PinholeCamera.from_config(self.sim.camera)
@@ -340,7 +359,7 @@ class Flight:
         async def main():
             link = MavsdkLink(f"udpin://127.0.0.1:{self.mav_port}")
             await link.connect(timeout_s=10.0)
-            runner = RealtimeRunner(link, BlankVideo(), factory, mission, camera, safety, run, runner_cfg,
+            runner = RealtimeRunner(link, BlankVideo() if video is None else video, factory, mission, camera, safety, run, runner_cfg,
                                     status=StatusLine(io.StringIO()))
             side = asyncio.ensure_future(during(runner, self)) if during else None
             try:
@@ -388,6 +407,24 @@ def assert_landed_safely(flight: Flight):
 
 
 # --- safety paths ------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("video, factory, missing", [(SilentVideo(), blind_oracle, "no video frame"),
+                                                     (None, MutePerception, "no perception result")])
+def test_no_take_off_before_the_video_delivers_and_the_perception_answers(tmp_path, video, factory, missing):
+    """The field finding of issue 15: a video URL that had served no frame yet, and the drone armed, took
+    off and only then aborted. The take-off waits (takeoff_wait_s) and, without both, is refused."""
+    f = Flight(tmp_path)
+    summary, runner = f.fly(real_mission(f.sim), factory=factory, video=video,
+                            runner_cfg=RunnerConfig(hover_s=0.5, takeoff_wait_s=1.5))
+    outcome = summary["outcome"]
+    assert outcome.startswith("not flown: ") and missing in outcome and "within 1.5 s" in outcome, outcome
+    assert "not armed" in outcome and "\n" not in outcome
+    assert f.kinds("takeoff_refused") and not f.kinds("action")  # no arm, no take-off asked for
+    assert not f.world.port.telemetry().armed and all(s[4] for s in f.samples)  # on the ground throughout
+    assert f.port.commands == [] and f.port.setpoints == []
+    assert summary["mission_time_s"] is None and runner.last_out is None
+
 
 
 def test_perception_lost_the_mission_hovers_in_place_then_gives_up_and_lands(tmp_path):
