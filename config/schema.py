@@ -175,6 +175,11 @@ class AutopilotConfig:
     disarm_preflight_s: float = bounded(10.0, lo=0.0, hi=600.0)  # COM_DISARM_PRFLT
     # Offboard may be entered only if a setpoint arrived this recently (PX4: ~0.5 s).
     offboard_fresh_s: float = bounded(0.5, lo=0.05, hi=10.0)
+    # Data link lost: no HEARTBEAT from the ground station / companion (the app's MAVSDK beats at 1 Hz) for
+    # COM_DL_LOSS_T, in flight, after one was heard -> NAV_DLL_ACT. PX4 ships NAV_DLL_ACT disabled; a drone
+    # flown by a companion computer sets it, and the simulator lands (a dead app: offboard loss -> Hold -> Land).
+    datalink_loss_timeout_s: float = bounded(10.0, lo=1.0, hi=300.0)  # COM_DL_LOSS_T
+    datalink_loss_action: Literal["none", "hold", "land", "return"] = "land"  # NAV_DLL_ACT
 
 
 @dataclass(frozen=True)

@@ -108,6 +108,8 @@ autopilot:
   disarm_after_land_s: 2.0
   disarm_preflight_s: 10.0
   offboard_fresh_s: 0.5
+  datalink_loss_timeout_s: 10.0   # COM_DL_LOSS_T: no heartbeat from the app this long, in flight ->
+  datalink_loss_action: land      # NAV_DLL_ACT (PX4 ships it disabled; a companion-flown drone sets it)
 mavlink:
   host: 127.0.0.1
   offboard_port: 14540

@@ -17,7 +17,11 @@ per control period. What it follows from PX4 (commander, navigator, land detecto
 - OFFBOARD is refused (TEMPORARILY_REJECTED) unless a setpoint arrived within
   ``offboard_fresh_s``; no setpoint for COM_OF_LOSS_T -> COM_OBL_RC_ACT
   (hold by default) with a "failsafe" event;
-- battery low -> RETURN, critical -> LAND (each once, with events).
+- battery low -> RETURN, critical -> LAND (each once, with events);
+- data link lost: in flight, no HEARTBEAT from a ground station or companion (``heartbeat()``) for
+  COM_DL_LOSS_T after one was heard -> NAV_DLL_ACT (land by default here), once per loss, with a
+  "failsafe" event. With offboard loss first (COM_OF_LOSS_T, Hold) this is how an app that died
+  mid-flight is survived: Hold, then Land. In-process links (lockstep) send no heartbeats: never armed.
 """
 
 from __future__ import annotations
@@ -47,13 +51,17 @@ ARMABLE = (FlightMode.POSCTL, FlightMode.HOLD, FlightMode.TAKEOFF, FlightMode.OF
 SUPPORTED = ARMABLE + (FlightMode.LAND, FlightMode.RETURN)
 OBL_ACTIONS = {3.0: "return", 4.0: "land", 5.0: "hold"}  # COM_OBL_RC_ACT values
 ACTION_MODES = {"hold": FlightMode.HOLD, "land": FlightMode.LAND, "return": FlightMode.RETURN}
+DLL_ACTIONS = {0.0: "none", 1.0: "hold", 2.0: "return", 3.0: "land"}  # NAV_DLL_ACT values (PX4's)
 _R = CommandResult
 
 
 def _params(cfg: AutopilotConfig, drone: DroneConfig) -> dict[str, list]:
     """PX4 parameter name -> [value, lo, hi] (BAT_*_THR as fractions, like PX4)."""
     action = {v: k for k, v in OBL_ACTIONS.items()}[cfg.offboard_loss_action]
+    dll = {v: k for k, v in DLL_ACTIONS.items()}[cfg.datalink_loss_action]
     return {
+        "COM_DL_LOSS_T": [cfg.datalink_loss_timeout_s, 1.0, 300.0],
+        "NAV_DLL_ACT": [dll, 0.0, 3.0],
         "MIS_TAKEOFF_ALT": [cfg.takeoff_alt_m, 0.5, 100.0],
         "MPC_TKO_SPEED": [cfg.takeoff_speed_m_s, 0.1, 10.0],
         "MPC_LAND_SPEED": [cfg.land_speed_m_s, 0.1, 5.0],
@@ -99,6 +107,8 @@ class Autopilot:
         self._flown = False
         self._battery_level = "ok"
         self.battery_pct = 100.0  # the latest reading, set by update() and by the vehicle
+        self._heartbeat_s: float | None = None  # the last ground-station / companion HEARTBEAT (None: never)
+        self._datalink_lost = False
 
     # --- params --------------------------------------------------------------------------
 
@@ -113,7 +123,8 @@ class Autopilot:
         if name not in self.params or not math.isfinite(value):
             return False
         _, lo, hi = self.params[name]
-        if not lo <= value <= hi or (name == "COM_OBL_RC_ACT" and float(value) not in OBL_ACTIONS):
+        if not lo <= value <= hi or (name == "COM_OBL_RC_ACT" and float(value) not in OBL_ACTIONS) \
+                or (name == "NAV_DLL_ACT" and float(value) not in DLL_ACTIONS):
             return False
         self.params[name][0] = float(value)
         return True
@@ -257,6 +268,13 @@ class Autopilot:
                 p = self.est.position_m + rot_z(self.est.yaw_rad) @ p
             self._sp_position_m = p
 
+    def heartbeat(self, now_s: float) -> None:
+        """A HEARTBEAT from a ground station or companion computer (the data link is alive)."""
+        self._heartbeat_s = now_s
+        if self._datalink_lost:
+            self._datalink_lost = False
+            self._event("datalink", lost=False)
+
     def _offboard_fresh(self) -> bool:
         return self._sp is not None and self.now_s - self._sp_time_s <= self.cfg.offboard_fresh_s
 
@@ -272,6 +290,7 @@ class Autopilot:
         self._auto_disarm()
         self._battery_failsafe(battery_pct)
         self._offboard_loss()
+        self._datalink_loss()
         if not self.armed:
             return None
         if self.on_ground and self.mode not in (FlightMode.TAKEOFF, FlightMode.OFFBOARD):
@@ -339,6 +358,28 @@ class Autopilot:
             self._enter_land()
         else:
             self._switch(FlightMode.HOLD, "offboard loss")
+
+    def _datalink_loss(self) -> None:
+        if self._heartbeat_s is None or self._datalink_lost:
+            return
+        silent_s = self.now_s - self._heartbeat_s
+        if silent_s <= self.p("COM_DL_LOSS_T"):
+            return
+        self._datalink_lost = True
+        action = DLL_ACTIONS[self.p("NAV_DLL_ACT")]
+        self._event("datalink", lost=True, silent_s=round(silent_s, 3))
+        if not self.armed or self.on_ground or action == "none":
+            return
+        if self.mode in (FlightMode.LAND, FlightMode.RETURN) and action != "hold":
+            return  # already coming down
+        self._event("failsafe", reason="datalink_loss", action=action, silent_s=round(silent_s, 3))
+        if action == "return" and self.home_m is not None:
+            self.return_to_launch(self.now_s, reason="data link loss")
+        elif action == "land":
+            self._switch(FlightMode.LAND, "data link loss")
+            self._enter_land()
+        else:
+            self._switch(FlightMode.HOLD, "data link loss")
 
     # --- targets per mode ----------------------------------------------------------------
 

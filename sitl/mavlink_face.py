@@ -225,6 +225,12 @@ class MavlinkFace:
         self._tell_rejection(reply)
         self._announce_state(now_s)
 
+    def _on_heartbeat(self, link, addr, msg, now_s):
+        """A ground station's or companion's heartbeat keeps the autopilot's data link alive (COM_DL_LOSS_T)."""
+        beat = getattr(self.port, "heartbeat", None)  # a port without a data-link failsafe ignores them
+        if beat is not None:
+            beat(now_s)
+
     def _on_setpoint(self, link, addr, msg, now_s):
         try:
             sp = decode_setpoint(msg, self.port.telemetry())
@@ -282,6 +288,7 @@ class MavlinkFace:
             link.send(link.mav.timesync_encode(int(now_s * 1e9), msg.ts1), [addr])
 
     _HANDLERS = {
+        "HEARTBEAT": _on_heartbeat,
         "COMMAND_LONG": _on_command_long,
         "COMMAND_INT": _on_command_int,
         "SET_MODE": _on_set_mode,

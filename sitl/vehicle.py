@@ -146,6 +146,9 @@ class SimVehicle:
         self._sense(now_s)
         self.autopilot.offboard_setpoint(now_s, setpoint)
 
+    def heartbeat(self, now_s: float) -> None:
+        self.autopilot.heartbeat(now_s)
+
     def get_param(self, name: str) -> float | None:
         return self.autopilot.get_param(name)
 

@@ -202,6 +202,35 @@ def test_offboard_loss_failsafe(action_param, mode):
         assert np.linalg.norm(f.v.truth().velocity_m_s) < 0.1  # stopped and holding
 
 
+def test_a_dead_app_offboard_loss_holds_then_the_data_link_loss_lands():
+    """The app SIGKILLed mid-flight: its setpoints and heartbeats stop together. Offboard loss
+    (COM_OF_LOSS_T) -> Hold, then data link loss (COM_DL_LOSS_T) -> Land, down and disarmed, alone."""
+    f = Flight().airborne()
+    f.v.heartbeat(f.t)
+    f.offboard(body_vel())
+    for _ in range(int(2.0 / 0.5)):  # the app alive: heartbeats at 2 Hz, setpoints every step
+        last_beat_s = f.t
+        f.v.heartbeat(f.t)
+        f.fly(0.5, body_vel(fwd=0.5))
+    f.fly(CFG.autopilot.offboard_loss_timeout_s + 0.5)
+    assert f.v.telemetry().mode == FlightMode.HOLD
+    f.fly(CFG.autopilot.datalink_loss_timeout_s)
+    reasons = [(e.detail["reason"], e.detail["action"]) for e in f.kinds("failsafe")]
+    assert reasons == [("offboard_loss", "hold"), ("datalink_loss", "land")]
+    dll = next(e for e in f.kinds("failsafe") if e.detail["reason"] == "datalink_loss")
+    assert 0.0 <= dll.time_s - last_beat_s - CFG.autopilot.datalink_loss_timeout_s <= 0.05
+    assert f.v.telemetry().mode == FlightMode.LAND
+    f.fly(15.0)
+    assert f.v.telemetry().landed_state == LandedState.ON_GROUND and not f.v.telemetry().armed
+
+
+def test_no_data_link_failsafe_without_a_heartbeat_ever_heard():
+    """In-process links (lockstep) send no heartbeats: the failsafe never arms there."""
+    f = Flight().airborne()
+    f.fly(CFG.autopilot.datalink_loss_timeout_s + 1.0)
+    assert not f.kinds("failsafe") and f.v.telemetry().mode == FlightMode.HOLD
+
+
 # --- return and battery --------------------------------------------------------------------
 
 
