@@ -158,6 +158,12 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--out", metavar="DIR", help="run folder (default runs/YYYYmmdd-HHMMSS-<car>-s<seed>/)")
     sim.add_argument("--config", metavar="FILE", help="simulator YAML (default: config/sim.yaml)")
     sim.add_argument("--mission", metavar="FILE", help="mission YAML (default: config/missions/car_inspection.yaml)")
+    sim.add_argument("--start", default=None, metavar="N,E,YAW_DEG",
+                     help="the drone's start, local NED metres from the car's centre, yaw in degrees "
+                          "(default: drawn from --seed)")
+    sim.add_argument("--sim-faults", default=None, metavar="FILE.json",
+                     help="faults for the simulator to inject into its video stream, read from FILE as it "
+                          "changes (the real-time fault matrix writes it; sitl/video_faults.py)")
     _add_oracle_options(sim)
     _add_cnn_options(sim)
     simsub = sim.add_subparsers(dest="sim_command", metavar="SUBCOMMAND")
@@ -185,6 +191,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--truth", type=int, nargs="?", const=8555, default=None, metavar="PORT",
                    help="also serve ground-truth labels + keypoints per frame at http://HOST:PORT/truth "
                         "(default port 8555; 0 picks a free one)")
+    p.add_argument("--faults", metavar="FILE.json", default=None,
+                   help="video faults to inject, read from FILE as it changes (sitl/video_faults.py)")
+    p.add_argument("--state-log", metavar="FILE.jsonl", default=None,
+                   help="append the vehicle's true state (mode, armed, on the ground, clearance) at 10 Hz")
     _add_common(p)
     p.set_defaults(func=cmd_sim_serve)
 

@@ -155,12 +155,15 @@ class SimChild(ChildProcess):
     """``python -m app.cli sim serve ...`` as a child process, its output in ``log_path``."""
 
     def __init__(self, car: str, start, seed: int, config_file: Path, ports: SimPorts, events_path: Path,
-                 log_path: Path, truth: bool):
+                 log_path: Path, truth: bool, state_path: Path | None = None, faults_path: Path | None = None):
         north, east, yaw_rad = start
         cmd = [sys.executable, "-m", "app.cli", "sim", "serve", "--car", car,
                f"--start={north:.4f},{east:.4f},{math.degrees(yaw_rad):.3f}", "--seed", str(seed),
                "--config", str(config_file), "--events", str(events_path)]
-        super().__init__(cmd + (["--truth", str(ports.truth)] if truth else []), log_path)
+        cmd += ["--truth", str(ports.truth)] if truth else []
+        cmd += ["--state-log", str(state_path)] if state_path is not None else []
+        cmd += ["--faults", str(faults_path)] if faults_path is not None else []
+        super().__init__(cmd, log_path)
 
 
 # --- ground truth of the simulated run -----------------------------------------------------
@@ -300,7 +303,13 @@ def cmd_sim(args) -> int:
                                  getattr(args, "perception_config", None))  # fails fast, before the simulator starts
     car_model = build_car(load_car(args.car))
     mission, camera = _mission(sim_cfg.camera, args.seed, getattr(args, "mission", None))
-    start = draw_start(car_model, args.seed, sim_cfg.camera, altitude_m=mission.cfg.takeoff.altitude_m)
+    if getattr(args, "start", None):
+        from .cli_values import parse_floats
+
+        north, east, yaw_deg = parse_floats(args.start, 3, "--start")
+        start = (north, east, math.radians(yaw_deg))
+    else:
+        start = draw_start(car_model, args.seed, sim_cfg.camera, altitude_m=mission.cfg.takeoff.altitude_m)
     child_cfg = child_sim_config(sim_cfg, ports)
     safety_cfg = default_safety(sim_cfg, args.perception)  # the simulated drone's sphere, as the lockstep runner
     runner_cfg = RunnerConfig(video_fps=sim_cfg.camera.rate_hz, video_latency_s=sim_cfg.camera.latency_s,
@@ -313,12 +322,14 @@ def cmd_sim(args) -> int:
                                           runner=runner_cfg, perception={"name": args.perception, "noise": noise}))
     (run.path / "sim_config.yaml").write_text(yaml.safe_dump(_config_record(args, sim=child_cfg)["sim"]))
     child = SimChild(args.car, start, args.seed, run.path / "sim_config.yaml", ports, run.path / "sim_events.jsonl",
-                     run.path / "sim_serve.log", truth=True)
+                     run.path / "sim_serve.log", truth=True, state_path=run.path / "sim_state.jsonl",
+                     faults_path=Path(args.sim_faults) if getattr(args, "sim_faults", None) else None)
     print(f"mavinspect sim: car {car_name!r}, seed {args.seed}, start N {start[0]:.2f} E {start[1]:.2f} "
           f"yaw {math.degrees(start[2]):.1f} deg; run folder {run.path}", file=sys.stderr)
     truth = None
     try:
         child.start()
+        run.event({"t_s": run.last_t_s, "kind": "simulator_started", "pid": child.proc.pid})
         truth = SimTruth(StreamTruth(truth_url, rate_hz=MONITOR_RATE_HZ), car_model, sim_cfg.camera,
                          sim_cfg.drone.radius_m, camera, car_category(), run.path / "sim_events.jsonl")
         link = MavsdkLink(f"udpin://127.0.0.1:{ports.mavlink}")

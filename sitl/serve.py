@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import json
 import logging
+
+import numpy as np
 import threading
 import time
 from dataclasses import replace
@@ -17,19 +19,22 @@ from pathlib import Path
 from config import SimConfig
 
 from .signals import stop_on_signals
+from .video_faults import FaultFile, FaultyStream
 
 log = logging.getLogger(__name__)
 
 # Never run more than this much simulated time in one catch-up (a stalled machine
 # slows the simulation down instead of making it jump).
 MAX_CATCH_UP_S = 0.1
+STATE_HZ = 10.0  # ``--state-log`` lines per wall-clock second
 
 
 class RealTimeSim:
     """A SimWorld behind a MAVLink face and an MJPEG stream, paced by the wall clock."""
 
     def __init__(self, sim_cfg: SimConfig, car: str, start_ned_yaw_rad, seed: int = 0,
-                 events_path: Path | None = None, truth_port: int | None = None):
+                 events_path: Path | None = None, truth_port: int | None = None,
+                 faults_path: Path | None = None, state_path: Path | None = None):
         from .mavlink_face import MavlinkFace
         from .video_server import MjpegServer
         from .world import SimWorld
@@ -54,6 +59,11 @@ class RealTimeSim:
                 raise
         self.stop_event = threading.Event()
         self._events_file = open(events_path, "a", buffering=1) if events_path else None
+        # Video faults to inject (sitl/video_faults.py, the real-time fault matrix) and the truth it judges by.
+        self.faults = FaultFile(faults_path) if faults_path else None
+        self.stream = FaultyStream(self.video, seed)
+        self._state_file = open(state_path, "a", buffering=1) if state_path else None
+        self._next_state_s = 0.0
         self.lag_s = 0.0  # how far simulation time fell behind the wall clock, at worst
 
     def run(self, duration_s: float | None = None) -> None:
@@ -69,11 +79,16 @@ class RealTimeSim:
                 target = min(wall, world.time_s + MAX_CATCH_UP_S)
                 world.advance_to(target)
                 self.lag_s = max(self.lag_s, wall - world.time_s)
-                for frame in world.poll_frames()[-1:]:
-                    encoded = self.video.publish(frame.rgb, frame.stamp_s)
-                    self._publish_truth(encoded.index, frame)
+                fault = self.faults.poll() if self.faults is not None else None
+                now = time.monotonic()
+                for frame in world.poll_frames()[-1:] or [None]:
+                    for encoded, item in self.stream.publish(None if frame is None else frame.rgb,
+                                                             0.0 if frame is None else frame.stamp_s,
+                                                             frame, fault, now):
+                        self._publish_truth(encoded.index, item)
                 face.send_due(world.time_s)
                 self._log_events()
+                self._log_state(now)
                 sleep = world.time_s + dt - (time.monotonic() - t0)
                 if sleep > 0:
                     time.sleep(min(sleep, dt))
@@ -87,7 +102,31 @@ class RealTimeSim:
 
             self.truth.publish(index, frame.stamp_s, *render_truth(self.world, frame.T_world_cam), frame.T_world_cam)
 
+    def _log_state(self, now_s: float) -> None:
+        """The truth at STATE_HZ (``--state-log``): what the fault matrix judges a real-time case by."""
+        if self._state_file is None or now_s < self._next_state_s:
+            return
+        self._next_state_s = now_s + 1.0 / STATE_HZ
+        v = self.world.vehicle
+        ap = v.autopilot
+        sp = getattr(ap, "_sp", None)
+        hover = (sp is not None and sp.velocity_m_s is not None and not any(sp.velocity_m_s)
+                 and not (sp.yaw_rate_rad_s or 0.0))
+        truth = v.truth()
+        self._state_file.write(json.dumps({
+            "wall_s": round(now_s, 3), "time_s": round(self.world.time_s, 3), "mode": ap.mode.name,
+            "armed": bool(ap.armed), "on_ground": bool(ap.on_ground), "hover_setpoint": bool(hover),
+            "speed_m_s": round(float(np.linalg.norm(truth.velocity_m_s)), 3),
+            "position_m": [round(float(x), 3) for x in truth.position_m],
+            "clearance_m": round(float(self.world.clearance_m()), 3),
+            "collisions": int(self.world.collision_count)}) + "\n")
+
     def _log_events(self) -> None:
+        if self.faults is not None and self.faults.log and self._events_file:
+            for record in self.faults.log:
+                self._events_file.write(json.dumps({"time_s": round(self.world.time_s, 4), **record}) + "\n")
+        if self.faults is not None:
+            self.faults.log.clear()
         for event in self.world.pop_events():
             level = logging.WARNING if event.kind in ("collision", "failsafe") else logging.INFO
             log.log(level, "t=%.2f %s %s", event.time_s, event.kind, event.detail)
@@ -103,6 +142,9 @@ class RealTimeSim:
         if self._events_file:
             self._events_file.close()
             self._events_file = None
+        if self._state_file:
+            self._state_file.close()
+            self._state_file = None
 
 
 def _with_ports(cfg: SimConfig, args) -> SimConfig:
@@ -124,7 +166,9 @@ def serve(car: str, start, seed: int, sim_cfg: SimConfig, args=None) -> int:
     north, east, yaw_deg = start
     sim = RealTimeSim(cfg, car, (north, east, math.radians(yaw_deg)), seed=seed,
                       events_path=Path(args.events) if getattr(args, "events", None) else None,
-                      truth_port=getattr(args, "truth", None))
+                      truth_port=getattr(args, "truth", None),
+                      faults_path=Path(args.faults) if getattr(args, "faults", None) else None,
+                      state_path=Path(args.state_log) if getattr(args, "state_log", None) else None)
     off_local, gcs_local = sim.face.local_ports.offboard, sim.face.local_ports.gcs
     print(f"mavinspect sim: car {car!r}, drone at N {north:g} E {east:g} yaw {yaw_deg:g} deg, seed {seed}")
     print(f"  MAVLink (offboard API): sending to udp {cfg.mavlink.host}:{cfg.mavlink.offboard_port} "

@@ -245,6 +245,10 @@ class MjpegServer:
 
     def publish(self, rgb: np.ndarray, stamp_s: float) -> EncodedFrame:
         """Encode an (H, W, 3) uint8 RGB image once and make it every client's next frame."""
+        return self.publish_jpeg(self.encode(rgb), stamp_s)
+
+    def encode(self, rgb: np.ndarray) -> bytes:
+        """The JPEG of an (H, W, 3) uint8 RGB image at this server's quality."""
         rgb = np.asarray(rgb)
         if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
             raise ValueError(f"publish expects an (H, W, 3) uint8 RGB image, got {rgb.shape} {rgb.dtype}")
@@ -252,7 +256,11 @@ class MjpegServer:
                                [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality])
         if not ok:
             raise RuntimeError("cv2.imencode failed to encode a JPEG frame")
-        frame = EncodedFrame(buf.tobytes(), float(stamp_s), self._published)
+        return buf.tobytes()
+
+    def publish_jpeg(self, jpeg: bytes, stamp_s: float) -> EncodedFrame:
+        """Make these bytes (a JPEG, or what a faulty camera sends instead) every client's next frame."""
+        frame = EncodedFrame(bytes(jpeg), float(stamp_s), self._published)
         self._published += 1
         self._board.put(frame)
         return frame
