@@ -259,11 +259,45 @@ def _config_record(args, **parts) -> dict:
     return {"cli": to_jsonable(cli), **{k: to_jsonable(v) for k, v in parts.items()}}
 
 
-async def _fly(link, video, factory, mission, camera, safety, run, runner_cfg, truth=None) -> dict:
+class FlightInterrupts:
+    """SIGINT and SIGTERM over a flight command. Before the flight they stop the command (a
+    KeyboardInterrupt: nothing was armed); during it the runner has them (abort and land; a second
+    SIGINT lands at once: app/runner_parts.py ``SignalAborts``); after it they are noted and ignored
+    until the run's record (summary.json, run.json, the report) is written, so that a Ctrl-C pressed
+    once too often never loses the flight's record."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self):
+        self.flying = False
+        self.ignored: list[str] = []
+        self._previous: dict = {}
+
+    def __enter__(self) -> "FlightInterrupts":
+        for sig in self.SIGNALS:
+            self._previous[sig] = signal.signal(sig, self._handler)
+        return self
+
+    def _handler(self, signum, frame) -> None:
+        if not self.flying:
+            raise KeyboardInterrupt
+        if not self.ignored:
+            print("mavinspect: the flight is over; writing its record first (interrupt ignored)", file=sys.stderr)
+        self.ignored.append(signal.Signals(signum).name)
+
+    def __exit__(self, *exc) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+
+
+async def _fly(link, video, factory, mission, camera, safety, run, runner_cfg, truth=None,
+               interrupts: FlightInterrupts | None = None) -> dict:
     """Connect, fly, close: the one path of both commands."""
     try:
         await link.connect(timeout_s=CONNECT_TIMEOUT_S)
         async with video:
+            if interrupts is not None:
+                interrupts.flying = True  # from here on a signal never ends the process before its record
             return await run_realtime(link, video, factory, mission, camera, safety, run, runner_cfg, truth)
     finally:
         await link.close()
@@ -334,18 +368,26 @@ def cmd_sim(args) -> int:
                          sim_cfg.drone.radius_m, camera, car_category(), run.path / "sim_events.jsonl")
         link = MavsdkLink(f"udpin://127.0.0.1:{ports.mavlink}")
         video = MjpegVideoSource(f"http://127.0.0.1:{ports.video}/video", realtime=True)
-        summary = asyncio.run(_fly(link, video, factory, mission, camera, SafetyFilter(safety_cfg), run,
-                                   runner_cfg, truth))
+        with FlightInterrupts() as interrupts:
+            try:
+                summary = asyncio.run(_fly(link, video, factory, mission, camera, SafetyFilter(safety_cfg), run,
+                                           runner_cfg, truth, interrupts))
+            finally:
+                if truth is not None:
+                    truth.stream.close()
+                    truth = None
+                code = child.stop()
+                if code not in (0, None):
+                    print(f"mavinspect: the simulator exited with code {code}; see {child.log_path}",
+                          file=sys.stderr)
+            return _finish(run, summary)
     except BaseException as exc:
         run.__exit__(type(exc), exc, exc.__traceback__)
         raise
     finally:
         if truth is not None:
             truth.stream.close()
-        code = child.stop()
-        if code not in (0, None):
-            print(f"mavinspect: the simulator exited with code {code}; see {child.log_path}", file=sys.stderr)
-    return _finish(run, summary)
+        child.stop()
 
 
 def cmd_fly(args) -> int:
@@ -369,12 +411,13 @@ def cmd_fly(args) -> int:
     video = (MjpegVideoSource(args.video) if args.video.startswith("http://") and args.mjpeg
              else OpenCvVideoSource(args.video, realtime=True, latency_s=cfg.camera.latency_s))  # arrival - latency
     try:
-        summary = asyncio.run(_fly(MavsdkLink(args.connect), video, factory, mission, camera,
-                                   SafetyFilter(cfg.safety), run, cfg.runner))
+        with FlightInterrupts() as interrupts:
+            summary = asyncio.run(_fly(MavsdkLink(args.connect), video, factory, mission, camera,
+                                       SafetyFilter(cfg.safety), run, cfg.runner, interrupts=interrupts))
+            return _finish(run, summary)
     except BaseException as exc:
         run.__exit__(type(exc), exc, exc.__traceback__)
         raise
-    return _finish(run, summary)
 
 
 __all__ = ["cmd_sim", "cmd_fly", "perception_factory", "MissionCommandError", "ConfigError", "FlyConfig",

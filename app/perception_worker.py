@@ -105,6 +105,7 @@ class PerceptionWorker:
         self._results: asyncio.Queue[WorkerResult] | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self.error: str | None = None
+        self.busy_since_s: float | None = None  # time.monotonic() when the frame now in the child was sent
 
     async def start(self) -> None:
         """Spawn the child and wait until its perception is built; ``PerceptionUnavailable`` if not."""
@@ -165,9 +166,13 @@ class PerceptionWorker:
                     return
                 frame = self._pending.popleft()
             try:
+                self.busy_since_s = time.monotonic()
                 self._conn.send(frame)
                 kind, payload = self._conn.recv()
+                self.busy_since_s = None
             except (EOFError, OSError, BrokenPipeError) as exc:
+                self.busy_since_s = None
+                self._proc.join(1.0)
                 self.error = f"the perception worker died ({type(exc).__name__}, exit code {self._proc.exitcode})"
                 self._post(None)
                 return
@@ -184,11 +189,20 @@ class PerceptionWorker:
         except RuntimeError:  # the loop is closed
             pass
 
+    def busy_s(self) -> float | None:
+        """How long the child has been on its current frame (None when idle): a hung child shows here."""
+        since = self.busy_since_s
+        return None if since is None else time.monotonic() - since
+
     async def close(self) -> None:
-        """Stop the child (politely, then terminate) and the pump thread."""
+        """Stop the child (politely, then terminate, then kill: a stopped or hung child ignores the rest)
+        and the pump thread."""
+        hung = self.busy_s() is not None and self.busy_s() > 1.0
         with self._cond:
             self._closing = True
             self._cond.notify_all()
+        if hung and self._proc is not None and self._proc.is_alive():
+            self._proc.kill()  # the pump waits on its answer: only its death ends that wait
         if self._thread is not None:
             await asyncio.to_thread(self._thread.join, 5.0)
         if self._conn is not None:
@@ -200,6 +214,9 @@ class PerceptionWorker:
             await asyncio.to_thread(self._proc.join, 3.0)
             if self._proc.is_alive():
                 self._proc.terminate()
+                await asyncio.to_thread(self._proc.join, 2.0)
+            if self._proc.is_alive():
+                self._proc.kill()
                 await asyncio.to_thread(self._proc.join, 2.0)
         if self._conn is not None:
             self._conn.close()

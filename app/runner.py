@@ -21,14 +21,16 @@ perception result; without both nothing is armed and the outcome is ``not flown:
 
 Failures the mission handles itself (state ABORT, then land): vehicle left offboard, low
 battery, a short link drop. Failures the runner handles (:meth:`RealtimeRunner.emergency`:
-hover, stop offboard (PX4: Hold), land, wait for the ground): operator abort (SIGINT),
-link lost for ``link_end_s``, offboard refused, a mission stalled for ``stall_s`` or raising,
+hover, stop offboard (PX4: Hold), land, wait for the ground): operator abort (SIGINT, SIGTERM; a
+second SIGINT lands at once), link lost for ``link_end_s``, offboard refused, a mission stalled for
+``stall_s`` or raising, the perception worker dead or busy on one frame for ``perception_hang_s``,
 the time limit. ``summary.json`` carries ``setpoint_gap_p99_ms``.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import dataclasses
 import logging
 import math
@@ -74,6 +76,9 @@ class RunnerConfig:
     video_latency_s: float = 0.0  # known capture-to-send delay of the camera (the simulator's camera.latency_s)
     perception_delay_s: float = 0.0  # a latency to simulate: results reach the mission this long after the
     #   frame's nominal arrival (capture + video_latency_s), as in lockstep (the oracle's latency_s)
+    max_frame_late_s: float = 0.35  # a frame this much later than the stream's fastest of the last 10 s
+    #   is not perceived (camera + perception latency budget: 0.25 s; docs/faults.md)
+    perception_hang_s: float = 5.0  # the worker on one frame this long -> the runner lands and ends
     takeoff_wait_s: float = 30.0  # the take-off waits at most this long for a video frame and a perception
     #   result; without both it is refused (never armed): a drone does not leave the ground blind
 
@@ -110,8 +115,13 @@ class RealtimeRunner:
         self.mission_end_s: float | None = None
         self.collisions = 0
         self.watch = TelemetryWatch(cfg.link_end_s, cfg.stall_s, cfg.max_duration_s, mission.cfg.abort.low_battery_pct)
-        self.signals = SignalAborts(self.request_abort)
+        self.signals = SignalAborts(self.request_abort, self.land_now)
+        self._land_now = asyncio.Event()  # a second SIGINT: no hover, no Hold, land
         self.repeated = RepeatedFrames(self.event)  # app/frame_guard.py
+        self.frames_wrong_size = self.frames_late = 0
+        self._was_late = False
+        self._last_size: tuple[int, int] | None = None
+        self._bad_logged, self._bad_logged_s = 0, -math.inf
         self.first_frame = asyncio.Event()  # the video delivered a frame to perceive
         self.first_answer = asyncio.Event()  # the perception answered one
 
@@ -163,6 +173,15 @@ class RealtimeRunner:
         """Operator abort (SIGINT does this): hover, stop offboard, land, end."""
         self.emergency(reason)
 
+    def land_now(self, reason: str = "operator: land now") -> None:
+        """The operator insists (a second SIGINT): land at once, skipping the emergency's hover and Hold."""
+        self.event({"t_s": self.now(), "kind": "land_now", "reason": reason})
+        if self.emergency_reason is None:
+            self.emergency(reason)
+        self._land_now.set()
+        if not self.done.is_set():
+            asyncio.get_running_loop().create_task(self._act(Action.LAND))
+
     def emergency(self, reason: str) -> None:
         if self.emergency_reason is None and not self.done.is_set():
             self.emergency_reason = reason
@@ -177,9 +196,11 @@ class RealtimeRunner:
         if self.streamer.streaming:
             self.streamer.hover()
         if tel.link_alive and tel.in_air:
-            if tel.flight_mode == LinkFlightMode.OFFBOARD:
-                await asyncio.sleep(self.cfg.hover_s)  # hover on the zero setpoints first
-            await self._act(Action.HOLD)
+            if tel.flight_mode == LinkFlightMode.OFFBOARD:  # hover on the zero setpoints first
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(self._land_now.wait(), self.cfg.hover_s)
+            if not self._land_now.is_set():
+                await self._act(Action.HOLD)
             self.streamer.set(None, self.now())
             await self._act(Action.LAND)
             await self.link.wait_for(lambda t: t.landed or not t.link_alive, self.cfg.land_timeout_s)
@@ -201,11 +222,49 @@ class RealtimeRunner:
 
     # --- tasks --------------------------------------------------------------------------------
 
+    def _right_size(self, frame) -> bool:
+        """A frame of another size than the camera's is not perceived nor recorded (the intrinsics, the
+        targets' areas and the recording are the calibrated size's): dropped, counted, logged on change."""
+        h, w = frame.image.shape[:2]
+        size = (w, h)
+        right = size == (self.camera.width_px, self.camera.height_px)
+        if not right:
+            self.frames_wrong_size += 1
+        if size != self._last_size:
+            if self._last_size is not None or not right:
+                self.event({"t_s": self.now(), "kind": "video_size", "size_px": list(size),
+                            "expected_px": [self.camera.width_px, self.camera.height_px],
+                            "perceived": right})
+            self._last_size = size
+        return right
+
+    def _late(self, frame) -> bool:
+        """A frame that came ``max_frame_late_s`` later than its stream showed possible (a lagging link or
+        encoder; its capture stamp says so) is not perceived: its results would be old news taken for
+        new. Counted, and logged when lateness starts and ends."""
+        late = self.clock_map.late_s > self.cfg.max_frame_late_s
+        self.frames_late += late
+        if late != self._was_late:
+            self._was_late = late
+            self.event({"t_s": self.now(), "kind": "video_late" if late else "video_on_time",
+                        "late_s": self.clock_map.late_s, "frame_index": frame.index})
+        return late
+
+    def _bad_frames(self, now: float) -> None:
+        """Parts the video source dropped as no whole image: an event when their count grew (at most 1 Hz)."""
+        bad = int(getattr(self.video, "frames_bad", 0) or 0)
+        if bad > self._bad_logged and now >= self._bad_logged_s + 1.0:
+            self.event({"t_s": now, "kind": "video_bad_frames", "count": bad,
+                        "last": getattr(self.video, "last_bad", None)})
+            self._bad_logged, self._bad_logged_s = bad, now
+
     async def _frames(self) -> None:
         async for frame in self.video:
             received = self._clock()
             self.clock_map.observe(frame.stamp_s, received)
             self.frames_seen += 1
+            if not self._right_size(frame) or self._late(frame):
+                continue
             if self.cfg.record_video and self.recorder is None:
                 h, w = frame.image.shape[:2]
                 self.recorder = FrameRecorderThread(self.run.open_video(self.cfg.video_fps, (w, h)))
@@ -228,7 +287,10 @@ class RealtimeRunner:
                 res = await self.worker.get()
             except PerceptionUnavailable as exc:
                 self.event({"t_s": self.now(), "kind": "perception_failed", "error": str(exc)})
-                return  # the mission sees no detections: it hovers, skips, then lands
+                # A dead worker does not come back: the mission would hover, then fly its waypoints on
+                # odometry alone and skip part after part on timeouts. Land now instead.
+                self.emergency(f"perception lost: {exc}")
+                return
             if res.detections is None or not self.clock_map.ready:
                 continue
             self.first_answer.set()
@@ -269,7 +331,8 @@ class RealtimeRunner:
             self.mission_end_s = self.now()
             self.done.set()
             return False
-        self.event({"t_s": self.now(), "kind": "takeoff_ready", "frames_seen": self.frames_seen})
+        self.event({"t_s": self.now(), "kind": "takeoff_ready", "frames_seen": self.frames_seen,
+                    "clock_s": self._clock()})  # the runner's clock (time.monotonic) at this t_s
         return True
 
     async def _ticks(self) -> None:
@@ -355,6 +418,11 @@ class RealtimeRunner:
                                              None if busy is None else self._clock() - busy)
             for e in events:
                 self.event(e)
+            self._bad_frames(now)
+            hung = None if self.worker is None else self.worker.busy_s()
+            if reason is None and hung is not None and hung > self.cfg.perception_hang_s:
+                self.event({"t_s": now, "kind": "perception_hung", "busy_s": hung})
+                reason = f"perception hung for {hung:.1f} s"
             if reason is not None:
                 self.emergency(reason)
             await asyncio.sleep(period)
@@ -381,6 +449,9 @@ class RealtimeRunner:
             "frames_seen": self.frames_seen,
             "frames_dropped": dropped,
             "frames_processed": worker.frames_done if worker else 0,
+            "frames_bad": int(getattr(self.video, "frames_bad", 0) or 0),
+            "frames_wrong_size": self.frames_wrong_size,
+            "frames_late": self.frames_late,
             "perception_latency_p50_ms": percentile_ms(self.latencies_s, 50.0),
             "perception_latency_p99_ms": percentile_ms(self.latencies_s, 99.0),
             "video_frames_recorded": getattr(self.run.video, "frames_written", 0),

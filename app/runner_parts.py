@@ -58,14 +58,18 @@ class ClockMap:
     its capture), subtracted so that ``local`` is the capture time, not the fastest receipt.
     """
 
-    def __init__(self, window_s: float = 1.0, min_latency_s: float = 0.0):
-        self.window_s, self.min_latency_s = window_s, min_latency_s
+    def __init__(self, window_s: float = 1.0, min_latency_s: float = 0.0, baseline_s: float = 10.0):
+        self.window_s, self.min_latency_s, self.baseline_s = window_s, min_latency_s, baseline_s
         self._seen: collections.deque[tuple[float, float]] = collections.deque()  # (received_s, offset_s)
+        self._floor: collections.deque[tuple[float, float]] = collections.deque()  # (received_s, offset_s)
         self._offset = math.inf
         self.drift = 0.0  # d(offset)/d(receipt): 0 for a source on our clock, > 0 for a lagging simulator
+        self.late_s = 0.0  # how much later than the last baseline_s showed possible the newest frame came
 
     def observe(self, stamp_s: float, received_s: float) -> None:
-        self._seen.append((received_s, received_s - stamp_s))
+        offset = received_s - stamp_s
+        floor = self._baseline(received_s)
+        self._seen.append((received_s, offset))
         while self._seen[0][0] < received_s - self.window_s:
             self._seen.popleft()
         r, o = (np.array(x) for x in zip(*self._seen))
@@ -73,6 +77,19 @@ class ClockMap:
         if len(r) >= 8 and np.ptp(r) > 0.5 * self.window_s:  # a slope from jitter alone is noise
             self.drift = float(np.clip(np.polyfit(r, o, 1)[0], 0.0, 0.9))
         self._offset = float(np.min(o + self.drift * (received_s - r)))
+        self.late_s = 0.0 if floor is None else max(0.0, offset - floor)
+        self._floor.append((received_s, offset))
+        while self._floor[0][0] < received_s - self.baseline_s:
+            self._floor.popleft()
+
+    def _baseline(self, received_s: float) -> float | None:
+        """The smallest offset of the last ``baseline_s``, brought forward by the current drift: a frame
+        whose offset is well above it came late (a lagging link or encoder), not on a drifting clock. A
+        lag that lasts longer than ``baseline_s`` becomes the baseline (without a clock shared with the
+        camera a constant latency cannot be told from a clock offset)."""
+        if not self._floor:
+            return None
+        return min(o + self.drift * (received_s - r) for r, o in self._floor)
 
     @property
     def ready(self) -> bool:
@@ -212,28 +229,43 @@ class TelemetryWatch:
 
 class SignalAborts:
     """SIGINT (Ctrl-C) and SIGTERM call ``on_abort(reason)`` while installed, so that the drone lands
-    before the process ends; ``install()`` / ``remove()`` on the running loop (a no-op off the main
-    thread, where signal handlers cannot be set)."""
+    before the process ends; a second SIGINT calls ``on_land_now(reason)`` (land at once, no hover, no
+    Hold first). ``install()`` / ``remove()`` on the running loop (a no-op off the main thread, where
+    signal handlers cannot be set); ``remove()`` puts back the handlers that were there before (asyncio's
+    own removal would leave Python's defaults: a SIGTERM while the run's record is written would kill
+    the process before its summary)."""
 
     SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
-    def __init__(self, on_abort: Callable[[str], None]):
-        self.on_abort = on_abort
-        self._installed: list[signal.Signals] = []
+    def __init__(self, on_abort: Callable[[str], None], on_land_now: Callable[[str], None] | None = None):
+        self.on_abort, self.on_land_now = on_abort, on_land_now
+        self._installed: list[tuple[signal.Signals, object]] = []
+        self.received: list[str] = []
 
     def install(self) -> None:
         loop = asyncio.get_running_loop()
         for sig in self.SIGNALS:
             try:
-                loop.add_signal_handler(sig, self.on_abort, f"operator abort ({sig.name})")
-                self._installed.append(sig)
+                previous = signal.getsignal(sig)
+                loop.add_signal_handler(sig, self._on_signal, sig)
+                self._installed.append((sig, previous))
             except (RuntimeError, ValueError, NotImplementedError):  # not the main thread
                 pass
+
+    def _on_signal(self, sig: signal.Signals) -> None:
+        self.received.append(sig.name)
+        if sig == signal.SIGINT and self.received.count("SIGINT") >= 2 and self.on_land_now is not None:
+            self.on_land_now(f"operator: land now (second {sig.name})")
+        else:
+            self.on_abort(f"operator abort ({sig.name})")
 
     def remove(self) -> None:
         loop = asyncio.get_running_loop()
         while self._installed:
-            loop.remove_signal_handler(self._installed.pop())
+            sig, previous = self._installed.pop()
+            loop.remove_signal_handler(sig)
+            if previous is not None:
+                signal.signal(sig, previous)
 
 
 class DelayLine:

@@ -183,6 +183,8 @@ class _ThreadedSource(_SourceBase):
         self._mailbox: _Mailbox | None = None
         self._opened: asyncio.Future | None = None
         self.frames_read = 0
+        self.frames_bad = 0  # parts dropped as no whole image (sources that can tell)
+        self.last_bad: str | None = None
 
     @property
     def frames_dropped(self) -> int:

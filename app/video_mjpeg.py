@@ -23,6 +23,11 @@ class MjpegVideoSource(_ThreadedSource):
 
     Parts without the headers are stamped at receipt on ``clock`` and counted here. Works with
     any ``multipart/x-mixed-replace`` JPEG stream (IP cameras, mjpg-streamer).
+
+    A part that is no whole JPEG (no SOI at its start or no EOI at its end: cut short; or one no
+    decoder reads: corrupt) is dropped and counted (``frames_bad``, ``last_bad``), never decoded into
+    a half-grey picture and never the end of the stream: one bad frame from a camera must not end a
+    flight, and a stream of them is a stream without frames (the mission's frame gap).
     """
 
     name = "mjpeg"
@@ -57,9 +62,13 @@ class MjpegVideoSource(_ThreadedSource):
                 if part is None:
                     return  # the server closed the stream
                 headers, body = part
-                bgr = cv2.imdecode(np.frombuffer(body, np.uint8), cv2.IMREAD_COLOR)
+                problem = jpeg_problem(body)
+                bgr = None if problem else cv2.imdecode(np.frombuffer(body, np.uint8), cv2.IMREAD_COLOR)
                 if bgr is None:
-                    raise VideoSourceError(self.url, f"frame {self.frames_read} is not a JPEG")
+                    self.frames_bad += 1
+                    self.last_bad = (f"part {self.frames_read + self.frames_bad - 1}: "
+                                     f"{problem or 'does not decode'} ({len(body)} bytes)")
+                    continue
                 stamp, index = headers.get("x-timestamp"), headers.get("x-frame-index")
                 stamp_s = float(stamp) if stamp is not None else self._clock()
                 if not self._emit(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), stamp_s,
@@ -67,6 +76,17 @@ class MjpegVideoSource(_ThreadedSource):
                     return
         finally:
             conn.close()
+
+
+def jpeg_problem(body: bytes) -> str | None:
+    """Why ``body`` is no whole JPEG (None when it looks like one): it must start with SOI (FF D8) and end
+    with EOI (FF D9), trailing padding aside. libjpeg decodes a cut JPEG into a half-grey picture with a
+    warning only; this is how a cut one is told apart."""
+    if body[:2] != b"\xff\xd8":
+        return "no JPEG start (SOI)"
+    if body.rstrip(b"\r\n\x00")[-2:] != b"\xff\xd9":
+        return "cut short (no JPEG end, EOI)"
+    return None
 
 
 def _read_part(resp) -> tuple[dict[str, str], bytes] | None:

@@ -84,6 +84,49 @@ def test_clock_map_takes_the_fastest_frame_as_the_offset_and_follows_a_drifting_
     assert known.local(5.0) == pytest.approx(5.003)
 
 
+def test_clock_map_calls_a_frame_late_after_a_latency_step_but_not_on_a_drifting_clock():
+    """A link or encoder that starts delivering every frame 1 s late (stamps kept): the frames are late
+    (not perceived: app/runner.py) for as long as it lasts, up to the 10 s baseline; a simulator clock
+    drifting behind the wall clock is not lateness."""
+    m = ClockMap(window_s=1.0)
+    for k in range(40):  # 4 s on time, 20-40 ms in transport
+        m.observe(k * 0.1, 100.0 + k * 0.1 + 0.02 + 0.02 * (k % 2))
+    assert m.late_s < 0.05
+    lates = []
+    for k in range(40, 90):  # then 5 s of frames 1 s late
+        m.observe(k * 0.1, 100.0 + k * 0.1 + 1.0 + 0.02)
+        lates.append(m.late_s)
+    assert min(lates) > 0.9
+    m = ClockMap(window_s=1.0)
+    for k in range(200):  # a source at 0.7x the wall clock's rate
+        wall = 100.0 + 0.05 * k
+        m.observe(0.7 * 0.05 * k, wall + 0.02)
+    assert m.late_s < 0.05, m.late_s
+
+
+def test_a_second_sigint_lands_at_once_and_the_first_aborts():
+    from app.runner_parts import SignalAborts
+
+    calls = []
+    s = SignalAborts(lambda r: calls.append(("abort", r)), lambda r: calls.append(("land now", r)))
+    s._on_signal(signal.SIGTERM)
+    s._on_signal(signal.SIGINT)
+    s._on_signal(signal.SIGINT)
+    assert [c for c, _ in calls] == ["abort", "abort", "land now"]
+
+
+def test_after_the_flight_a_signal_waits_for_the_record_and_before_it_stops_the_command():
+    from app.mission_cmd import FlightInterrupts
+
+    with FlightInterrupts() as interrupts:
+        with pytest.raises(KeyboardInterrupt):
+            interrupts._handler(signal.SIGINT, None)  # before the flight: nothing armed, just stop
+        interrupts.flying = True
+        interrupts._handler(signal.SIGINT, None)  # after it: noted, ignored
+        interrupts._handler(signal.SIGTERM, None)
+    assert interrupts.ignored == ["SIGINT", "SIGTERM"]
+
+
 def test_watchdog_replaces_a_stale_command_by_zero_and_says_so_once():
     events = []
     s = SetpointStreamer(None, lambda: 0.0, rate_hz=25.0, watchdog_s=0.3, on_event=events.append)
@@ -320,6 +363,19 @@ class MutePerception:
         pass
 
 
+class DyingPerception(MutePerception):
+    """A perception whose process dies (as if killed) on its fifth frame."""
+
+    def __init__(self):
+        self.n = 0
+
+    def process(self, image, stamp_s, index):
+        self.n += 1
+        if self.n >= 5:
+            os._exit(9)
+        return blind_oracle().process(image, stamp_s, index)
+
+
 def blind_oracle():
     """A perception that never detects anything (picklable into the worker)."""
     from config.category import car_category
@@ -359,7 +415,8 @@ class Flight:
         async def main():
             link = MavsdkLink(f"udpin://127.0.0.1:{self.mav_port}")
             await link.connect(timeout_s=10.0)
-            runner = RealtimeRunner(link, BlankVideo() if video is None else video, factory, mission, camera, safety, run, runner_cfg,
+            size = (camera.width_px, camera.height_px)  # frames of another size are not perceived
+            runner = RealtimeRunner(link, BlankVideo(size=size) if video is None else video, factory, mission, camera, safety, run, runner_cfg,
                                     status=StatusLine(io.StringIO()))
             side = asyncio.ensure_future(during(runner, self)) if during else None
             try:
@@ -407,6 +464,21 @@ def assert_landed_safely(flight: Flight):
 
 
 # --- safety paths ------------------------------------------------------------------------------
+
+
+def test_the_perception_worker_dying_in_flight_lands_at_once(tmp_path):
+    """FIX: a dead worker used to leave the mission hovering, then flying its waypoints on odometry and
+    skipping part after part on timeouts; the runner lands instead (perception lost)."""
+    f = Flight(tmp_path)
+
+    async def die(runner, flight):
+        await wait_state(runner, "STEREO_INIT")
+        flight.dying = True
+
+    summary, _ = f.fly(real_mission(f.sim), factory=DyingPerception, during=die)
+    assert summary["outcome"].startswith("aborted: perception lost: the perception worker died"), summary["outcome"]
+    assert f.kinds("perception_failed") and f.kinds("emergency")
+    assert_landed_safely(f)
 
 
 @pytest.mark.parametrize("video, factory, missing", [(SilentVideo(), blind_oracle, "no video frame"),

@@ -283,6 +283,46 @@ def test_native_source_reads_capture_stamps():
     assert frame is not None and 1000.0 <= frame.stamp_s < 1050.0 and frame.stamp_s.is_integer()
 
 
+@pytest.mark.parametrize("fault", ["corrupt", "truncated"])
+def test_native_source_drops_and_counts_a_broken_jpeg_and_reads_on(fault):
+    """A corrupt or cut JPEG from the camera (sitl/video_faults.py, as the real-time fault matrix injects
+    them) is dropped and counted, never decoded half-grey and never the end of the stream (it was: one
+    such frame ended the flight with a runner error)."""
+    from sitl.video_faults import FaultyStream, VideoFault
+
+    image = frames_list(1)[0].image
+    with MjpegServer(port=0) as server:
+        stream = FaultyStream(server)
+
+        async def read():
+            got = []
+            async with MjpegVideoSource(server.url) as s:
+                for i in range(200):
+                    broken = VideoFault(fault, 0.0, None) if i % 2 else None  # every other frame broken
+                    stream.publish(image, 1000.0 + i, None, broken, 0.0)
+                    try:
+                        got.append(await asyncio.wait_for(s.__anext__(), 0.05))
+                    except asyncio.TimeoutError:
+                        continue
+                    if len(got) >= 3 and s.frames_bad >= 3:
+                        return got, s.frames_bad, s.last_bad
+            return got, s.frames_bad, s.last_bad
+
+        got, bad, last = asyncio.run(read())
+    assert len(got) >= 3 and bad >= 3, (len(got), bad)
+    assert all(f.stamp_s % 2 == 0 and f.image.shape == image.shape for f in got)  # only the whole ones
+    assert ("cut short" in last) if fault == "truncated" else last is not None
+
+
+def test_jpeg_problem_tells_a_cut_or_foreign_part_from_a_whole_jpeg():
+    from app.video_mjpeg import jpeg_problem
+
+    ok, jpeg = cv2.imencode(".jpg", np.zeros((8, 8, 3), np.uint8))
+    jpeg = jpeg.tobytes()
+    assert jpeg_problem(jpeg) is None and jpeg_problem(jpeg + b"\r\n") is None
+    assert "cut short" in jpeg_problem(jpeg[:-10]) and "SOI" in jpeg_problem(b"GIF89a" + jpeg)
+
+
 # --- the server -------------------------------------------------------------------------------
 
 
