@@ -54,8 +54,11 @@ def read_yaml(path: str | Path) -> Any:
         return yaml.safe_load(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
-        line = f" (line {mark.line + 1})" if mark is not None else ""
-        raise ConfigError(str(path), "", f"malformed YAML{line}: {exc}") from None
+        where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""
+        what = getattr(exc, "problem", None) or str(exc).splitlines()[0]  # yaml's own text spans lines
+        context = getattr(exc, "context", None)
+        raise ConfigError(str(path), "", f"malformed YAML{where}: {what}" + (f" ({context})" if context else "")) \
+            from None
 
 
 def load_file(cls: type[T], path: str | Path) -> T:

@@ -22,8 +22,10 @@ def load_calibration(path: str | Path):
         raise ConfigError(str(path), "", "calibration file not found")
     head = path.read_text(errors="replace")[:64]
     K, dist, w, h = _read_opencv(path) if head.startswith("%YAML") else _read_ros(path)
-    if K.shape != (3, 3) or K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise ConfigError(str(path), "camera_matrix", "must be a 3x3 matrix with positive fx, fy")
+    if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise ConfigError(str(path), "camera_matrix", "must be a 3x3 matrix of finite numbers with positive fx, fy")
+    if not np.all(np.isfinite(dist)):
+        raise ConfigError(str(path), "distortion_coefficients", "must be finite numbers")
     if dist.size not in (0, 4, 5, 8, 12, 14):
         raise ConfigError(str(path), "distortion_coefficients", f"has {dist.size} values")
     if w <= 0 or h <= 0:
@@ -34,21 +36,37 @@ def load_calibration(path: str | Path):
 def _read_opencv(path: Path):
     import cv2
 
-    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    try:  # OpenCV raises cv2.error (no ValueError) on a broken file: a one-line error naming it instead
+        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    except (cv2.error, SystemError) as exc:  # SystemError: the binding's wrapper of a parse error
+        raise ConfigError(str(path), "", f"OpenCV cannot parse this file: {_cv_reason(exc)}") from None
+    key = "camera_matrix"
     try:
         if not fs.isOpened():
             raise ConfigError(str(path), "", "OpenCV cannot parse this file")
         K = fs.getNode("camera_matrix").mat()
         if K is None:
             raise ConfigError(str(path), "camera_matrix", "missing required key")
+        key = "distortion_coefficients"
         dnode = fs.getNode("distortion_coefficients")
         dist = dnode.mat() if not dnode.empty() else None
-        w = int(fs.getNode("image_width").real())
-        h = int(fs.getNode("image_height").real())
+        key = "image_width"
+        w, h = fs.getNode("image_width").real(), fs.getNode("image_height").real()
+        if not (np.isfinite(w) and np.isfinite(h)):
+            raise ConfigError(str(path), "image_width", "image_width and image_height must be finite numbers")
+        w, h = int(w), int(h)
+    except (cv2.error, SystemError) as exc:
+        raise ConfigError(str(path), key, f"OpenCV cannot read it: {_cv_reason(exc)}") from None
     finally:
         fs.release()
     dist = np.zeros(0) if dist is None else np.asarray(dist, dtype=float).ravel()
     return np.asarray(K, dtype=float), dist, w, h
+
+
+def _cv_reason(exc) -> str:
+    """The reason in a cv2.error's text, on one line (it begins with OpenCV's version and source path)."""
+    text = " ".join(str(exc).split())
+    return text.split(" error: ", 1)[-1]
 
 
 def _read_ros(path: Path):
