@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 import http.client
+import socket
 import time
 import urllib.parse
 from typing import Callable
@@ -33,14 +34,28 @@ class MjpegVideoSource(_ThreadedSource):
     name = "mjpeg"
 
     def __init__(self, url: str, *, realtime: bool = True, open_timeout_s: float = 5.0,
-                 read_timeout_s: float = 5.0, clock: Callable[[], float] = time.monotonic):
+                 read_timeout_s: float = 5.0, first_frame_timeout_s: float = 120.0,
+                 clock: Callable[[], float] = time.monotonic):
         super().__init__(url, realtime, open_timeout_s)
         parts = urllib.parse.urlsplit(url)
         if parts.scheme != "http" or not parts.hostname:
             raise VideoSourceError(url, "expected an http://host:port/path URL")
         self._parts = parts
         self.read_timeout_s = float(read_timeout_s)
+        # A stream that answered but serves no frame yet (a camera still starting) is waited for this
+        # long; the runner's take-off wait (RunnerConfig.takeoff_wait_s) is what decides before that.
+        self.first_frame_timeout_s = float(first_frame_timeout_s)
         self._clock = clock
+
+    async def close(self) -> None:
+        """Shut the connection (a reader waiting for a first frame wakes at once), then as every source."""
+        sock = getattr(self, "_sock", None)
+        if sock is not None:
+            try:
+                sock.shutdown(socket.SHUT_RDWR)
+            except OSError:
+                pass
+        await super().close()
 
     def _run(self, opened) -> None:
         p = self._parts
@@ -49,6 +64,7 @@ class MjpegVideoSource(_ThreadedSource):
         try:
             try:
                 conn.request("GET", (p.path or "/") + (f"?{p.query}" if p.query else ""))
+                self._sock = conn.sock  # getresponse() lets go of it for a closing (HTTP/1.0) response
                 resp = conn.getresponse()
             except OSError as exc:
                 raise VideoSourceError(self.url, f"cannot connect: {exc}") from None
@@ -57,10 +73,12 @@ class MjpegVideoSource(_ThreadedSource):
                 raise VideoSourceError(self.url, f"HTTP {resp.status}, Content-Type {ctype!r}: "
                                                  "not an MJPEG stream")
             opened()
+            self._sock.settimeout(self.first_frame_timeout_s)
             while not self._stop.is_set():
                 part = _read_part(resp)
                 if part is None:
                     return  # the server closed the stream
+                self._sock.settimeout(self.read_timeout_s)
                 headers, body = part
                 problem = jpeg_problem(body)
                 bgr = None if problem else cv2.imdecode(np.frombuffer(body, np.uint8), cv2.IMREAD_COLOR)

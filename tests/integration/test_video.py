@@ -314,6 +314,24 @@ def test_native_source_drops_and_counts_a_broken_jpeg_and_reads_on(fault):
     assert ("cut short" in last) if fault == "truncated" else last is not None
 
 
+def test_native_source_waits_for_a_first_frame_beyond_its_read_timeout_and_closes_at_once():
+    """A stream that answered but serves no frame yet (a camera still starting): the reader waits for its
+    first frame (first_frame_timeout_s; the runner's take-off wait decides before), and close() wakes it."""
+    import time
+
+    with MjpegServer(port=0) as server:  # started, nothing published
+        async def wait():
+            s = MjpegVideoSource(server.url, read_timeout_s=0.5)
+            await s.open()
+            with pytest.raises(asyncio.TimeoutError):
+                await asyncio.wait_for(s.__anext__(), 1.5)
+            t0 = time.monotonic()
+            await s.close()
+            return time.monotonic() - t0
+
+        assert asyncio.run(wait()) < 1.0
+
+
 def test_jpeg_problem_tells_a_cut_or_foreign_part_from_a_whole_jpeg():
     from app.video_mjpeg import jpeg_problem
 
