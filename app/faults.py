@@ -4,8 +4,9 @@ it), each judged by app/fault_flight.py; a progress line per case, then one row 
 ``DIR/summary.json``: ``cases`` (fault, phase, outcome, safe, time_to_safe_s, min_clearance_m,
 data_intact, reason, ...), ``total``, ``safe_count``, ``data_intact_count``, ``collisions``.
 
-The real-time cases (video, signal and kill faults through MAVSDK) are not written yet: ``--realtime``
-says so and exits 2, and never runs anything in their place.
+``--realtime``: the real-time cases instead (app/faults_realtime.py): the real program flown through
+MAVSDK against the simulator child, with video, perception-worker, signal and kill faults; one at a
+time, the same rows and summary.json.
 """
 
 from __future__ import annotations
@@ -27,17 +28,15 @@ SIDES = ("front",)
 SMALL_CAMERA = {"width_px": 320, "height_px": 240, "fx_px": 160.0, "fy_px": 160.0, "cx_px": 160.0, "cy_px": 120.0,
                 "rate_hz": 10.0}
 MAX_TIME_S = 90.0  # simulated; a case decides long before (app/fault_flight.py GIVE_UP_S)
-REALTIME_CASES = ("video: corrupt or truncated JPEGs, resolution change, 1 s lag", "perception worker dies or hangs",
-                  "SIGINT / SIGTERM in each phase, a second SIGINT", "SIGKILL of the app mid-flight",
-                  "take-off before the video delivers frames", "malformed input files (hypothesis)")
 
 
-def select(pattern: str | None):
+def select(pattern: str | None, realtime: bool = False):
     """The cases whose name ``fault@PHASE`` matches ``pattern`` (fnmatch; a plain word matches as a
     substring, case-insensitive); every case without one. ValueError when none matches."""
     from .fault_cases import all_cases
+    from .faults_realtime import all_rt_cases
 
-    cases = all_cases()
+    cases = all_rt_cases() if realtime else all_cases()
     if not pattern:
         return cases
     glob = pattern if any(c in pattern for c in "*?[") else f"*{pattern}*"
@@ -85,9 +84,10 @@ def _print(text: str) -> None:
     print(text, flush=True)
 
 
-def run_matrix(out: Path, pattern: str | None = None, jobs: int = 2, echo=_print) -> dict:
-    """Run the selected cases (``jobs`` at once), echo progress and the table, write out/summary.json."""
-    cases = select(pattern)
+def run_matrix(out: Path, pattern: str | None = None, jobs: int = 2, echo=_print, realtime: bool = False) -> dict:
+    """Run the selected cases (``jobs`` at once; real-time cases one at a time), echo progress and the
+    table, write out/summary.json."""
+    cases = select(pattern, realtime)
     if jobs < 1:
         raise ValueError(f"--jobs: must be >= 1, got {jobs}")
     if (out / "summary.json").exists():
@@ -95,14 +95,22 @@ def run_matrix(out: Path, pattern: str | None = None, jobs: int = 2, echo=_print
     out.mkdir(parents=True, exist_ok=True)
     work = [(c, str(out / c.name.replace("@", "-"))) for c in cases]
     t0, started, rows = time.perf_counter(), utc_now(), []
-    echo(f"fault matrix: {len(work)} lockstep case(s), {jobs} at a time, runs in {out}/")
+    if realtime:  # real time, one at a time: two flights at once would share the cores the clock needs
+        jobs = 1
+    echo(f"fault matrix: {len(work)} {'real-time' if realtime else 'lockstep'} case(s), {jobs} at a time, "
+         f"runs in {out}/")
 
     def progress(row):
         rows.append(row)
         echo(f"[{len(rows):3d}/{len(work)}] {row['case']:<36} {row['outcome']:<22} "
              f"{'safe' if row['safe'] else 'UNSAFE':<6} ({row['wall_s']:.0f} s)")
 
-    if jobs == 1:
+    if realtime:
+        from .faults_realtime import fly_case
+
+        for c, _ in work:
+            progress(fly_case(c, out))
+    elif jobs == 1:
         for w in work:
             progress(run_case(*w))
     else:
@@ -111,7 +119,8 @@ def run_matrix(out: Path, pattern: str | None = None, jobs: int = 2, echo=_print
                 progress(row)
     order = {c.name: k for k, c in enumerate(cases)}
     rows.sort(key=lambda r: order[r["case"]])
-    summary = {"started_utc": started, "wall_time_s": time.perf_counter() - t0, "car": CAR, "seed": SEED,
+    summary = {"started_utc": started, "wall_time_s": time.perf_counter() - t0, "realtime": realtime,
+               "car": CAR, "seed": SEED,
                "sides": list(SIDES), "start_ned": list(START), "only": pattern, "cases": rows, "total": len(rows),
                "safe_count": sum(r["safe"] for r in rows), "data_intact_count": sum(r["data_intact"] for r in rows),
                "collisions": sum(r["collisions"] or 0 for r in rows)}
@@ -144,15 +153,12 @@ def add_faults_arguments(p) -> None:
                    help="only the cases whose name fault@PHASE matches (a glob, or a word it contains: "
                         "'link', 'PART_IBVS', 'video_stop*@TAKEOFF')")
     p.add_argument("--realtime", action="store_true",
-                   help="the real-time cases through MAVSDK (not implemented yet: says which and exits 2)")
+                   help="the real-time cases instead: the program flown through MAVSDK against the simulator "
+                        "child, with video, perception-worker, signal and kill faults (one at a time)")
     p.add_argument("--jobs", type=int, default=2, help="cases flown at once (default 2)")
 
 
 def cmd_faults(args) -> int:
     """Exit 0 when every case is safe with its data intact, 1 otherwise, 2 for what cannot run."""
-    if args.realtime:
-        print("mavinspect faults: --realtime: not yet implemented: " + "; ".join(REALTIME_CASES)
-              + " (the lockstep matrix runs without --realtime)", file=sys.stderr)
-        return 2
-    summary = run_matrix(args.out, args.only, args.jobs)
+    summary = run_matrix(args.out, args.only, args.jobs, realtime=args.realtime)
     return 0 if summary["safe_count"] == summary["total"] == summary["data_intact_count"] else 1

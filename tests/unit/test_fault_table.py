@@ -36,9 +36,17 @@ def test_the_printed_table_has_a_row_per_case_and_says_why_one_is_unsafe():
     assert text.splitlines()[-1].startswith("1/2 safe, 1/2 data intact, 0 collision(s)")
 
 
-def test_realtime_says_what_is_not_implemented_and_exits_2(tmp_path, capsys):
-    assert main(["faults", "--out", str(tmp_path), "--realtime"]) == 2
-    assert "not yet implemented" in capsys.readouterr().err
+def test_the_realtime_cases_are_named_fault_at_phase_and_selected_apart_from_the_lockstep_ones():
+    names = [c.name for c in select(None, realtime=True)]
+    assert "video_never_starts@TAKEOFF" in names and "app_sigkill@PART_IBVS" in names
+    assert {f"sig{s}@{p}" for s in ("int", "term") for p in PHASES} <= set(names)
+    assert len(names) == len(set(names))
+    assert [c.name for c in select("sigint_twice", realtime=True)] == ["sigint_twice@PART_IBVS"]
+
+
+def test_a_bad_realtime_only_is_one_line_and_flies_nothing(tmp_path, capsys):
+    assert main(["faults", "--out", str(tmp_path), "--realtime", "--only", "nope"]) == 2
+    assert capsys.readouterr().err.strip().startswith("mavinspect: error: --only 'nope'")
     assert not (tmp_path / "summary.json").exists()
 
 
