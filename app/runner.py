@@ -195,7 +195,9 @@ class RealtimeRunner:
         tel = self.link.telemetry()
         if self.streamer.streaming:
             self.streamer.hover()
-        if tel.link_alive and tel.in_air:
+        # Armed counts as flying: a drone 1 s into its take-off climbs while the link may not say in the air
+        # yet (a SIGTERM there used to end the run and leave it climbing); LAND on the ground only disarms.
+        if tel.link_alive and (tel.in_air or tel.armed):
             if tel.flight_mode == LinkFlightMode.OFFBOARD:  # hover on the zero setpoints first
                 with contextlib.suppress(TimeoutError):
                     await asyncio.wait_for(self._land_now.wait(), self.cfg.hover_s)

@@ -621,6 +621,24 @@ def test_operator_abort_by_sigint_hovers_stops_offboard_and_lands(tmp_path):
     assert_landed_safely(f)
 
 
+def test_an_abort_just_after_arming_lands_the_climbing_drone(tmp_path):
+    """FIX (sigterm@TAKEOFF of the real-time fault matrix): SIGTERM 1 s into the take-off, while the link
+    did not say in the air yet: the runner ended and left the drone climbing. Armed counts as flying."""
+    f = Flight(tmp_path)
+
+    async def terminate(runner, flight):
+        end = time.monotonic() + 20.0
+        while not runner.link.telemetry().armed and time.monotonic() < end:
+            await asyncio.sleep(0.02)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    summary, _ = f.fly(real_mission(f.sim), during=terminate)
+    assert summary["outcome"] == "aborted: operator abort (SIGTERM)"
+    assert "land" in f.port.commands, f.port.commands
+    assert f.samples[-1][4] or f.final_mode == FlightMode.LAND
+    assert_landed_safely(f)
+
+
 def test_battery_low_the_mission_lands(tmp_path):
     f = Flight(tmp_path, sim_overrides={"battery": {"initial_pct": 20.3}})
     summary, _ = f.fly(real_mission(f.sim))
