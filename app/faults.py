@@ -87,7 +87,7 @@ def _print(text: str) -> None:
 def run_matrix(out: Path, pattern: str | None = None, jobs: int = 2, echo=_print, realtime: bool = False) -> dict:
     """Run the selected cases (``jobs`` at once; real-time cases one at a time), echo progress and the
     table, write out/summary.json."""
-    cases = select(pattern, realtime)
+    cases = select(pattern, realtime=True) if realtime else select(pattern)
     if jobs < 1:
         raise ValueError(f"--jobs: must be >= 1, got {jobs}")
     if (out / "summary.json").exists():

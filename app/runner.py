@@ -30,6 +30,7 @@ the time limit. ``summary.json`` carries ``setpoint_gap_p99_ms``.
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import dataclasses
 import logging
@@ -120,6 +121,8 @@ class RealtimeRunner:
         self.repeated = RepeatedFrames(self.event)  # app/frame_guard.py
         self.frames_wrong_size = self.frames_late = 0
         self._was_late = False
+        self._tel_last_s: float | None = None
+        self._tel_gaps: collections.deque = collections.deque(maxlen=500)  # (receipt_s, gap_s), ~10 s
         self._last_size: tuple[int, int] | None = None
         self._bad_logged, self._bad_logged_s = 0, -math.inf
         self.first_frame = asyncio.Event()  # the video delivered a frame to perceive
@@ -245,12 +248,26 @@ class RealtimeRunner:
         encoder; its capture stamp says so) is not perceived: its results would be old news taken for
         new. Counted, and logged when lateness starts and ends."""
         late = self.clock_map.late_s > self.cfg.max_frame_late_s
+        if late and self._telemetry_stalled(self.clock_map.step_started_s, self.clock_map.late_s):
+            # the vehicle's side went silent as long as the video: the simulator (or the whole link)
+            # stalled, and its frames are as new as its telemetry: a clock that fell behind, not a lag
+            self.event({"t_s": self.now(), "kind": "video_stall", "late_s": self.clock_map.late_s})
+            self.clock_map.forgive()
+            late = False
         self.frames_late += late
         if late != self._was_late:
             self._was_late = late
             self.event({"t_s": self.now(), "kind": "video_late" if late else "video_on_time",
                         "late_s": self.clock_map.late_s, "frame_index": frame.index})
         return late
+
+    def _telemetry_stalled(self, since_s: float | None, late_s: float) -> bool:
+        """Telemetry was silent for at least half of ``late_s`` in the ``late_s + 0.5`` s before ``since_s``
+        (monotonic receipt times, as the link stamps them)."""
+        if since_s is None:
+            return False
+        lo = since_s - late_s - 0.5
+        return any(gap >= 0.5 * late_s for t, gap in self._tel_gaps if lo <= t <= since_s + 0.1)
 
     def _bad_frames(self, now: float) -> None:
         """Parts the video source dropped as no whole image: an event when their count grew (at most 1 Hz)."""
@@ -415,6 +432,10 @@ class RealtimeRunner:
             tel = self.link.telemetry()
             if tel.has_position and tel.link_alive:
                 self.history.add(tel.stamp_s - self.t0, tel.pose)  # the link stamps on time.monotonic
+            if math.isfinite(tel.stamp_s) and tel.stamp_s != self._tel_last_s:
+                if self._tel_last_s is not None:  # receipt gaps of the telemetry: a stalled vehicle side
+                    self._tel_gaps.append((tel.stamp_s, tel.stamp_s - self._tel_last_s))
+                self._tel_last_s = tel.stamp_s
             busy = self.mission_thread.busy_since_s
             events, reason = self.watch.step(now, tel, None if self.last_out is None else self.last_out.state,
                                              None if busy is None else self._clock() - busy)

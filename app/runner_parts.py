@@ -58,17 +58,20 @@ class ClockMap:
     its capture), subtracted so that ``local`` is the capture time, not the fastest receipt.
     """
 
-    def __init__(self, window_s: float = 1.0, min_latency_s: float = 0.0, baseline_s: float = 10.0):
-        self.window_s, self.min_latency_s, self.baseline_s = window_s, min_latency_s, baseline_s
+    def __init__(self, window_s: float = 1.0, min_latency_s: float = 0.0, step_s: float = 0.25,
+                 late_hold_s: float = 10.0):
+        self.window_s, self.min_latency_s = window_s, min_latency_s
+        self.step_s, self.late_hold_s = step_s, late_hold_s
         self._seen: collections.deque[tuple[float, float]] = collections.deque()  # (received_s, offset_s)
-        self._floor: collections.deque[tuple[float, float]] = collections.deque()  # (received_s, offset_s)
         self._offset = math.inf
+        self._last_offset: float | None = None
+        self._step: tuple[float, float] | None = None  # (received_s, offset before it) of a latency step
         self.drift = 0.0  # d(offset)/d(receipt): 0 for a source on our clock, > 0 for a lagging simulator
-        self.late_s = 0.0  # how much later than the last baseline_s showed possible the newest frame came
+        self.late_s = 0.0  # how much later than before its latest step the newest frame came
 
     def observe(self, stamp_s: float, received_s: float) -> None:
         offset = received_s - stamp_s
-        floor = self._baseline(received_s)
+        self._lateness(offset, received_s)
         self._seen.append((received_s, offset))
         while self._seen[0][0] < received_s - self.window_s:
             self._seen.popleft()
@@ -77,19 +80,34 @@ class ClockMap:
         if len(r) >= 8 and np.ptp(r) > 0.5 * self.window_s:  # a slope from jitter alone is noise
             self.drift = float(np.clip(np.polyfit(r, o, 1)[0], 0.0, 0.9))
         self._offset = float(np.min(o + self.drift * (received_s - r)))
-        self.late_s = 0.0 if floor is None else max(0.0, offset - floor)
-        self._floor.append((received_s, offset))
-        while self._floor[0][0] < received_s - self.baseline_s:
-            self._floor.popleft()
 
-    def _baseline(self, received_s: float) -> float | None:
-        """The smallest offset of the last ``baseline_s``, brought forward by the current drift: a frame
-        whose offset is well above it came late (a lagging link or encoder), not on a drifting clock. A
-        lag that lasts longer than ``baseline_s`` becomes the baseline (without a clock shared with the
-        camera a constant latency cannot be told from a clock offset)."""
-        if not self._floor:
-            return None
-        return min(o + self.drift * (received_s - r) for r, o in self._floor)
+    @property
+    def step_started_s(self) -> float | None:
+        """When the current latency step began (receipt time), None when there is none."""
+        return None if self._step is None else self._step[0]
+
+    def forgive(self) -> None:
+        """The current step is not lateness (the source's side stalled, e.g. a simulator behind the clock):
+        the offset it reached is the stream's from now on."""
+        self._step, self.late_s = None, 0.0
+
+    def _lateness(self, offset: float, received_s: float) -> None:
+        """A lagging link or encoder shows as a step: from one frame to the next the offset jumps by more
+        than ``step_s`` (the frame came that much later than its stamp's spacing says) and stays up. A
+        simulator falling behind the wall clock drifts instead (a few ms per frame) and is no step. From
+        the step on, ``late_s`` is how far the offset stands above where it stood before; the step is
+        over when that falls under ``step_s / 2`` or after ``late_hold_s`` (a lag that lasts longer is
+        taken for the stream's new latency: without a clock shared with the camera a constant latency
+        cannot be told from a clock offset)."""
+        last, self._last_offset = self._last_offset, offset
+        if last is None:
+            return
+        if self._step is None and offset - last > self.step_s:
+            self._step = (received_s, last)
+        if self._step is not None:
+            self.late_s = max(0.0, offset - self._step[1])
+            if self.late_s < 0.5 * self.step_s or received_s - self._step[0] > self.late_hold_s:
+                self._step, self.late_s = None, 0.0
 
     @property
     def ready(self) -> bool:

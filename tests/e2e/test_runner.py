@@ -11,6 +11,7 @@ geofence and clearance (safety reasons logged, the limits hold). Plus unit tests
 from __future__ import annotations
 
 import asyncio
+import collections
 import dataclasses
 import io
 import math
@@ -86,8 +87,9 @@ def test_clock_map_takes_the_fastest_frame_as_the_offset_and_follows_a_drifting_
 
 def test_clock_map_calls_a_frame_late_after_a_latency_step_but_not_on_a_drifting_clock():
     """A link or encoder that starts delivering every frame 1 s late (stamps kept): the frames are late
-    (not perceived: app/runner.py) for as long as it lasts, up to the 10 s baseline; a simulator clock
-    drifting behind the wall clock is not lateness."""
+    (not perceived: app/runner.py) for as long as it lasts, up to late_hold_s (10 s); a simulator clock
+    falling behind the wall clock (found: 0.41x in a loaded e2e run, every frame taken for late by a
+    drift-corrected baseline) is not lateness."""
     m = ClockMap(window_s=1.0)
     for k in range(40):  # 4 s on time, 20-40 ms in transport
         m.observe(k * 0.1, 100.0 + k * 0.1 + 0.02 + 0.02 * (k % 2))
@@ -97,11 +99,27 @@ def test_clock_map_calls_a_frame_late_after_a_latency_step_but_not_on_a_drifting
         m.observe(k * 0.1, 100.0 + k * 0.1 + 1.0 + 0.02)
         lates.append(m.late_s)
     assert min(lates) > 0.9
+    for k in range(90, 100):  # on time again
+        m.observe(k * 0.1, 100.0 + k * 0.1 + 0.03)
+    assert m.late_s == 0.0
+    rng = np.random.default_rng(1)
     m = ClockMap(window_s=1.0)
-    for k in range(200):  # a source at 0.7x the wall clock's rate
-        wall = 100.0 + 0.05 * k
-        m.observe(0.7 * 0.05 * k, wall + 0.02)
-    assert m.late_s < 0.05, m.late_s
+    for k in range(600):  # a simulator at 0.4x the wall clock's rate (a loaded machine), 30 Hz, jittery
+        wall = 100.0 + k / 30.0
+        m.observe(0.4 * k / 30.0, wall + rng.uniform(0.01, 0.08))
+        assert m.late_s == 0.0, (k, m.late_s)
+
+
+def test_a_video_step_with_the_telemetry_silent_as_long_is_a_stall_not_a_lag():
+    """Found in a loaded e2e flight (the simulator at 0.6x, stalling 0.5 s at a time): each stall was a
+    step in the video's offset, and 476 of 886 frames were withheld as late. A step that the telemetry
+    shares (silent about as long, just before) is the vehicle's side stalling: forgiven."""
+    runner = RealtimeRunner.__new__(RealtimeRunner)
+    runner._tel_gaps = collections.deque([(10.0, 0.03), (10.6, 0.55), (10.63, 0.03)])
+    assert runner._telemetry_stalled(10.7, 0.5)  # telemetry silent 0.55 s just before the step
+    assert not runner._telemetry_stalled(12.0, 0.5)  # long after it
+    runner._tel_gaps = collections.deque([(10.0 + 0.033 * k, 0.033) for k in range(30)])
+    assert not runner._telemetry_stalled(10.9, 1.0)  # a lag: the telemetry flowed on
 
 
 def test_a_second_sigint_lands_at_once_and_the_first_aborts():
