@@ -208,7 +208,11 @@ class RealtimeRunner:
                 await self._act(Action.HOLD)
             self.streamer.set(None, self.now())
             await self._act(Action.LAND)
-            await self.link.wait_for(lambda t: t.landed or not t.link_alive, self.cfg.land_timeout_s)
+            # Down means landed AND disarmed (the autopilot disarms on the ground): just after take-off the
+            # link's landed state can still say 'on the ground' from before it (a SIGINT at take-off ended
+            # the run there with the drone descending in LAND and its simulator stopped with the app)
+            await self.link.wait_for(lambda t: (t.landed and not t.armed) or not t.link_alive,
+                                     self.cfg.land_timeout_s)
         self.streamer.set(None, self.now())
         self.mission_end_s = self.now()
         self.done.set()

@@ -653,7 +653,7 @@ def test_an_abort_just_after_arming_lands_the_climbing_drone(tmp_path):
     summary, _ = f.fly(real_mission(f.sim), during=terminate)
     assert summary["outcome"] == "aborted: operator abort (SIGTERM)"
     assert "land" in f.port.commands, f.port.commands
-    assert f.samples[-1][4] or f.final_mode == FlightMode.LAND
+    assert f.samples[-1][4] and not f.world.port.telemetry().armed  # down and disarmed when the runner ended
     assert_landed_safely(f)
 
 
