@@ -160,12 +160,15 @@ class SimChild(ChildProcess):
     """``python -m app.cli sim serve ...`` as a child process, its output in ``log_path``."""
 
     def __init__(self, car: str, start, seed: int, config_file: Path, ports: SimPorts, events_path: Path,
-                 log_path: Path, truth: bool):
+                 log_path: Path, truth: bool, state_path: Path | None = None, faults_path: Path | None = None):
         north, east, yaw_rad = start
         cmd = [sys.executable, "-m", "app.cli", "sim", "serve", "--car", car,
                f"--start={north:.4f},{east:.4f},{math.degrees(yaw_rad):.3f}", "--seed", str(seed),
                "--config", str(config_file), "--events", str(events_path), "--nice", str(SIM_CHILD_NICE)]
-        super().__init__(cmd + (["--truth", str(ports.truth)] if truth else []), log_path)
+        cmd += ["--truth", str(ports.truth)] if truth else []
+        cmd += ["--state-log", str(state_path)] if state_path is not None else []
+        cmd += ["--faults", str(faults_path)] if faults_path is not None else []
+        super().__init__(cmd, log_path)
 
 
 # --- ground truth of the simulated run -----------------------------------------------------
@@ -290,11 +293,45 @@ def _config_record(args, **parts) -> dict:
     return {"cli": to_jsonable(cli), **{k: to_jsonable(v) for k, v in parts.items()}}
 
 
-async def _fly(link, video, factory, mission, camera, safety, run, runner_cfg, truth=None) -> dict:
+class FlightInterrupts:
+    """SIGINT and SIGTERM over a flight command. Before the flight they stop the command (a
+    KeyboardInterrupt: nothing was armed); during it the runner has them (abort and land; a second
+    SIGINT lands at once: app/runner_parts.py ``SignalAborts``); after it they are noted and ignored
+    until the run's record (summary.json, run.json, the report) is written, so that a Ctrl-C pressed
+    once too often never loses the flight's record."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self):
+        self.flying = False
+        self.ignored: list[str] = []
+        self._previous: dict = {}
+
+    def __enter__(self) -> "FlightInterrupts":
+        for sig in self.SIGNALS:
+            self._previous[sig] = signal.signal(sig, self._handler)
+        return self
+
+    def _handler(self, signum, frame) -> None:
+        if not self.flying:
+            raise KeyboardInterrupt
+        if not self.ignored:
+            print("mavinspect: the flight is over; writing its record first (interrupt ignored)", file=sys.stderr)
+        self.ignored.append(signal.Signals(signum).name)
+
+    def __exit__(self, *exc) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+
+
+async def _fly(link, video, factory, mission, camera, safety, run, runner_cfg, truth=None,
+               interrupts: FlightInterrupts | None = None) -> dict:
     """Connect, fly, close: the one path of both commands."""
     try:
         await link.connect(timeout_s=CONNECT_TIMEOUT_S)
         async with video:
+            if interrupts is not None:
+                interrupts.flying = True  # from here on a signal never ends the process before its record
             return await run_realtime(link, video, factory, mission, camera, safety, run, runner_cfg, truth)
     finally:
         await link.close()
@@ -334,7 +371,13 @@ def cmd_sim(args) -> int:
                                  getattr(args, "perception_config", None))  # fails fast, before the simulator starts
     car_model = build_car(load_car(args.car))
     mission, camera = _mission(sim_cfg.camera, args.seed, getattr(args, "mission", None))
-    start = draw_start(car_model, args.seed, sim_cfg.camera, altitude_m=mission.cfg.takeoff.altitude_m)
+    if getattr(args, "start", None):
+        from .cli_values import parse_floats
+
+        north, east, yaw_deg = parse_floats(args.start, 3, "--start")
+        start = (north, east, math.radians(yaw_deg))
+    else:
+        start = draw_start(car_model, args.seed, sim_cfg.camera, altitude_m=mission.cfg.takeoff.altitude_m)
     child_cfg = child_sim_config(sim_cfg, ports)
     safety_cfg = default_safety(sim_cfg, args.perception)  # the simulated drone's sphere, as the lockstep runner
     runner_cfg = RunnerConfig(video_fps=sim_cfg.camera.rate_hz, video_latency_s=sim_cfg.camera.latency_s,
@@ -347,28 +390,38 @@ def cmd_sim(args) -> int:
                                           runner=runner_cfg, perception={"name": args.perception, "noise": noise}))
     (run.path / "sim_config.yaml").write_text(yaml.safe_dump(_config_record(args, sim=child_cfg)["sim"]))
     child = SimChild(args.car, start, args.seed, run.path / "sim_config.yaml", ports, run.path / "sim_events.jsonl",
-                     run.path / "sim_serve.log", truth=True)
+                     run.path / "sim_serve.log", truth=True, state_path=run.path / "sim_state.jsonl",
+                     faults_path=Path(args.sim_faults) if getattr(args, "sim_faults", None) else None)
     print(f"mavinspect sim: car {car_name!r}, seed {args.seed}, start N {start[0]:.2f} E {start[1]:.2f} "
           f"yaw {math.degrees(start[2]):.1f} deg; run folder {run.path}", file=sys.stderr)
     truth = None
     try:
         child.start()
+        run.event({"t_s": run.last_t_s, "kind": "simulator_started", "pid": child.proc.pid})
         truth = SimTruth(StreamTruth(truth_url, rate_hz=MONITOR_RATE_HZ), car_model, sim_cfg.camera,
                          sim_cfg.drone.radius_m, camera, car_category(), run.path / "sim_events.jsonl")
         link = MavsdkLink(f"udpin://127.0.0.1:{ports.mavlink}")
         video = MjpegVideoSource(f"http://127.0.0.1:{ports.video}/video", realtime=True)
-        summary = asyncio.run(_fly(link, video, factory, mission, camera, SafetyFilter(safety_cfg), run,
-                                   runner_cfg, truth))
+        with FlightInterrupts() as interrupts:
+            try:
+                summary = asyncio.run(_fly(link, video, factory, mission, camera, SafetyFilter(safety_cfg), run,
+                                           runner_cfg, truth, interrupts))
+            finally:
+                if truth is not None:
+                    truth.stream.close()
+                    truth = None
+                code = child.stop()
+                if code not in (0, None):
+                    print(f"mavinspect: the simulator exited with code {code}; see {child.log_path}",
+                          file=sys.stderr)
+            return _finish(run, summary)
     except BaseException as exc:
         run.__exit__(type(exc), exc, exc.__traceback__)
         raise
     finally:
         if truth is not None:
             truth.stream.close()
-        code = child.stop()
-        if code not in (0, None):
-            print(f"mavinspect: the simulator exited with code {code}; see {child.log_path}", file=sys.stderr)
-    return _finish(run, summary)
+        child.stop()
 
 
 def cmd_fly(args) -> int:
@@ -401,18 +454,19 @@ def cmd_fly(args) -> int:
 
             truth = FollowTruth(StreamTruth(truth_url, rate_hz=MONITOR_RATE_HZ), cfg.camera, camera, car_category(),
                                 getattr(args, "truth_events", None))
-        summary = asyncio.run(_fly(MavsdkLink(args.connect), video, factory, mission, camera,
-                                   SafetyFilter(cfg.safety), run, cfg.runner, truth))
-        if truth is not None and not truth.counts_collisions:
-            summary["collisions"] = None  # follow counted them (its log); this run did not see them
-            run.write_summary(summary)
+        with FlightInterrupts() as interrupts:
+            summary = asyncio.run(_fly(MavsdkLink(args.connect), video, factory, mission, camera,
+                                       SafetyFilter(cfg.safety), run, cfg.runner, truth, interrupts=interrupts))
+            if truth is not None and not truth.counts_collisions:
+                summary["collisions"] = None  # follow counted them (its log); this run did not see them
+                run.write_summary(summary)
+            return _finish(run, summary)
     except BaseException as exc:
         run.__exit__(type(exc), exc, exc.__traceback__)
         raise
     finally:
         if truth is not None:
             truth.stream.close()
-    return _finish(run, summary)
 
 
 __all__ = ["cmd_sim", "cmd_fly", "perception_factory", "MissionCommandError", "ConfigError", "FlyConfig",

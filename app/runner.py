@@ -16,16 +16,22 @@ Tasks of one ``asyncio.TaskGroup``:
 - watcher: telemetry into the pose history, then ``runner_parts.TelemetryWatch``: flight-mode
   changes, battery, link loss, a stalled mission, the run's time limit;
 
+The take-off (the mission's first step) waits, at most ``takeoff_wait_s``, for a video frame and a
+perception result; without both nothing is armed and the outcome is ``not flown: ...``.
+
 Failures the mission handles itself (state ABORT, then land): vehicle left offboard, low
 battery, a short link drop. Failures the runner handles (:meth:`RealtimeRunner.emergency`:
-hover, stop offboard (PX4: Hold), land, wait for the ground): operator abort (SIGINT),
-link lost for ``link_end_s``, offboard refused, a mission stalled for ``stall_s`` or raising,
+hover, stop offboard (PX4: Hold), land, wait for the ground): operator abort (SIGINT, SIGTERM; a
+second SIGINT lands at once), link lost for ``link_end_s``, offboard refused, a mission stalled for
+``stall_s`` or raising, the perception worker dead or busy on one frame for ``perception_hang_s``,
 the time limit. ``summary.json`` carries ``setpoint_gap_p99_ms``.
 """
 
 from __future__ import annotations
 
 import asyncio
+import collections
+import contextlib
 import dataclasses
 import logging
 import math
@@ -72,6 +78,11 @@ class RunnerConfig:
     video_latency_s: float = 0.0  # known capture-to-send delay of the camera (the simulator's camera.latency_s)
     perception_delay_s: float = 0.0  # a latency to simulate: results reach the mission this long after the
     #   frame's nominal arrival (capture + video_latency_s), as in lockstep (the oracle's latency_s)
+    max_frame_late_s: float = 0.35  # a frame this much later than the stream's fastest of the last 10 s
+    #   is not perceived (camera + perception latency budget: 0.25 s; docs/faults.md)
+    perception_hang_s: float = 5.0  # the worker on one frame this long -> the runner lands and ends
+    takeoff_wait_s: float = 30.0  # the take-off waits at most this long for a video frame and a perception
+    #   result; without both it is refused (never armed): a drone does not leave the ground blind
 
 
 class RealtimeRunner:
@@ -107,8 +118,17 @@ class RealtimeRunner:
         self.mission_end_s: float | None = None
         self.collisions = 0
         self.watch = TelemetryWatch(cfg.link_end_s, cfg.stall_s, cfg.max_duration_s, mission.cfg.abort.low_battery_pct)
-        self.signals = SignalAborts(self.request_abort)
+        self.signals = SignalAborts(self.request_abort, self.land_now)
+        self._land_now = asyncio.Event()  # a second SIGINT: no hover, no Hold, land
         self.repeated = RepeatedFrames(self.event)  # app/frame_guard.py
+        self.frames_wrong_size = self.frames_late = 0
+        self._was_late = False
+        self._tel_last_s: float | None = None
+        self._tel_gaps: collections.deque = collections.deque(maxlen=500)  # (receipt_s, gap_s), ~10 s
+        self._last_size: tuple[int, int] | None = None
+        self._bad_logged, self._bad_logged_s = 0, -math.inf
+        self.first_frame = asyncio.Event()  # the video delivered a frame to perceive
+        self.first_answer = asyncio.Event()  # the perception answered one
 
     # --- clock and log ------------------------------------------------------------------------
 
@@ -130,7 +150,7 @@ class RealtimeRunner:
             if self.factory is not None:
                 self.worker = PerceptionWorker(self.factory)
                 await self.worker.start()
-                self.event({"t_s": self.now(), "kind": "perception_ready"})
+                self.event({"t_s": self.now(), "kind": "perception_ready", "pid": self.worker.pid})
             try:
                 async with asyncio.TaskGroup() as tg:
                     tasks = [tg.create_task(c, name=n) for n, c in (
@@ -143,6 +163,8 @@ class RealtimeRunner:
                 error = group.exceptions[0]
                 self.event({"t_s": self.now(), "kind": "runner_error", "error": f"{type(error).__name__}: {error}"})
                 await self._emergency_now(f"runner error: {type(error).__name__}: {error}")
+                if self.mission_start_s is None:  # the mission never stepped: nothing was armed
+                    self.outcome = f"not flown: {type(error).__name__}: {error}"
         finally:
             self.gc_pauses.stop()
             self.signals.remove()
@@ -158,6 +180,15 @@ class RealtimeRunner:
         """Operator abort (SIGINT does this): hover, stop offboard, land, end."""
         self.emergency(reason)
 
+    def land_now(self, reason: str = "operator: land now") -> None:
+        """The operator insists (a second SIGINT): land at once, skipping the emergency's hover and Hold."""
+        self.event({"t_s": self.now(), "kind": "land_now", "reason": reason})
+        if self.emergency_reason is None:
+            self.emergency(reason)
+        self._land_now.set()
+        if not self.done.is_set():
+            asyncio.get_running_loop().create_task(self._act(Action.LAND))
+
     def emergency(self, reason: str) -> None:
         if self.emergency_reason is None and not self.done.is_set():
             self.emergency_reason = reason
@@ -171,13 +202,21 @@ class RealtimeRunner:
         tel = self.link.telemetry()
         if self.streamer.streaming:
             self.streamer.hover()
-        if tel.link_alive and tel.in_air:
-            if tel.flight_mode == LinkFlightMode.OFFBOARD:
-                await asyncio.sleep(self.cfg.hover_s)  # hover on the zero setpoints first
-            await self._act(Action.HOLD)
+        # Armed counts as flying: a drone 1 s into its take-off climbs while the link may not say in the air
+        # yet (a SIGTERM there used to end the run and leave it climbing); LAND on the ground only disarms.
+        if tel.link_alive and (tel.in_air or tel.armed):
+            if tel.flight_mode == LinkFlightMode.OFFBOARD:  # hover on the zero setpoints first
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(self._land_now.wait(), self.cfg.hover_s)
+            if not self._land_now.is_set():
+                await self._act(Action.HOLD)
             self.streamer.set(None, self.now())
             await self._act(Action.LAND)
-            await self.link.wait_for(lambda t: t.landed or not t.link_alive, self.cfg.land_timeout_s)
+            # Down means landed AND disarmed (the autopilot disarms on the ground): just after take-off the
+            # link's landed state can still say 'on the ground' from before it (a SIGINT at take-off ended
+            # the run there with the drone descending in LAND and its simulator stopped with the app)
+            await self.link.wait_for(lambda t: (t.landed and not t.armed) or not t.link_alive,
+                                     self.cfg.land_timeout_s)
         self.streamer.set(None, self.now())
         self.mission_end_s = self.now()
         self.done.set()
@@ -196,11 +235,63 @@ class RealtimeRunner:
 
     # --- tasks --------------------------------------------------------------------------------
 
+    def _right_size(self, frame) -> bool:
+        """A frame of another size than the camera's is not perceived nor recorded (the intrinsics, the
+        targets' areas and the recording are the calibrated size's): dropped, counted, logged on change."""
+        h, w = frame.image.shape[:2]
+        size = (w, h)
+        right = size == (self.camera.width_px, self.camera.height_px)
+        if not right:
+            self.frames_wrong_size += 1
+        if size != self._last_size:
+            if self._last_size is not None or not right:
+                self.event({"t_s": self.now(), "kind": "video_size", "size_px": list(size),
+                            "expected_px": [self.camera.width_px, self.camera.height_px],
+                            "perceived": right})
+            self._last_size = size
+        return right
+
+    def _late(self, frame) -> bool:
+        """A frame that came ``max_frame_late_s`` later than its stream showed possible (a lagging link or
+        encoder; its capture stamp says so) is not perceived: its results would be old news taken for
+        new. Counted, and logged when lateness starts and ends."""
+        late = self.clock_map.late_s > self.cfg.max_frame_late_s
+        if late and self._telemetry_stalled(self.clock_map.step_started_s, self.clock_map.late_s):
+            # the vehicle's side went silent as long as the video: the simulator (or the whole link)
+            # stalled, and its frames are as new as its telemetry: a clock that fell behind, not a lag
+            self.event({"t_s": self.now(), "kind": "video_stall", "late_s": self.clock_map.late_s})
+            self.clock_map.forgive()
+            late = False
+        self.frames_late += late
+        if late != self._was_late:
+            self._was_late = late
+            self.event({"t_s": self.now(), "kind": "video_late" if late else "video_on_time",
+                        "late_s": self.clock_map.late_s, "frame_index": frame.index})
+        return late
+
+    def _telemetry_stalled(self, since_s: float | None, late_s: float) -> bool:
+        """Telemetry was silent for at least half of ``late_s`` in the ``late_s + 0.5`` s before ``since_s``
+        (monotonic receipt times, as the link stamps them)."""
+        if since_s is None:
+            return False
+        lo = since_s - late_s - 0.5
+        return any(gap >= 0.5 * late_s for t, gap in self._tel_gaps if lo <= t <= since_s + 0.1)
+
+    def _bad_frames(self, now: float) -> None:
+        """Parts the video source dropped as no whole image: an event when their count grew (at most 1 Hz)."""
+        bad = int(getattr(self.video, "frames_bad", 0) or 0)
+        if bad > self._bad_logged and now >= self._bad_logged_s + 1.0:
+            self.event({"t_s": now, "kind": "video_bad_frames", "count": bad,
+                        "last": getattr(self.video, "last_bad", None)})
+            self._bad_logged, self._bad_logged_s = bad, now
+
     async def _frames(self) -> None:
         async for frame in self.video:
             received = self._clock()
             self.clock_map.observe(frame.stamp_s, received)
             self.frames_seen += 1
+            if not self._right_size(frame) or self._late(frame):
+                continue
             if self.cfg.record_video and self.recorder is None:
                 h, w = frame.image.shape[:2]
                 self.recorder = FrameRecorderThread(self.run.open_video(self.cfg.video_fps, (w, h)))
@@ -209,8 +300,11 @@ class RealtimeRunner:
             self.frames[frame.index] = frame
             while len(self.frames) > self.cfg.keep_frames:
                 self.frames.pop(next(iter(self.frames)))
-            if self.worker is not None and not self.repeated.repeat(frame.image, self.now()):
+            if self.worker is None:
+                self.first_frame.set()
+            elif not self.repeated.repeat(frame.image, self.now()):
                 self.worker.submit(frame.image, frame.stamp_s, frame.index)  # a frozen stream's repeats are not
+                self.first_frame.set()
 
     async def _detections(self) -> None:
         if self.worker is None:
@@ -220,9 +314,13 @@ class RealtimeRunner:
                 res = await self.worker.get()
             except PerceptionUnavailable as exc:
                 self.event({"t_s": self.now(), "kind": "perception_failed", "error": str(exc)})
-                return  # the mission sees no detections: it hovers, skips, then lands
+                # A dead worker does not come back: the mission would hover, then fly its waypoints on
+                # odometry alone and skip part after part on timeouts. Land now instead.
+                self.emergency(f"perception lost: {exc}")
+                return
             if res.detections is None or not self.clock_map.ready:
                 continue
+            self.first_answer.set()
             stamp = self.clock_map.local(res.stamp_s) - self.t0
             det = dataclasses.replace(res.detections, stamp_s=stamp)
             self.latencies_s.append(res.received_s - self.t0 - stamp)
@@ -238,7 +336,35 @@ class RealtimeRunner:
         if det is not None and (self.detections is None or det.frame_index > self.detections.frame_index):
             self.detections = det
 
+    async def _ready_for_takeoff(self) -> bool:
+        """The first mission step arms and takes off: it waits (at most ``takeoff_wait_s``) until the video
+        delivered a frame and the perception answered one. Without both the take-off is refused, nothing is
+        armed, and the run ends with outcome ``not flown: ...`` (a drone never leaves the ground blind)."""
+        needs = [("video frame", self.first_frame)]
+        if self.worker is not None:
+            needs.append(("perception result", self.first_answer))
+        waited = asyncio.gather(*(e.wait() for _, e in needs))
+        try:
+            await asyncio.wait_for(waited, self.cfg.takeoff_wait_s)
+        except TimeoutError:
+            missing = " and no ".join(what for what, e in needs if not e.is_set())
+            source = getattr(self.video, "url", None)
+            reason = (f"not flown: no {missing} within {self.cfg.takeoff_wait_s:g} s"
+                      + (f" (video {source})" if source is not None else "") + "; the drone was not armed")
+            self.event({"t_s": self.now(), "kind": "takeoff_refused", "reason": reason,
+                        "frames_seen": self.frames_seen,
+                        "perception_results": 0 if self.worker is None else self.worker.frames_done})
+            self.outcome = reason
+            self.mission_end_s = self.now()
+            self.done.set()
+            return False
+        self.event({"t_s": self.now(), "kind": "takeoff_ready", "frames_seen": self.frames_seen,
+                    "clock_s": self._clock()})  # the runner's clock (time.monotonic) at this t_s
+        return True
+
     async def _ticks(self) -> None:
+        if not await self._ready_for_takeoff():
+            return
         period, next_s, last_s = 1.0 / self.cfg.tick_hz, self.now(), None
         while not self.done.is_set():
             if self.emergency_reason is None:
@@ -314,11 +440,20 @@ class RealtimeRunner:
             tel = self.link.telemetry()
             if tel.has_position and tel.link_alive:
                 self.history.add(tel.stamp_s - self.t0, tel.pose)  # the link stamps on time.monotonic
+            if math.isfinite(tel.stamp_s) and tel.stamp_s != self._tel_last_s:
+                if self._tel_last_s is not None:  # receipt gaps of the telemetry: a stalled vehicle side
+                    self._tel_gaps.append((tel.stamp_s, tel.stamp_s - self._tel_last_s))
+                self._tel_last_s = tel.stamp_s
             busy = self.mission_thread.busy_since_s
             events, reason = self.watch.step(now, tel, None if self.last_out is None else self.last_out.state,
                                              None if busy is None else self._clock() - busy)
             for e in events:
                 self.event(e)
+            self._bad_frames(now)
+            hung = None if self.worker is None else self.worker.busy_s()
+            if reason is None and hung is not None and hung > self.cfg.perception_hang_s:
+                self.event({"t_s": now, "kind": "perception_hung", "busy_s": hung})
+                reason = f"perception hung for {hung:.1f} s"
             if reason is not None:
                 self.emergency(reason)
             await asyncio.sleep(period)
@@ -350,6 +485,9 @@ class RealtimeRunner:
             "frames_seen": self.frames_seen,
             "frames_dropped": dropped,
             "frames_processed": worker.frames_done if worker else 0,
+            "frames_bad": int(getattr(self.video, "frames_bad", 0) or 0),
+            "frames_wrong_size": self.frames_wrong_size,
+            "frames_late": self.frames_late,
             "perception_latency_p50_ms": percentile_ms(self.latencies_s, 50.0),
             "perception_latency_p99_ms": percentile_ms(self.latencies_s, 99.0),
             "video_frames_recorded": getattr(self.run.video, "frames_written", 0),

@@ -58,14 +58,21 @@ class ClockMap:
     its capture), subtracted so that ``local`` is the capture time, not the fastest receipt.
     """
 
-    def __init__(self, window_s: float = 1.0, min_latency_s: float = 0.0):
+    def __init__(self, window_s: float = 1.0, min_latency_s: float = 0.0, step_s: float = 0.25,
+                 late_hold_s: float = 10.0):
         self.window_s, self.min_latency_s = window_s, min_latency_s
+        self.step_s, self.late_hold_s = step_s, late_hold_s
         self._seen: collections.deque[tuple[float, float]] = collections.deque()  # (received_s, offset_s)
         self._offset = math.inf
+        self._last_offset: float | None = None
+        self._step: tuple[float, float] | None = None  # (received_s, offset before it) of a latency step
         self.drift = 0.0  # d(offset)/d(receipt): 0 for a source on our clock, > 0 for a lagging simulator
+        self.late_s = 0.0  # how much later than before its latest step the newest frame came
 
     def observe(self, stamp_s: float, received_s: float) -> None:
-        self._seen.append((received_s, received_s - stamp_s))
+        offset = received_s - stamp_s
+        self._lateness(offset, received_s)
+        self._seen.append((received_s, offset))
         while self._seen[0][0] < received_s - self.window_s:
             self._seen.popleft()
         r, o = (np.array(x) for x in zip(*self._seen))
@@ -73,6 +80,34 @@ class ClockMap:
         if len(r) >= 8 and np.ptp(r) > 0.5 * self.window_s:  # a slope from jitter alone is noise
             self.drift = float(np.clip(np.polyfit(r, o, 1)[0], 0.0, 0.9))
         self._offset = float(np.min(o + self.drift * (received_s - r)))
+
+    @property
+    def step_started_s(self) -> float | None:
+        """When the current latency step began (receipt time), None when there is none."""
+        return None if self._step is None else self._step[0]
+
+    def forgive(self) -> None:
+        """The current step is not lateness (the source's side stalled, e.g. a simulator behind the clock):
+        the offset it reached is the stream's from now on."""
+        self._step, self.late_s = None, 0.0
+
+    def _lateness(self, offset: float, received_s: float) -> None:
+        """A lagging link or encoder shows as a step: from one frame to the next the offset jumps by more
+        than ``step_s`` (the frame came that much later than its stamp's spacing says) and stays up. A
+        simulator falling behind the wall clock drifts instead (a few ms per frame) and is no step. From
+        the step on, ``late_s`` is how far the offset stands above where it stood before; the step is
+        over when that falls under ``step_s / 2`` or after ``late_hold_s`` (a lag that lasts longer is
+        taken for the stream's new latency: without a clock shared with the camera a constant latency
+        cannot be told from a clock offset)."""
+        last, self._last_offset = self._last_offset, offset
+        if last is None:
+            return
+        if self._step is None and offset - last > self.step_s:
+            self._step = (received_s, last)
+        if self._step is not None:
+            self.late_s = max(0.0, offset - self._step[1])
+            if self.late_s < 0.5 * self.step_s or received_s - self._step[0] > self.late_hold_s:
+                self._step, self.late_s = None, 0.0
 
     @property
     def ready(self) -> bool:
@@ -212,28 +247,43 @@ class TelemetryWatch:
 
 class SignalAborts:
     """SIGINT (Ctrl-C) and SIGTERM call ``on_abort(reason)`` while installed, so that the drone lands
-    before the process ends; ``install()`` / ``remove()`` on the running loop (a no-op off the main
-    thread, where signal handlers cannot be set)."""
+    before the process ends; a second SIGINT calls ``on_land_now(reason)`` (land at once, no hover, no
+    Hold first). ``install()`` / ``remove()`` on the running loop (a no-op off the main thread, where
+    signal handlers cannot be set); ``remove()`` puts back the handlers that were there before (asyncio's
+    own removal would leave Python's defaults: a SIGTERM while the run's record is written would kill
+    the process before its summary)."""
 
     SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
-    def __init__(self, on_abort: Callable[[str], None]):
-        self.on_abort = on_abort
-        self._installed: list[signal.Signals] = []
+    def __init__(self, on_abort: Callable[[str], None], on_land_now: Callable[[str], None] | None = None):
+        self.on_abort, self.on_land_now = on_abort, on_land_now
+        self._installed: list[tuple[signal.Signals, object]] = []
+        self.received: list[str] = []
 
     def install(self) -> None:
         loop = asyncio.get_running_loop()
         for sig in self.SIGNALS:
             try:
-                loop.add_signal_handler(sig, self.on_abort, f"operator abort ({sig.name})")
-                self._installed.append(sig)
+                previous = signal.getsignal(sig)
+                loop.add_signal_handler(sig, self._on_signal, sig)
+                self._installed.append((sig, previous))
             except (RuntimeError, ValueError, NotImplementedError):  # not the main thread
                 pass
+
+    def _on_signal(self, sig: signal.Signals) -> None:
+        self.received.append(sig.name)
+        if sig == signal.SIGINT and self.received.count("SIGINT") >= 2 and self.on_land_now is not None:
+            self.on_land_now(f"operator: land now (second {sig.name})")
+        else:
+            self.on_abort(f"operator abort ({sig.name})")
 
     def remove(self) -> None:
         loop = asyncio.get_running_loop()
         while self._installed:
-            loop.remove_signal_handler(self._installed.pop())
+            sig, previous = self._installed.pop()
+            loop.remove_signal_handler(sig)
+            if previous is not None:
+                signal.signal(sig, previous)
 
 
 class DelayLine:

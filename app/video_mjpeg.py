@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 import http.client
+import socket
 import time
 import urllib.parse
 from typing import Callable
@@ -23,19 +24,38 @@ class MjpegVideoSource(_ThreadedSource):
 
     Parts without the headers are stamped at receipt on ``clock`` and counted here. Works with
     any ``multipart/x-mixed-replace`` JPEG stream (IP cameras, mjpg-streamer).
+
+    A part that is no whole JPEG (no SOI at its start or no EOI at its end: cut short; or one no
+    decoder reads: corrupt) is dropped and counted (``frames_bad``, ``last_bad``), never decoded into
+    a half-grey picture and never the end of the stream: one bad frame from a camera must not end a
+    flight, and a stream of them is a stream without frames (the mission's frame gap).
     """
 
     name = "mjpeg"
 
     def __init__(self, url: str, *, realtime: bool = True, open_timeout_s: float = 5.0,
-                 read_timeout_s: float = 5.0, clock: Callable[[], float] = time.monotonic):
+                 read_timeout_s: float = 5.0, first_frame_timeout_s: float = 120.0,
+                 clock: Callable[[], float] = time.monotonic):
         super().__init__(url, realtime, open_timeout_s)
         parts = urllib.parse.urlsplit(url)
         if parts.scheme != "http" or not parts.hostname:
             raise VideoSourceError(url, "expected an http://host:port/path URL")
         self._parts = parts
         self.read_timeout_s = float(read_timeout_s)
+        # A stream that answered but serves no frame yet (a camera still starting) is waited for this
+        # long; the runner's take-off wait (RunnerConfig.takeoff_wait_s) is what decides before that.
+        self.first_frame_timeout_s = float(first_frame_timeout_s)
         self._clock = clock
+
+    async def close(self) -> None:
+        """Shut the connection (a reader waiting for a first frame wakes at once), then as every source."""
+        sock = getattr(self, "_sock", None)
+        if sock is not None:
+            try:
+                sock.shutdown(socket.SHUT_RDWR)
+            except OSError:
+                pass
+        await super().close()
 
     def _run(self, opened) -> None:
         p = self._parts
@@ -44,6 +64,7 @@ class MjpegVideoSource(_ThreadedSource):
         try:
             try:
                 conn.request("GET", (p.path or "/") + (f"?{p.query}" if p.query else ""))
+                self._sock = conn.sock  # getresponse() lets go of it for a closing (HTTP/1.0) response
                 resp = conn.getresponse()
             except OSError as exc:
                 raise VideoSourceError(self.url, f"cannot connect: {exc}") from None
@@ -52,14 +73,20 @@ class MjpegVideoSource(_ThreadedSource):
                 raise VideoSourceError(self.url, f"HTTP {resp.status}, Content-Type {ctype!r}: "
                                                  "not an MJPEG stream")
             opened()
+            self._sock.settimeout(self.first_frame_timeout_s)
             while not self._stop.is_set():
                 part = _read_part(resp)
                 if part is None:
                     return  # the server closed the stream
+                self._sock.settimeout(self.read_timeout_s)
                 headers, body = part
-                bgr = cv2.imdecode(np.frombuffer(body, np.uint8), cv2.IMREAD_COLOR)
+                problem = jpeg_problem(body)
+                bgr = None if problem else cv2.imdecode(np.frombuffer(body, np.uint8), cv2.IMREAD_COLOR)
                 if bgr is None:
-                    raise VideoSourceError(self.url, f"frame {self.frames_read} is not a JPEG")
+                    self.frames_bad += 1
+                    self.last_bad = (f"part {self.frames_read + self.frames_bad - 1}: "
+                                     f"{problem or 'does not decode'} ({len(body)} bytes)")
+                    continue
                 stamp, index = headers.get("x-timestamp"), headers.get("x-frame-index")
                 stamp_s = float(stamp) if stamp is not None else self._clock()
                 if not self._emit(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), stamp_s,
@@ -67,6 +94,17 @@ class MjpegVideoSource(_ThreadedSource):
                     return
         finally:
             conn.close()
+
+
+def jpeg_problem(body: bytes) -> str | None:
+    """Why ``body`` is no whole JPEG (None when it looks like one): it must start with SOI (FF D8) and end
+    with EOI (FF D9), trailing padding aside. libjpeg decodes a cut JPEG into a half-grey picture with a
+    warning only; this is how a cut one is told apart."""
+    if body[:2] != b"\xff\xd8":
+        return "no JPEG start (SOI)"
+    if body.rstrip(b"\r\n\x00")[-2:] != b"\xff\xd9":
+        return "cut short (no JPEG end, EOI)"
+    return None
 
 
 def _read_part(resp) -> tuple[dict[str, str], bytes] | None:

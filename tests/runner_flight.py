@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import dataclasses
 import io
+import os
 import socket
 import time
 
@@ -110,6 +111,38 @@ class NoTruth:
         return None
 
 
+class SilentVideo(BlankVideo):
+    """A stream that opened but never delivers a frame (a camera still booting, a server with nothing yet)."""
+
+    url = "http://127.0.0.1:9/video"
+
+    async def __anext__(self) -> Frame:
+        await asyncio.Event().wait()
+
+
+class MutePerception:
+    """A perception that never answers (picklable into the worker)."""
+
+    def process(self, image, stamp_s, index):
+        time.sleep(3600.0)
+
+    def close(self):
+        pass
+
+
+class DyingPerception(MutePerception):
+    """A perception whose process dies (as if killed) on its fifth frame."""
+
+    def __init__(self):
+        self.n = 0
+
+    def process(self, image, stamp_s, index):
+        self.n += 1
+        if self.n >= 5:
+            os._exit(9)
+        return blind_oracle().process(image, stamp_s, index)
+
+
 def blind_oracle():
     """A perception that never detects anything (picklable into the worker)."""
     from config.category import car_category
@@ -141,7 +174,7 @@ class Flight:
         return w.time_s
 
     def fly(self, mission, factory=None, safety=None, runner_cfg=RunnerConfig(hover_s=0.5), during=None,
-            timeout_s=45.0):
+            timeout_s=45.0, video=None):
         run = RunFolder(self.tmp_path / "run", mode="realtime", car="sedan", seed=0, perception="test")
         safety = SafetyFilter(safety or SafetyConfig(drone_radius_m=0.3, min_clearance_m=0.3, min_height_m=0.3))
         camera = PinholeCamera.from_config(self.sim.camera)
@@ -149,7 +182,9 @@ class Flight:
         async def main():
             link = MavsdkLink(f"udpin://127.0.0.1:{self.mav_port}")
             await link.connect(timeout_s=10.0)
-            runner = RealtimeRunner(link, BlankVideo(), factory, mission, camera, safety, run, runner_cfg,
+            size = (camera.width_px, camera.height_px)  # frames of another size are not perceived
+            runner = RealtimeRunner(link, BlankVideo(size=size) if video is None else video, factory, mission,
+                                    camera, safety, run, runner_cfg,
                                     status=StatusLine(io.StringIO()))
             side = asyncio.ensure_future(during(runner, self)) if during else None
             try:

@@ -19,6 +19,7 @@ import threading
 import time
 
 import numpy as np
+import pytest
 
 from app.runner import RunnerConfig
 from control.safety import SafetyConfig
@@ -27,10 +28,44 @@ from mission.observation import Action, MissionOutput
 from mission.plan import load_mission
 from sitl.types import FlightMode
 
-from runner_flight import ALT_M, START, Flight, assert_landed_safely, blind_oracle, real_mission, wait_state
+from runner_flight import (ALT_M, START, DyingPerception, Flight, MutePerception, SilentVideo, assert_landed_safely,
+                           blind_oracle, real_mission, wait_state)
 
 
 # --- safety paths ------------------------------------------------------------------------------
+
+
+def test_the_perception_worker_dying_in_flight_lands_at_once(tmp_path):
+    """FIX: a dead worker used to leave the mission hovering, then flying its waypoints on odometry and
+    skipping part after part on timeouts; the runner lands instead (perception lost)."""
+    f = Flight(tmp_path)
+
+    async def die(runner, flight):
+        await wait_state(runner, "STEREO_INIT")
+        flight.dying = True
+
+    summary, _ = f.fly(real_mission(f.sim), factory=DyingPerception, during=die)
+    assert summary["outcome"].startswith("aborted: perception lost: the perception worker died"), summary["outcome"]
+    assert f.kinds("perception_failed") and f.kinds("emergency")
+    assert_landed_safely(f)
+
+
+@pytest.mark.parametrize("video, factory, missing", [(SilentVideo(), blind_oracle, "no video frame"),
+                                                     (None, MutePerception, "no perception result")])
+def test_no_take_off_before_the_video_delivers_and_the_perception_answers(tmp_path, video, factory, missing):
+    """The field finding of issue 15: a video URL that had served no frame yet, and the drone armed, took
+    off and only then aborted. The take-off waits (takeoff_wait_s) and, without both, is refused."""
+    f = Flight(tmp_path)
+    summary, runner = f.fly(real_mission(f.sim), factory=factory, video=video,
+                            runner_cfg=RunnerConfig(hover_s=0.5, takeoff_wait_s=1.5))
+    outcome = summary["outcome"]
+    assert outcome.startswith("not flown: ") and missing in outcome and "within 1.5 s" in outcome, outcome
+    assert "not armed" in outcome and "\n" not in outcome
+    assert f.kinds("takeoff_refused") and not f.kinds("action")  # no arm, no take-off asked for
+    assert not f.world.port.telemetry().armed and all(s[4] for s in f.samples)  # on the ground throughout
+    assert f.port.commands == [] and f.port.setpoints == []
+    assert summary["mission_time_s"] is None and runner.last_out is None
+
 
 
 def test_perception_lost_the_mission_hovers_in_place_then_gives_up_and_lands(tmp_path):
@@ -152,6 +187,24 @@ def test_operator_abort_by_sigint_hovers_stops_offboard_and_lands(tmp_path):
     hover = [v for t, v in f.port.setpoints if t > f.sigint_at + 0.1]
     assert hover and all(abs(x) < 1e-9 for v in hover for x in v)  # hovered on zero setpoints before
     assert f.samples[-1][4]  # on the ground when the runner ended
+    assert_landed_safely(f)
+
+
+def test_an_abort_just_after_arming_lands_the_climbing_drone(tmp_path):
+    """FIX (sigterm@TAKEOFF of the real-time fault matrix): SIGTERM 1 s into the take-off, while the link
+    did not say in the air yet: the runner ended and left the drone climbing. Armed counts as flying."""
+    f = Flight(tmp_path)
+
+    async def terminate(runner, flight):
+        end = time.monotonic() + 20.0
+        while not runner.link.telemetry().armed and time.monotonic() < end:
+            await asyncio.sleep(0.02)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    summary, _ = f.fly(real_mission(f.sim), during=terminate)
+    assert summary["outcome"] == "aborted: operator abort (SIGTERM)"
+    assert "land" in f.port.commands, f.port.commands
+    assert f.samples[-1][4] and not f.world.port.telemetry().armed  # down and disarmed when the runner ended
     assert_landed_safely(f)
 
 

@@ -8,8 +8,10 @@ on the real MAVLink face are tests/e2e/test_runner.py.
 from __future__ import annotations
 
 import asyncio
+import collections
 import dataclasses
 import math
+import signal
 import threading
 import time
 
@@ -55,6 +57,66 @@ def test_clock_map_takes_the_fastest_frame_as_the_offset_and_follows_a_drifting_
     known = ClockMap(min_latency_s=0.04)  # a camera that sends each frame 40 ms after its capture
     known.observe(5.0, 5.0 + 0.04 + 0.003)
     assert known.local(5.0) == pytest.approx(5.003)
+
+
+def test_clock_map_calls_a_frame_late_after_a_latency_step_but_not_on_a_drifting_clock():
+    """A link or encoder that starts delivering every frame 1 s late (stamps kept): the frames are late
+    (not perceived: app/runner.py) for as long as it lasts, up to late_hold_s (10 s); a simulator clock
+    falling behind the wall clock (found: 0.41x in a loaded e2e run, every frame taken for late by a
+    drift-corrected baseline) is not lateness."""
+    m = ClockMap(window_s=1.0)
+    for k in range(40):  # 4 s on time, 20-40 ms in transport
+        m.observe(k * 0.1, 100.0 + k * 0.1 + 0.02 + 0.02 * (k % 2))
+    assert m.late_s < 0.05
+    lates = []
+    for k in range(40, 90):  # then 5 s of frames 1 s late
+        m.observe(k * 0.1, 100.0 + k * 0.1 + 1.0 + 0.02)
+        lates.append(m.late_s)
+    assert min(lates) > 0.9
+    for k in range(90, 100):  # on time again
+        m.observe(k * 0.1, 100.0 + k * 0.1 + 0.03)
+    assert m.late_s == 0.0
+    rng = np.random.default_rng(1)
+    m = ClockMap(window_s=1.0)
+    for k in range(600):  # a simulator at 0.4x the wall clock's rate (a loaded machine), 30 Hz, jittery
+        wall = 100.0 + k / 30.0
+        m.observe(0.4 * k / 30.0, wall + rng.uniform(0.01, 0.08))
+        assert m.late_s == 0.0, (k, m.late_s)
+
+
+def test_a_video_step_with_the_telemetry_silent_as_long_is_a_stall_not_a_lag():
+    """Found in a loaded e2e flight (the simulator at 0.6x, stalling 0.5 s at a time): each stall was a
+    step in the video's offset, and 476 of 886 frames were withheld as late. A step that the telemetry
+    shares (silent about as long, just before) is the vehicle's side stalling: forgiven."""
+    runner = RealtimeRunner.__new__(RealtimeRunner)
+    runner._tel_gaps = collections.deque([(10.0, 0.03), (10.6, 0.55), (10.63, 0.03)])
+    assert runner._telemetry_stalled(10.7, 0.5)  # telemetry silent 0.55 s just before the step
+    assert not runner._telemetry_stalled(12.0, 0.5)  # long after it
+    runner._tel_gaps = collections.deque([(10.0 + 0.033 * k, 0.033) for k in range(30)])
+    assert not runner._telemetry_stalled(10.9, 1.0)  # a lag: the telemetry flowed on
+
+
+def test_a_second_sigint_lands_at_once_and_the_first_aborts():
+    from app.runner_parts import SignalAborts
+
+    calls = []
+    s = SignalAborts(lambda r: calls.append(("abort", r)), lambda r: calls.append(("land now", r)))
+    s._on_signal(signal.SIGTERM)
+    s._on_signal(signal.SIGINT)
+    s._on_signal(signal.SIGINT)
+    assert [c for c, _ in calls] == ["abort", "abort", "land now"]
+
+
+def test_after_the_flight_a_signal_waits_for_the_record_and_before_it_stops_the_command():
+    from app.mission_cmd import FlightInterrupts
+
+    with FlightInterrupts() as interrupts:
+        with pytest.raises(KeyboardInterrupt):
+            interrupts._handler(signal.SIGINT, None)  # before the flight: nothing armed, just stop
+        interrupts.flying = True
+        interrupts._handler(signal.SIGINT, None)  # after it: noted, ignored
+        interrupts._handler(signal.SIGTERM, None)
+    assert interrupts.ignored == ["SIGINT", "SIGTERM"]
 
 
 def test_watchdog_replaces_a_stale_command_by_zero_and_says_so_once():
