@@ -29,7 +29,11 @@ centre by at most 0.62 m (van_b, 32 re-inductions).
   6.2 m pickup with a 4.1 m wheelbase (`--random-cars 24 --seed 1000`, car 21, oracle): a fit
   resting on mirror_l and windshield_ur alone (scale 1.49, the three right-side points outliers)
   would replace a 3-inlier estimate (scale 1.24), and its hull holds the drone 1.0 m (true) from
-  the car at the rear wheel, centred, until Part-IBVS times out and skips the wheel.
+  the car at the rear wheel, centred, until Part-IBVS times out and skips the wheel. OFF by default
+  (``min_inliers`` 2): a tall van's keypoints give the same 2-of-3 fits when they are right, and
+  refusing them keeps a worse first estimate: lockstep CNN van_a seed 0 went from 6/8 and 0
+  collisions to 2/8 and 127 collisions (177 refusals). The rule needs the current estimate's own
+  support on the same points to compare with.
 """
 
 from __future__ import annotations

@@ -154,9 +154,10 @@ class InductionConfig:
     max_shift_m: float = bounded(1.0, lo=0.0, lo_open=True)
     jump_confirm_s: float = bounded(2.0, lo=0.0)
     # A re-induction replaces the estimate only when its fit explains at least this many points
-    # (when it had that many to fit): 3 is one more than the similarity's 2-point sample, so the
-    # fit has consensus beyond the sample that proposed it (mission/induction_guard.py ``support_shortfall``).
-    min_reinduction_inliers: int = bounded(3, lo=2)
+    # (when it had that many to fit); 2, the similarity's sample size, is off. 3 asks for consensus
+    # beyond the sample that proposed the fit (mission/induction_guard.py ``support_shortfall``, which
+    # says why it is off by default).
+    min_reinduction_inliers: int = bounded(2, lo=2)
 
 
 @dataclass(frozen=True)

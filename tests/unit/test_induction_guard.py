@@ -109,6 +109,9 @@ def test_the_mission_drops_hidden_sightings_and_reports_a_refused_jump():
     # a fit explaining 2 of its 5 points does not replace the estimate, however small its move
     lonely = dataclasses.replace(m.car.induction, inliers={"mirror_l": True, "windshield_ur": True, "wheel_rf": False,
                                                            "wheel_rb": False, "mirror_r": False})
+    assert m.car.plausible(lonely, 20.0, {}, {})  # the rule is off by default
+    m.car.cfg = dataclasses.replace(m.car.cfg, induction=dataclasses.replace(m.car.cfg.induction,
+                                                                             min_reinduction_inliers=3))
     assert not m.car.plausible(lonely, 20.0, {}, {"wheel_rb": None})
     event = m._events[-1]
     assert event.kind == "reinduction_refused" and event.data["reason"] == "unsupported"
