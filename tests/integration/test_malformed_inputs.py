@@ -73,6 +73,12 @@ def _set(doc, path, value):
     doc[path[-1]] = value
 
 
+def _get(doc, path):
+    for k in path:
+        doc = doc[k]
+    return doc
+
+
 def _delete(doc, path):
     for k in path[:-1]:
         doc = doc[k]
@@ -93,8 +99,11 @@ def broken_text(draw, base: dict) -> str:
         _set(doc, path, draw(VALUES))
     elif op == "delete":
         _delete(doc, path)
-    else:
-        _set(doc, path[:-1] + (draw(st.sampled_from(["tilt", "speed_ms", "Width_px", "extra"])),), 1.0)
+    else:  # an unknown key in the nearest mapping that holds the drawn leaf (not in a list)
+        parent = path[:-1]
+        while parent and not isinstance(_get(doc, parent), dict):
+            parent = parent[:-1]
+        _set(doc, parent + (draw(st.sampled_from(["tilt", "speed_ms", "Width_px", "extra"])),), 1.0)
     return yaml.safe_dump(doc, allow_unicode=True)
 
 
