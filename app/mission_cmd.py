@@ -195,13 +195,18 @@ class SimTruth:
         yaw = float(np.arctan2(z[1], z[0]))
         return T[:3, 3] - rot_z(yaw) @ np.asarray(self.camera_cfg.position_body_m, float), yaw
 
-    def pose_and_clearance(self, frame_index):
+    def _camera_at(self, frame_index, newest_if_missing: bool):
+        """(received truth frames, T_world_cam of ``frame_index`` or the newest frame when None), or (.., None)."""
         received = self.stream.received()
         if not received:
-            return None, None
+            return received, None
         T = self.stream.T_world_cam(received[-1][0] if frame_index is None else frame_index)
-        if T is None:
+        if T is None and newest_if_missing:
             T = self.stream.T_world_cam(received[-1][0])
+        return received, T
+
+    def pose_and_clearance(self, frame_index):
+        received, T = self._camera_at(frame_index, newest_if_missing=True)
         if T is None:
             return None, None
         p, yaw = self._body(T)
@@ -259,10 +264,7 @@ class FollowTruth(SimTruth):
         self.origin_m = np.zeros(3)
 
     def pose_and_clearance(self, frame_index):
-        received = self.stream.received()
-        if not received:
-            return None, None
-        T = self.stream.T_world_cam(received[-1][0] if frame_index is None else frame_index)
+        _, T = self._camera_at(frame_index, newest_if_missing=False)
         if T is None:
             return None, None
         p, yaw = self._body(T)

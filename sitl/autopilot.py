@@ -350,13 +350,7 @@ class Autopilot(ModeTargets):
             return
         action = OBL_ACTIONS[self.p("COM_OBL_RC_ACT")]
         self._event("failsafe", reason="offboard_loss", action=action, silent_s=round(silent_s, 3))
-        if action == "return" and self.home_m is not None:
-            self.return_to_launch(self.now_s, reason="offboard loss")
-        elif action == "land":
-            self._switch(FlightMode.LAND, "offboard loss")
-            self._enter_land()
-        else:
-            self._switch(FlightMode.HOLD, "offboard loss")
+        self._failsafe(action, "offboard loss")
 
     def _datalink_loss(self) -> None:
         if self._heartbeat_s is None or self._datalink_lost:
@@ -372,11 +366,14 @@ class Autopilot(ModeTargets):
         if self.mode in (FlightMode.LAND, FlightMode.RETURN) and action != "hold":
             return  # already coming down
         self._event("failsafe", reason="datalink_loss", action=action, silent_s=round(silent_s, 3))
+        self._failsafe(action, "data link loss")
+
+    def _failsafe(self, action: str, why: str) -> None:
+        """A failsafe's action: return (when a home is known), land, else hold."""
         if action == "return" and self.home_m is not None:
-            self.return_to_launch(self.now_s, reason="data link loss")
+            self.return_to_launch(self.now_s, reason=why)
         elif action == "land":
-            self._switch(FlightMode.LAND, "data link loss")
+            self._switch(FlightMode.LAND, why)
             self._enter_land()
         else:
-            self._switch(FlightMode.HOLD, "data link loss")
-
+            self._switch(FlightMode.HOLD, why)
