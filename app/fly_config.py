@@ -37,7 +37,7 @@ from config import CameraConfig, ConfigError, from_dict, read_yaml
 from config.loader import bounded, replace_from_dict
 from control.safety import SafetyConfig
 
-from .runner import RunnerConfig
+from .runner_config import RunnerConfig
 from .safety_margins import fly_default_safety
 
 DEFAULTS_SOURCE = "mavinspect fly's defaults (no --config)"  # what errors name when no file was given

@@ -18,7 +18,7 @@ import math
 from mission.observation import Action
 
 from .mission_tick import perform_action
-from .runner import RunnerConfig
+from .runner_config import RunnerConfig
 from .runner_parts import TelemetryWatch
 
 

@@ -39,7 +39,8 @@ from control.types import PoseNed
 
 from .fly_config import DEFAULTS_SOURCE, FlyConfig, check_flyable, load_fly_config, mission_config_for
 from .perception_worker import PerceptionUnavailable, check_cnn_weights, cnn_perception, stream_oracle
-from .runner import RunnerConfig, run_realtime
+from .runner import run_realtime
+from .runner_config import RunnerConfig
 from .status import summary_text
 
 READY_LINE = "Ctrl-C to stop"

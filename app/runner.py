@@ -16,8 +16,10 @@ Tasks of one ``asyncio.TaskGroup``:
 - watcher: telemetry into the pose history, then ``runner_parts.TelemetryWatch``: flight-mode
   changes, battery, link loss, a stalled mission, the run's time limit;
 
-The take-off (the mission's first step) waits, at most ``takeoff_wait_s``, for a video frame and a
-perception result; without both nothing is armed and the outcome is ``not flown: ...``.
+A frame of the wrong size or late is not perceived (app/stream_guards.py). The take-off (the mission's
+first step) waits, at most ``takeoff_wait_s``, for a video frame and a perception result; without both
+nothing is armed and the outcome is ``not flown: ...`` (app/takeoff_gate.py). The settings are
+``RunnerConfig`` (app/runner_config.py), the summary app/runner_summary.py's.
 
 Failures the mission handles itself (state ABORT, then land): vehicle left offboard, low
 battery, a short link drop. Failures the runner handles (:meth:`RealtimeRunner.emergency`:
@@ -30,13 +32,10 @@ the time limit. ``summary.json`` carries ``setpoint_gap_p99_ms``.
 from __future__ import annotations
 
 import asyncio
-import collections
 import contextlib
 import dataclasses
 import logging
-import math
 import time
-from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
@@ -46,43 +45,22 @@ from control.safety import SafetyFilter
 from control.types import PoseNed
 from mission.observation import Action
 
-from .mission_tick import capture_meta, part_entries, percentile_ms, perform_action, planned_parts
+from .mission_tick import capture_meta, perform_action, planned_parts
 from .perception_worker import PerceptionUnavailable, PerceptionWorker
 from .frame_guard import RepeatedFrames
 from .gc_pauses import GcPauses
 from .pose_history import PoseHistory
+from .runner_config import RunnerConfig
 from .runner_parts import ClockMap, DelayLine, FrameRecorderThread, MissionThread, SignalAborts, TelemetryWatch, TruthMonitor
-from .setpoints import SETPOINT_HZ, WATCHDOG_S, SetpointStreamer
+from .runner_summary import realtime_summary
+from .setpoints import SetpointStreamer
 from .status import StatusLine, status_text
+from .stream_guards import StreamGuards
+from .takeoff_gate import TakeoffGate
 from .telemetry import LinkFlightMode
-from .tick_core import KEEP_FRAMES, TICK_HZ, TickCore, TickInput
+from .tick_core import TickCore, TickInput
 
 log = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True)
-class RunnerConfig:
-    tick_hz: float = TICK_HZ
-    setpoint_hz: float = SETPOINT_HZ  # >= 20 Hz, on its own timer (app/setpoints.py)
-    watchdog_s: float = WATCHDOG_S  # the mission's command older than this -> zero velocity
-    watch_hz: float = 50.0  # telemetry sampling into the pose history
-    link_end_s: float = 3.0  # telemetry silent this long -> the runner lands and ends
-    stall_s: float = 2.0  # one mission step longer than this -> the runner lands and ends
-    max_duration_s: float = 900.0
-    hover_s: float = 1.0  # emergency: hover this long before landing
-    land_timeout_s: float = 40.0
-    command_timeout_s: float = 5.0
-    keep_frames: int = KEEP_FRAMES  # recent frames kept for captures
-    record_video: bool = True
-    video_fps: float = 30.0  # frame rate written into video.avi (the camera's)
-    video_latency_s: float = 0.0  # known capture-to-send delay of the camera (the simulator's camera.latency_s)
-    perception_delay_s: float = 0.0  # a latency to simulate: results reach the mission this long after the
-    #   frame's nominal arrival (capture + video_latency_s), as in lockstep (the oracle's latency_s)
-    max_frame_late_s: float = 0.35  # a frame this much later than the stream's fastest of the last 10 s
-    #   is not perceived (camera + perception latency budget: 0.25 s; docs/faults.md)
-    perception_hang_s: float = 5.0  # the worker on one frame this long -> the runner lands and ends
-    takeoff_wait_s: float = 30.0  # the take-off waits at most this long for a video frame and a perception
-    #   result; without both it is refused (never armed): a drone does not leave the ground blind
 
 
 class RealtimeRunner:
@@ -121,14 +99,8 @@ class RealtimeRunner:
         self.signals = SignalAborts(self.request_abort, self.land_now)
         self._land_now = asyncio.Event()  # a second SIGINT: no hover, no Hold, land
         self.repeated = RepeatedFrames(self.event)  # app/frame_guard.py
-        self.frames_wrong_size = self.frames_late = 0
-        self._was_late = False
-        self._tel_last_s: float | None = None
-        self._tel_gaps: collections.deque = collections.deque(maxlen=500)  # (receipt_s, gap_s), ~10 s
-        self._last_size: tuple[int, int] | None = None
-        self._bad_logged, self._bad_logged_s = 0, -math.inf
-        self.first_frame = asyncio.Event()  # the video delivered a frame to perceive
-        self.first_answer = asyncio.Event()  # the perception answered one
+        self.guards = StreamGuards(camera, video, self.clock_map, cfg.max_frame_late_s, self.event, self.now)
+        self.takeoff = TakeoffGate(cfg.takeoff_wait_s)
 
     # --- clock and log ------------------------------------------------------------------------
 
@@ -174,7 +146,7 @@ class RealtimeRunner:
                 await self.worker.close()
             if self.recorder is not None:
                 await asyncio.to_thread(self.recorder.close)
-        return self.summary()
+        return realtime_summary(self)  # app/runner_summary.py
 
     def request_abort(self, reason: str = "operator abort") -> None:
         """Operator abort (SIGINT does this): hover, stop offboard, land, end."""
@@ -235,62 +207,12 @@ class RealtimeRunner:
 
     # --- tasks --------------------------------------------------------------------------------
 
-    def _right_size(self, frame) -> bool:
-        """A frame of another size than the camera's is not perceived nor recorded (the intrinsics, the
-        targets' areas and the recording are the calibrated size's): dropped, counted, logged on change."""
-        h, w = frame.image.shape[:2]
-        size = (w, h)
-        right = size == (self.camera.width_px, self.camera.height_px)
-        if not right:
-            self.frames_wrong_size += 1
-        if size != self._last_size:
-            if self._last_size is not None or not right:
-                self.event({"t_s": self.now(), "kind": "video_size", "size_px": list(size),
-                            "expected_px": [self.camera.width_px, self.camera.height_px],
-                            "perceived": right})
-            self._last_size = size
-        return right
-
-    def _late(self, frame) -> bool:
-        """A frame that came ``max_frame_late_s`` later than its stream showed possible (a lagging link or
-        encoder; its capture stamp says so) is not perceived: its results would be old news taken for
-        new. Counted, and logged when lateness starts and ends."""
-        late = self.clock_map.late_s > self.cfg.max_frame_late_s
-        if late and self._telemetry_stalled(self.clock_map.step_started_s, self.clock_map.late_s):
-            # the vehicle's side went silent as long as the video: the simulator (or the whole link)
-            # stalled, and its frames are as new as its telemetry: a clock that fell behind, not a lag
-            self.event({"t_s": self.now(), "kind": "video_stall", "late_s": self.clock_map.late_s})
-            self.clock_map.forgive()
-            late = False
-        self.frames_late += late
-        if late != self._was_late:
-            self._was_late = late
-            self.event({"t_s": self.now(), "kind": "video_late" if late else "video_on_time",
-                        "late_s": self.clock_map.late_s, "frame_index": frame.index})
-        return late
-
-    def _telemetry_stalled(self, since_s: float | None, late_s: float) -> bool:
-        """Telemetry was silent for at least half of ``late_s`` in the ``late_s + 0.5`` s before ``since_s``
-        (monotonic receipt times, as the link stamps them)."""
-        if since_s is None:
-            return False
-        lo = since_s - late_s - 0.5
-        return any(gap >= 0.5 * late_s for t, gap in self._tel_gaps if lo <= t <= since_s + 0.1)
-
-    def _bad_frames(self, now: float) -> None:
-        """Parts the video source dropped as no whole image: an event when their count grew (at most 1 Hz)."""
-        bad = int(getattr(self.video, "frames_bad", 0) or 0)
-        if bad > self._bad_logged and now >= self._bad_logged_s + 1.0:
-            self.event({"t_s": now, "kind": "video_bad_frames", "count": bad,
-                        "last": getattr(self.video, "last_bad", None)})
-            self._bad_logged, self._bad_logged_s = bad, now
-
     async def _frames(self) -> None:
         async for frame in self.video:
             received = self._clock()
             self.clock_map.observe(frame.stamp_s, received)
             self.frames_seen += 1
-            if not self._right_size(frame) or self._late(frame):
+            if not self.guards.right_size(frame) or self.guards.late(frame):
                 continue
             if self.cfg.record_video and self.recorder is None:
                 h, w = frame.image.shape[:2]
@@ -301,10 +223,10 @@ class RealtimeRunner:
             while len(self.frames) > self.cfg.keep_frames:
                 self.frames.pop(next(iter(self.frames)))
             if self.worker is None:
-                self.first_frame.set()
+                self.takeoff.first_frame.set()
             elif not self.repeated.repeat(frame.image, self.now()):
                 self.worker.submit(frame.image, frame.stamp_s, frame.index)  # a frozen stream's repeats are not
-                self.first_frame.set()
+                self.takeoff.first_frame.set()
 
     async def _detections(self) -> None:
         if self.worker is None:
@@ -320,7 +242,7 @@ class RealtimeRunner:
                 return
             if res.detections is None or not self.clock_map.ready:
                 continue
-            self.first_answer.set()
+            self.takeoff.first_answer.set()
             stamp = self.clock_map.local(res.stamp_s) - self.t0
             det = dataclasses.replace(res.detections, stamp_s=stamp)
             self.latencies_s.append(res.received_s - self.t0 - stamp)
@@ -337,20 +259,10 @@ class RealtimeRunner:
             self.detections = det
 
     async def _ready_for_takeoff(self) -> bool:
-        """The first mission step arms and takes off: it waits (at most ``takeoff_wait_s``) until the video
-        delivered a frame and the perception answered one. Without both the take-off is refused, nothing is
-        armed, and the run ends with outcome ``not flown: ...`` (a drone never leaves the ground blind)."""
-        needs = [("video frame", self.first_frame)]
-        if self.worker is not None:
-            needs.append(("perception result", self.first_answer))
-        waited = asyncio.gather(*(e.wait() for _, e in needs))
-        try:
-            await asyncio.wait_for(waited, self.cfg.takeoff_wait_s)
-        except TimeoutError:
-            missing = " and no ".join(what for what, e in needs if not e.is_set())
-            source = getattr(self.video, "url", None)
-            reason = (f"not flown: no {missing} within {self.cfg.takeoff_wait_s:g} s"
-                      + (f" (video {source})" if source is not None else "") + "; the drone was not armed")
+        """The first mission step arms and takes off: only through the take-off gate (app/takeoff_gate.py).
+        Refused, nothing is armed and the run ends with outcome ``not flown: ...``."""
+        reason = await self.takeoff.refusal(self.worker is not None, self.video)
+        if reason is not None:
             self.event({"t_s": self.now(), "kind": "takeoff_refused", "reason": reason,
                         "frames_seen": self.frames_seen,
                         "perception_results": 0 if self.worker is None else self.worker.frames_done})
@@ -440,16 +352,13 @@ class RealtimeRunner:
             tel = self.link.telemetry()
             if tel.has_position and tel.link_alive:
                 self.history.add(tel.stamp_s - self.t0, tel.pose)  # the link stamps on time.monotonic
-            if math.isfinite(tel.stamp_s) and tel.stamp_s != self._tel_last_s:
-                if self._tel_last_s is not None:  # receipt gaps of the telemetry: a stalled vehicle side
-                    self._tel_gaps.append((tel.stamp_s, tel.stamp_s - self._tel_last_s))
-                self._tel_last_s = tel.stamp_s
+            self.guards.telemetry_received(tel.stamp_s)  # app/stream_guards.py: a stalled vehicle side
             busy = self.mission_thread.busy_since_s
             events, reason = self.watch.step(now, tel, None if self.last_out is None else self.last_out.state,
                                              None if busy is None else self._clock() - busy)
             for e in events:
                 self.event(e)
-            self._bad_frames(now)
+            self.guards.bad_frames(now)
             hung = None if self.worker is None else self.worker.busy_s()
             if reason is None and hung is not None and hung > self.cfg.perception_hang_s:
                 self.event({"t_s": now, "kind": "perception_hung", "busy_s": hung})
@@ -458,43 +367,6 @@ class RealtimeRunner:
                 self.emergency(reason)
             await asyncio.sleep(period)
 
-    # --- the end ------------------------------------------------------------------------------
-
-    def summary(self) -> dict:
-        worker = self.worker
-        dropped = int(getattr(self.video, "frames_dropped", 0) or 0) + (worker.frames_dropped if worker else 0)
-        jobs = getattr(getattr(self.mission, "car", None), "jobs", None)  # mission/jobs.py
-        mission_time = (None if self.mission_start_s is None
-                        else (self.mission_end_s or self.now()) - self.mission_start_s)
-        return {
-            "outcome": self.outcome or "aborted: the run ended before the mission did",
-            "duration_s": self.now(),
-            "collisions": self.collisions if self.truth is not None else None,
-            "min_clearance_m": None if not math.isfinite(self.core.min_clearance_m) else self.core.min_clearance_m,
-            "parts": part_entries(self.mission.plan, self.run.captures, scored=self.truth is not None),
-            "setpoint_gap_p99_ms": percentile_ms(self.streamer.gaps_s, 99.0),
-            "setpoint_gap_max_ms": percentile_ms(self.streamer.gaps_s, 100.0),
-            "setpoints_sent": self.streamer.sent,
-            "watchdog_trips": self.streamer.trips,
-            "gc_pauses": self.gc_pauses.as_dict(),  # the collector's stop-the-world pauses (app/gc_pauses.py)
-            # re-estimation jobs started, and those a tick had to wait for (not done JOB_DELAY_TICKS later)
-            "mission_jobs_started": getattr(jobs, "started", None),
-            "mission_jobs_late": getattr(jobs, "late", None),
-            "time_per_state_s": dict(self.core.time_per_state_s),
-            "mission_time_s": mission_time,
-            "frames_seen": self.frames_seen,
-            "frames_dropped": dropped,
-            "frames_processed": worker.frames_done if worker else 0,
-            "frames_bad": int(getattr(self.video, "frames_bad", 0) or 0),
-            "frames_wrong_size": self.frames_wrong_size,
-            "frames_late": self.frames_late,
-            "perception_latency_p50_ms": percentile_ms(self.latencies_s, 50.0),
-            "perception_latency_p99_ms": percentile_ms(self.latencies_s, 99.0),
-            "video_frames_recorded": getattr(self.run.video, "frames_written", 0),
-            "final_state": None if self.last_out is None else self.last_out.state,
-            "captured": list(getattr(getattr(self.mission, "progress", None), "captured", [])),
-            "skipped": list(getattr(getattr(self.mission, "progress", None), "skipped", [])),
-        }
 
 
 def _outcome_of(mission) -> str:

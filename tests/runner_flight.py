@@ -20,7 +20,8 @@ import numpy as np
 
 from app.link_mavsdk import MavsdkLink
 from app.runlog import RunFolder, read_jsonl
-from app.runner import RealtimeRunner, RunnerConfig
+from app.runner import RealtimeRunner
+from app.runner_config import RunnerConfig
 from app.status import StatusLine
 from app.video import Frame
 from config import load_sim_config, replace_from_dict

@@ -57,7 +57,7 @@ safety:
   geofence_radius_m: 15.0   # around the car's estimated centre (ArduPilot's own fence, FENCE_RADIUS 150 m
                             # in the SITL's copter.parm, is off unless FENCE_ENABLE 1)
 
-# The real-time runner (app/runner.py RunnerConfig): setpoints at 25 Hz, zero velocity when the mission's
+# The real-time runner (app/runner_config.py RunnerConfig): setpoints at 25 Hz, zero velocity when the mission's
 # command is older than 0.3 s. ArduPilot has no offboard-loss failsafe like PX4's COM_OF_LOSS_T: GUIDED stops
 # the drone (zero velocity, still GUIDED) once setpoints stop for GUID_TIMEOUT (3 s), which MAVSDK's own
 # re-sending never lets happen while the app runs; this watchdog is what stops a stale command.

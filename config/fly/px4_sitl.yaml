@@ -47,7 +47,7 @@ safety:
   max_yaw_rate_deg_s: 30.0
   geofence_radius_m: 15.0   # around the car's estimated centre
 
-# The real-time runner (app/runner.py RunnerConfig): setpoints at 25 Hz, zero velocity when the mission's
+# The real-time runner (app/runner_config.py RunnerConfig): setpoints at 25 Hz, zero velocity when the mission's
 # command is older than 0.3 s; follow's MJPEG frames arrive at the camera rate.
 runner:
   setpoint_hz: 25.0

@@ -63,7 +63,7 @@ abort:
                             # BAT_CRIT_THR, COM_LOW_BAT_ACT; ArduPilot BATT_LOW_VOLT, BATT_FS_LOW_ACT, BATT_FS_CRT_ACT)
   link_lost_s: 1.0          # no telemetry this long: the mission aborts (hold, land)
 
-# The real-time runner (app/runner.py RunnerConfig), the link timeouts included.
+# The real-time runner (app/runner_config.py RunnerConfig), the link timeouts included.
 runner:
   setpoint_hz: 25.0         # body-velocity setpoints, >= 20 Hz: PX4 leaves offboard after COM_OF_LOSS_T without
                             # them (then COM_OBL_RC_ACT); ArduPilot's GUIDED stops after GUID_TIMEOUT (3 s)

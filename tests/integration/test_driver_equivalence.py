@@ -157,7 +157,7 @@ def test_a_different_input_gives_a_different_command(lockstep_flight, tmp_path):
 
 
 def test_lockstep_and_real_time_share_their_constants():
-    from app.runner import RunnerConfig
+    from app.runner_config import RunnerConfig
     from app.setpoints import SETPOINT_HZ, WATCHDOG_S
     from app.tick_core import KEEP_FRAMES, TICK_HZ
 

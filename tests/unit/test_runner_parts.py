@@ -1,5 +1,5 @@
 """The real-time runner's pieces, each alone (app/runner_parts.py, app/setpoints.py, app/pose_history.py,
-app/mission_tick.py): the pose at a frame's capture time, the frame clock's offset, the command
+app/mission_tick.py, app/stream_guards.py): the pose at a frame's capture time, the frame clock's offset, the command
 watchdog, a hung mission step, the safety reasons and the hull logged on change, the telemetry
 watcher's emergencies, the perception results' simulated latency and the summary's parts. The flights
 on the real MAVLink face are tests/e2e/test_runner.py.
@@ -20,9 +20,11 @@ import pytest
 
 from app.mission_tick import HullLog, ReasonLog, part_entries
 from app.pose_history import PoseHistory
-from app.runner import RealtimeRunner, RunnerConfig
+from app.runner import RealtimeRunner
+from app.runner_config import RunnerConfig
 from app.runner_parts import ClockMap, DelayLine, MissionThread, TelemetryWatch
 from app.setpoints import SetpointStreamer
+from app.stream_guards import StreamGuards
 from app.telemetry import LinkFlightMode, VehicleTelemetry
 from control.safety import Limit, SafetyReason
 from control.types import PoseNed, VelocityBodyFrd
@@ -61,7 +63,7 @@ def test_clock_map_takes_the_fastest_frame_as_the_offset_and_follows_a_drifting_
 
 def test_clock_map_calls_a_frame_late_after_a_latency_step_but_not_on_a_drifting_clock():
     """A link or encoder that starts delivering every frame 1 s late (stamps kept): the frames are late
-    (not perceived: app/runner.py) for as long as it lasts, up to late_hold_s (10 s); a simulator clock
+    (not perceived: app/stream_guards.py) for as long as it lasts, up to late_hold_s (10 s); a simulator clock
     falling behind the wall clock (found: 0.41x in a loaded e2e run, every frame taken for late by a
     drift-corrected baseline) is not lateness."""
     m = ClockMap(window_s=1.0)
@@ -88,12 +90,12 @@ def test_a_video_step_with_the_telemetry_silent_as_long_is_a_stall_not_a_lag():
     """Found in a loaded e2e flight (the simulator at 0.6x, stalling 0.5 s at a time): each stall was a
     step in the video's offset, and 476 of 886 frames were withheld as late. A step that the telemetry
     shares (silent about as long, just before) is the vehicle's side stalling: forgiven."""
-    runner = RealtimeRunner.__new__(RealtimeRunner)
-    runner._tel_gaps = collections.deque([(10.0, 0.03), (10.6, 0.55), (10.63, 0.03)])
-    assert runner._telemetry_stalled(10.7, 0.5)  # telemetry silent 0.55 s just before the step
-    assert not runner._telemetry_stalled(12.0, 0.5)  # long after it
-    runner._tel_gaps = collections.deque([(10.0 + 0.033 * k, 0.033) for k in range(30)])
-    assert not runner._telemetry_stalled(10.9, 1.0)  # a lag: the telemetry flowed on
+    guards = StreamGuards.__new__(StreamGuards)
+    guards._tel_gaps = collections.deque([(10.0, 0.03), (10.6, 0.55), (10.63, 0.03)])
+    assert guards._telemetry_stalled(10.7, 0.5)  # telemetry silent 0.55 s just before the step
+    assert not guards._telemetry_stalled(12.0, 0.5)  # long after it
+    guards._tel_gaps = collections.deque([(10.0 + 0.033 * k, 0.033) for k in range(30)])
+    assert not guards._telemetry_stalled(10.9, 1.0)  # a lag: the telemetry flowed on
 
 
 def test_a_second_sigint_lands_at_once_and_the_first_aborts():
