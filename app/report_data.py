@@ -273,7 +273,7 @@ def logged_mission_config(cfg: dict) -> dict | None:
 
 def truth_origin_ne(run: RunData, cfg: dict) -> tuple[float, float]:
     """Where the logged truth frame's origin lies in the simulator's world (n, e): real-time runs
-    (app/mission_cmd.py) log the truth relative to the drone's first true position, the start
+    (app/mission_cmd.py, its truth app/sim_truth.py's) log the truth relative to the drone's first true position, the start
     ``start_ned_yaw_rad``; lockstep runs log the simulator's world itself."""
     start = cfg.get("start_ned_yaw_rad")
     if run.run.get("mode") == "realtime" and isinstance(start, list) and len(start) >= 2:

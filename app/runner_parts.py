@@ -37,7 +37,7 @@ from .telemetry import LinkFlightMode, VehicleTelemetry
 
 
 class TruthMonitor(Protocol):
-    """Ground truth a simulated run has (app/mission_cmd.py builds one from the simulator)."""
+    """Ground truth a simulated run has (app/sim_truth.py builds one from the simulator or `sim follow`)."""
 
     def score(self, frame_index: int, part: str, area_target_pct: float) -> dict | None: ...
 
