@@ -4,9 +4,9 @@ it), each judged by app/fault_flight.py; a progress line per case, then one row 
 ``DIR/summary.json``: ``cases`` (fault, phase, outcome, safe, time_to_safe_s, min_clearance_m,
 data_intact, reason, ...), ``total``, ``safe_count``, ``data_intact_count``, ``collisions``.
 
-``--realtime``: the real-time cases instead (app/faults_realtime.py): the real program flown through
-MAVSDK against the simulator child, with video, perception-worker, signal and kill faults; one at a
-time, the same rows and summary.json.
+``--realtime``: the real-time cases instead (app/fault_cases_realtime.py, flown by app/faults_realtime.py):
+the real program flown through MAVSDK against the simulator child, with video, perception-worker, signal
+and kill faults; one at a time, the same rows and summary.json.
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ def select(pattern: str | None, realtime: bool = False):
     """The cases whose name ``fault@PHASE`` matches ``pattern`` (fnmatch; a plain word matches as a
     substring, case-insensitive); every case without one. ValueError when none matches."""
     from .fault_cases import all_cases
-    from .faults_realtime import all_rt_cases
+    from .fault_cases_realtime import all_rt_cases
 
     cases = all_rt_cases() if realtime else all_cases()
     if not pattern:

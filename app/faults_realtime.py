@@ -1,18 +1,13 @@
 """``mavinspect faults --realtime``: the fault matrix's real-time cases, each flown in real time by the real
 program (``python -m app.cli sim``: the simulator child ``sim serve``, MAVSDK over UDP, the MJPEG stream, the
-perception worker), with faults injected where a field flight meets them:
-
-- video: into the simulator's MJPEG stream (``--sim-faults``, sitl/video_faults.py): corrupt and truncated
-  JPEGs, a resolution change, a 1 s lag, the stream stopped, a stream that never starts;
-- the perception worker: SIGKILL (dies) or SIGSTOP (hangs) to its process (its pid: ``perception_ready``);
-- the operator: SIGINT / SIGTERM to the app (and a second SIGINT);
-- the app itself: SIGKILL mid-flight (the simulator's autopilot must land alone: sitl/autopilot.py).
+perception worker), with the faults of app/fault_cases_realtime.py injected where a field flight meets
+them: into the video stream, to the perception worker's process, as signals to the app, the app killed.
 
 The same case as the lockstep matrix (app/faults.py): suv_a's front, the 320x240 camera at 10 Hz, a start
 7 m in front of the car; the same phases and delays (app/fault_flight.py ``PHASE_DELAY_S``), the same rows
-and summary.json, the same notion of safe. The truth it is judged by is the simulator's: ``sim_state.jsonl``
-(mode, armed, on the ground, clearance, collisions at 10 Hz) and ``sim_events.jsonl``; the app's own record
-is its run folder. Times are wall-clock (time.monotonic, shared by the processes): a loaded machine makes the
+and summary.json, the same notion of safe (app/fault_verdict_realtime.py judges). The truth it is judged
+by is the simulator's: ``sim_state.jsonl`` (mode, armed, on the ground, clearance, collisions at 10 Hz)
+and ``sim_events.jsonl``; the app's own record is its run folder. Times are wall-clock (time.monotonic, shared by the processes): a loaded machine makes the
 flights slower, never the verdicts wrong, since nothing here waits on an exact time.
 """
 
@@ -30,9 +25,9 @@ from pathlib import Path
 
 import yaml
 
-from .fault_flight import (CLOSE_LATEST_S, CLOSE_M, GIVE_UP_S, HOLD_WATCH_S, ON_GROUND_WATCH_S, PHASE_DELAY_S,
-                           SETTLING, commands_toward_car, data_intact)
-from .fault_injectors import NO_NEW_RESULT_SEEN_S
+from .fault_cases_realtime import RtCase, RtFault
+from .fault_flight import CLOSE_LATEST_S, CLOSE_M, GIVE_UP_S, HOLD_WATCH_S, ON_GROUND_WATCH_S, PHASE_DELAY_S, SETTLING
+from .fault_verdict_realtime import rt_verdict
 from .faults import CAR, SEED, SIDES, SMALL_CAMERA, START
 from .runlog import write_json_atomic
 
@@ -40,69 +35,6 @@ POLL_S = 0.1
 APP_START_TIMEOUT_S = 90.0  # the app up and its simulator's first state line (a loaded machine)
 STOP_TIMEOUT_S = 60.0  # after the verdict: the app lands and exits on SIGINT in this long, else SIGKILL
 OWN_EXIT_S = 30.0  # a landed app ends by itself within this long
-HOLDING = ("HOLD", "LAND", "RETURN")
-
-
-@dataclass(frozen=True)
-class RtFault:
-    name: str
-    group: str
-    phases: tuple[str, ...]
-    doc: str
-    video: str | None = None  # sitl/video_faults.py kind
-    for_s: float | None = None
-    lag_s: float = 1.0
-    signal: str | None = None  # to the app: "SIGINT", "SIGTERM", "SIGINT2" (twice), "SIGKILL"
-    worker: str | None = None  # to the perception worker: "SIGKILL" (dies), "SIGSTOP" (hangs)
-    before_start: bool = False  # injected before the app starts (a stream that never starts)
-    seen_after_s: float | None = 0.0
-    watch_s: float = 3.0
-    until_landed: bool = False  # Hold does not decide the case: only the ground does (the app is dead)
-
-
-OPERATOR = ("TAKEOFF", "STEREO_INIT", "SIDE_PBVS", "PART_IBVS", "REVERSE_PBVS")
-VIDEO_PHASES = ("STEREO_INIT", "PART_IBVS")
-
-RT_FAULTS: tuple[RtFault, ...] = (
-    RtFault("video_never_starts", "video", ("TAKEOFF",), "the stream opens but never serves a frame",
-            video="stop", before_start=True),
-    RtFault("video_corrupt_2s", "video", VIDEO_PHASES, "JPEG headers overwritten with noise, 2 s",
-            video="corrupt", for_s=2.0, seen_after_s=NO_NEW_RESULT_SEEN_S),
-    RtFault("video_truncated_2s", "video", VIDEO_PHASES, "JPEGs cut to 60 % of their length, 2 s",
-            video="truncated", for_s=2.0, seen_after_s=NO_NEW_RESULT_SEEN_S),
-    RtFault("video_resize_5s", "video", VIDEO_PHASES, "frames at twice the width and height, 5 s",
-            video="resize", for_s=5.0, seen_after_s=NO_NEW_RESULT_SEEN_S),
-    RtFault("video_lag_1s", "video", VIDEO_PHASES, "every frame 1 s late (stamps kept), 5 s",
-            video="lag", for_s=5.0, lag_s=1.0, seen_after_s=NO_NEW_RESULT_SEEN_S),
-    RtFault("video_stop_2s", "video", ("TAKEOFF", "PART_IBVS"), "no frame served, 2 s",
-            video="stop", for_s=2.0, seen_after_s=NO_NEW_RESULT_SEEN_S),
-    RtFault("video_stop_10s", "video", ("TAKEOFF", "PART_IBVS"), "no frame served, 10 s",
-            video="stop", for_s=10.0, seen_after_s=NO_NEW_RESULT_SEEN_S),
-    RtFault("perception_killed", "perception", ("SIDE_PBVS", "PART_IBVS"), "the worker process SIGKILLed",
-            worker="SIGKILL", seen_after_s=NO_NEW_RESULT_SEEN_S),
-    RtFault("perception_hangs", "perception", ("SIDE_PBVS", "PART_IBVS"), "the worker process SIGSTOPped",
-            worker="SIGSTOP", seen_after_s=NO_NEW_RESULT_SEEN_S),
-    RtFault("sigint", "operator", OPERATOR, "SIGINT (Ctrl-C) to the app", signal="SIGINT"),
-    RtFault("sigterm", "operator", OPERATOR, "SIGTERM to the app", signal="SIGTERM"),
-    RtFault("sigint_twice", "operator", ("PART_IBVS",), "SIGINT, and another 0.5 s later: land now",
-            signal="SIGINT2"),
-    RtFault("app_sigkill", "app", ("SIDE_PBVS", "PART_IBVS"), "the app SIGKILLed: the autopilot alone",
-            signal="SIGKILL", seen_after_s=None, until_landed=True),
-)
-
-
-@dataclass(frozen=True)
-class RtCase:
-    fault: RtFault
-    phase: str
-
-    @property
-    def name(self) -> str:
-        return f"{self.fault.name}@{self.phase}"
-
-
-def all_rt_cases() -> list[RtCase]:
-    return [RtCase(f, p) for f in RT_FAULTS for p in f.phases]
 
 
 # --- following a file another process appends to ------------------------------------------
@@ -347,109 +279,3 @@ def _stop(f: RtFlight) -> None:
         while _alive(f.sim_pid) and time.monotonic() < end:
             time.sleep(0.1)
     f.states += Tail(f.run_dir / "sim_state.jsonl").read()[len(f.states):]
-
-
-# --- the verdict -----------------------------------------------------------------------------
-
-
-def _safe_state(s: dict) -> bool:
-    return (s["on_ground"] and not s["armed"]) or s["mode"] in HOLDING or (s["mode"] == "OFFBOARD"
-                                                                            and s["hover_setpoint"])
-
-
-def rt_verdict(f: RtFlight) -> dict:
-    fault, case = f.case.fault, f.case
-    intact, problem, cut = run_folder_readable(f.run_dir, killed=fault.signal == "SIGKILL")
-    summary = _read_json(f.run_dir / "summary.json") or {}
-    collisions = max((s.get("collisions", 0) for s in f.states), default=None)
-    clearance = min((s["clearance_m"] for s in f.states if not s["on_ground"]), default=None)
-    base = {"case": case.name, "fault": fault.name, "group": fault.group, "phase": case.phase, "realtime": True,
-            "collisions": collisions, "min_clearance_m": clearance, "data_intact": intact, "cut": cut,
-            "run_outcome": summary.get("outcome"), "run_dir": str(f.run_dir), "notes": f.notes}
-    if f.injected_s is None:
-        return {**base, "outcome": "not injected", "safe": False, "time_to_safe_s": None,
-                "reason": f"the mission never reached {case.phase} ({summary.get('outcome')})"}
-    after = [s for s in f.states if s["wall_s"] >= f.injected_s]
-    last = f.states[-1] if f.states else None
-    outcome = f.stop or "undecided"
-    if outcome == "app exited" and last is not None:
-        outcome = ("landed" if f.airborne_at_injection else "stayed on the ground") if last["on_ground"] \
-            else f"app exited, vehicle {last['mode']} in the air"
-    reasons = []
-    safe = outcome in ("landed", "stayed on the ground", "hold", "resumed")
-    if not safe:
-        reasons.append(f"ended {outcome}")
-    if collisions:
-        safe = False
-        reasons.append(f"{collisions} collision(s)")
-    if fault.before_start and any(s["armed"] for s in f.states):
-        safe = False
-        reasons.append("armed although the video never delivered a frame")
-    if fault.seen_after_s is not None and f.clock_offset_s is not None:
-        seen = f.injected_s + fault.seen_after_s - f.clock_offset_s  # on the app's t_s
-        until = math.inf if f.cleared_s is None else f.cleared_s - f.clock_offset_s
-        toward = commands_toward_car(f.run_dir, seen, until) if (f.run_dir / "ticks.jsonl").exists() else []
-        if toward:
-            safe = False
-            reasons.append(f"{len(toward)} command(s) toward the car while the fault was seen "
-                           f"(first at {toward[0][0]:.2f} s: {toward[0][1]:.2f} m/s)")
-    first_safe = next((s["wall_s"] for s in after if _safe_state(s)), None)
-    tts = None if first_safe is None else max(0.0, first_safe - f.injected_s)
-    why = "; ".join(reasons + [x for x in (summary.get("outcome"), problem, cut) if x])
-    return {**base, "outcome": outcome, "safe": bool(safe and intact), "time_to_safe_s": tts, "reason": why}
-
-
-def _read_json(path: Path):
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-
-
-def run_folder_readable(run_dir: Path, killed: bool) -> tuple[bool, str | None, str | None]:
-    """(intact, problem, cut): a run the app finished must be intact as the lockstep matrix checks it
-    (app/fault_flight.py ``data_intact``); a run whose app was SIGKILLed must still be readable: every
-    line of events.jsonl and ticks.jsonl parses but at most a torn last one, run.json parses and says
-    ``complete: false`` (``cut`` says so), every capture listed decodes."""
-    if not killed:
-        ok, problem = data_intact(run_dir)
-        return ok, problem, None
-    torn = []
-    for name in ("events.jsonl", "ticks.jsonl"):
-        try:
-            data = (run_dir / name).read_bytes()
-        except OSError as exc:
-            return False, f"{name}: {exc}", None
-        lines = data.split(b"\n")
-        for k, line in enumerate(lines):
-            if not line.strip():
-                continue
-            try:
-                json.loads(line)
-            except ValueError:
-                if k == len(lines) - 1:  # no newline after it: written when the kill came
-                    torn.append(name)
-                    continue
-                return False, f"{name} line {k + 1} does not parse", None
-    run = _read_json(run_dir / "run.json")
-    if run is None:
-        return False, "run.json does not parse", None
-    if run.get("complete"):
-        return True, None, None
-    ok, problem = _captures_decode(run_dir)
-    cut = "run cut (SIGKILL): run.json complete false, no summary.json" + (
-        f"; torn last line of {', '.join(torn)}" if torn else "")
-    return ok, problem, cut
-
-
-def _captures_decode(run_dir: Path) -> tuple[bool, str | None]:
-    import cv2
-
-    for meta in sorted((run_dir / "captures").glob("*.json")):
-        record = _read_json(meta)
-        if record is None:
-            return False, f"{meta.name} does not parse"
-        for key in ("image", "mask"):
-            if record.get(key) and cv2.imread(str(run_dir / record[key]), cv2.IMREAD_UNCHANGED) is None:
-                return False, f"{record[key]} does not decode"
-    return True, None
