@@ -9,7 +9,7 @@ time: the CLI, the real-time runner over MAVSDK, the real autopilots). ``slow`` 
 than a few seconds (every e2e module, and integration modules that fly or train): ``pytest -m "not
 slow"`` is the quick loop. Shared helpers live beside this file (tests/ is on ``sys.path``):
 mission_bench, fake_autopilot, cnn_doubles, recordings, px4_sitl, ardupilot_sitl, autopilot_flights,
-runner_flight.
+runner_flight, video_frames.
 
 Both autopilots use UDP 14540 and 14550: each fixture is module-scoped and stops its autopilot at its
 module's end (pytest runs modules one after another), so a PX4 module and an ArduPilot module never fly
