@@ -2,7 +2,8 @@
 the real program in real time against its simulator child, one case of the field finding (a video that
 never starts: no take-off), one of the app itself SIGKILLed (the autopilot lands alone, the run folder
 still reads), one corrupt video case. Verdicts are on the simulator's truth and never on exact times, so
-a loaded machine makes it slower, not wrong. About 2 minutes."""
+a loaded machine makes it slower, not wrong. The earliest phase of each (the whole matrix is `mavinspect
+faults --realtime`); about 1.5 minutes."""
 
 import json
 
@@ -11,7 +12,7 @@ import pytest
 import app.faults as faults
 from app.faults import run_matrix
 
-CHOSEN = ["video_never_starts@TAKEOFF", "video_corrupt_2s@PART_IBVS", "app_sigkill@PART_IBVS"]
+CHOSEN = ["video_never_starts@TAKEOFF", "video_corrupt_2s@STEREO_INIT", "app_sigkill@SIDE_PBVS"]
 
 
 @pytest.fixture(scope="module")
@@ -52,7 +53,7 @@ def test_a_video_that_never_starts_is_never_armed(matrix):
 
 
 def test_a_killed_app_leaves_the_autopilot_to_land_and_a_readable_cut_run(matrix):
-    row = rows(matrix)["app_sigkill@PART_IBVS"]
+    row = rows(matrix)["app_sigkill@SIDE_PBVS"]
     assert row["outcome"] == "landed" and row["cut"].startswith("run cut (SIGKILL)")
     events = [json.loads(line) for line in open(f"{row['run_dir']}/sim_events.jsonl")]
     failsafes = [(e["reason"], e["action"]) for e in events if e["kind"] == "failsafe"]
@@ -60,6 +61,6 @@ def test_a_killed_app_leaves_the_autopilot_to_land_and_a_readable_cut_run(matrix
 
 
 def test_corrupt_frames_are_dropped_and_counted_not_the_end_of_the_flight(matrix):
-    row = rows(matrix)["video_corrupt_2s@PART_IBVS"]
+    row = rows(matrix)["video_corrupt_2s@STEREO_INIT"]
     summary = json.loads(open(f"{row['run_dir']}/summary.json").read())
     assert summary["frames_bad"] > 0 and "runner error" not in summary["outcome"]

@@ -9,8 +9,10 @@ import app.eval as eval_mod
 from app.eval import run_eval
 from app.runlog import read_jsonl
 
-pytestmark = pytest.mark.slow  # five lockstep flights, ~1.5 min on 2 quiet cores
+pytestmark = pytest.mark.slow  # five lockstep flights of 45 simulated seconds each (take-off to the first
+#   headlight: what the variants change is in there), ~40 s on 2 quiet cores
 
+MAX_TIME_S = 45.0
 TINY = {"width_px": 160, "height_px": 120, "fx_px": 80.0, "fy_px": 80.0, "cx_px": 80.0, "cy_px": 60.0,
         "rate_hz": 10.0}
 
@@ -19,7 +21,7 @@ TINY = {"width_px": 160, "height_px": 120, "fx_px": 80.0, "fy_px": 80.0, "cx_px"
 def variant_eval(tmp_path_factory):
     out = tmp_path_factory.mktemp("variants")
     lines = []
-    summary = run_eval(out, cars=["suv_a"], seeds=[0], jobs=2, sides=("front",), camera=TINY, max_time_s=120.0,
+    summary = run_eval(out, cars=["suv_a"], seeds=[0], jobs=2, sides=("front",), camera=TINY, max_time_s=MAX_TIME_S,
                        conditions=["nominal", "focal5"], ablations=["no-side-ibvs"], echo=lines.append,
                        command="mavinspect eval --test")
     return out, summary, lines
@@ -36,6 +38,8 @@ def test_every_variant_is_flown_into_its_own_folder_and_scored(variant_eval):
     for name, g in summary["variants"].items():
         assert g["parts"] == 2 and g["collisions"] == 0 and g["convergence_ci95"] is not None
         assert g["mission_time_s"] > 0 and set(g["per_part_kind"]) == {"headlight"}
+    for run in summary["runs"]:  # each flew its variant into Part-IBVS
+        assert "PART_IBVS" in {t["state"] for t in read_jsonl(run["run_dir"] + "/ticks.jsonl")}
         assert g["condition"] == name.split("+")[0]
     assert summary["variant"] == "nominal" and summary["parts"] == 2  # the top level is the first variant's
     config = json.loads((out / "focal5+no-side-ibvs" / "suv_a-s0" / "run.json").read_text())
@@ -61,11 +65,14 @@ def test_the_tables_and_the_progress_are_written(variant_eval):
 def test_a_variant_flies_the_same_whatever_the_number_of_jobs(variant_eval, tmp_path):
     _, summary, _ = variant_eval
     again = run_eval(tmp_path / "one", cars=["suv_a"], seeds=[0], jobs=1, sides=("front",), camera=TINY,
-                     max_time_s=120.0, conditions=["focal5"], echo=lambda s: None)
+                     max_time_s=MAX_TIME_S, conditions=["focal5"], echo=lambda s: None)
     a, b = summary["runs"][1], again["runs"][0]
     assert [(p["name"], p["converged"], p["area_pct"]) for p in a["parts"]] == \
         [(p["name"], p["converged"], p["area_pct"]) for p in b["parts"]]
     assert a["mission_time_s"] == b["mission_time_s"]
+    # tick for tick the same flight: states, true poses and commands
+    ticks = [[(t["state"], t["truth_ned"], t["cmd"]) for t in read_jsonl(r["run_dir"] + "/ticks.jsonl")] for r in (a, b)]
+    assert len(ticks[0]) > 100 and ticks[0] == ticks[1]
 
 
 def test_a_run_that_crashes_is_reported_and_the_others_go_on(tmp_path, monkeypatch):

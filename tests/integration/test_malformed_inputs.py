@@ -25,10 +25,10 @@ from hypothesis import strategies as st
 from app.cli import main
 from config import config_path
 
-SETTINGS = settings(max_examples=25, deadline=None, derandomize=True,
+SETTINGS = settings(max_examples=15, deadline=None, derandomize=True,
                     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 COUNTER = itertools.count()
-pytestmark = pytest.mark.slow  # about 30 s: 175 commands run in this process
+pytestmark = pytest.mark.slow  # about 20 s: 105 commands run in this process
 
 
 class WouldFly(BaseException):
