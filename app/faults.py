@@ -14,7 +14,6 @@ from __future__ import annotations
 import fnmatch
 import math
 import multiprocessing as mp
-import sys
 import time
 import traceback
 from pathlib import Path

@@ -29,7 +29,7 @@ MAX_SCORE_FRAMES_APART = 3
 
 
 class SimTruth:
-    """``app.runner.TruthMonitor`` from the simulator: the truth stream and the events file.
+    """``app.runner_parts.TruthMonitor`` from the simulator: the truth stream and the events file.
 
     Poses: the true camera pose of a frame, back to the body through the mount (heading of the
     optical axis; the stabilised mount's lever arm rotated by it), in the odometry's local frame
@@ -100,7 +100,7 @@ class SimTruth:
 
 
 class FollowTruth(SimTruth):
-    """``app.runner.TruthMonitor`` of a flight through a real autopilot's SITL with ``sim follow --truth``.
+    """``app.runner_parts.TruthMonitor`` of a flight through a real autopilot's SITL with ``sim follow --truth``.
 
     The follower renders each frame in the autopilot's local NED frame, the frame of the odometry the
     app reads: so the truth pose is that frame's camera pose back to the body (no origin shift). The
