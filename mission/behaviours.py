@@ -18,6 +18,7 @@ from control.servo_task import ApproachCap, DepthFloor, ServoContext, ServoTask,
 from control.types import VelocityBodyFrd
 from perception.types import Detections
 
+from .car_estimate import fit_record
 from .controllers import optical_heading_rad
 from .keypoint_guide import KeypointGuide
 from .observation import MaskMeasurement, Observation
@@ -148,7 +149,8 @@ class Behaviours:
         self.progress.route = side_route(self.plan, start)
         self.progress.route_index, self.progress.part_index = 0, -1
         self._emit("induced", points=sorted(points), residual_m=float(induction.residual_m),
-                   scale=float(induction.scale), start_side=start, route=list(self.progress.route))
+                   scale=float(induction.scale), start_side=start, route=list(self.progress.route),
+                   **fit_record(induction, points))
         return HOVER, "success"
 
     # --- PBVS to a side, and back (sec. 6, 7.3) --------------------------------------------

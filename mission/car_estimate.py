@@ -180,7 +180,8 @@ class CarEstimate:
         if self.tracks is not None:
             self.tracks.quality.update(r.quality)
         self._emit("reinduced", added=sorted(r.added), refined=sorted(r.refined),
-                   residual_m=float(r.induction.residual_m), scale=float(r.induction.scale))
+                   residual_m=float(r.induction.residual_m), scale=float(r.induction.scale),
+                   **fit_record(r.induction, r.points))
 
     def visible(self, seen: np.ndarray, T: Pose) -> np.ndarray:
         """The confident keypoints that the placed template does not hide from camera ``T``."""
@@ -240,6 +241,16 @@ class CarEstimate:
             return {}, {}
         tracks.last_refine_s = time_s
         return tracks.refine_inputs(self.points_world, c.refine_min_views)
+
+
+def fit_record(induction, points: dict) -> dict:
+    """What an induction event records of the fit, so that a run folder shows why the car was placed where
+    it was: the template's placement (yaw, origin), the keypoints it was fitted to (world NED) and which
+    of them it explains."""
+    T = induction.T_world_template
+    return {"placement": {"yaw_deg": round(float(np.degrees(T.yaw)), 3), "t_m": [round(float(v), 4) for v in T.t]},
+            "points_world_m": {k: [round(float(v), 4) for v in p] for k, p in sorted(points.items())},
+            "inliers": sorted(k for k, v in induction.inliers.items() if v)}
 
 
 # --- the pure halves (the job runs these off the tick) ---------------------------------------
