@@ -100,6 +100,10 @@ def test_the_run_folder_follows_the_contract(front_eval):
     assert hulls[0]["cause"] == "induced" and len(hulls) >= 2
     assert all((h["t_s"], h["cause"]) in inductions for h in hulls)
     assert all(h["source"] == "mission" and np.shape(h["hull_world_m"]) == (h["points"], 3) for h in hulls)
+    for e in (e for e in events if e["kind"] in ("induced", "reinduced")):  # the fit behind each placement
+        assert set(e["inliers"]) <= set(e["points_world_m"]) and len(e["inliers"]) >= 2
+        assert all(np.shape(p) == (3,) for p in e["points_world_m"].values())
+        assert set(e["placement"]) == {"yaw_deg", "t_m"} and np.shape(e["placement"]["t_m"]) == (3,)
     ticks = read_jsonl(run / "ticks.jsonl")
     assert ticks and all(TICK_KEYS <= set(t) for t in ticks)
     assert [t["t_s"] for t in ticks] == sorted(t["t_s"] for t in ticks)
