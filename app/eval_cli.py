@@ -40,6 +40,9 @@ def add_eval_arguments(p) -> None:
                    help="small: 320x240 with the same field of view (faster)")
     p.add_argument("--camera-rate", type=float, default=None, metavar="HZ", help="camera rate (default 30)")
     p.add_argument("--max-time", type=float, default=400.0, metavar="S", help="simulated seconds per run")
+    p.add_argument("--mission", default=None, metavar="FILE",
+                   help="mission YAML flown in every run (default: config/missions/car_inspection.yaml); a copy "
+                        "of it with another setting measures that setting (its path goes into each run's config)")
     from .eval_variants import help_text
 
     conditions, ablations = help_text()
@@ -63,6 +66,7 @@ def cmd_eval(args, noise) -> int:
                        random_cars=args.random_cars,
                        camera=camera_overrides(args.camera_size, args.camera_rate), max_time_s=args.max_time,
                        noise=noise, perception=args.perception, cnn=cnn_options(args),
+                       mission_file=None if args.mission is None else str(Path(args.mission).resolve()),
                        conditions=args.condition, ablations=args.ablation,
                        command=shlex.join(["mavinspect", *sys.argv[1:]]))
     return 0 if summary["completed_runs"] == len(summary["runs"]) else 1

@@ -22,7 +22,7 @@ from control.alignment import RANSAC_THRESHOLD_M
 from control.geometry import Pose
 
 from .controllers import face_corrected_hull_world
-from .induction_guard import JumpGuard, hidden_keypoints, support_shortfall
+from .induction_guard import JumpGuard, hidden_keypoints
 from .jobs import JOB_DELAY_TICKS, Jobs
 from .reestimate import KeypointTracks, improved_points, parallax_deg, parallax_weights, solve_pending
 
@@ -101,7 +101,7 @@ class CarEstimate:
         if self._hull_key != key:
             self._hull_key = key
             self._hull = face_corrected_hull_world(self.induction, self.points_world, self.ctl.keypoint_world,
-                                                   self.plan.category.faces)
+                                                   self.plan.category.faces, self.cfg.induction.face_stretch)
         return self._hull
 
     # --- the first induction -------------------------------------------------------------------
@@ -196,13 +196,9 @@ class CarEstimate:
         return seen[~hidden]
 
     def plausible(self, induction, time_s: float, added, refined) -> bool:
-        """Whether a re-induction may replace the estimate: its fit has consensus beyond its minimal
-        sample, and the jump guard accepts it (an event when either refuses, or a jump is confirmed)."""
+        """Whether a re-induction may replace the estimate: the jump guard accepts it (an event when it
+        refuses, or a jump is confirmed)."""
         c = self.cfg.induction
-        shortfall = support_shortfall(induction, c.min_reinduction_inliers)
-        if shortfall is not None:
-            self._emit("reinduction_refused", added=sorted(added), refined=sorted(refined), **shortfall)
-            return False
         if self.jump_guard is None:
             self.jump_guard = JumpGuard(c.max_yaw_jump_deg, c.max_shift_m, c.jump_confirm_s)
         ok, report = self.jump_guard.check(self.induction, induction, time_s)

@@ -132,18 +132,19 @@ class Controllers:
 # faces off by up to 0.4 m, and by 1 m for a van's rear); each half-axis of the placed hull whose
 # face keypoints were reconstructed is stretched so that the face keeps the template's offset from them.
 FACE_AXES = {"front": (0, +1.0), "back": (0, -1.0), "left": (1, -1.0), "right": (1, +1.0)}
-FACE_STRETCH_LIMITS = (0.7, 1.4)
+FACE_STRETCH_LIMITS = (0.7, 1.4)  # the default of induction.face_stretch (mission/plan.py)
 
 
 def face_corrected_hull_world(induction: Any, points_world: dict[str, np.ndarray],
                               keypoint_world: Callable[[Any, str], np.ndarray | None],
-                              faces: dict[str, tuple[str, ...]]) -> np.ndarray:
+                              faces: dict[str, tuple[str, ...]],
+                              limits: tuple[float, float] = FACE_STRETCH_LIMITS) -> np.ndarray:
     """The induced hull with each face (front, back, left, right) moved to its keypoints ``faces[face]``.
 
     In the induced car frame (x forward, y right), for a face with reconstructed keypoints K,
     the face's new position is ``f' = f + mean_K(q_k - p_k)`` along its axis (``q`` the
     reconstructed keypoint, ``p`` the placed template's); the hull points on that side of the
-    centre are stretched by ``f' / f`` (bounded by ``FACE_STRETCH_LIMITS``).
+    centre are stretched by ``f' / f`` (bounded by ``limits``).
     """
     hull = np.asarray(induction.hull_world_m, dtype=float)
     T_inv = induction.T_world_template.inverse()
@@ -166,7 +167,7 @@ def face_corrected_hull_world(induction: Any, points_world: dict[str, np.ndarray
         # Both ways: outward only left scale errors of the fit (x1.2 measured) blocking every
         # part of a side. A keypoint triangulated along the face's normal errs most along it, so
         # the part approach does not rely on this hull alone (control.servo_task.ApproachCap).
-        ratio = float(np.clip((face + sign * np.mean(shifts)) / face, *FACE_STRETCH_LIMITS))
+        ratio = float(np.clip((face + sign * np.mean(shifts)) / face, *limits))
         side = sign * rel > 0
         out[side, axis] = centre[axis] + rel[side] * ratio
     return induction.T_world_template.apply(out)

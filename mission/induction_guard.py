@@ -22,18 +22,6 @@ centre by at most 0.62 m (van_b, 32 re-inductions).
   until the same placement (within those bounds of the first refused one) has been
   proposed for ``confirm_s`` seconds running: a mislabel comes and goes, a true
   correction stays.
-- :func:`support_shortfall`: a re-induction whose fit explains fewer than ``min_inliers`` of its
-  points (3: one more than the similarity fit's 2-point sample) is refused while it had that many
-  to fit. Such a fit has no consensus beyond the pair that proposed it, and a car whose
-  proportions a uniformly scaled template cannot match yields exactly such fits. Measured on a
-  6.2 m pickup with a 4.1 m wheelbase (`--random-cars 24 --seed 1000`, car 21, oracle): a fit
-  resting on mirror_l and windshield_ur alone (scale 1.49, the three right-side points outliers)
-  would replace a 3-inlier estimate (scale 1.24), and its hull holds the drone 1.0 m (true) from
-  the car at the rear wheel, centred, until Part-IBVS times out and skips the wheel. OFF by default
-  (``min_inliers`` 2): a tall van's keypoints give the same 2-of-3 fits when they are right, and
-  refusing them keeps a worse first estimate: lockstep CNN van_a seed 0 went from 6/8 and 0
-  collisions to 2/8 and 127 collisions (177 refusals). The rule needs the current estimate's own
-  support on the same points to compare with.
 """
 
 from __future__ import annotations
@@ -59,17 +47,6 @@ def hidden_keypoints(induction, camera_centre, points) -> np.ndarray:
     k = to_template(np.array([points[i] for i in have], float))
     out[have] = np.sign(k[:, 1]) == -np.sign(c[1])
     return out
-
-
-def support_shortfall(induction, min_inliers: int) -> dict | None:
-    """What to report when ``induction`` explains fewer than ``min_inliers`` of its points although it
-    had at least that many to fit (None: supported; see the module docstring)."""
-    inliers = induction.inliers
-    explained = sum(bool(v) for v in inliers.values())
-    if len(inliers) < min_inliers or explained >= min_inliers:
-        return None
-    return {"reason": "unsupported", "inliers": sorted(k for k, v in inliers.items() if v),
-            "outliers": sorted(k for k, v in inliers.items() if not v), "min_inliers": int(min_inliers)}
 
 
 def placement_change(old, new) -> tuple[float, float]:

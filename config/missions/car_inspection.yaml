@@ -47,15 +47,11 @@ config:
   # (mission/reestimate.py): the first short-baseline stereo depth can be off by a metre.
   # hide_far_side / max_yaw_jump_deg / max_shift_m / jump_confirm_s: a CNN's far-side keypoint
   # seen from the near side turned the car 85-178 deg in re-induction (mission/induction_guard.py).
-  # min_reinduction_inliers 2: off. At 3 a re-fit resting on its own 2-point sample is refused (same
-  # file); that fixed a long pickup's wheel but, refusing a van's correct 2-of-3 re-fits, left its first
-  # estimate in place and a CNN flight hit the van 127 times: it needs the current estimate compared.
   induction: {method: similarity, min_points: 3, max_reprojection_px: 4.0, max_residual_m: 0.3,
               reestimate: true, reestimate_min_baseline_m: 0.5, reestimate_min_parallax_deg: 6.0,
               refine_every_s: 1.0, refine_min_views: 3, refine_spacing_m: 0.15, refine_max_views: 60,
               refine_gain: 1.2, weight_parallax_deg: 0.0,
-              hide_far_side: true, max_yaw_jump_deg: 30.0, max_shift_m: 1.0, jump_confirm_s: 2.0,
-              min_reinduction_inliers: 2}
+              hide_far_side: true, max_yaw_jump_deg: 30.0, max_shift_m: 1.0, jump_confirm_s: 2.0}
   side_pbvs: {position_tol_m: 0.25, yaw_tol_deg: 8.0, waypoint_tol_m: 0.5, converged_frames: 5,
               ellipse_margin_m: 2.0, timeout_s: 60.0}
   side_ibvs: {enabled: true, centroid_tol_pct: 10.0, area_tol_pct: 20.0, converged_frames: 5,

@@ -99,3 +99,25 @@ def cli_camera() -> dict:
 
     return camera_overrides("small", 10.0)
 
+
+
+def test_eval_flies_the_mission_file_given_and_names_a_bad_one(tmp_path, capsys):
+    """`eval --mission FILE`: a copy of the shipped mission with one setting changed measures that setting."""
+    from config import config_path
+
+    doc = yaml.safe_load(config_path("missions/car_inspection.yaml").read_text())
+    doc["config"]["induction"]["face_stretch"] = [0.5, 1.6]
+    mission = tmp_path / "wide_faces.yaml"
+    mission.write_text(yaml.safe_dump(doc))
+    out = tmp_path / "eval"
+    assert main(["eval", "--out", str(out), "--cars", "suv_a", "--jobs", "1", "--sides", "front", *TINY,
+                 "--max-time", "3", "--mission", str(mission)]) == 1  # 3 s: cut short, exit 1
+    logged = yaml.safe_load((out / "suv_a-s0" / "config.yaml").read_text())["mission"]
+    assert logged["file"] == str(mission) and logged["config"]["induction"]["face_stretch"] == [0.5, 1.6]
+    doc["config"]["induction"]["face_stretch"] = [1.2, 1.6]
+    mission.write_text(yaml.safe_dump(doc))
+    capsys.readouterr()
+    assert main(["eval", "--out", str(tmp_path / "bad"), "--cars", "suv_a", "--mission", str(mission)]) == 2
+    err = capsys.readouterr().err
+    assert str(mission) in err and "config.induction" in err and "face_stretch" in err and "\n" == err[-1]
+    assert not (tmp_path / "bad" / "summary.json").exists()

@@ -8,8 +8,7 @@ import numpy as np
 
 from control.geometry import Pose, rot_z
 from control.pose_induction import TemplateModel
-from control.pose_induction import induce_vantage_poses
-from mission.induction_guard import JumpGuard, hidden_keypoints, placement_change, support_shortfall
+from mission.induction_guard import JumpGuard, hidden_keypoints, placement_change
 
 
 @dataclasses.dataclass(frozen=True)
@@ -38,27 +37,6 @@ def test_from_beside_the_car_the_far_side_is_hidden_and_from_the_front_nothing()
             assert not hidden_keypoints(induction, world(camera), points).any()
     assert not hidden_keypoints(None, [0.0, -4.5, -2.0], [t.keypoints["wheel_rf"]]).any()
 
-
-
-def test_a_fit_resting_on_its_own_two_point_sample_is_unsupported():
-    """The long pickup's case (module docstring): of five points, the best similarity explains two."""
-    t = TemplateModel.load()
-    truth = lambda n: 1.2 * np.asarray(t.keypoints[n]) + [3.0, -1.0, 0.0]  # noqa: E731 - the car, scale 1.2
-    points = {n: truth(n) for n in ("mirror_l", "windshield_ur")}
-    # three points a uniformly scaled template cannot reach together with those two (a long wheelbase)
-    points |= {"wheel_rf": truth("wheel_rf") + [0.6, 0.0, 0.0], "wheel_rb": truth("wheel_rb") - [0.9, 0.0, 0.0],
-               "mirror_r": truth("mirror_r") + [0.0, 0.45, 0.0]}
-    fit = induce_vantage_poses(points, t, rng=np.random.default_rng(0))
-    assert sum(fit.inliers.values()) == 2
-    report = support_shortfall(fit, 3)
-    assert report == {"reason": "unsupported", "inliers": sorted(k for k, v in fit.inliers.items() if v),
-                      "outliers": sorted(k for k, v in fit.inliers.items() if not v), "min_inliers": 3}
-    assert support_shortfall(fit, 2) is None  # the check off
-    agreeing = induce_vantage_poses({n: truth(n) for n in ("mirror_l", "windshield_ur", "wheel_lf")}, t,
-                                    rng=np.random.default_rng(0))
-    assert support_shortfall(agreeing, 3) is None
-    two = induce_vantage_poses({n: truth(n) for n in ("mirror_l", "wheel_lf")}, t)
-    assert support_shortfall(two, 3) is None  # only two points to fit: nothing more to agree
 
 
 def test_the_jump_guard_refuses_a_sudden_turn_until_it_persists():
@@ -106,13 +84,3 @@ def test_the_mission_drops_hidden_sightings_and_reports_a_refused_jump():
     assert event.data["yaw_change_deg"] == 180.0
     assert m.car.plausible(turned, 10.0 + m.cfg.induction.jump_confirm_s, {}, {})
     assert m._events[-1].kind == "reinduction_jump_accepted"
-    # a fit explaining 2 of its 5 points does not replace the estimate, however small its move
-    lonely = dataclasses.replace(m.car.induction, inliers={"mirror_l": True, "windshield_ur": True, "wheel_rf": False,
-                                                           "wheel_rb": False, "mirror_r": False})
-    assert m.car.plausible(lonely, 20.0, {}, {})  # the rule is off by default
-    m.car.cfg = dataclasses.replace(m.car.cfg, induction=dataclasses.replace(m.car.cfg.induction,
-                                                                             min_reinduction_inliers=3))
-    assert not m.car.plausible(lonely, 20.0, {}, {"wheel_rb": None})
-    event = m._events[-1]
-    assert event.kind == "reinduction_refused" and event.data["reason"] == "unsupported"
-    assert event.data["outliers"] == ["mirror_r", "wheel_rb", "wheel_rf"] and event.data["refined"] == ["wheel_rb"]
