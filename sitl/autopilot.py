@@ -45,6 +45,11 @@ LAND_DETECT_S = 1.0  # land detector: conditions held this long -> landed
 LAND_MAX_VZ_M_S = 0.15  # and LAND_MAX_VXY_M_S horizontally (sitl/autopilot_targets.py: RETURN uses it too)
 LAND_MAX_THRUST_RATIO = 0.8  # of hover thrust
 AIRBORNE_HEIGHT_M = 0.3  # above the touchdown point: in the air
+# climbing faster than this: lifted off, whatever the height (as PX4's land detector leaves "landed" as
+# soon as the vehicle moves up under thrust). Without it a HOLD or LAND in the first 0.3 m of a take-off
+# found the vehicle still "on the ground" and idled its motors: it dropped back at 1.5 m/s (a hard ground
+# impact) when the app's perception worker died 0.4 s after the take-off command (tests/e2e/test_runner.py).
+LIFTOFF_VZ_M_S = 0.3
 ARMABLE = (FlightMode.POSCTL, FlightMode.HOLD, FlightMode.TAKEOFF, FlightMode.OFFBOARD)
 SUPPORTED = ARMABLE + (FlightMode.LAND, FlightMode.RETURN)
 OBL_ACTIONS = {3.0: "return", 4.0: "land", 5.0: "hold"}  # COM_OBL_RC_ACT values
@@ -299,7 +304,8 @@ class Autopilot(ModeTargets):
     def _detect_land(self, thrust_ratio: float) -> None:
         e = self.est
         if self.on_ground:
-            if self.armed and self._ground_z - e.position_m[2] > AIRBORNE_HEIGHT_M:
+            if self.armed and (self._ground_z - e.position_m[2] > AIRBORNE_HEIGHT_M
+                               or -e.velocity_m_s[2] > LIFTOFF_VZ_M_S):
                 self.on_ground, self._flown, self._still_since = False, True, None
             return
         still = (abs(e.velocity_m_s[2]) < LAND_MAX_VZ_M_S and math.hypot(*e.velocity_m_s[:2]) < LAND_MAX_VXY_M_S

@@ -77,6 +77,23 @@ def test_takeoff_reaches_mis_takeoff_alt_then_holds():
     assert np.linalg.norm(f.v.truth().velocity_m_s) < 0.05
 
 
+def test_hold_and_land_just_after_lift_off_descend_under_control():
+    """FIX: a HOLD then LAND 0.1 m into a take-off (the app's worker died at take-off) found the vehicle still
+    "on the ground" (below AIRBORNE_HEIGHT_M) and idled its motors: it dropped back at 1.5 m/s."""
+    f = Flight()
+    z_rest = f.v.truth().position_m[2]
+    assert f.v.arm(f.t).ok and f.v.takeoff(f.t, None).ok
+    f.fly(5.0, until=lambda f: z_rest - f.v.truth().position_m[2] > 0.1)
+    assert z_rest - f.v.truth().position_m[2] > 0.1 and f.v.telemetry().landed_state != LandedState.ON_GROUND
+    assert f.v.set_mode(f.t, FlightMode.HOLD).ok and f.v.land(f.t).ok
+    fastest_down = 0.0
+    for _ in range(int(8.0 / DT)):
+        f.fly(DT)
+        fastest_down = max(fastest_down, float(f.v.truth().velocity_m_s[2]))
+    assert fastest_down < CFG.autopilot.land_speed_m_s + 0.3, fastest_down  # a controlled descent
+    assert f.v.telemetry().landed_state == LandedState.ON_GROUND
+
+
 def test_takeoff_to_given_altitude_and_arming_in_takeoff_mode():
     f = Flight()
     assert f.v.takeoff(f.t, 4.0).ok  # disarmed: PX4 switches to TAKEOFF and waits for arming
