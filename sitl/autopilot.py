@@ -11,7 +11,8 @@ per control period. What it follows from PX4 (commander, navigator, land detecto
   above home, then holds there in HOLD;
 - HOLD (and POSCTL with centred sticks) holds the braking point where it was entered;
 - LAND descends at MPC_LAND_SPEED; the land detector (low thrust, no motion,
-  for LAND_DETECT_S) declares landed; auto-disarm after COM_DISARM_LAND, or
+  for LAND_DETECT_S) declares landed, and the vehicle is in the air again once it
+  climbs (LIFTOFF_VZ_M_S) or rises AIRBORNE_HEIGHT_M; auto-disarm after COM_DISARM_LAND, or
   COM_DISARM_PRFLT after arming without taking off;
 - RETURN climbs to RTL_RETURN_ALT above home (or stays higher), flies home, lands;
 - OFFBOARD is refused (TEMPORARILY_REJECTED) unless a setpoint arrived within
