@@ -63,6 +63,9 @@ FAULTS: tuple[FaultSpec, ...] = (
 
 @dataclass(frozen=True)
 class Case:
+    """One fault in one phase, ``fault@PHASE``: a FaultSpec here, an RtFault in the real-time table
+    (app/fault_cases_realtime.py), both with a ``name`` and their ``phases``."""
+
     fault: FaultSpec
     phase: str
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from .fault_cases import Case as RtCase
 from .fault_injectors import NO_NEW_RESULT_SEEN_S
 
 
@@ -68,16 +69,6 @@ RT_FAULTS: tuple[RtFault, ...] = (
     RtFault("app_sigkill", "app", ("SIDE_PBVS", "PART_IBVS"), "the app SIGKILLed: the autopilot alone",
             signal="SIGKILL", seen_after_s=None, until_landed=True),
 )
-
-
-@dataclass(frozen=True)
-class RtCase:
-    fault: RtFault
-    phase: str
-
-    @property
-    def name(self) -> str:
-        return f"{self.fault.name}@{self.phase}"
 
 
 def all_rt_cases() -> list[RtCase]:

@@ -132,19 +132,17 @@ class Controllers:
 # faces off by up to 0.4 m, and by 1 m for a van's rear); each half-axis of the placed hull whose
 # face keypoints were reconstructed is stretched so that the face keeps the template's offset from them.
 FACE_AXES = {"front": (0, +1.0), "back": (0, -1.0), "left": (1, -1.0), "right": (1, +1.0)}
-FACE_STRETCH_LIMITS = (0.7, 1.4)  # the default of induction.face_stretch (mission/plan.py)
 
 
 def face_corrected_hull_world(induction: Any, points_world: dict[str, np.ndarray],
                               keypoint_world: Callable[[Any, str], np.ndarray | None],
-                              faces: dict[str, tuple[str, ...]],
-                              limits: tuple[float, float] = FACE_STRETCH_LIMITS) -> np.ndarray:
+                              faces: dict[str, tuple[str, ...]], limits: tuple[float, float]) -> np.ndarray:
     """The induced hull with each face (front, back, left, right) moved to its keypoints ``faces[face]``.
 
     In the induced car frame (x forward, y right), for a face with reconstructed keypoints K,
     the face's new position is ``f' = f + mean_K(q_k - p_k)`` along its axis (``q`` the
     reconstructed keypoint, ``p`` the placed template's); the hull points on that side of the
-    centre are stretched by ``f' / f`` (bounded by ``limits``).
+    centre are stretched by ``f' / f``, bounded by ``limits`` (``induction.face_stretch``).
     """
     hull = np.asarray(induction.hull_world_m, dtype=float)
     T_inv = induction.T_world_template.inverse()

@@ -150,21 +150,21 @@ class InductionConfig:
     # more than max_yaw_jump_deg or moving it more than max_shift_m is refused until proposed for
     # jump_confirm_s running (max_yaw_jump_deg 0: no check).
     hide_far_side: bool = True
+    max_yaw_jump_deg: float = bounded(30.0, lo=0.0, hi=180.0)
+    max_shift_m: float = bounded(1.0, lo=0.0, lo_open=True)
+    jump_confirm_s: float = bounded(2.0, lo=0.0)
     # The hull's faces follow their reconstructed keypoints (mission/controllers.py
     # face_corrected_hull_world), each half-axis stretched by a ratio within these bounds. Measured
     # (oracle, `--random-cars 48 --seed 1000` car 2, a 2.6 m van): the fit kept its windshield corners,
     # the template's front face came 1.4 m ahead of the headlights, the 0.7 floor moved it 0.93 m back
     # and Part-IBVS stopped at the hull 0.5 m short of both headlights (6/8); with (0.5, 1.6): 8/8, 0
-    # collisions, clearance 0.30 m. Not the default until the evaluations are re-run with it.
+    # collisions, clearance 0.30 m, but from another start vans 2, 7 and 14 unchanged: not the default.
     face_stretch: tuple[float, float] = (0.7, 1.4)
 
     def __post_init__(self):
         lo, hi = self.face_stretch
         if not 0.0 < lo <= 1.0 <= hi:
             raise ValueError(f"face_stretch must be (lo, hi) with 0 < lo <= 1 <= hi, got {list(self.face_stretch)}")
-    max_yaw_jump_deg: float = bounded(30.0, lo=0.0, hi=180.0)
-    max_shift_m: float = bounded(1.0, lo=0.0, lo_open=True)
-    jump_confirm_s: float = bounded(2.0, lo=0.0)
 
 
 @dataclass(frozen=True)

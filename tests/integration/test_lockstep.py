@@ -160,6 +160,7 @@ def test_hull_faces_move_to_their_keypoints_on_every_evaluation_car():
     from control.pose_induction import TemplateModel, induce_vantage_poses
     from config.category import car_category
     from mission.controllers import face_corrected_hull_world
+    from mission.plan import InductionConfig
     from sitl.car import build_car, evaluation_car_names, load_car
 
     template, rng = TemplateModel.load(), np.random.default_rng(0)
@@ -173,7 +174,8 @@ def test_hull_faces_move_to_their_keypoints_on_every_evaluation_car():
         points = {k: v + rng.normal(0, 0.03, 3) for k, v in model.keypoints_car_m.items()}
         ind = induce_vantage_poses(points, template, None, rng=rng)
         true_lo, true_hi = model.hull_points_car_m.min(0)[:2], model.hull_points_car_m.max(0)[:2]
-        hull = face_corrected_hull_world(ind, points, keypoint_world, car_category().faces)
+        hull = face_corrected_hull_world(ind, points, keypoint_world, car_category().faces,
+                                         InductionConfig().face_stretch)
         before = np.abs(np.r_[ind.hull_world_m.min(0)[:2] - true_lo, ind.hull_world_m.max(0)[:2] - true_hi])
         after = np.abs(np.r_[hull.min(0)[:2] - true_lo, hull.max(0)[:2] - true_hi])
         worst_before, worst_after = max(worst_before, before.max()), max(worst_after, after.max())
