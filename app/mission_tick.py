@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -124,10 +125,13 @@ class HullLog:
                 "hull_world_m": hull.tolist()}
 
 
-async def perform_action(link, action: Action, t_s: float, altitude_m: float) -> list[dict]:
-    """Do ``action`` on ``link``; returns events (``action``, ``action_failed``, ``offboard_rejected``).
+async def perform_action(link, action: Action, t_s: float, altitude_m: float,
+                         wanted: Callable[[], bool] = lambda: True) -> list[dict]:
+    """Do ``action`` on ``link``; returns events (``action``, ``action_failed``, ``offboard_rejected``,
+    ``action_dropped``).
 
-    TAKEOFF arms first; START_OFFBOARD sends a zero setpoint and switches (the link does);
+    TAKEOFF arms first, then takes off only if ``wanted()`` still holds (an emergency may have begun
+    while the arm was acknowledged); START_OFFBOARD sends a zero setpoint and switches (the link does);
     HOLD leaves offboard to the autopilot's hold (PX4: ``offboard.stop`` is Hold), else ``hold``.
     CAPTURE is the runner's own business (the frame and its masks), not the link's.
     """
@@ -137,6 +141,9 @@ async def perform_action(link, action: Action, t_s: float, altitude_m: float) ->
         if action is Action.TAKEOFF:
             if not link.telemetry().armed:
                 await link.arm()
+            if not wanted():
+                return [{"t_s": t_s, "kind": "action_dropped", "action": action.value,
+                         "reason": "an emergency began while arming"}]
             await link.takeoff(altitude_m)
         elif action is Action.START_OFFBOARD:
             await link.start_offboard()

@@ -98,6 +98,8 @@ class RealtimeRunner:
         self.watch = TelemetryWatch(cfg.link_end_s, cfg.stall_s, cfg.max_duration_s, mission.cfg.abort.low_battery_pct)
         self.signals = SignalAborts(self.request_abort, self.land_now)
         self._land_now = asyncio.Event()  # a second SIGINT: no hover, no Hold, land
+        self._act_lock = asyncio.Lock()  # one link action at a time (an emergency's Land raced a late takeoff)
+        self._arm_sent = False
         self.repeated = RepeatedFrames(self.event)  # app/frame_guard.py
         self.guards = StreamGuards(camera, video, self.clock_map, cfg.max_frame_late_s, self.event, self.now)
         self.takeoff = TakeoffGate(cfg.takeoff_wait_s)
@@ -159,7 +161,7 @@ class RealtimeRunner:
             self.emergency(reason)
         self._land_now.set()
         if not self.done.is_set():
-            asyncio.get_running_loop().create_task(self._act(Action.LAND))
+            asyncio.get_running_loop().create_task(self._act(Action.LAND, by_emergency=True))
 
     def emergency(self, reason: str) -> None:
         if self.emergency_reason is None and not self.done.is_set():
@@ -171,19 +173,20 @@ class RealtimeRunner:
         self.emergency_reason = self.emergency_reason or reason
         self.event({"t_s": self.now(), "kind": "emergency", "reason": reason})
         self.outcome = f"aborted: {reason}"
-        tel = self.link.telemetry()
         if self.streamer.streaming:
             self.streamer.hover()
-        # Armed counts as flying: a drone 1 s into its take-off climbs while the link may not say in the air
-        # yet (a SIGTERM there used to end the run and leave it climbing); LAND on the ground only disarms.
-        if tel.link_alive and (tel.in_air or tel.armed):
+        async with self._act_lock:  # an action in flight (a take-off) ends first; the mission's later ones drop
+            tel = self.link.telemetry()
+        # Armed (or an arm sent: the flag can lag its ack) counts as flying: 1 s into a take-off the link may
+        # not say in the air yet (a SIGTERM there left the drone climbing); LAND on the ground only disarms.
+        if tel.link_alive and (tel.in_air or tel.armed or self._arm_sent):
             if tel.flight_mode == LinkFlightMode.OFFBOARD:  # hover on the zero setpoints first
                 with contextlib.suppress(TimeoutError):
                     await asyncio.wait_for(self._land_now.wait(), self.cfg.hover_s)
             if not self._land_now.is_set():
-                await self._act(Action.HOLD)
+                await self._act(Action.HOLD, by_emergency=True)
             self.streamer.set(None, self.now())
-            await self._act(Action.LAND)
+            await self._act(Action.LAND, by_emergency=True)
             # Down means landed AND disarmed (the autopilot disarms on the ground): just after take-off the
             # link's landed state can still say 'on the ground' from before it (a SIGINT at take-off ended
             # the run there with the drone descending in LAND and its simulator stopped with the app)
@@ -193,13 +196,24 @@ class RealtimeRunner:
         self.mission_end_s = self.now()
         self.done.set()
 
-    async def _act(self, action: Action) -> None:
-        try:
-            events = await asyncio.wait_for(perform_action(self.link, action, self.now(),
-                                                           self.mission.cfg.takeoff.altitude_m),
-                                            self.cfg.command_timeout_s)
-        except TimeoutError:
-            events = [{"t_s": self.now(), "kind": "action_failed", "action": action.value, "error": "timed out"}]
+    async def _act(self, action: Action, by_emergency: bool = False) -> None:
+        """One link action, after any still in flight; once an emergency began, only its own."""
+        def wanted() -> bool:
+            return by_emergency or self.emergency_reason is None
+
+        async with self._act_lock:
+            if not wanted():
+                events = [{"t_s": self.now(), "kind": "action_dropped", "action": action.value,
+                           "reason": f"emergency: {self.emergency_reason}"}]
+            else:
+                self._arm_sent = self._arm_sent or action is Action.TAKEOFF
+                try:
+                    events = await asyncio.wait_for(perform_action(self.link, action, self.now(),
+                                                                   self.mission.cfg.takeoff.altitude_m, wanted),
+                                                    self.cfg.command_timeout_s)
+                except TimeoutError:
+                    events = [{"t_s": self.now(), "kind": "action_failed", "action": action.value,
+                               "error": "timed out"}]
         for e in events:
             self.event(e)
         if events and events[0]["kind"] == "offboard_rejected":

@@ -175,7 +175,7 @@ class Flight:
         return w.time_s
 
     def fly(self, mission, factory=None, safety=None, runner_cfg=RunnerConfig(hover_s=0.5), during=None,
-            timeout_s=45.0, video=None):
+            timeout_s=45.0, video=None, link_wrap=None):
         run = RunFolder(self.tmp_path / "run", mode="realtime", car="sedan", seed=0, perception="test")
         safety = SafetyFilter(safety or SafetyConfig(drone_radius_m=0.3, min_clearance_m=0.3, min_height_m=0.3))
         camera = PinholeCamera.from_config(self.sim.camera)
@@ -183,8 +183,9 @@ class Flight:
         async def main():
             link = MavsdkLink(f"udpin://127.0.0.1:{self.mav_port}")
             await link.connect(timeout_s=10.0)
+            flown = link if link_wrap is None else link_wrap(link)
             size = (camera.width_px, camera.height_px)  # frames of another size are not perceived
-            runner = RealtimeRunner(link, BlankVideo(size=size) if video is None else video, factory, mission,
+            runner = RealtimeRunner(flown, BlankVideo(size=size) if video is None else video, factory, mission,
                                     camera, safety, run, runner_cfg,
                                     status=StatusLine(io.StringIO()))
             side = asyncio.ensure_future(during(runner, self)) if during else None

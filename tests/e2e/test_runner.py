@@ -208,6 +208,48 @@ def test_an_abort_just_after_arming_lands_the_climbing_drone(tmp_path):
     assert_landed_safely(f)
 
 
+class SlowArmLink:
+    """The link, with its arm acknowledged ``delay_s`` after the vehicle armed (a loaded machine)."""
+
+    def __init__(self, link, delay_s):
+        self._link, self.delay_s, self.takeoff_sent = link, delay_s, False
+
+    def __getattr__(self, name):
+        return getattr(self._link, name)
+
+    async def arm(self):
+        await self._link.arm()
+        await asyncio.sleep(self.delay_s)
+
+    async def takeoff(self, altitude_m):
+        self.takeoff_sent = True
+        await self._link.takeoff(altitude_m)
+
+
+def test_an_abort_while_the_take_off_is_being_sent_is_not_overridden_by_it(tmp_path):
+    """FIX (CI, a loaded machine): SIGTERM after the vehicle armed but before the arm's acknowledgement
+    reached the take-off action; the emergency's Hold and Land went out first, then the take-off's late
+    takeoff command climbed to the take-off altitude and held there. Link actions are now one at a time and the take-off, once an emergency began, is dropped."""
+    f = Flight(tmp_path)
+    slow = []
+
+    async def terminate(runner, flight):
+        end = time.monotonic() + 20.0
+        while not runner.link.telemetry().armed and time.monotonic() < end:
+            await asyncio.sleep(0.01)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    summary, _ = f.fly(real_mission(f.sim), during=terminate,
+                       link_wrap=lambda link: slow.append(SlowArmLink(link, 1.0)) or slow[0])
+    assert summary["outcome"] == "aborted: operator abort (SIGTERM)"
+    assert not slow[0].takeoff_sent
+    assert [e["action"] for e in f.kinds("action_dropped")] == ["takeoff"]
+    z0 = f.samples[0][1][2]
+    assert max(abs(p[2] - z0) for _, p, _, _, _ in f.samples) < 0.3  # never climbed
+    assert f.samples[-1][4] and not f.world.port.telemetry().armed
+    assert_landed_safely(f)
+
+
 def test_battery_low_the_mission_lands(tmp_path):
     f = Flight(tmp_path, sim_overrides={"battery": {"initial_pct": 20.3}})
     summary, _ = f.fly(real_mission(f.sim))
