@@ -12,8 +12,8 @@ mission_bench, fake_autopilot, cnn_doubles, recordings, px4_sitl, ardupilot_sitl
 runner_flight, video_frames.
 
 Both autopilots use UDP 14540 and 14550: each fixture is module-scoped and stops its autopilot at its
-module's end (pytest runs modules one after another), so a PX4 module and an ArduPilot module never fly
-at once; sitl/ardupilot_build.py also waits for the ports and holds PX4's own while ArduPilot runs."""
+module's end, and both modules are in the one ``realtime`` xdist group (run in file order on one worker),
+so a PX4 module and an ArduPilot module never fly at once; sitl/ardupilot_build.py also waits for the ports and holds PX4's own while ArduPilot runs."""
 
 import os
 import signal
@@ -26,6 +26,22 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 LAYERS = ("unit", "integration", "e2e")
 
 
+# Modules that fly in real time, time the wall clock or bind fixed ports (the autopilots' 14540/14550):
+# with pytest-xdist (pyproject.toml: -n 2 --dist loadgroup) they run one after another on one worker, in
+# file order, while the other worker runs everything else beside them: each real-time flight has a CPU-bound
+# neighbour, as on a laptop that runs other things. Every other module is one group (its module fixtures
+# are built once).
+REALTIME_MODULES = {"integration/" + m for m in (
+    "test_follow.py", "test_links.py", "test_mavlink_face.py", "test_mavsdk_client.py", "test_video.py",
+    "test_video_server.py", "test_perception_worker.py", "test_oracle.py")} | {"unit/test_runner_parts.py"}
+
+
+def xdist_group_of(item) -> str:
+    layer, module = item.path.parent.name, item.path.name
+    return "realtime" if layer == "e2e" or f"{layer}/{module}" in REALTIME_MODULES else f"{layer}/{module}"
+
+
+@pytest.hookimpl(tryfirst=True)  # before pytest-xdist reads the xdist_group marks
 def pytest_collection_modifyitems(config, items):
     for item in items:
         layer = item.path.parent.name
@@ -33,6 +49,7 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(layer)
         if layer == "e2e":
             item.add_marker("slow")
+        item.add_marker(pytest.mark.xdist_group(xdist_group_of(item)))
 
 
 @pytest.fixture(scope="module")
