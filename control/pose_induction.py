@@ -149,6 +149,7 @@ class Induction:
     inliers: dict[str, bool]
     hull_world_m: np.ndarray  # (M, 3) the scaled template hull in the world
     method: str
+    template: TemplateModel | None = None  # the template placed (a library member: control/template_library.py)
 
     def template_to_world(self, p_template) -> np.ndarray:
         return self.scale * np.asarray(p_template, dtype=float) @ self.T_world_template.R.T \
@@ -204,7 +205,7 @@ def induce_vantage_poses(points_world: dict[str, np.ndarray], template: Template
     hull = placed.apply(template.hull_points_m)
     resid = float(np.sqrt(np.mean(err[inl] ** 2))) if inl.any() else float("inf")
     return Induction(Pose(placed.R, placed.t), scale, vantages, resid,
-                     dict(zip(names, map(bool, inl))), hull, method)
+                     dict(zip(names, map(bool, inl))), hull, method, template)
 
 
 def _axis_alignment(points_world, template: TemplateModel, protocol) -> tuple[Pose, Pose, float]:

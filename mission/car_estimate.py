@@ -14,12 +14,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import partial
+from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
 from control.alignment import RANSAC_THRESHOLD_M
 from control.geometry import Pose
+from control.template_library import fit_library
 
 from .controllers import face_corrected_hull_world
 from .induction_guard import JumpGuard, hidden_keypoints
@@ -244,7 +246,8 @@ def fit_record(induction, points: dict) -> dict:
     it was: the template's placement (yaw, origin), the keypoints it was fitted to (world NED) and which
     of them it explains."""
     T = induction.T_world_template
-    return {"placement": {"yaw_deg": round(float(np.degrees(T.yaw)), 3), "t_m": [round(float(v), 4) for v in T.t]},
+    template = getattr(induction, "template", None)
+    return {"template": None if template is None else Path(template.source).stem, "placement": {"yaw_deg": round(float(np.degrees(T.yaw)), 3), "t_m": [round(float(v), 4) for v in T.t]},
             "points_world_m": {k: [round(float(v), 4) for v in p] for k, p in sorted(points.items())},
             "inliers": sorted(k for k, v in induction.inliers.items() if v)}
 
@@ -255,12 +258,17 @@ def fit_record(induction, points: dict) -> dict:
 def fit_template(induce, points: dict, quality: dict[str, float], c, rng: np.random.Generator):
     """(induction, None), or (None, (event kind, data)) when it fails or fits worse than ``c.max_residual_m``.
 
+    With several ``c.templates`` (similarity method) each is fitted and the best kept
+    (control/template_library.py).
     With ``c.weight_parallax_deg`` the fit weighs each point by its triangulation quality
     (mission/reestimate.py ``parallax_weights``)."""
     weights = parallax_weights(points, quality, c.weight_parallax_deg)
     extra = {} if weights is None else {"weights": weights}
     try:
-        induction = induce(points, method=c.method, rng=rng, **extra)
+        if len(c.templates) > 1 and c.method == "similarity":
+            induction = fit_library(induce, points, c.templates, method=c.method, rng=rng, **extra)
+        else:
+            induction = induce(points, method=c.method, rng=rng, **extra)
     except ValueError as exc:
         return None, ("induction_failed", {"reason": str(exc)})
     if induction is None or float(induction.residual_m) > c.max_residual_m:

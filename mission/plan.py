@@ -160,8 +160,17 @@ class InductionConfig:
     # and Part-IBVS stopped at the hull 0.5 m short of both headlights (6/8); with (0.5, 1.6): 8/8, 0
     # collisions, clearance 0.30 m, but from another start vans 2, 7 and 14 unchanged: not the default.
     face_stretch: tuple[float, float] = (0.7, 1.4)
+    # The template cars the similarity fit tries (config/templates/NAME.yaml), the best explaining the
+    # keypoints kept (control/template_library.py); one name: that template alone.
+    templates: tuple[str, ...] = ("car_template",)
 
     def __post_init__(self):
+        if not self.templates:
+            raise ValueError("templates must name at least one template (config/templates/NAME.yaml)")
+        for name in self.templates:
+            if not config_path(f"templates/{name}.yaml").is_file():
+                known = sorted(p.stem for p in config_path("templates").glob("*.yaml"))
+                raise ValueError(f"templates: no config/templates/{name}.yaml (known: {', '.join(known)})")
         lo, hi = self.face_stretch
         if not 0.0 < lo <= 1.0 <= hi:
             raise ValueError(f"face_stretch must be (lo, hi) with 0 < lo <= 1 <= hi, got {list(self.face_stretch)}")

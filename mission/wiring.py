@@ -113,7 +113,8 @@ def controllers_from_control(camera: PinholeCamera, camera_cfg: CameraConfig,
     camera_pose = mount_pose_fn(camera_cfg)
 
     def keypoint_world(induction, name: str):
-        p = template.keypoints.get(name)
+        placed = getattr(induction, "template", None) or template  # the library member the fit chose
+        p = placed.keypoints.get(name)
         return None if p is None else induction.template_to_world(p)
 
     return Controllers(

@@ -117,6 +117,28 @@ def random_car(rng: np.random.Generator, style: str | None = None, extended: boo
     )
 
 
+class _Midpoints:
+    """An rng stand-in that draws every range's midpoint (and no random colour choice)."""
+
+    def uniform(self, lo, hi, size=None):
+        mid = (np.asarray(lo, float) + np.asarray(hi, float)) / 2
+        return mid if size is None else np.broadcast_to(mid, (size,)).copy()
+
+    def random(self) -> float:
+        return 1.0
+
+    def integers(self, n) -> int:
+        return 0
+
+
+def style_mid_car(style: str) -> CarSpec:
+    """The mid-range car of a training style (every proportion at the middle of its
+    :data:`TRAINING_RANGES` range): the template library's members (sitl/export_template.py)."""
+    if style not in TRAINING_RANGES:
+        raise ValueError(f"style must be one of {', '.join(TRAINING_RANGES)}, got {style!r}")
+    return random_car(_Midpoints(), style=style)
+
+
 def _uniform_rgb(rng, lo, hi, grey: bool = False) -> RGB:
     if grey:
         g = float(rng.uniform(lo[0], hi[0]))

@@ -1,6 +1,10 @@
 """Write ``config/templates/car_template.yaml``: the template car as pose induction needs it.
 
     python -m sitl.export_template [--out PATH] [--images DIR]
+    python -m sitl.export_template --styles     # the template library: config/templates/<style>.yaml
+
+The library's members are the mid-range car of each training style (sitl/car_random.py
+``style_mid_car``); the mission's ``induction.templates`` chooses which it fits (mission/plan.py).
 
 The template car (``config/cars/template.yaml``) stands at the world origin
 facing north, so the world NED frame is the car frame. For each side a camera
@@ -53,13 +57,14 @@ def vantage_pose(car, side: str, tilt_rad: float, distance_m: float = VANTAGE_DI
     return T_world_cam(Pose(rot_z(yaw), (n, e, -height_m)), tilt_rad)
 
 
-def template_document(images_dir: Path | None = None) -> dict:
-    """The YAML document (a dict) of the template model, rendered now."""
+def template_document(images_dir: Path | None = None, spec=None, source: str | None = None) -> dict:
+    """The YAML document (a dict) of the template model, rendered now: of the template car, or of ``spec``
+    (a CarSpec, described by ``source``)."""
     cfg = replace_from_dict(load_sim_config(), {"camera": {"tilt_deg": TEMPLATE_TILT_DEG}})
     cam_cfg = cfg.camera
     camera = PinholeCamera.from_intrinsics(cam_cfg.fx_px, cam_cfg.fy_px, cam_cfg.cx_px, cam_cfg.cy_px,
                                            cam_cfg.width_px, cam_cfg.height_px)
-    car = build_car(load_car(TEMPLATE_CAR))
+    car = build_car(load_car(TEMPLATE_CAR) if spec is None else spec)
     scene = build_scene(car, (0.0, 0.0, 0.0), cfg.world, camera)
     names = car.category.keypoint_names
     views = {}
@@ -79,7 +84,7 @@ def template_document(images_dir: Path | None = None) -> dict:
             if images_dir is not None:
                 _save_image(images_dir / f"desired_{side}.png", frame.rgb, uv, visible)
     return {
-        "source": f"config/cars/{TEMPLATE_CAR}.yaml",
+        "source": f"config/cars/{TEMPLATE_CAR}.yaml" if source is None else source,
         "camera": {"width_px": camera.width_px, "height_px": camera.height_px, "fx_px": camera.fx,
                    "fy_px": camera.fy, "cx_px": camera.cx, "cy_px": camera.cy,
                    "tilt_deg": float(cam_cfg.tilt_deg)},
@@ -113,12 +118,22 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=OUT_PATH)
     ap.add_argument("--images", type=Path, default=None, help="also write the desired images here")
+    ap.add_argument("--styles", action="store_true",
+                    help="write the library instead: config/templates/<style>.yaml, one per training style")
     args = ap.parse_args(argv)
-    doc = template_document(args.images)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(HEADER + yaml.safe_dump(doc, sort_keys=False, default_flow_style=None, width=100))
-    counts = ", ".join(f"{s}: {len(v['visible'])}/{len(v['keypoints_px'])}" for s, v in doc["views"].items())
-    print(f"wrote {args.out} (visible/in-image keypoints per side: {counts})")
+    if args.styles:
+        from .car_random import TRAINING_RANGES, style_mid_car
+
+        jobs = [(OUT_PATH.parent / f"{style}.yaml", style_mid_car(style), f"sitl.car_random.style_mid_car('{style}')",
+                 None if args.images is None else args.images / style) for style in TRAINING_RANGES]
+    else:
+        jobs = [(args.out, None, None, args.images)]
+    for out, spec, source, images in jobs:
+        doc = template_document(images, spec, source)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(HEADER + yaml.safe_dump(doc, sort_keys=False, default_flow_style=None, width=100))
+        counts = ", ".join(f"{s}: {len(v['visible'])}/{len(v['keypoints_px'])}" for s, v in doc["views"].items())
+        print(f"wrote {out} (visible/in-image keypoints per side: {counts})")
 
 
 if __name__ == "__main__":

@@ -10,7 +10,7 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import yaml  # noqa: E402
 
-from config import ConfigError, load_sim_config  # noqa: E402
+from config import ConfigError, config_path, load_sim_config  # noqa: E402
 from control.geometry import PinholeCamera, Pose, T_world_cam, rot_z  # noqa: E402
 from control.pose_induction import (SIDES, TEMPLATE_PATH, TemplateModel, induce_vantage_poses,  # noqa: E402
                                     template_vantage_poses)
@@ -51,6 +51,19 @@ def test_shipped_template_matches_a_fresh_export():
         assert f["visible"] == s["visible"] and set(f["keypoints_px"]) == set(s["keypoints_px"])
         for name, uv in f["keypoints_px"].items():
             np.testing.assert_allclose(uv, s["keypoints_px"][name], atol=1e-5)
+
+
+@pytest.mark.parametrize("style", ["van", "pickup"])
+def test_shipped_library_members_match_a_fresh_export(style):
+    from sitl.car_random import style_mid_car
+
+    fresh = template_document(spec=style_mid_car(style), source="")
+    shipped = yaml.safe_load(config_path(f"templates/{style}.yaml").read_text())
+    np.testing.assert_allclose([fresh["keypoints_m"][n] for n in sorted(fresh["keypoints_m"])],
+                               [shipped["keypoints_m"][n] for n in sorted(shipped["keypoints_m"])], atol=1e-5)
+    for side in SIDES:
+        f, s = fresh["views"][side], shipped["views"][side]
+        assert f["visible"] == s["visible"] and set(f["keypoints_px"]) == set(s["keypoints_px"])
 
 
 def test_pnp_recovers_the_rendered_vantage_poses(template):
