@@ -132,14 +132,15 @@ class MutePerception:
 
 
 class DyingPerception(MutePerception):
-    """A perception whose process dies (as if killed) on its fifth frame."""
+    """A perception whose process dies (as if killed) on its fifth frame, or, given ``flag`` (a path), on
+    its first frame after that file appears (the test creates it when the flight reaches a state)."""
 
-    def __init__(self):
-        self.n = 0
+    def __init__(self, flag: str | None = None):
+        self.n, self.flag = 0, flag
 
     def process(self, image, stamp_s, index):
         self.n += 1
-        if self.n >= 5:
+        if (self.n >= 5) if self.flag is None else os.path.exists(self.flag):
             os._exit(9)
         return blind_oracle().process(image, stamp_s, index)
 

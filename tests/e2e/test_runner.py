@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import functools
 import os
 import signal
 import threading
@@ -39,14 +40,17 @@ def test_the_perception_worker_dying_in_flight_lands_at_once(tmp_path):
     """FIX: a dead worker used to leave the mission hovering, then flying its waypoints on odometry and
     skipping part after part on timeouts; the runner lands instead (perception lost)."""
     f = Flight(tmp_path)
+    flag = tmp_path / "die"
 
     async def die(runner, flight):
         await wait_state(runner, "STEREO_INIT")
-        flight.dying = True
+        flag.touch()  # the worker dies on its next frame: in the air, in the stereo initialisation
 
-    summary, _ = f.fly(real_mission(f.sim), factory=DyingPerception, during=die)
+    summary, _ = f.fly(real_mission(f.sim), factory=functools.partial(DyingPerception, str(flag)), during=die)
     assert summary["outcome"].startswith("aborted: perception lost: the perception worker died"), summary["outcome"]
     assert f.kinds("perception_failed") and f.kinds("emergency")
+    states = [e["state"] for e in f.kinds("state")]
+    assert "STEREO_INIT" in states, states  # it died in flight, not during the take-off
     assert_landed_safely(f)
 
 
