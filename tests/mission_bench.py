@@ -120,6 +120,10 @@ class Bench:
         for section, values in cfg_overrides.items():
             cfg = dataclasses.replace(cfg, **{section: dataclasses.replace(getattr(cfg, section),
                                                                            **values)})
+        # The doubles' induce stands for one template: the library's choice among members
+        # (control/template_library.py) is tested on the real fit (tests/unit/test_template_library.py).
+        if "templates" not in cfg_overrides.get("induction", {}):
+            cfg = dataclasses.replace(cfg, induction=dataclasses.replace(cfg.induction, templates=("car_template",)))
         self.cfg = cfg
         self.doubles = doubles or Doubles()
         self.mission = Mission(self.plan, cfg, CAMERA, self.doubles.controllers(), seed=seed, jobs=jobs)

@@ -47,11 +47,15 @@ config:
   # (mission/reestimate.py): the first short-baseline stereo depth can be off by a metre.
   # hide_far_side / max_yaw_jump_deg / max_shift_m / jump_confirm_s: a CNN's far-side keypoint
   # seen from the near side turned the car 85-178 deg in re-induction (mission/induction_guard.py).
+  # templates: the template library, each induction keeps the member that explains the keypoints best
+  # (control/template_library.py); the sedan template alone left 6 of 384 parts of 48 random cars
+  # uninspected (tall flat fronts), the library none (docs/decisions.md).
   induction: {method: similarity, min_points: 3, max_reprojection_px: 4.0, max_residual_m: 0.3,
               reestimate: true, reestimate_min_baseline_m: 0.5, reestimate_min_parallax_deg: 6.0,
               refine_every_s: 1.0, refine_min_views: 3, refine_spacing_m: 0.15, refine_max_views: 60,
               refine_gain: 1.2, weight_parallax_deg: 0.0,
-              hide_far_side: true, max_yaw_jump_deg: 30.0, max_shift_m: 1.0, jump_confirm_s: 2.0}
+              hide_far_side: true, max_yaw_jump_deg: 30.0, max_shift_m: 1.0, jump_confirm_s: 2.0,
+              templates: [car_template, sedan, hatchback, suv, van, pickup]}
   side_pbvs: {position_tol_m: 0.25, yaw_tol_deg: 8.0, waypoint_tol_m: 0.5, converged_frames: 5,
               ellipse_margin_m: 2.0, timeout_s: 60.0}
   side_ibvs: {enabled: true, centroid_tol_pct: 10.0, area_tol_pct: 20.0, converged_frames: 5,

@@ -41,6 +41,8 @@ def test_the_front_of_an_unseen_car_is_inspected_and_the_drone_lands(front_of_su
     assert summary["outcome"] == "completed" and summary["final_state"] == "LAND"
     assert [e["part"] for e in of_kind(events, "part_captured")] == ["headlight_l", "headlight_r"]
     assert of_kind(events, "induced")[0]["start_side"] == "front"
+    # the shipped mission fits the template library, and an SUV is placed as its SUV member
+    assert of_kind(events, "induced")[0]["template"] == "suv"
     assert not of_kind(events, "abort") and not of_kind(events, "timeout")
 
 
