@@ -27,6 +27,8 @@ from app.report import write_report
 from app.report_data import (RunFolderError, convex_hull_2d, load_run, logged_hulls, polygon_area_centroid,
                              true_car_outline, truth_in_odometry_frame, truth_to_odometry)
 from app.runlog import RunFolder
+from control.template_library import load_template
+from mission.plan import load_mission
 from recordings import record_flight, recorded_copy
 
 pytestmark = pytest.mark.slow
@@ -160,7 +162,9 @@ def test_the_hull_estimate_is_logged_at_each_induction_and_drawn_beside_the_true
     inductions = {(e["t_s"], e["kind"]) for e in run.events if e["kind"] in ("induced", "reinduced")}
     hulls = logged_hulls(run.events)  # logged when a (re)induction changed the hull estimate
     assert hulls[0].cause == "induced" and len(hulls) >= 2 and all((h.t_s, h.cause) in inductions for h in hulls)
-    assert all(h.points_ned_m.shape == (36, 3) for h in hulls)  # the template's hull points, in world NED
+    # the placed template's hull points, in world NED (the library's members have 36-42)
+    sizes = {len(load_template(n).hull_points_m) for n in load_mission()[1].induction.templates}
+    assert all(h.points_ned_m.shape[1] == 3 and len(h.points_ned_m) in sizes for h in hulls)
     truth = true_car_outline(run, truth_to_odometry(run.ticks))
     true_area, true_centre = polygon_area_centroid(truth)
     area, centre = polygon_area_centroid(hulls[-1].outline_ne_m)
