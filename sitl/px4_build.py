@@ -17,6 +17,7 @@ from __future__ import annotations
 import os
 import shutil
 import subprocess
+import time
 from pathlib import Path
 
 from .autopilot_builds import (GCS_PORT, OFFBOARD_PORT, PX4_LOCAL_PORTS, process_alive, read_pid, terminate,
@@ -24,6 +25,8 @@ from .autopilot_builds import (GCS_PORT, OFFBOARD_PORT, PX4_LOCAL_PORTS, process
 
 READY_WAIT_S = 60
 STOP_WAIT_S = 5.0
+# a PX4 just stopped can hold its ports a moment longer on a loaded machine (CI, two test workers)
+PORTS_FREE_WAIT_S = 10.0
 
 
 def module_stubs_broken(folder: Path) -> bool:
@@ -66,7 +69,10 @@ class Px4Sitl:
         self.log_path = self.workdir / "px4.log"
 
     def start(self, wait_s: int = READY_WAIT_S) -> "Px4Sitl":
-        taken = [p for p in (OFFBOARD_PORT, GCS_PORT, *PX4_LOCAL_PORTS) if udp_port_taken(p)]
+        deadline = time.monotonic() + PORTS_FREE_WAIT_S
+        while (taken := [p for p in (OFFBOARD_PORT, GCS_PORT, *PX4_LOCAL_PORTS) if udp_port_taken(p)]) \
+                and time.monotonic() < deadline:
+            time.sleep(0.2)
         if taken:
             raise RuntimeError(f"PX4 SITL not started: UDP port(s) {taken} already in use (another PX4 or "
                                "MAVLink client runs on this machine; one autopilot at a time on these ports)")
