@@ -42,11 +42,11 @@ def test_every_member_fits_a_car_of_its_own_shape():
         assert fit_library(induce_vantage_poses, placed(member), LIBRARY).template is load_template(member)
 
 
-def test_the_cost_ignores_keypoints_the_template_lacks_and_weighs_by_the_weights():
+def test_the_cost_weighs_each_keypoint_by_its_weight():
     points = placed("suv")
     ind = induce_vantage_poses(points, load_template("sedan"))
     base = robust_cost(ind, points)
-    assert robust_cost(ind, {**points}, {n: 2.0 for n in points}) == pytest.approx(2 * base)
+    assert base > 0 and robust_cost(ind, points, {n: 2.0 for n in points}) == pytest.approx(2 * base)
 
 
 def test_no_member_fitting_raises_the_fit_error():
