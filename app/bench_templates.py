@@ -41,10 +41,6 @@ def placement_error_m(induction, truth: dict) -> float:
     return float(np.mean([np.linalg.norm(induction.template_to_world(kp[n]) - truth[n]) for n in truth]))
 
 
-def induce(points, template, **kw):
-    return induce_vantage_poses(points, template, **kw)
-
-
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--random-cars", type=int, default=48)
@@ -60,12 +56,12 @@ def main(argv=None) -> None:
         row = []
         for side, names in SETS.items():
             points = {n: np.asarray(truth[n], float) for n in names}
-            alone = induce(points, load_template(DEFAULT_TEMPLATE), method="similarity")
-            lib = fit_library(induce, points, members, method="similarity")
+            alone = induce_vantage_poses(points, load_template(DEFAULT_TEMPLATE), method="similarity")
+            lib = fit_library(induce_vantage_poses, points, members, method="similarity")
             ea, el = placement_error_m(alone, truth), placement_error_m(lib, truth)
             errors["alone"].append(ea)
             errors["library"].append(el)
-            row.append(f"{side}: {sum(alone.inliers.values())}/7 {ea:.2f} -> {lib.template.source.split('/')[-1][:-5]} "
+            row.append(f"{side}: {sum(alone.inliers.values())}/7 {ea:.2f} -> {lib.template.name} "
                        f"{sum(lib.inliers.values())}/7 {el:.2f}")
         print(f"{name:32s} " + "  ".join(row))
     for k, v in errors.items():

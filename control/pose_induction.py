@@ -88,6 +88,11 @@ class TemplateModel:
     def keypoints(self) -> dict[str, np.ndarray]:
         return dict(zip(self.keypoint_names, self.keypoints_m))
 
+    @property
+    def name(self) -> str:
+        """The file's stem (config/templates/NAME.yaml): the library's name for it."""
+        return Path(self.source).stem
+
     @staticmethod
     def load(path: str | Path | None = None) -> "TemplateModel":
         """Read the template YAML (default: the shipped one); errors name the file and key."""

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import partial
-from pathlib import Path
 from typing import Callable
 
 import numpy as np
@@ -246,8 +245,9 @@ def fit_record(induction, points: dict) -> dict:
     it was: the template's placement (yaw, origin), the keypoints it was fitted to (world NED) and which
     of them it explains."""
     T = induction.T_world_template
-    template = getattr(induction, "template", None)
-    return {"template": None if template is None else Path(template.source).stem, "placement": {"yaw_deg": round(float(np.degrees(T.yaw)), 3), "t_m": [round(float(v), 4) for v in T.t]},
+    template = getattr(induction, "template", None)  # None: the mission bench's induction double
+    return {"template": None if template is None else template.name,
+            "placement": {"yaw_deg": round(float(np.degrees(T.yaw)), 3), "t_m": [round(float(v), 4) for v in T.t]},
             "points_world_m": {k: [round(float(v), 4) for v in p] for k, p in sorted(points.items())},
             "inliers": sorted(k for k, v in induction.inliers.items() if v)}
 

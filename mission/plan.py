@@ -21,6 +21,7 @@ from typing import Literal
 
 from config import ConfigError, bounded, config_path, from_dict, read_yaml
 from config.category import Category, load_category
+from control.template_library import template_path
 
 DEFAULT_MISSION = "missions/car_inspection.yaml"
 
@@ -168,8 +169,8 @@ class InductionConfig:
         if not self.templates:
             raise ValueError("templates must name at least one template (config/templates/NAME.yaml)")
         for name in self.templates:
-            if not config_path(f"templates/{name}.yaml").is_file():
-                known = sorted(p.stem for p in config_path("templates").glob("*.yaml"))
+            if not template_path(name).is_file():
+                known = sorted(p.stem for p in template_path(name).parent.glob("*.yaml"))
                 raise ValueError(f"templates: no config/templates/{name}.yaml (known: {', '.join(known)})")
         lo, hi = self.face_stretch
         if not 0.0 < lo <= 1.0 <= hi:

@@ -22,11 +22,10 @@ import shutil
 import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 from .autopilot_builds import (GCS_PORT, OFFBOARD_PORT, PX4_LOCAL_PORTS, process_alive, read_pid, terminate,
-                              udp_port_taken)
+                              udp_ports_still_taken)
 
 READY_PORT = 14555  # SERIAL2: `run --wait`'s readiness check
 READY_WAIT_S = 120
@@ -34,8 +33,7 @@ PORT_WAIT_S = 180.0
 STOP_WAIT_S = 5.0
 
 
-def taken_ports() -> list[int]:
-    return [p for p in (OFFBOARD_PORT, GCS_PORT, READY_PORT, *PX4_LOCAL_PORTS) if udp_port_taken(p)]
+ALL_PORTS = (OFFBOARD_PORT, GCS_PORT, READY_PORT, *PX4_LOCAL_PORTS)
 
 
 def scratch_folder(folder: Path, scratch: Path, extra_params: tuple[str, ...]) -> Path:
@@ -68,13 +66,11 @@ class ArduPilotSitl:
         self._guards: list[socket.socket] = []
 
     def _wait_for_ports(self) -> None:
-        end = time.monotonic() + self.port_wait_s
-        while taken := taken_ports():
-            if time.monotonic() > end:
-                raise RuntimeError(f"ArduPilot SITL not started: UDP port(s) {taken} still in use after "
-                                   f"{self.port_wait_s:g} s (a PX4, another ArduPilot or a MAVLink client runs on "
-                                   "this machine; one autopilot at a time on these ports)")
-            time.sleep(2.0)
+        taken = udp_ports_still_taken(ALL_PORTS, self.port_wait_s, poll_s=2.0)
+        if taken:
+            raise RuntimeError(f"ArduPilot SITL not started: UDP port(s) {taken} still in use after "
+                               f"{self.port_wait_s:g} s (a PX4, another ArduPilot or a MAVLink client runs on "
+                               "this machine; one autopilot at a time on these ports)")
 
     def _guard_px4_ports(self) -> None:
         for port in PX4_LOCAL_PORTS:

@@ -88,6 +88,15 @@ def udp_port_taken(port: int) -> bool:
     return False
 
 
+def udp_ports_still_taken(ports, wait_s: float, poll_s: float = 0.2) -> list[int]:
+    """The ``ports`` still held after waiting up to ``wait_s`` for them to free ([]: all free), e.g. by an
+    autopilot just stopped, which on a loaded machine can hold them a moment after it was told to go."""
+    end = time.monotonic() + wait_s
+    while (taken := [p for p in ports if udp_port_taken(p)]) and time.monotonic() < end:
+        time.sleep(poll_s)
+    return taken
+
+
 def tcp_port_taken(port: int) -> bool:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)

@@ -17,11 +17,10 @@ from __future__ import annotations
 import os
 import shutil
 import subprocess
-import time
 from pathlib import Path
 
 from .autopilot_builds import (GCS_PORT, OFFBOARD_PORT, PX4_LOCAL_PORTS, process_alive, read_pid, terminate,
-                              udp_port_taken)
+                              udp_ports_still_taken)
 
 READY_WAIT_S = 60
 STOP_WAIT_S = 5.0
@@ -69,10 +68,7 @@ class Px4Sitl:
         self.log_path = self.workdir / "px4.log"
 
     def start(self, wait_s: int = READY_WAIT_S) -> "Px4Sitl":
-        deadline = time.monotonic() + PORTS_FREE_WAIT_S
-        while (taken := [p for p in (OFFBOARD_PORT, GCS_PORT, *PX4_LOCAL_PORTS) if udp_port_taken(p)]) \
-                and time.monotonic() < deadline:
-            time.sleep(0.2)
+        taken = udp_ports_still_taken((OFFBOARD_PORT, GCS_PORT, *PX4_LOCAL_PORTS), PORTS_FREE_WAIT_S)
         if taken:
             raise RuntimeError(f"PX4 SITL not started: UDP port(s) {taken} already in use (another PX4 or "
                                "MAVLink client runs on this machine; one autopilot at a time on these ports)")
