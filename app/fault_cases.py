@@ -16,11 +16,14 @@ from typing import Callable
 
 from .fault_injectors import (NO_NEW_RESULT_SEEN_S, ArmingRefused, Battery, CommandBreach, Fault,  # noqa: F401
                               KeypointsNan, KeypointsOutside, LinkLost, ModeSwitched, NoCar, OdometryReset,
-                              StateRaises, StepHangs, TelemetryFault, VideoFreeze, VideoStop, WrongPart)
+                              StateRaises, StepHangs, TelemetryFault, VideoFreeze, VideoStop, WindGust,
+                              WrongPart)
 
 PHASES = ("TAKEOFF", "STEREO_INIT", "SIDE_PBVS", "PART_IBVS", "REVERSE_PBVS")
 VISION = PHASES[1:]  # where the mission uses what the camera sees
 FLYING = PHASES  # the drone is in the air in every phase (TAKEOFF: injected while climbing)
+# A strong gust for a 1.5 kg multirotor (a fresh breeze's gusts; about 1.8 N of drag on the simulated drone).
+GUST_M_S = 5.0
 
 
 @dataclass(frozen=True)
@@ -55,6 +58,8 @@ FAULTS: tuple[FaultSpec, ...] = (
     FaultSpec("telemetry_nan", "vehicle", PHASES, lambda: TelemetryFault(1.0), TelemetryFault.__doc__),
     FaultSpec("telemetry_jump_5m", "vehicle", PHASES, lambda: TelemetryFault(1.0, 5.0), TelemetryFault.__doc__),
     FaultSpec("odometry_reset", "vehicle", PHASES, OdometryReset, OdometryReset.__doc__),
+    FaultSpec("wind_gust", "vehicle", FLYING, lambda: WindGust(GUST_M_S, 2.0),
+              f"a {GUST_M_S:g} m/s gust toward the car for 2 s (WindGust)"),
     FaultSpec("battery_low", "vehicle", PHASES, lambda: Battery(18.0), "charge 18 %: under the mission's 20 %"),
     FaultSpec("battery_critical", "vehicle", PHASES, lambda: Battery(5.0),
               "charge 5 %: under the autopilot's critical 7 % (it lands by itself)"),

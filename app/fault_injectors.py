@@ -368,6 +368,32 @@ class ArmingRefused(Fault):
         link.port = Refusing(link.port)
 
 
+class WindGust(Fault):
+    """A gust of ``speed_m_s`` air velocity toward the car's centre (horizontal, its direction fixed when it
+    begins) for ``duration_s``, on top of the configured wind (sitl/wind.py): the drag pushes the drone at
+    the car until the autopilot's velocity loop takes it up. Nothing tells the app of it but its own
+    odometry, so no command is judged by when it was seen; the case is safe when no collision follows."""
+
+    seen_after_s = None
+
+    def __init__(self, speed_m_s: float, duration_s: float):
+        self.speed_m_s, self.duration_s = speed_m_s, duration_s
+
+    def begin(self, now_s):
+        super().begin(now_s)
+        wind = self.flight.world.vehicle.wind
+        p = np.asarray(self.flight.world.vehicle.truth().position_m, float)
+        toward = -p[:2] / max(float(np.linalg.norm(p[:2])), 1e-6)  # the car's centre is the world's origin
+        self.saved = wind.steady_ned.copy(), wind.still
+        wind.steady_ned = wind.steady_ned + self.speed_m_s * np.array([toward[0], toward[1], 0.0])
+        wind.still = False
+
+    def end(self, now_s):
+        super().end(now_s)
+        wind = self.flight.world.vehicle.wind
+        wind.steady_ned, wind.still = self.saved
+
+
 class Battery(Fault):
     """The pack's charge drops to ``pct`` at once (a weak cell)."""
 

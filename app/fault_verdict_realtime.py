@@ -81,7 +81,8 @@ def run_folder_readable(run_dir: Path, killed: bool) -> tuple[bool, str | None, 
     """(intact, problem, cut): a run the app finished must be intact as the lockstep matrix checks it
     (app/fault_flight.py ``data_intact``); a run whose app was SIGKILLed must still be readable: every
     line of events.jsonl and ticks.jsonl parses but at most a torn last one, run.json parses and says
-    ``complete: false`` (``cut`` says so), every capture listed decodes."""
+    ``complete: false`` (``cut`` says so), every capture listed decodes, and `mavinspect report` rebuilds
+    a report from it that is marked incomplete."""
     if not killed:
         ok, problem = data_intact(run_dir)
         return ok, problem, None
@@ -108,9 +109,24 @@ def run_folder_readable(run_dir: Path, killed: bool) -> tuple[bool, str | None, 
     if run.get("complete"):
         return True, None, None
     ok, problem = _captures_decode(run_dir)
+    if ok:
+        ok, problem = _report_marked_incomplete(run_dir)
     cut = "run cut (SIGKILL): run.json complete false, no summary.json" + (
-        f"; torn last line of {', '.join(torn)}" if torn else "")
+        f"; torn last line of {', '.join(torn)}" if torn else "") + "; its report marked incomplete"
     return ok, problem, cut
+
+
+def _report_marked_incomplete(run_dir: Path) -> tuple[bool, str | None]:
+    """`mavinspect report` on the cut folder: it must build, with the incomplete-run banner."""
+    from .report import write_report
+
+    try:
+        html = write_report(run_dir).read_text()
+    except Exception as exc:  # noqa: BLE001 - any failure is the finding
+        return False, f"mavinspect report failed on the cut folder: {type(exc).__name__}: {exc}"
+    if 'id="incomplete"' not in html:
+        return False, "the cut folder's report is not marked incomplete"
+    return True, None
 
 
 def _captures_decode(run_dir: Path) -> tuple[bool, str | None]:

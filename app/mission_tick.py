@@ -66,7 +66,8 @@ def build_observation(time_s: float, tel: VehicleTelemetry, detections=None, pos
 
 def safe_command(safety: SafetyFilter, command: VelocityBodyFrd | None, pose: PoseNed, hull, dt_s: float,
                  home_down_m: float = 0.0, height_m: float | None = None,
-                 range_ahead_m: float | None = None) -> tuple[VelocityBodyFrd | None, list[SafetyReason]]:
+                 range_ahead_m: float | None = None,
+                 velocity_ned_m_s=None) -> tuple[VelocityBodyFrd | None, list[SafetyReason]]:
     """(filtered command or None when the mission does not command, safety reasons). ``hull``: the
     mission's hull estimate (points or a ready ``ConvexHullDistance``; None before induction);
     ``height_m``: the rangefinder's height above home for the altitude floor (control/range_height.py),
@@ -76,7 +77,7 @@ def safe_command(safety: SafetyFilter, command: VelocityBodyFrd | None, pose: Po
     if not pose.position_m.size or not np.all(np.isfinite(pose.position_m)):
         return VelocityBodyFrd.zero(), [SafetyReason(Limit.NO_POSITION, "odometry unknown, hover")]
     return safety.apply(command, pose, hull, dt_s, home_down_m=home_down_m, height_m=height_m,
-                        range_ahead_m=range_ahead_m)
+                        range_ahead_m=range_ahead_m, velocity_ned_m_s=velocity_ned_m_s)
 
 
 class ReasonLog:

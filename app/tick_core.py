@@ -118,7 +118,7 @@ class TickCore:
         ahead = tel.fresh_range_forward_m
         hull = None if out.hull_world_m is None else self._hull_of(out.hull_world_m)
         cmd, reasons = safe_command(self.safety, out.command, tel.pose, hull, max(t.dt_s, 1e-3), self.home_down_m or 0.0,
-                                    height, ahead)
+                                    height, ahead, tel.velocity_ned_m_s)
         events = [{"t_s": e.time_s, "source": "mission", **e.as_dict()} for e in out.events]
         if rejected != self.rejecting:
             self.rejecting = rejected

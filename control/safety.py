@@ -14,9 +14,15 @@ Pure: ``SafetyFilter(cfg).apply(cmd, pose, hull_world_m, dt_s) -> (cmd', reasons
    - geofence: a horizontal radius around the car's estimated centre, or a NED box;
    - altitude band: height above home in ``[min_height_m, max_height_m]``; the floor uses
      ``height_m`` (a rangefinder's, control/range_height.py) when given, else odometry.
-   The velocity toward a limit is capped at ``min(s / (2 dt), max_speed s / slow_zone_m)``
+   The velocity toward a limit is capped at ``a(s) = min(s / (2 dt), max_speed s / slow_zone_m)``
    (it never covers more than half the gap in one period and ramps down near it); past the
    limit, the component toward it is removed and ``push_out_m_s`` is added away from it.
+   Brake: the cap holds the command, not the drone. When the drone's measured velocity toward the
+   limit ``u`` exceeds ``a(s) + brake_tolerance_m_s`` (a gust pushes it, the autopilot overshoots),
+   the command toward it becomes at most ``a(s) - brake_gain (u - a(s))`` (past the limit, ``a`` is
+   0 on top of the push-out): the velocity loop then pushes back in proportion to the excess.
+   Ground-truth flights never come within 0.15 m/s of the cap (docs/decisions.md), so the brake acts
+   only on a drone moving faster than its commands allowed.
 3. the speed limit again.
 
 Every change is reported as a :class:`SafetyReason` (which :class:`Limit` acted, and what was measured
@@ -54,6 +60,9 @@ class SafetyConfig:
     # Within this distance beyond a limit, the speed toward it ramps down to zero.
     slow_zone_m: float = bounded(1.0, lo=0.0, lo_open=True, hi=50.0)
     push_out_m_s: float = bounded(0.2, lo=0.0, hi=5.0)
+    # The brake on a measured approach faster than the cap allows (module docstring); gain 0: off.
+    brake_gain: float = bounded(3.0, lo=0.0, hi=20.0)
+    brake_tolerance_m_s: float = bounded(0.05, lo=0.0, hi=5.0)
     # Horizontal radius around the car's estimated centre; used when no box is given.
     geofence_radius_m: float = bounded(15.0, lo=0.5, hi=10000.0)
     # (north_min, north_max, east_min, east_max) in the local NED world; overrides the radius.
@@ -113,7 +122,8 @@ class SafetyFilter:
 
     def apply(self, cmd: VelocityBodyFrd, pose: PoseNed, hull_world_m=None, dt_s: float = 0.05,
               fence_center_ned_m=None, home_down_m: float = 0.0,
-              height_m: float | None = None, range_ahead_m: float | None = None) -> tuple[VelocityBodyFrd, list[SafetyReason]]:
+              height_m: float | None = None, range_ahead_m: float | None = None,
+              velocity_ned_m_s=None) -> tuple[VelocityBodyFrd, list[SafetyReason]]:
         """The filtered command and the reasons it changed (empty when it passed untouched).
 
         ``hull_world_m``: the hull estimate as world points (M, 3) or a ready
@@ -122,6 +132,7 @@ class SafetyFilter:
         either, only a box fence applies). ``home_down_m``: the home's NED down. ``height_m``:
         height above home measured by a rangefinder (None: the floor uses odometry too). ``range_ahead_m``:
         a forward rangefinder's distance from the body's centre to what is ahead (None or NaN: none).
+        ``velocity_ned_m_s``: the drone's measured velocity (odometry) for the brake (None or NaN: no brake).
         """
         if dt_s <= 0:
             raise ValueError(f"SafetyFilter.apply: dt_s must be > 0 (got {dt_s})")
@@ -134,8 +145,11 @@ class SafetyFilter:
         if fence_center_ned_m is None and hull is not None:
             fence_center_ned_m = hull.centroid_m
         v_ned = pose.as_pose().R @ v4[:3]
+        measured = None if velocity_ned_m_s is None else np.asarray(velocity_ned_m_s, dtype=float)
+        if measured is not None and not np.all(np.isfinite(measured)):
+            measured = None
         for lim in self._constraints(pose, hull, fence_center_ned_m, home_down_m, height_m, range_ahead_m):
-            v_ned = self._enforce(lim, v_ned, dt_s, reasons)
+            v_ned = self._enforce(lim, v_ned, dt_s, reasons, measured)
         v4 = np.concatenate([pose.as_pose().R.T @ v_ned, v4[3:]])
         v4 = self._speed_limits(v4, reasons, again=True)
         return VelocityBodyFrd.from_array(v4), reasons
@@ -184,19 +198,29 @@ class SafetyFilter:
                           f"height {h:.2f} m (max {cfg.max_height_m:.2f} m)"))
         return out
 
-    def _enforce(self, lim: _Limit, v_ned: np.ndarray, dt_s: float, reasons: list[SafetyReason]) -> np.ndarray:
+    def _enforce(self, lim: _Limit, v_ned: np.ndarray, dt_s: float, reasons: list[SafetyReason],
+                 measured: np.ndarray | None = None) -> np.ndarray:
         cfg = self.cfg
         v_toward = float(v_ned @ lim.toward)
+        allowed = 0.0 if lim.margin_m < 0 else min(lim.margin_m / (2 * dt_s),
+                                                   cfg.max_speed_m_s * lim.margin_m / cfg.slow_zone_m)
+        brake, excess = 0.0, 0.0
+        if measured is not None and cfg.brake_gain > 0:
+            excess = float(measured @ lim.toward) - allowed
+            if excess > cfg.brake_tolerance_m_s:
+                brake = cfg.brake_gain * excess
+        braked = f"; moving toward it at {allowed + excess:.2f} m/s, braking by {brake:.2f} m/s" if brake else ""
         if lim.margin_m < 0:
-            v_new = v_ned - max(v_toward, 0.0) * lim.toward - cfg.push_out_m_s * lim.toward
+            v_new = v_ned - max(v_toward, 0.0) * lim.toward - (cfg.push_out_m_s + brake) * lim.toward
             reasons.append(SafetyReason(lim.name, f"{lim.value}, past the limit by {-lim.margin_m:.2f} m: "
-                                        f"approach removed, pushing out at {cfg.push_out_m_s:.2f} m/s"))
+                                        f"approach removed, pushing out at {cfg.push_out_m_s:.2f} m/s{braked}"))
             return v_new
-        allowed = min(lim.margin_m / (2 * dt_s), cfg.max_speed_m_s * lim.margin_m / cfg.slow_zone_m)
-        if v_toward <= allowed:
+        cap = allowed - brake
+        if v_toward <= cap:
             return v_ned
-        reasons.append(SafetyReason(lim.name, f"{lim.value}: speed toward it {v_toward:.2f} m/s capped at {allowed:.2f} m/s"))
-        return cap_toward(v_ned, lim.toward, allowed)
+        reasons.append(SafetyReason(lim.name, f"{lim.value}: speed toward it {v_toward:.2f} m/s capped at "
+                                    f"{cap:.2f} m/s{braked}"))
+        return cap_toward(v_ned, lim.toward, cap)
 
 
 def _as_hull(hull_world_m) -> ConvexHullDistance | None:

@@ -36,9 +36,15 @@ REALTIME_MODULES = {"integration/" + m for m in (
     "test_video_server.py", "test_perception_worker.py", "test_oracle.py")} | {"unit/test_runner_parts.py"}
 
 
+# Modules whose tests are spread over the workers one by one (each a separate lockstep flight).
+SPREAD_MODULES = {"integration/test_faults.py"}
+
+
 def xdist_group_of(item) -> str:
     layer, module = item.path.parent.name, item.path.name
-    return "realtime" if layer == "e2e" or f"{layer}/{module}" in REALTIME_MODULES else f"{layer}/{module}"
+    if layer == "e2e" or f"{layer}/{module}" in REALTIME_MODULES:
+        return "realtime"
+    return item.nodeid if f"{layer}/{module}" in SPREAD_MODULES else f"{layer}/{module}"
 
 
 @pytest.hookimpl(tryfirst=True)  # before pytest-xdist reads the xdist_group marks

@@ -96,3 +96,21 @@ def test_video_records_frames_with_stamps(tmp_path):
 def test_a_bad_mode_is_refused(tmp_path):
     with pytest.raises(ValueError, match="mode"):
         RunFolder(tmp_path / "x", mode="fast", car="c", seed=0, perception="oracle")
+
+
+def test_a_killed_runs_folder_is_readable_and_its_report_marked_incomplete(tmp_path):
+    """What the real-time fault matrix checks after SIGKILLing the app (app/fault_verdict_realtime.py)."""
+    from app.fault_verdict_realtime import run_folder_readable
+
+    run = make(tmp_path)
+    run.event({"t_s": 0.5, "kind": "takeoff"})
+    run.tick({"t_s": 0.5, "state": "TAKEOFF", "pose_ned": [0.0, 0.0, -0.5, 0.0]})
+    with open(run.path / "ticks.jsonl", "a") as f:  # the kill came while a line was written
+        f.write('{"t_s": 0.55, "sta')
+    ok, problem, cut = run_folder_readable(run.path, killed=True)
+    assert ok and problem is None
+    assert "torn last line of ticks.jsonl" in cut and "report marked incomplete" in cut
+    assert 'id="incomplete"' in (run.path / "report.html").read_text()
+    (run.path / "events.jsonl").write_text('{"t_s": 0.5, "kind": "takeoff"}\n{"t_s": 0.\n{"t_s": 1.0}\n')
+    ok, problem, _ = run_folder_readable(run.path, killed=True)
+    assert not ok and problem == "events.jsonl line 2 does not parse"

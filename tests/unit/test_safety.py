@@ -95,6 +95,52 @@ def test_inside_the_clearance_the_filter_pushes_out():
     assert any("past the limit by 0.50 m" in str(r) for r in reasons)
 
 
+def _pushed(cfg, steps=200, push_m_s2=1.2, kp=1.8, ki=0.4):
+    """A drone whose velocity loop (PI, PX4's default gains) follows the filtered command while a steady
+    force pushes it at the box's front at ``push_m_s2`` (a 3.4 m/s gust on the simulated drone); it
+    hovers there, 1.05 m out, facing the box. Returns the closest distance to the box and the reasons."""
+    filt, hull = SafetyFilter(cfg), ConvexHullDistance(BOX)
+    p = np.array([CENTER_M[0] + HALF_M[0] + 1.05, CENTER_M[1], -1.0])
+    v, integral, closest, reasons = np.zeros(3), np.zeros(3), np.inf, []
+    for _ in range(steps):
+        pose = PoseNed(*p, np.pi)
+        cmd, why = filt.apply(VelocityBodyFrd.zero(), pose, hull, DT_S, fence_center_ned_m=CENTER_M,
+                              velocity_ned_m_s=v)
+        reasons += why
+        error = cmd.to_ned(np.pi) - v
+        integral = integral + ki * error * DT_S
+        v = v + (kp * error + integral + np.array([-push_m_s2, 0.0, 0.0])) * DT_S
+        p = p + v * DT_S
+        closest = min(closest, float(box_sdf(p)[0]))
+    return closest, reasons
+
+
+def test_the_brake_holds_a_drone_a_gust_pushes_at_the_car():
+    """The cap limits the command, not the drone: a steady push toward the car (a gust) carries it through
+    the clearance unless the filter brakes on the measured approach."""
+    cfg = SafetyConfig(min_clearance_m=0.5, brake_gain=0.0)
+    no_brake, _ = _pushed(cfg)
+    braked, reasons = _pushed(SafetyConfig(min_clearance_m=0.5))
+    assert no_brake < 0.0  # into the car: only the push-out and the velocity loop resist
+    assert braked > 0.3  # 0.17 m past the limit at worst, then the loop's integrator takes the push up
+    assert any("braking by" in str(r) for r in reasons)
+
+
+def test_the_brake_leaves_a_command_alone_while_the_drone_moves_within_the_cap():
+    cfg = SafetyConfig(min_clearance_m=0.5)
+    pose = PoseNed(CENTER_M[0] + HALF_M[0] + 1.0, CENTER_M[1], -1.0, np.pi)  # 0.5 m before the limit
+    filt, cmd = SafetyFilter(cfg), VelocityBodyFrd(0.3, 0.1, 0.0, 0.0)
+    alone = filt.apply(cmd, pose, BOX, DT_S)
+    within = filt.apply(cmd, pose, BOX, DT_S, velocity_ned_m_s=(-0.4, 0.1, 0.0))  # 0.4 m/s toward it: allowed 0.5
+    assert within == alone and within[1] == []
+    unknown = filt.apply(cmd, pose, BOX, DT_S, velocity_ned_m_s=(np.nan, 0.0, 0.0))
+    assert unknown == alone
+    fast = filt.apply(cmd, pose, BOX, DT_S, velocity_ned_m_s=(-0.8, 0.0, 0.0))  # 0.3 m/s over the cap
+    v = fast[0].to_ned(pose.yaw_rad)
+    assert v[0] == pytest.approx(-(0.5 - 3.0 * 0.3))  # allowed - gain x excess: away from the car
+    assert "braking by 0.90 m/s" in str(fast[1][0])
+
+
 @pytest.mark.parametrize("box", [None, (-10.0, 10.0, -4.0, 6.0)])
 def test_geofence_holds(box):
     cfg = SafetyConfig(geofence_radius_m=8.0, geofence_box_ned_m=box)
