@@ -49,6 +49,8 @@ safety:
   max_height_m: 6.0         # must stay above the mission's take-off altitude (2.5 m)
   max_speed_m_s: 1.0
   max_yaw_rate_deg_s: 30.0
+  brake_gain: 3.0           # a measured approach faster than the margin allows (a gust) is braked by 3x the
+                            # excess; it reads the autopilot's velocity estimate, so it is only as good as that
   # MUST SET: the box the drone must stay in, (north_min, north_max, east_min, east_max) metres in the autopilot's
   # local NED frame (origin where its EKF set it, normally the take-off point). Measure it on site: clear of
   # people, trees and other cars. It replaces geofence_radius_m. Set the autopilot's own fence as well
