@@ -15,6 +15,9 @@ safety filter:
   under ``min_area_frac`` of the target (a few pixels of a part are not approached: a real mask
   grows as the drone closes in, a stuck one is lost).
 
+:class:`ServoIntegral` adds integral action to the law's command before the constraints (so they cap
+the sum): a PI law, for a disturbance a proportional one leaves as a standing error.
+
 Each constraint reads a :class:`ServoContext` (the camera pose now, the measured and target areas,
 the depths) and returns the constrained command; across the optical axis (centring) and away
 from the target the command is untouched. :func:`cap_toward` is the one "speed toward a direction
@@ -121,15 +124,42 @@ class SmallMaskHold:
         return approach_limited(cmd, ctx.T_world_cam, ctx.yaw_rad, 0.0)
 
 
+class ServoIntegral:
+    """The law's translational command integrated in the world frame (NED) at ``gain_per_s``, each axis
+    clamped to ``max_m_s`` (anti-windup); ``add`` returns the command plus the sum. The sum is the mission
+    state's: a new state (a new part) starts from zero; ``reset`` when the target is lost."""
+
+    def __init__(self, gain_per_s: float, max_m_s: float):
+        self.gain_per_s, self.max_m_s = float(gain_per_s), float(max_m_s)
+        self.sum_ned = np.zeros(3)
+        self.last_s: float | None = None
+
+    def add(self, cmd: VelocityBodyFrd, yaw_rad: float, t_s: float, max_dt_s: float = 0.2) -> VelocityBodyFrd:
+        if self.gain_per_s <= 0:
+            return cmd
+        dt = 0.0 if self.last_s is None else min(max(t_s - self.last_s, 0.0), max_dt_s)
+        self.last_s = t_s
+        v = cmd.to_ned(yaw_rad)
+        self.sum_ned = np.clip(self.sum_ned + self.gain_per_s * dt * v, -self.max_m_s, self.max_m_s)
+        return VelocityBodyFrd.from_ned(v + self.sum_ned, yaw_rad, cmd.yaw_rate_rad_s)
+
+    def reset(self) -> None:
+        self.sum_ned[:] = 0.0
+        self.last_s = None
+
+
 @dataclass(frozen=True)
 class ServoTask:
     """``law()`` -> the raw command; :meth:`command` applies the constraints to it, in order."""
 
     law: Callable[[], VelocityBodyFrd]
     constraints: tuple[Constraint, ...] = ()
+    integral: ServoIntegral | None = None
 
-    def command(self, ctx: ServoContext) -> VelocityBodyFrd:
+    def command(self, ctx: ServoContext, t_s: float = 0.0) -> VelocityBodyFrd:
         cmd = self.law()
+        if self.integral is not None:
+            cmd = self.integral.add(cmd, ctx.yaw_rad, t_s)
         for c in self.constraints:
             cmd = c.apply(cmd, ctx)
         return cmd

@@ -14,7 +14,8 @@ import math
 import numpy as np
 
 from control.geometry import Pose
-from control.servo_task import ApproachCap, DepthFloor, ServoContext, ServoTask, SmallMaskHold, SpeedCap
+from control.servo_task import (ApproachCap, DepthFloor, ServoContext, ServoIntegral, ServoTask, SmallMaskHold,
+                                SpeedCap)
 from control.types import VelocityBodyFrd
 from perception.types import Detections
 
@@ -219,10 +220,16 @@ class Behaviours:
             constraints.append(DepthFloor(c.min_depth_m, c.approach_gain_per_s))
             if guide is not None and not guided:  # Part-IBVS: a few pixels of mask are not approached
                 constraints.append(SmallMaskHold(g.standoff_m, g.min_area_frac))
-            task = ServoTask(lambda: self.ctl.image_servo(mask, target, z_m), tuple(constraints))
+            integral = None
+            if c.integral_gain_per_s > 0:  # a guided frame (no mask) starts the sum again
+                integral = s.setdefault("integral", ServoIntegral(c.integral_gain_per_s, c.integral_max_m_s))
+                if guided:
+                    integral.reset()
+                    integral = None
+            task = ServoTask(lambda: self.ctl.image_servo(mask, target, z_m), tuple(constraints), integral)
             ctx = ServoContext(self.ctl.camera_pose(obs.pose), obs.pose.yaw_rad, m.area_pct, target.area_pct, z_m,
                                z_m if floor_depth_m is None else floor_depth_m(T))
-            s["command"] = task.command(ctx)
+            s["command"] = task.command(ctx, obs.time_s)
             offset = m.offset_from_pct(target.x_g, target.y_g, self.camera)
             area_err = m.area_error_pct_of_desired(target.area_pct)
             s["error"] = float(np.linalg.norm([m.x_g - target.x_g, m.y_g - target.y_g,
@@ -241,6 +248,8 @@ class Behaviours:
         elif d is not None:
             s["visible"] = False
             self._count(False, c.converged_frames)
+            if s.get("integral") is not None:
+                s["integral"].reset()
         self.scratch_error = s.get("error")
         if obs.time_s - s["last_seen_s"] >= self.cfg.perception_lost.lost_after_s:
             return HOVER, "failure"

@@ -211,6 +211,12 @@ class ImageServoConfig:
     # drone into the part (in CNN flights, into a mirror). Oracle captures are taken >= ~0.45 m from
     # a mirror's keypoint.
     min_depth_m: float = bounded(0.0, lo=0.0, hi=20.0)
+    # Integral action (control/servo_task.py ServoIntegral): the law's command integrated at this rate
+    # (1/s; 0: off) and added, each axis's sum at most integral_max_m_s. It takes up a slowly varying
+    # velocity disturbance (wind, an autopilot's velocity estimate off the truth) that a proportional
+    # law leaves as a standing image error.
+    integral_gain_per_s: float = bounded(0.0, lo=0.0, hi=10.0)
+    integral_max_m_s: float = bounded(0.2, lo=0.0, hi=5.0)
 
 
 @dataclass(frozen=True)
