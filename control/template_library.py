@@ -11,7 +11,7 @@ smallest robust cost over all the fitted keypoints wins, a Cauchy loss ``sum w l
 each keypoint's distance ``e`` to the placed member's, ``T`` the fit's outlier distance: a member that
 nearly explains the points it does not count as inliers beats one that misses them by metres.
 
-Measured on exact keypoints by ``python -m app.bench_templates`` (its docstring has the figures).
+Measured on exact keypoints by ``python -m app.evaluation.bench_templates`` (its docstring has the figures).
 """
 
 from __future__ import annotations

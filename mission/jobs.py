@@ -3,7 +3,7 @@
 The car's re-estimation (mission/car_estimate.py: every keypoint re-triangulated from all its
 sightings, the template fitted again) costs tens of milliseconds of CPU, and several times that on
 a loaded machine: on the tick's critical path it delayed the command past the real-time runner's
-0.3 s watchdog (app/setpoints.py). So a tick only *starts* it, on a snapshot of its inputs, and
+0.3 s watchdog (app/drivers/setpoints.py). So a tick only *starts* it, on a snapshot of its inputs, and
 the tick ``JOB_DELAY_TICKS`` later *takes* its result. Invariants:
 
 - the computation is a pure function of the snapshot (its own random generator included), so
@@ -20,7 +20,7 @@ import threading
 from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any, Callable, Protocol
 
-JOB_DELAY_TICKS = 10  # 0.5 s at the 20 Hz tick (app/tick_core.py TICK_HZ); below the 1 s refine period
+JOB_DELAY_TICKS = 10  # 0.5 s at the 20 Hz tick (app/drivers/tick_core.py TICK_HZ); below the 1 s refine period
 
 
 class JobHandle(Protocol):

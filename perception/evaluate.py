@@ -186,7 +186,7 @@ def write_json(path: str | Path, result: dict) -> Path:
 
 
 def eval_main(args) -> int:
-    """``mavinspect eval-perception`` (options in app/cli.py)."""
+    """``mavinspect eval-perception`` (options in app/cli/cli.py)."""
     ds = SyntheticSet(args.data)  # fail on a bad --data before loading networks
     factory, info = cnn_factory(args.weights, args.arch, args.threads, category=ds.category)
     result = evaluate_set(args.data, factory, fusion=args.fusion, limit=args.limit, progress=True)

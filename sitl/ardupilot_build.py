@@ -12,7 +12,7 @@ does, and 14555 to ``run``'s readiness check. :meth:`ArduPilotSitl.start` waits 
 while anything holds those, or PX4 instance 0's own 14580/18570 (a PX4 running sends to the same
 14540), and then holds 14580 and 18570 itself while ArduPilot runs: a PX4 started meanwhile
 (sitl/px4_build.py checks them) refuses to start instead of mixing two vehicles on one port. Used by
-``mavinspect autopilot start ardupilot`` (app/autopilot_cmd.py) and the tests (tests/ardupilot_sitl.py).
+``mavinspect autopilot start ardupilot`` (app/cli/autopilot_cmd.py) and the tests (tests/ardupilot_sitl.py).
 """
 
 from __future__ import annotations

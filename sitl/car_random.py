@@ -3,7 +3,7 @@
 Two sets of ranges: :data:`TRAINING_RANGES` (ordinary cars of five styles, what ``dataset synth``
 draws, so the shipped networks' training sets are reproducible) and :data:`EXTENDED_RANGES` (the
 evaluation's: each style widened to its kind's extremes, plus a low sports car and a tiny city car),
-which ``mavinspect eval --random-cars`` draws (app/eval_cars.py) to test the mission on shapes no one
+which ``mavinspect eval --random-cars`` draws (app/evaluation/eval_cars.py) to test the mission on shapes no one
 tuned it on.
 """
 

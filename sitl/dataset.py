@@ -245,7 +245,7 @@ def render_block(choice: CarChoice, block: int, start: int, requests: list[ViewR
 
 
 def synth_main(args) -> int:
-    """``mavinspect dataset synth`` (options as in ``app/cli.py``); ``--sequences`` writes image sequences."""
+    """``mavinspect dataset synth`` (options as in ``app/cli/cli.py``); ``--sequences`` writes image sequences."""
     sim_cfg = load_sim_config(getattr(args, "config", None))
     size = resolve_size(sim_cfg.camera.width_px, sim_cfg.camera.height_px, args.width, args.height)
     cars, exclude = args.cars or None, tuple(args.exclude or ())

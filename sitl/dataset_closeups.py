@@ -68,7 +68,7 @@ class CloseupOptions:
 
 
 def add_closeup_arguments(p) -> None:
-    """``dataset synth``'s part-focused options (app/cli.py adds them to the subcommand)."""
+    """``dataset synth``'s part-focused options (app/cli/cli.py adds them to the subcommand)."""
     p.add_argument("--closeup-fraction", type=float, default=None, metavar="F",
                    help="share of close-up views (default 0.2 with the grid, 0.5 without; 1: close-ups only)")
     p.add_argument("--closeup-keypoints", nargs="+", default=None, metavar="NAME",

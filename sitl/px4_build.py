@@ -8,7 +8,7 @@ of them is taken, naming the port, rather than mix two vehicles.
 
 A build copied without its symlinks (this machine's shared folder) has its ``bin/px4-<module>`` stubs
 turned into 3-byte text files: :func:`runnable_folder` then runs it from a repaired copy beside the
-workdir (``<workdir>-build``). Used by ``mavinspect autopilot start px4-sih`` (app/autopilot_cmd.py)
+workdir (``<workdir>-build``). Used by ``mavinspect autopilot start px4-sih`` (app/cli/autopilot_cmd.py)
 and the tests (tests/px4_sitl.py).
 """
 

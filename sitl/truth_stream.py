@@ -18,7 +18,7 @@ MJPEG stream of ``sitl.video_server``; one part per frame)::
 Rendering labels costs ~10 ms a frame, so the simulator renders them only
 while a client is connected, and at most at the rate the clients ask for
 (``GET /truth?rate_hz=10``; no rate: every published frame). The client is
-``app.oracle_truth.StreamTruth``.
+``app.sim.oracle_truth.StreamTruth``.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Video faults where a field camera's appear: in the simulator's MJPEG stream (``sim serve --faults FILE``).
 
-The real-time fault matrix (app/faults_realtime.py) writes ``FILE`` (JSON, atomically) when a case's phase
+The real-time fault matrix (app/faults/faults_realtime.py) writes ``FILE`` (JSON, atomically) when a case's phase
 comes; the simulator polls it and applies the newest fault to what its video server publishes:
 
 - ``corrupt``: the JPEG's header segments overwritten with noise (a bad encoder or buffer): no decoder

@@ -15,7 +15,7 @@ import sys
 import time
 from pathlib import Path
 
-from app.telemetry import VehicleTelemetry
+from app.links.telemetry import VehicleTelemetry
 
 ROOT = Path(__file__).resolve().parent.parent
 

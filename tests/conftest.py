@@ -91,7 +91,7 @@ ARDUPILOT_TEST_PARAMS = (
     # A downward rangefinder (SITL's simulated one, 0.1-8 m, pitch 270), as the app's altitude floor reads.
     "RNGFND1_TYPE 100", "RNGFND1_ORIENT 25", "RNGFND1_MIN 0.1", "RNGFND1_MAX 8",
     # No streams on the API link (SERIAL0 -> 14540), as ArduCopter's own defaults: the link must ask for
-    # what it reads (app/link_mavsdk.py ARDUPILOT_RATES_HZ). The ground-station link keeps its rates.
+    # what it reads (app/links/link_mavsdk.py ARDUPILOT_RATES_HZ). The ground-station link keeps its rates.
     "MAV1_RAW_SENS 0", "MAV1_EXT_STAT 0", "MAV1_RC_CHAN 0", "MAV1_POSITION 0", "MAV1_EXTRA1 0", "MAV1_EXTRA2 0",
     "MAV1_EXTRA3 0",
 )

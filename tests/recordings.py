@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from app.lockstep import run_lockstep
+from app.drivers.lockstep import run_lockstep
 
 
 REPO = Path(__file__).resolve().parent.parent
@@ -35,7 +35,7 @@ def record_flight(out: Path, car: str = "suv_a", sides=("front",), max_s: float 
     if cut_at_s is None:
         run_lockstep(car, seed, **kwargs)
         return out
-    code = (f"import os, signal\nfrom app import lockstep\ntick = lockstep._Flight._tick\n"
+    code = (f"import os, signal\nfrom app.drivers import lockstep\ntick = lockstep._Flight._tick\n"
             f"def killing_tick(self, now, *args):\n"
             f"    if now >= {cut_at_s!r}:\n        os.kill(os.getpid(), signal.SIGKILL)\n"
             f"    return tick(self, now, *args)\n"

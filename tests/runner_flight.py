@@ -18,12 +18,12 @@ import time
 
 import numpy as np
 
-from app.link_mavsdk import MavsdkLink
-from app.runlog import RunFolder, read_jsonl
-from app.runner import RealtimeRunner
-from app.runner_config import RunnerConfig
-from app.status import StatusLine
-from app.video import Frame
+from app.links.link_mavsdk import MavsdkLink
+from app.report.runlog import RunFolder, read_jsonl
+from app.drivers.runner import RealtimeRunner
+from app.drivers.runner_config import RunnerConfig
+from app.drivers.status import StatusLine
+from app.video.video import Frame
 from config import load_sim_config, replace_from_dict
 from config.schema import MavlinkConfig
 from control.geometry import PinholeCamera
@@ -89,7 +89,7 @@ class MuteFace:
 class BlankVideo:
     """Grey frames at ``rate_hz`` stamped on time.monotonic (what an OpenCV stream source does), each
     with its own sensor noise in one pixel: a stream repeating a frame exactly is a frozen one, which the
-    runner does not perceive (app/frame_guard.py)."""
+    runner does not perceive (app/drivers/frame_guard.py)."""
 
     frames_dropped = 0
 

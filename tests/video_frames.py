@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from app.video import Frame
+from app.video.video import Frame
 from sitl.video_latency import draw_counter
 
 W, H = 160, 120

@@ -10,7 +10,7 @@ from pathlib import Path
 
 
 def add_train_arguments(p: argparse.ArgumentParser) -> None:
-    """The options of ``mavinspect train`` (app/cli.py adds the subcommand)."""
+    """The options of ``mavinspect train`` (app/cli/cli.py adds the subcommand)."""
     p.add_argument("kind", choices=("keypoints", "segmentation"), help="which network to train")
     p.add_argument("--arch", choices=("lite", "paper"), default="lite", help="network size (default lite)")
     p.add_argument("--data", required=True, type=Path, nargs="+", metavar="DIR",

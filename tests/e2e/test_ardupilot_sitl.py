@@ -32,10 +32,10 @@ from pathlib import Path
 
 import pytest
 
-from app.autopilot_modes import Autopilot
-from app.link_mavsdk import MavsdkLink
-from app.links import LinkFlightMode
-from app.setpoints import SetpointStreamer
+from app.links.autopilot_modes import Autopilot
+from app.links.link_mavsdk import MavsdkLink
+from app.links.links import LinkFlightMode
+from app.drivers.setpoints import SetpointStreamer
 from control.types import VelocityBodyFrd
 
 from ardupilot_sitl import GCS_PORT, OFFBOARD_PORT

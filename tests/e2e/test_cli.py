@@ -11,7 +11,7 @@ import cv2
 import pytest
 from pymavlink import mavutil
 
-from app.cli import main
+from app.cli.cli import main
 
 
 def run_cli(*args, timeout=120):

@@ -11,8 +11,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from app.cli import build_parser, main, oracle_overrides
-from app.lockstep import run_lockstep
+from app.cli.cli import build_parser, main, oracle_overrides
+from app.drivers.lockstep import run_lockstep
 from config import load_sim_config
 from perception.oracle import OracleNoise
 
@@ -48,7 +48,7 @@ def test_the_options_map_onto_the_oracle_noise():
 
 
 def test_sim_passes_the_noise_on_only_where_the_real_time_command_takes_it(monkeypatch, capsys):
-    from app import mission_cmd
+    from app.cli import mission_cmd
 
     seen = {}
 
@@ -95,7 +95,7 @@ def test_eval_flies_every_run_with_the_noise_given(tmp_path, capsys):
 
 
 def cli_camera() -> dict:
-    from app.eval import camera_overrides
+    from app.evaluation.eval import camera_overrides
 
     return camera_overrides("small", 10.0)
 

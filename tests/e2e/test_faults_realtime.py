@@ -1,4 +1,4 @@
-"""A small subset of the real-time fault matrix (app/faults_realtime.py), through the command's own code:
+"""A small subset of the real-time fault matrix (app/faults/faults_realtime.py), through the command's own code:
 the real program in real time against its simulator child, one case of the field finding (a video that
 never starts: no take-off), one of the app itself SIGKILLed (the autopilot lands alone, the run folder
 still reads), one corrupt video case. Verdicts are on the simulator's truth and never on exact times, so
@@ -9,8 +9,8 @@ import json
 
 import pytest
 
-import app.faults as faults
-from app.faults import run_matrix
+import app.faults.faults as faults
+from app.faults.faults import run_matrix
 
 CHOSEN = ["video_never_starts@TAKEOFF", "video_corrupt_2s@STEREO_INIT", "app_sigkill@SIDE_PBVS"]
 

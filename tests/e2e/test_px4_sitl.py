@@ -30,10 +30,10 @@ from pathlib import Path
 
 import pytest
 
-from app.link_mavsdk import MavsdkLink
-from app.links import LinkFlightMode
-from app.setpoints import SetpointStreamer
-from app.telemetry import VehicleTelemetry
+from app.links.link_mavsdk import MavsdkLink
+from app.links.links import LinkFlightMode
+from app.drivers.setpoints import SetpointStreamer
+from app.links.telemetry import VehicleTelemetry
 from control.types import VelocityBodyFrd
 
 from autopilot_flights import (ModeLog, _events, _spawn, _stop, _wait_until, body_velocity, describe, horizontal_speed,

@@ -22,7 +22,7 @@ import time
 import numpy as np
 import pytest
 
-from app.runner_config import RunnerConfig
+from app.drivers.runner_config import RunnerConfig
 from control.safety import SafetyConfig
 from control.types import VelocityBodyFrd
 from mission.observation import Action, MissionOutput

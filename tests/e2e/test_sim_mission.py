@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from app.runlog import read_jsonl, read_run
+from app.report.runlog import read_jsonl, read_run
 from config import config_path
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -124,7 +124,7 @@ def test_ctrl_c_mid_flight_lands_and_closes_the_run(tmp_path):
 
 
 def test_fly_config_is_typed_and_a_bad_key_names_the_file(tmp_path):
-    from app.mission_cmd import load_fly_config
+    from app.cli.mission_cmd import load_fly_config
     from config import ConfigError
 
     good = tmp_path / "drone.yaml"

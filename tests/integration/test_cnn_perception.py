@@ -169,7 +169,7 @@ def test_bench_writes_per_arch_and_per_stage_timings(tmp_path):
 
 
 def test_bench_perception_command(tmp_path, capsys):
-    from app.cli import main
+    from app.cli.cli import main
 
     cfg = tmp_path / "perception.yaml"
     cfg.write_text(f"weights_dir: {tmp_path / 'none'}\n")

@@ -146,7 +146,7 @@ import json  # noqa: E402
 
 import cv2  # noqa: E402
 
-from app.cli import main as cli_main  # noqa: E402
+from app.cli.cli import main as cli_main  # noqa: E402
 from sitl.car import build_car, evaluation_car_names, load_car  # noqa: E402
 from config.category import car_category  # noqa: E402
 from sitl.dataset import DatasetWriter, Progress, read_info, read_samples, synthesize  # noqa: E402

@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from app.cli import main as cli_main
+from app.cli.cli import main as cli_main
 from control.geometry import PinholeCamera, Pose
 from sitl.car import build_car, load_car
 from sitl.dataset import read_info, read_samples

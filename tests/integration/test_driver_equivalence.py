@@ -2,7 +2,7 @@
 
 A short lockstep flight (suv_a's front, oracle perception, 320x240) records what its tick core
 was given each tick (telemetry, detections, the odometry at their capture, dt). The real-time
-runner (app/runner.py), with a fresh mission, is then ticked on those very inputs: its link
+runner (app/drivers/runner.py), with a fresh mission, is then ticked on those very inputs: its link
 reports the recorded telemetry, its newest detections are the recorded ones, its pose history
 answers the recorded pose at capture. Every tick's state, raw and filtered command, safety
 reasons and action must be the same as in lockstep, exactly.
@@ -16,13 +16,13 @@ import io
 import numpy as np
 import pytest
 
-from app import lockstep
-from app.lockstep import default_safety, restrict_sides, run_lockstep
-from app.runlog import RunFolder, read_jsonl
-from app.runner import RealtimeRunner
-from app.runner_parts import MissionThread
-from app.status import StatusLine
-from app.tick_core import TickCore
+from app.drivers import lockstep
+from app.drivers.lockstep import default_safety, restrict_sides, run_lockstep
+from app.report.runlog import RunFolder, read_jsonl
+from app.drivers.runner import RealtimeRunner
+from app.drivers.runner_parts import MissionThread
+from app.drivers.status import StatusLine
+from app.drivers.tick_core import TickCore
 from config import load_sim_config, replace_from_dict
 from control.geometry import PinholeCamera
 from control.safety import SafetyFilter
@@ -157,9 +157,9 @@ def test_a_different_input_gives_a_different_command(lockstep_flight, tmp_path):
 
 
 def test_lockstep_and_real_time_share_their_constants():
-    from app.runner_config import RunnerConfig
-    from app.setpoints import SETPOINT_HZ, WATCHDOG_S
-    from app.tick_core import KEEP_FRAMES, TICK_HZ
+    from app.drivers.runner_config import RunnerConfig
+    from app.drivers.setpoints import SETPOINT_HZ, WATCHDOG_S
+    from app.drivers.tick_core import KEEP_FRAMES, TICK_HZ
 
     cfg = RunnerConfig()
     assert (cfg.tick_hz, cfg.setpoint_hz, cfg.watchdog_s, cfg.keep_frames) == (TICK_HZ, SETPOINT_HZ, WATCHDOG_S,

@@ -11,9 +11,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from app.cli import main
-from app.eval import format_table, run_eval
-from app.eval_cars import random_cars
+from app.cli.cli import main
+from app.evaluation.eval import format_table, run_eval
+from app.evaluation.eval_cars import random_cars
 from sitl.car import load_car
 
 pytestmark = pytest.mark.slow

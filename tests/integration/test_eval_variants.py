@@ -5,9 +5,9 @@ import json
 
 import pytest
 
-import app.eval as eval_mod
-from app.eval import run_eval
-from app.runlog import read_jsonl
+import app.evaluation.eval as eval_mod
+from app.evaluation.eval import run_eval
+from app.report.runlog import read_jsonl
 
 pytestmark = pytest.mark.slow  # five lockstep flights of 45 simulated seconds each (take-off to the first
 #   headlight: what the variants change is in there), ~40 s on 2 quiet cores
@@ -80,9 +80,9 @@ def test_a_run_that_crashes_is_reported_and_the_others_go_on(tmp_path, monkeypat
 
     def flaky(job):
         if job.index == 0:
-            import app.lockstep
+            import app.drivers.lockstep
 
-            monkeypatch.setattr(app.lockstep, "run_lockstep", lambda *a, **k: (_ for _ in ()).throw(RuntimeError("boom")))
+            monkeypatch.setattr(app.drivers.lockstep, "run_lockstep", lambda *a, **k: (_ for _ in ()).throw(RuntimeError("boom")))
         else:
             monkeypatch.undo()
         return real(job)

@@ -1,5 +1,5 @@
-"""The whole lockstep fault matrix, through the command's own code (app/faults.py): every fault of
-app/fault_cases.py in every phase it is injected in, one test per case, each to end safe with its run
+"""The whole lockstep fault matrix, through the command's own code (app/faults/faults.py): every fault of
+app/faults/fault_cases.py in every phase it is injected in, one test per case, each to end safe with its run
 folder intact (`mavinspect faults --out DIR` runs the same cases and prints the table). The cases are
 spread over the test workers one by one (tests/conftest.py), about 4 s of CPU each."""
 
@@ -7,8 +7,8 @@ import json
 
 import pytest
 
-from app.fault_cases import all_cases
-from app.faults import run_case, run_matrix
+from app.faults.fault_cases import all_cases
+from app.faults.faults import run_case, run_matrix
 
 pytestmark = pytest.mark.slow
 
@@ -38,7 +38,7 @@ def test_the_matrix_writes_the_summary_contract(tmp_path):
 
 
 def test_the_table_has_at_least_sixty_cases_over_every_group_and_phase():
-    from app.fault_cases import PHASES
+    from app.faults.fault_cases import PHASES
 
     cases = all_cases()
     assert len(cases) >= 60

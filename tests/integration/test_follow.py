@@ -18,7 +18,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from app.video_mjpeg import MjpegVideoSource
+from app.video.video_mjpeg import MjpegVideoSource
 from config import CameraConfig, VideoConfig
 from control.geometry import Pose, R_to_quat, euler_to_R
 from sitl.follow import open_mavlink, run_follow
@@ -193,7 +193,7 @@ def test_follow_serves_the_truth_of_its_frames_and_logs_them(follow_run, tmp_pat
     `--frames-log`: one line per frame with the pose it shows."""
     import json
 
-    from app.oracle_truth import StreamTruth
+    from app.sim.oracle_truth import StreamTruth
     from sitl.follow_pose import ReportedPose
 
     box, fake, _ = follow_run

@@ -19,10 +19,10 @@ import socket
 import numpy as np
 import pytest
 
-from app.link_mavsdk import MavsdkLink
-from app.link_sim import SimLink
-from app.links import CommandDenied, LinkConnectError, LinkFlightMode, OffboardRejected
-from app.telemetry import VehicleTelemetry
+from app.links.link_mavsdk import MavsdkLink
+from app.links.link_sim import SimLink
+from app.links.links import CommandDenied, LinkConnectError, LinkFlightMode, OffboardRejected
+from app.links.telemetry import VehicleTelemetry
 from config import load_sim_config
 from config.schema import MavlinkConfig
 from control.types import VelocityBodyFrd
@@ -210,7 +210,7 @@ def test_mavsdk_link_reports_no_autopilot_clearly():
 
 
 def test_telemetry_cache_wakes_waiters_and_reports_a_silent_link():
-    from app.telemetry import TelemetryCache
+    from app.links.telemetry import TelemetryCache
 
     async def scenario():
         cache = TelemetryCache(loss_s=0.3)

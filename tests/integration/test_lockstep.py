@@ -11,10 +11,10 @@ import json
 import numpy as np
 import pytest
 
-from app.eval import format_table, run_eval
-from app.setpoints import LockstepSetpoints
-from app.runlog import read_jsonl, read_run
-from app.start_pose import _car_model, car_in_view, draw_start
+from app.evaluation.eval import format_table, run_eval
+from app.drivers.setpoints import LockstepSetpoints
+from app.report.runlog import read_jsonl, read_run
+from app.sim.start_pose import _car_model, car_in_view, draw_start
 from config import load_sim_config
 from control.types import VelocityBodyFrd
 
@@ -54,7 +54,7 @@ def test_a_start_that_cannot_see_the_car_is_refused():
 
 
 def test_the_lockstep_stream_sends_at_its_rate_on_simulated_time_and_the_watchdog_hovers():
-    """The real-time stream's policy (app/setpoints.py) on simulated time: 25 Hz whatever the control
+    """The real-time stream's policy (app/drivers/setpoints.py) on simulated time: 25 Hz whatever the control
     rate, the newest command, zero velocity once it is 0.3 s old, and the same events."""
     sent, events = [], []
     s = LockstepSetpoints(lambda now_s, cmd: sent.append((now_s, cmd.forward_m_s)), on_event=events.append)

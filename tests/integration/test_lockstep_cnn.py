@@ -8,10 +8,10 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from app.cli import main
-from app.eval import format_table, run_eval
-from app.lockstep import CNN_SPHERE_CLEARANCE_M, CnnOptions
-from app.lockstep_perception import EveryFrame, WorkerEmulation
+from app.cli.cli import main
+from app.evaluation.eval import format_table, run_eval
+from app.drivers.lockstep import CNN_SPHERE_CLEARANCE_M, CnnOptions
+from app.drivers.lockstep_perception import EveryFrame, WorkerEmulation
 
 pytestmark = pytest.mark.slow
 
@@ -82,7 +82,7 @@ def test_cnn_options_are_refused_for_the_oracle(capsys, tmp_path):
 
 
 def test_the_oracle_reads_no_pixels_so_a_lockstep_oracle_run_renders_only_what_it_saves():
-    from app.lockstep_perception import _pixels
+    from app.drivers.lockstep_perception import _pixels
     from perception.oracle import OraclePerception
     from sitl.world import CameraFrame
 

@@ -22,7 +22,7 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from app.cli import main
+from app.cli.cli import main
 from config import config_path
 
 SETTINGS = settings(max_examples=15, deadline=None, derandomize=True,
@@ -37,14 +37,14 @@ class WouldFly(BaseException):
 
 @pytest.fixture
 def no_flight(monkeypatch):
-    import app.link_mavsdk
-    import app.mission_cmd
+    import app.links.link_mavsdk
+    import app.cli.mission_cmd
 
     def refuse(*args, **kwargs):
         raise WouldFly
 
-    monkeypatch.setattr(app.mission_cmd.SimChild, "start", refuse)
-    monkeypatch.setattr(app.link_mavsdk, "MavsdkLink", refuse)
+    monkeypatch.setattr(app.cli.mission_cmd.SimChild, "start", refuse)
+    monkeypatch.setattr(app.links.link_mavsdk, "MavsdkLink", refuse)
 
 
 # --- one thing broken in a valid document ----------------------------------------------------

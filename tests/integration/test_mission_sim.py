@@ -3,7 +3,7 @@
 An evaluation car that is not the template (suv_a), the front side only (the
 whole car takes ~130 s of flight, ~30 s here; see the report of mission/),
 320x240 camera at 10 Hz, from a start in front of the car. It flies through the
-lockstep runner (app/lockstep.py), i.e. the tick core every driver uses: telemetry
+lockstep runner (app/drivers/lockstep.py), i.e. the tick core every driver uses: telemetry
 -> Observation (detections paired with the odometry at their capture time) ->
 Mission.step -> safety filter -> actions and body-velocity setpoints.
 """
@@ -15,7 +15,7 @@ import json
 import numpy as np
 import pytest
 
-from app.lockstep import run_lockstep
+from app.drivers.lockstep import run_lockstep
 
 pytestmark = pytest.mark.slow
 

@@ -124,7 +124,7 @@ def test_a_retrained_checkpoint_never_runs_a_stale_export(tmp_path):
 
 
 def test_the_bench_interleaves_backends_on_the_same_frames(tmp_path, capsys):
-    from app.cli import main
+    from app.cli.cli import main
 
     cfg = tmp_path / "perception.yaml"
     cfg.write_text(f"weights_dir: {tmp_path / 'none'}\n")  # random weights

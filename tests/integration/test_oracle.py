@@ -11,7 +11,7 @@ import time
 import numpy as np
 import pytest
 
-from app.oracle_truth import SimWorldTruth, StreamTruth
+from app.sim.oracle_truth import SimWorldTruth, StreamTruth
 from config import load_sim_config
 from perception.oracle import GroundTruth, OracleNoise, OraclePerception, car_box_px, morph
 from config.category import car_category

@@ -14,7 +14,7 @@ import time
 import numpy as np
 import pytest
 
-from app.perception_worker import PerceptionUnavailable, PerceptionWorker, check_cnn_weights, cnn_perception
+from app.drivers.perception_worker import PerceptionUnavailable, PerceptionWorker, check_cnn_weights, cnn_perception
 from perception.types import Detections
 
 K = 14

@@ -1,4 +1,4 @@
-"""Replay of a recorded flight (app/replay.py) and `mavinspect replay`.
+"""Replay of a recorded flight (app/drivers/replay.py) and `mavinspect replay`.
 
 The run folders are real (tests/recordings.py): the mission flown through the lockstep
 runner with oracle perception and video; test_report.py builds its report from the same
@@ -14,9 +14,9 @@ from pathlib import Path
 
 import pytest
 
-from app.cli import main
-from app.report_data import RunFolderError
-from app.replay import replay_run
+from app.cli.cli import main
+from app.report.report_data import RunFolderError
+from app.drivers.replay import replay_run
 from mission.plan import load_mission
 
 from recordings import recorded_copy
@@ -124,14 +124,14 @@ def test_replay_with_other_oracle_noise_says_so_and_diverges(recorded_front, tmp
 
 
 def _logged(plan, cfg) -> dict:
-    from app.runlog import to_jsonable
+    from app.report.runlog import to_jsonable
 
     return to_jsonable({"plan": plan, "config": cfg})
 
 
 def test_the_mission_is_rebuilt_from_either_runners_config_layout():
-    """app/lockstep.py logs mission.plan + mission.config; app/mission_cmd.py mission_plan + mission."""
-    from app.replay import mission_of
+    """app/drivers/lockstep.py logs mission.plan + mission.config; app/cli/mission_cmd.py mission_plan + mission."""
+    from app.drivers.replay import mission_of
 
     plan, cfg = load_mission()
     plan = dataclasses.replace(plan, sides=tuple(dataclasses.replace(s, parts=s.parts[:1]) for s in plan.sides))

@@ -1,4 +1,4 @@
-"""The run report (app/report.py, app/plots.py) and `mavinspect report`, checked structurally.
+"""The run report (app/report/report.py, app/report/plots.py) and `mavinspect report`, checked structurally.
 
 The run folders are real recordings (tests/recordings.py record_flight: the
 mission flown on the simulator, suv_a's front, oracle perception), one flown
@@ -21,12 +21,12 @@ import cv2
 import numpy as np
 import pytest
 
-from app.cli import main
-from app.plots import Series, nice_ticks, state_bands, time_plot, top_view
-from app.report import write_report
-from app.report_data import (RunFolderError, convex_hull_2d, load_run, logged_hulls, polygon_area_centroid,
-                             true_car_outline, truth_in_odometry_frame, truth_to_odometry)
-from app.runlog import RunFolder
+from app.cli.cli import main
+from app.report.plots import Series, nice_ticks, state_bands, time_plot, top_view
+from app.report.report import write_report
+from app.report.report_data import (RunFolderError, convex_hull_2d, load_run, logged_hulls, polygon_area_centroid,
+                                    true_car_outline, truth_in_odometry_frame, truth_to_odometry)
+from app.report.runlog import RunFolder
 from control.template_library import load_template
 from mission.plan import load_mission
 from recordings import record_flight, recorded_copy

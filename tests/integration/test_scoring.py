@@ -1,11 +1,11 @@
-"""Ground-truth scoring of captures (app/scoring.py) on real renders of an evaluation car."""
+"""Ground-truth scoring of captures (app/sim/scoring.py) on real renders of an evaluation car."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from app.scoring import is_converged, not_captured, score_capture, score_labels, totals
+from app.sim.scoring import is_converged, not_captured, score_capture, score_labels, totals
 from config import load_sim_config, replace_from_dict
 from control.geometry import PinholeCamera, Pose, T_world_cam, rot_z
 from sitl.world import SimWorld

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from app.cli import main as cli_main
+from app.cli.cli import main as cli_main
 from perception.datasets import SyntheticSet
 from perception.evaluate import evaluate_set, sequences_of
 from perception.models.checkpoint import load_checkpoint, model_from_checkpoint

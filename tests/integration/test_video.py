@@ -1,4 +1,4 @@
-"""The app's video sources (app/video.py, app/video_mjpeg.py, app/recording.py).
+"""The app's video sources (app/video/video.py, app/video/video_mjpeg.py, app/video/recording.py).
 
 One contract test runs against every VideoSource implementation; the others
 check the real-time sources' newest-frame policy, the recorder's sidecar and
@@ -18,9 +18,9 @@ import cv2
 import numpy as np
 import pytest
 
-from app.recording import NoVideoRecorder, RecordedVideoSource, VideoRecorder, sidecar_path
-from app.video import ArrayVideoSource, Frame, OpenCvVideoSource, VideoSource, VideoSourceError
-from app.video_mjpeg import MjpegVideoSource
+from app.video.recording import NoVideoRecorder, RecordedVideoSource, VideoRecorder, sidecar_path
+from app.video.video import ArrayVideoSource, Frame, OpenCvVideoSource, VideoSource, VideoSourceError
+from app.video.video_mjpeg import MjpegVideoSource
 from sitl.video_latency import read_counter
 from sitl.video_server import MjpegServer
 from video_frames import H, W, frames_list
@@ -320,7 +320,7 @@ def test_native_source_waits_for_a_first_frame_beyond_its_read_timeout_and_close
 
 
 def test_jpeg_problem_tells_a_cut_or_foreign_part_from_a_whole_jpeg():
-    from app.video_mjpeg import jpeg_problem
+    from app.video.video_mjpeg import jpeg_problem
 
     ok, jpeg = cv2.imencode(".jpg", np.zeros((8, 8, 3), np.uint8))
     jpeg = jpeg.tobytes()

@@ -16,8 +16,8 @@ import cv2
 import numpy as np
 import pytest
 
-from app.video import OpenCvVideoSource
-from app.video_mjpeg import MjpegVideoSource
+from app.video.video import OpenCvVideoSource
+from app.video.video_mjpeg import MjpegVideoSource
 from sitl.video_latency import draw_counter, measure_stream_latency, read_counter
 from sitl.video_server import MjpegServer, PortInUseError
 from video_frames import frames_list

@@ -160,7 +160,7 @@ def test_the_forward_ranger_sees_the_car_ahead_in_its_cone_and_not_behind(cfg):
 def test_the_forward_range_stops_a_drone_the_hull_estimate_would_let_hit_the_car(cfg):
     """No hull estimate at all (as if the CNN's put the car a metre further): the range alone keeps the sphere
     off the car while the command flies straight at its rear at bumper height."""
-    from app.link_sim import setpoint_of, vehicle_telemetry
+    from app.links.link_sim import setpoint_of, vehicle_telemetry
     from control.safety import SafetyConfig, SafetyFilter
     from control.types import VelocityBodyFrd
 

@@ -5,7 +5,7 @@ import os
 
 import pytest
 
-from app.autopilot_cmd import fly_command
+from app.cli.autopilot_cmd import fly_command
 from sitl.autopilot_builds import BUILDS, ROOT, locate
 from sitl.px4_build import module_stubs_broken, runnable_folder
 
@@ -42,7 +42,7 @@ def test_an_absent_build_is_one_line_naming_the_path_and_the_variable(tmp_path, 
 
 
 def test_mavinspect_autopilot_start_refuses_an_absent_build_before_starting_anything(tmp_path, monkeypatch, capsys):
-    from app.cli import main
+    from app.cli.cli import main
 
     monkeypatch.setenv("MAVINSPECT_PX4_SITL", str(tmp_path / "nowhere"))
     assert main(["autopilot", "start", "px4-sih", "--dir", str(tmp_path / "run")]) == 2
@@ -77,7 +77,7 @@ def test_autopilot_start_serves_follows_ground_truth_for_a_scored_dry_run(tmp_pa
     fly the oracle) through the real autopilot, as `mavinspect sim` does on the built-in simulator."""
     from types import SimpleNamespace
 
-    from app.autopilot_cmd import _follow_child
+    from app.cli.autopilot_cmd import _follow_child
 
     args = SimpleNamespace(car="sedan", car_at="7,0,0", video_port=8600, seed=3, truth_port=8601, config=None)
     cmd = _follow_child(args, tmp_path / "follow.log").cmd

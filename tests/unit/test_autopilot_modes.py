@@ -1,4 +1,4 @@
-"""Which autopilot a link talks to, and ArduCopter's modes as the app's (app/autopilot_modes.py), without SITL.
+"""Which autopilot a link talks to, and ArduCopter's modes as the app's (app/links/autopilot_modes.py), without SITL.
 
 The mission relies on OFFBOARD (offboard_active), HOLD, LAND, RETURN and TAKEOFF; on ArduPilot they come
 from HEARTBEAT.custom_mode, where GUIDED is both MAVSDK's offboard and the take-off (tests/e2e/test_ardupilot_sitl.py
@@ -10,8 +10,8 @@ from __future__ import annotations
 import pytest
 from mavsdk.asyncio import Autopilot as MavsdkAutopilot
 
-from app.autopilot_modes import Autopilot, CopterMode, GuidedRole, ardupilot_flight_mode, copter_mode_name
-from app.telemetry import LinkFlightMode
+from app.links.autopilot_modes import Autopilot, CopterMode, GuidedRole, ardupilot_flight_mode, copter_mode_name
+from app.links.telemetry import LinkFlightMode
 
 
 @pytest.mark.parametrize("value, want", [

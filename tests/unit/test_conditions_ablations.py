@@ -1,11 +1,11 @@
-"""The evaluation's conditions and ablations (app/eval_variants.py): each changes what it says, only that."""
+"""The evaluation's conditions and ablations (app/evaluation/eval_variants.py): each changes what it says, only that."""
 
 import dataclasses
 
 import numpy as np
 import pytest
 
-from app.eval_variants import ABLATIONS, CONDITIONS, NOMINAL, Variant, variant_named, variants
+from app.evaluation.eval_variants import ABLATIONS, CONDITIONS, NOMINAL, Variant, variant_named, variants
 from config import load_sim_config
 from control.geometry import PinholeCamera
 from mission.plan import load_mission

@@ -104,7 +104,7 @@ def test_there_are_fly_configs_to_load():
 
 @pytest.mark.parametrize("path", FLY_CONFIGS, ids=lambda p: p.name)
 def test_every_fly_config_loads_as_mavinspect_fly_loads_it(path):
-    from app.mission_cmd import FlyConfig, load_fly_config
+    from app.cli.mission_cmd import FlyConfig, load_fly_config
     from config import read_yaml
 
     cfg = load_fly_config(path)
@@ -121,8 +121,8 @@ def test_every_fly_config_loads_as_mavinspect_fly_loads_it(path):
 
 @pytest.mark.parametrize("name", ["px4_sitl.yaml", "ardupilot_sitl.yaml"])
 def test_the_sitl_fly_configs_carry_the_simulators_margins(name):
-    from app.lockstep import default_safety
-    from app.mission_cmd import load_fly_config
+    from app.drivers.lockstep import default_safety
+    from app.cli.mission_cmd import load_fly_config
 
     cfg = load_fly_config(config_path(f"fly/{name}"))
     sim = load_sim_config()

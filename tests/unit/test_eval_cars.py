@@ -1,4 +1,4 @@
-"""app/eval_cars.py, the cars of ``mavinspect eval`` (issue 13, instance invariance): the random cars
+"""app/evaluation/eval_cars.py, the cars of ``mavinspect eval`` (issue 13, instance invariance): the random cars
 of ``--random-cars`` are deterministic in the seed, balanced over the styles, drawn over each style's
 whole range, never a car the shipped networks were trained on nor an evaluation car, and written as
 YAML that loads back to the same spec; ``--cars`` resolves names and YAML paths. The flight and the
@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 import yaml
 
-import app.eval_cars as eval_cars
-from app.eval_cars import STREAM_EVAL_CARS, random_cars, random_styles, resolve_car, write_random_cars
+import app.evaluation.eval_cars as eval_cars
+from app.evaluation.eval_cars import STREAM_EVAL_CARS, random_cars, random_styles, resolve_car, write_random_cars
 from sitl.car import ALL_STYLES, STYLES, TEMPLATE_CAR, evaluation_car_names, load_car, shipped_car_names
 
 ROOT = Path(__file__).resolve().parents[2]

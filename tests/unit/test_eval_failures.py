@@ -1,11 +1,11 @@
-"""Why a part did not converge (app/eval_failures.py) and the evaluation's report.html (app/eval_report.py)."""
+"""Why a part did not converge (app/evaluation/eval_failures.py) and the evaluation's report.html (app/evaluation/eval_report.py)."""
 
 import json
 import xml.etree.ElementTree as ET
 
-from app.eval_failures import failures
-from app.eval_report import convergence_plot, render_eval_report
-from app.eval_stats import aggregate
+from app.evaluation.eval_failures import failures
+from app.evaluation.eval_report import convergence_plot, render_eval_report
+from app.evaluation.eval_stats import aggregate
 
 
 def _folder(tmp_path, name, events, ticks=()):

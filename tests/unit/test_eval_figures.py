@@ -1,12 +1,12 @@
-"""The evaluation's figures, progress line and tables (app/eval_stats.py, eval_progress.py, eval_tables.py)."""
+"""The evaluation's figures, progress line and tables (app/evaluation/eval_stats.py, eval_progress.py, eval_tables.py)."""
 
 import io
 
 import pytest
 
-from app.eval_progress import Progress, RunTicker
-from app.eval_stats import aggregate, bootstrap_interval, wilson_interval
-from app.eval_tables import PAPER_TABLE6, table6_markdown, table7_markdown
+from app.evaluation.eval_progress import Progress, RunTicker
+from app.evaluation.eval_stats import aggregate, bootstrap_interval, wilson_interval
+from app.evaluation.eval_tables import PAPER_TABLE6, table6_markdown, table7_markdown
 
 
 def _run(car, converged, variant="nominal", time_s=100.0, clearance=0.3, error=None):

@@ -5,8 +5,8 @@ import dataclasses
 
 import numpy as np
 
-from app.frame_guard import RepeatedFrames
-from app.mission_tick import implausible
+from app.drivers.frame_guard import RepeatedFrames
+from app.drivers.mission_tick import implausible
 from control.types import VelocityBodyFrd
 from mission_bench import Bench, FakeInduction
 from perception.types import Detections

@@ -2,9 +2,9 @@
 
 import pytest
 
-from app.cli import main
-from app.fault_cases import FAULTS, PHASES, all_cases
-from app.faults import format_table, select
+from app.cli.cli import main
+from app.faults.fault_cases import FAULTS, PHASES, all_cases
+from app.faults.faults import format_table, select
 
 
 def test_the_table_has_at_least_60_cases_with_unique_names_in_known_phases():

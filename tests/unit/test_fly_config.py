@@ -5,9 +5,9 @@ import dataclasses
 
 import pytest
 
-from app.fly_config import (DEFAULTS_SOURCE, FlyConfig, check_flyable, closest_planned_approach, load_fly_config,
-                            mission_config_for)
-from app.lockstep import default_safety
+from app.cli.fly_config import (DEFAULTS_SOURCE, FlyConfig, check_flyable, closest_planned_approach, load_fly_config,
+                                mission_config_for)
+from app.drivers.lockstep import default_safety
 from config import ConfigError, config_path, load_sim_config
 from mission.plan import load_mission
 
@@ -126,7 +126,7 @@ def test_a_take_off_altitude_outside_the_altitude_band_is_refused(tmp_path, miss
 
 
 def test_mavinspect_fly_refuses_the_template_in_one_line_before_connecting(capsys):
-    from app.cli import main
+    from app.cli.cli import main
 
     assert main(["fly", "--video", "rtsp://127.0.0.1:1/none", "--config", str(TEMPLATE)]) == 2
     err = capsys.readouterr().err.strip()

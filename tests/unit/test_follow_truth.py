@@ -1,4 +1,4 @@
-"""app/sim_truth.py FollowTruth: the truth of a flight through a real autopilot's SITL and `sim follow --truth`."""
+"""app/sim/sim_truth.py FollowTruth: the truth of a flight through a real autopilot's SITL and `sim follow --truth`."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from app.sim_truth import FollowTruth
+from app.sim.sim_truth import FollowTruth
 from config import CameraConfig
 from control.geometry import PinholeCamera, Pose, T_world_cam, rot_z
 

@@ -1,10 +1,10 @@
-"""The collector's pauses in a flight are measured (app/gc_pauses.py)."""
+"""The collector's pauses in a flight are measured (app/drivers/gc_pauses.py)."""
 
 from __future__ import annotations
 
 import gc
 
-from app.gc_pauses import GcPauses
+from app.drivers.gc_pauses import GcPauses
 
 
 def test_every_collection_is_counted_with_its_pause():

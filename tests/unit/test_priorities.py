@@ -1,13 +1,13 @@
 """The real-time runner outranks the processes beside it: the simulator child and the perception
-worker run at a lower CPU priority (os.nice), the worker lowest (app/mission_cmd.py SIM_CHILD_NICE)."""
+worker run at a lower CPU priority (os.nice), the worker lowest (app/cli/mission_cmd.py SIM_CHILD_NICE)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from app.cli import build_parser
-from app.mission_cmd import SIM_CHILD_NICE, SimChild, SimPorts
-from app.perception_worker import WORKER_NICE
+from app.cli.cli import build_parser
+from app.cli.mission_cmd import SIM_CHILD_NICE, SimChild, SimPorts
+from app.drivers.perception_worker import WORKER_NICE
 
 
 def test_the_simulator_child_is_started_below_the_runner_and_above_the_perception_worker(tmp_path: Path):

@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
-from app.runlog import RunFolder, read_jsonl, read_run
+from app.report.runlog import RunFolder, read_jsonl, read_run
 
 
 def make(tmp_path, **kw):
@@ -83,7 +83,7 @@ def test_summary_is_atomic_and_a_second_run_in_the_same_folder_is_refused(tmp_pa
 
 
 def test_video_records_frames_with_stamps(tmp_path):
-    from app.video import Frame
+    from app.video.video import Frame
 
     run = make(tmp_path)
     rec = run.open_video(10.0, (32, 24))
@@ -99,8 +99,8 @@ def test_a_bad_mode_is_refused(tmp_path):
 
 
 def test_a_killed_runs_folder_is_readable_and_its_report_marked_incomplete(tmp_path):
-    """What the real-time fault matrix checks after SIGKILLing the app (app/fault_verdict_realtime.py)."""
-    from app.fault_verdict_realtime import run_folder_readable
+    """What the real-time fault matrix checks after SIGKILLing the app (app/faults/fault_verdict_realtime.py)."""
+    from app.faults.fault_verdict_realtime import run_folder_readable
 
     run = make(tmp_path)
     run.event({"t_s": 0.5, "kind": "takeoff"})

@@ -1,5 +1,5 @@
-"""The real-time runner's pieces, each alone (app/runner_parts.py, app/setpoints.py, app/pose_history.py,
-app/mission_tick.py, app/stream_guards.py): the pose at a frame's capture time, the frame clock's offset, the command
+"""The real-time runner's pieces, each alone (app/drivers/runner_parts.py, app/drivers/setpoints.py, app/drivers/pose_history.py,
+app/drivers/mission_tick.py, app/drivers/stream_guards.py): the pose at a frame's capture time, the frame clock's offset, the command
 watchdog, a hung mission step, the safety reasons and the hull logged on change, the telemetry
 watcher's emergencies, the perception results' simulated latency and the summary's parts. The flights
 on the real MAVLink face are tests/e2e/test_runner.py.
@@ -18,14 +18,14 @@ import time
 import numpy as np
 import pytest
 
-from app.mission_tick import HullLog, ReasonLog, part_entries
-from app.pose_history import PoseHistory
-from app.runner import RealtimeRunner
-from app.runner_config import RunnerConfig
-from app.runner_parts import ClockMap, DelayLine, MissionThread, TelemetryWatch
-from app.setpoints import SetpointStreamer
-from app.stream_guards import StreamGuards
-from app.telemetry import LinkFlightMode, VehicleTelemetry
+from app.drivers.mission_tick import HullLog, ReasonLog, part_entries
+from app.drivers.pose_history import PoseHistory
+from app.drivers.runner import RealtimeRunner
+from app.drivers.runner_config import RunnerConfig
+from app.drivers.runner_parts import ClockMap, DelayLine, MissionThread, TelemetryWatch
+from app.drivers.setpoints import SetpointStreamer
+from app.drivers.stream_guards import StreamGuards
+from app.links.telemetry import LinkFlightMode, VehicleTelemetry
 from control.safety import Limit, SafetyReason
 from control.types import PoseNed, VelocityBodyFrd
 from mission.observation import Action, MissionEvent, MissionOutput
@@ -63,7 +63,7 @@ def test_clock_map_takes_the_fastest_frame_as_the_offset_and_follows_a_drifting_
 
 def test_clock_map_calls_a_frame_late_after_a_latency_step_but_not_on_a_drifting_clock():
     """A link or encoder that starts delivering every frame 1 s late (stamps kept): the frames are late
-    (not perceived: app/stream_guards.py) for as long as it lasts, up to late_hold_s (10 s); a simulator clock
+    (not perceived: app/drivers/stream_guards.py) for as long as it lasts, up to late_hold_s (10 s); a simulator clock
     falling behind the wall clock (found: 0.41x in a loaded e2e run, every frame taken for late by a
     drift-corrected baseline) is not lateness."""
     m = ClockMap(window_s=1.0)
@@ -99,7 +99,7 @@ def test_a_video_step_with_the_telemetry_silent_as_long_is_a_stall_not_a_lag():
 
 
 def test_a_second_sigint_lands_at_once_and_the_first_aborts():
-    from app.runner_parts import SignalAborts
+    from app.drivers.runner_parts import SignalAborts
 
     calls = []
     s = SignalAborts(lambda r: calls.append(("abort", r)), lambda r: calls.append(("land now", r)))
@@ -110,7 +110,7 @@ def test_a_second_sigint_lands_at_once_and_the_first_aborts():
 
 
 def test_after_the_flight_a_signal_waits_for_the_record_and_before_it_stops_the_command():
-    from app.mission_cmd import FlightInterrupts
+    from app.cli.mission_cmd import FlightInterrupts
 
     with FlightInterrupts() as interrupts:
         with pytest.raises(KeyboardInterrupt):

@@ -1,0 +1,320 @@
+"""Replay a recorded run offline: the same Mission fed the same Observations, compared tick by tick.
+
+``replay_run(run_dir, perception="oracle", out_dir=None) -> dict`` rebuilds the
+mission from the run's ``config.yaml``, reads the recorded frames
+(``video.avi`` + ``video.frames.jsonl`` through app/video/recording.RecordedVideoSource)
+and runs perception on every frame in order, as the lockstep runner does. Each
+recorded tick of ``ticks.jsonl`` becomes an :class:`mission.Observation`: the
+recorded odometry (``pose_ned``), the detections of the frame the runner gave
+(``frame_index`` when the tick records it, with ``frame_stamp_s``, the
+detections' stamp on the runner's clock, when recorded; else the newest frame
+available by its stamp plus the camera and perception latency, which is what
+the lockstep runner gives), paired with the odometry at
+that frame's capture stamp (``pose_at_capture`` when recorded, else
+interpolated between ticks: docs/design.md "Pitfalls"), and the vehicle status
+(``vehicle`` when recorded, else inferred: in air above 0.15 m of odometry
+altitude, offboard while the recorded state is flown in offboard, operator
+abort at a recorded "operator abort"). Replayed and recorded states, parts and
+commands (``cmd_raw``, the mission's own, before the safety filter) are
+compared (app/drivers/replay_compare.py), and ``replay.json`` says where they agree
+and where they diverge.
+
+Oracle perception needs the truth, which is not in the video: its labels and
+keypoints are re-rendered on the simulator's car at the camera pose of the
+recorded ``truth_ned`` at each frame's stamp (the camera mount of the run's
+sim config). A run without ``truth_ned`` (a real flight) cannot be replayed
+with the oracle, and says so.
+
+Fidelity: a lockstep run (app/drivers/lockstep.py) replays exactly (measured: every
+state and command equal). A real-time run replays exactly only when its ticks
+log ``frame_index`` and ``frame_stamp_s`` (which frame the mission was given,
+and its stamp on the runner's clock) and ideally ``vehicle``; without them the
+frames are paired by their source stamps, which are on another clock and
+arrive after a variable inference time, and ``replay.json`` notes that.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import json
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from config import from_dict
+from config.schema import SimConfig
+from control.geometry import PinholeCamera
+from control.types import PoseNed
+from mission import Mission, Observation, VehicleStatus, load_mission
+from mission.states import build_state_table
+from mission.wiring import controllers_from_control, mount_pose_fn
+from perception.oracle import GroundTruth, OracleNoise, OraclePerception
+
+from app.video.recording import RecordedVideoSource, sidecar_path
+from app.drivers.replay_compare import compare, replay_notes
+from app.report.report_data import (RunFolderError, load_run, logged_mission_config, logged_plan,
+                                    truth_origin_ne)
+
+PERCEPTIONS = ("oracle", "cnn")
+REPLAY_JSON = "replay.json"
+IN_AIR_ALTITUDE_M = 0.15
+
+
+# --- the run's configuration ---------------------------------------------------------------
+
+
+def _read_config(run_dir: Path) -> dict:
+    path = run_dir / "config.yaml"
+    if not path.is_file():
+        raise RunFolderError(path, "not found (replay rebuilds the mission and camera from it)")
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as exc:
+        raise RunFolderError(path, f"malformed YAML: {exc}") from None
+    if not isinstance(data, dict):
+        raise RunFolderError(path, "expected a mapping at the top level")
+    return data
+
+
+def sim_config_of(cfg: dict, source: str) -> SimConfig:
+    """The run's simulator config (``sim``), or the shipped defaults when the run did not log it."""
+    return from_dict(SimConfig, cfg.get("sim") or {}, source=source, key="sim")
+
+
+def mission_of(cfg: dict, source: str):
+    """(plan, mission config) from the logged plan and MissionConfig (see app.report.report_data), or the
+    logged ``mission.file``, or the shipped mission."""
+    plan, mcfg = logged_plan(cfg), logged_mission_config(cfg)
+    if plan is not None:
+        doc = {k: plan[k] for k in ("category_file", "template_file", "sides") if k in plan}
+        if mcfg is not None:
+            doc["config"] = mcfg
+        with tempfile.TemporaryDirectory(prefix="replay-mission-") as tmp:  # nothing beside it to resolve
+            path = Path(tmp) / "mission.yaml"
+            path.write_text(yaml.safe_dump(doc, sort_keys=False))
+            try:
+                return load_mission(path)
+            except ValueError as exc:
+                raise RunFolderError(source, f"mission: {exc}") from None
+    m = cfg.get("mission")
+    if isinstance(m, dict) and m.get("file"):
+        return load_mission(m["file"])
+    return load_mission()
+
+
+def noise_of(cfg: dict, run: dict, source: str) -> OracleNoise:
+    """The oracle's noise: ``perception.noise_effective`` when logged, else ``perception.noise`` with,
+    for lockstep runs, the run's seed (app/drivers/lockstep.py seeds the oracle's noise with it)."""
+    p = cfg.get("perception") or {}
+    p = p if isinstance(p, dict) else {}
+    if isinstance(p.get("noise_effective"), dict):
+        return from_dict(OracleNoise, p["noise_effective"], source=source, key="perception.noise_effective")
+    noise = from_dict(OracleNoise, p.get("noise") or {}, source=source, key="perception.noise")
+    if run.get("mode") == "lockstep":
+        noise = dataclasses.replace(noise, seed=int(run.get("seed", 0)))
+    return noise
+
+
+# --- recorded tracks -----------------------------------------------------------------------
+
+
+class PoseTrack:
+    """Poses [n, e, d, yaw] at recorded times, interpolated linearly (yaw unwrapped)."""
+
+    def __init__(self, times_s, poses):
+        self.t = np.asarray(times_s, float)
+        p = np.asarray(poses, float)
+        p[:, 3] = np.unwrap(p[:, 3])
+        self.p = p
+
+    def at(self, t_s: float) -> PoseNed:
+        v = [float(np.interp(t_s, self.t, self.p[:, i])) for i in range(4)]
+        return PoseNed(v[0], v[1], v[2], float(np.angle(np.exp(1j * v[3]))))
+
+
+def _track(ticks: list[dict], key: str) -> PoseTrack | None:
+    rows = [(t["t_s"], t[key]) for t in ticks if isinstance(t.get(key), list) and len(t[key]) >= 4
+            and all(isinstance(v, (int, float)) for v in t[key][:4])]
+    if len(rows) < 2:
+        return None
+    return PoseTrack([r[0] for r in rows], [r[1][:4] for r in rows])
+
+
+class RecordedTruth:
+    """``perception.oracle.TruthProvider`` re-rendering the car at the recorded true camera pose."""
+
+    def __init__(self, world, truth: PoseTrack, camera_pose):
+        from sitl.truth_stream import render_truth  # app may import sitl; only the oracle needs it
+
+        self._render, self.world, self.truth_track, self.camera_pose = render_truth, world, truth, camera_pose
+
+    def truth(self, frame_index: int, stamp_s: float) -> GroundTruth | None:
+        labels, uv, visible = self._render(self.world, self.camera_pose(self.truth_track.at(stamp_s)))
+        return GroundTruth(labels, uv, visible)
+
+
+def make_perception(kind: str, run, cfg: dict, sim_cfg: SimConfig, noise: OracleNoise, category,
+                    cnn: tuple = (None, None)):
+    """The replay's perception; ``cnn`` = (fusion on/off/None, perception YAML or None) for "cnn"."""
+    if kind not in PERCEPTIONS:
+        raise ValueError(f"--perception: expected one of {', '.join(PERCEPTIONS)}, got {kind!r}")
+    if kind == "cnn":
+        from app.drivers.perception_worker import PerceptionUnavailable, cnn_perception
+
+        try:
+            return cnn_perception(*cnn)
+        except PerceptionUnavailable as exc:
+            raise ValueError(str(exc)) from None
+    truth = _track(run.ticks, "truth_ned")
+    if truth is None:
+        raise RunFolderError(run.path / "ticks.jsonl", "no recorded truth (truth_ned): --perception oracle "
+                             "re-renders the truth at the true poses, which only a simulated run records")
+    from sitl.world import SimWorld
+
+    car = run.run.get("car")
+    if not car:
+        raise RunFolderError(run.path / "run.json", "no 'car': the oracle needs the simulated car")
+    car_pose = tuple(run.run.get("car_pose") or (0.0, 0.0, 0.0))
+    origin_ne = truth_origin_ne(run, cfg)
+    if origin_ne != (0.0, 0.0):  # truth relative to the drone's start: place the drone there
+        start = tuple(float(v) for v in cfg["start_ned_yaw_rad"][:3])
+    else:
+        start = tuple(truth.p[0, [0, 1, 3]])  # the drone's true start (its geoms are not rendered)
+    world = SimWorld(sim_cfg, car, start=start, seed=int(run.run.get("seed", 0)), car_pose=car_pose)
+    if origin_ne != (0.0, 0.0):
+        truth.p[:, :3] += world.vehicle.truth().position_m  # the first true position, as subtracted
+    return OraclePerception(RecordedTruth(world, truth, mount_pose_fn(sim_cfg.camera)), category, noise)
+
+
+# --- the observations ----------------------------------------------------------------------
+
+
+def infer_vehicle(tick: dict, previous_state: str | None, table, aborts: dict) -> VehicleStatus:
+    """Vehicle status of a tick that did not record it (see the module docstring).
+
+    Offboard is on while the state before or after this tick's step is flown in
+    offboard (so OFFBOARD_START's success and DONE's landing replay as recorded),
+    and off from a recorded "vehicle left offboard" abort on.
+    """
+    if isinstance(tick.get("vehicle"), dict):
+        return from_dict(VehicleStatus, tick["vehicle"], source="ticks.jsonl", key="vehicle")
+    t_s = float(tick["t_s"])
+    in_air = bool(-_pose(tick.get("pose_ned")).down_m > IN_AIR_ALTITUDE_M)
+    flown = [table[s].offboard for s in (previous_state, tick.get("state")) if s in table]
+    left_s = aborts.get("vehicle left offboard")
+    offboard = any(flown) and not (left_s is not None and t_s >= left_s)
+    abort_s = aborts.get("operator abort")
+    return VehicleStatus(armed=in_air, in_air=in_air, offboard_active=offboard,
+                         operator_abort=abort_s is not None and t_s >= abort_s)
+
+
+def _pose(v) -> PoseNed:
+    """A logged [n, e, d, yaw]; unknown values (logged as null, e.g. no position fix) are NaN."""
+    v = list(v or [])[:4] + [None] * (4 - len(list(v or [])[:4]))
+    return PoseNed(*(float("nan") if x is None else float(x) for x in v))
+
+
+async def _frames(video: Path):
+    """Every recorded frame, in order, through RecordedVideoSource."""
+    source = RecordedVideoSource(video)
+    await source.open()
+    try:
+        async for frame in source:
+            yield frame
+    finally:
+        await source.close()
+
+
+async def _replay_ticks(run, mission, perception, latency_s: float, odometry: PoseTrack, table):
+    """Step the mission on every recorded tick; returns per-tick (recorded, replayed) pairs."""
+    frames = _frames(run.path / "video.avi")
+    pending = await anext(frames, None)
+    det, rows, by_index = None, [], bool(run.ticks) and all("frame_index" in t for t in run.ticks)
+    aborts: dict[str, float] = {}
+    for e in run.events:
+        if e.get("kind") == "abort" and isinstance(e.get("reason"), str):
+            aborts.setdefault(e["reason"], float(e["t_s"]))
+    runner_stamps = {int(t["frame_index"]): float(t["frame_stamp_s"]) for t in run.ticks
+                     if isinstance(t.get("frame_index"), int) and isinstance(t.get("frame_stamp_s"), (int, float))}
+    previous_state = None
+    for tick in run.ticks:
+        t_s = float(tick["t_s"])
+        want = tick.get("frame_index") if by_index else None
+        while pending is not None and ((by_index and want is not None and pending.index <= want)
+                                       or (not by_index and pending.stamp_s + latency_s <= t_s + 1e-9)):
+            stamp_s = runner_stamps.get(pending.index, pending.stamp_s)  # on the runner's clock if logged
+            det = perception.process(pending.image, stamp_s, pending.index)
+            pending = await anext(frames, None)
+        use = det if (not by_index or (want is not None and det is not None and det.frame_index == want)) else None
+        at_capture = None
+        if use is not None:
+            at_capture = _pose(tick["pose_at_capture"]) if tick.get("pose_at_capture") else odometry.at(use.stamp_s)
+        vehicle = infer_vehicle(tick, previous_state, table, aborts)
+        rows.append((tick, mission.step(Observation(t_s, _pose(tick.get("pose_ned")), use, at_capture, vehicle))))
+        previous_state = tick.get("state")
+    await frames.aclose()
+    return rows
+
+
+# --- the replay ----------------------------------------------------------------------------
+
+
+def _captured(events) -> list[str]:
+    return [e.get("part") for e in events if e.get("kind") == "part_captured"]
+
+
+def replay_run(run_dir: str | Path, perception: str = "oracle", out_dir: str | Path | None = None,
+               noise_overrides: dict | None = None, fusion: str | None = None,
+               perception_config: str | None = None) -> dict:
+    """Replay ``run_dir`` (see the module docstring); writes ``replay.json`` in ``out_dir`` (default: the run).
+
+    ``noise_overrides``: ``OracleNoise`` fields replacing the logged noise (``--oracle-noise``,
+    ``--oracle-drop``): the same frames and odometry with other oracle noise, a what-if whose
+    divergence from the recording is the point; oracle perception only. ``fusion`` ("on"/"off",
+    None: the configuration's) and ``perception_config`` apply to ``perception="cnn"``."""
+    if noise_overrides and perception != "oracle":
+        raise ValueError(f"--perception {perception}: the oracle's noise ({', '.join(sorted(noise_overrides))}) "
+                         "applies only to --perception oracle")
+    run = load_run(run_dir)
+    if not run.ticks:
+        raise RunFolderError(run.path / "ticks.jsonl", "no tick recorded: nothing to replay")
+    video = run.path / "video.avi"
+    if not video.is_file() or not sidecar_path(video).is_file():
+        raise RunFolderError(video, "not found (with its video.frames.jsonl): replay needs the recorded "
+                             "frames; record the run with video on")
+    source = str(run.path / "config.yaml")
+    cfg = _read_config(run.path)
+    sim_cfg = sim_config_of(cfg, source)
+    plan, mcfg = mission_of(cfg, source)
+    noise = noise_of(cfg, run.run, source)
+    noise = dataclasses.replace(noise, **noise_overrides) if noise_overrides else noise
+    odometry = _track(run.ticks, "pose_ned")
+    if odometry is None:
+        raise RunFolderError(run.path / "ticks.jsonl", "fewer than two ticks with pose_ned")
+    percept = make_perception(perception, run, cfg, sim_cfg, noise, plan.category,
+                              cnn=(None if fusion is None else fusion == "on", perception_config))
+    camera = PinholeCamera.from_config(sim_cfg.camera)
+    mission = Mission(plan, mcfg, camera, controllers_from_control(camera, sim_cfg.camera),
+                      seed=int(run.run.get("seed", 0)))
+    latency_s = float(sim_cfg.camera.latency_s) + noise.latency_s
+    rows = asyncio.run(_replay_ticks(run, mission, percept, latency_s, odometry, build_state_table(mcfg)))
+    percept.close()
+    replayed_events = [e.as_dict() for _, out in rows for e in out.events]
+    result = {"run_dir": str(run.path), "perception": perception, "cut_short": run.cut_short,
+              "noise_overrides": dict(noise_overrides or {}),
+              "frame_source": "ticks.frame_index" if all("frame_index" in t for t in run.ticks) else "stamps",
+              "vehicle_source": "ticks.vehicle" if all("vehicle" in t for t in run.ticks) else "inferred",
+              "pose_at_capture_source": ("ticks.pose_at_capture" if all("pose_at_capture" in t for t in run.ticks)
+                                         else "interpolated"),
+              **compare(rows),
+              "recorded_captures": _captured(run.events), "replayed_captures": _captured(replayed_events),
+              "recorded_final_state": run.ticks[-1].get("state"), "replayed_final_state": rows[-1][1].state}
+    result["notes"] = replay_notes(run, result)
+    out = Path(out_dir) if out_dir is not None else run.path
+    out.mkdir(parents=True, exist_ok=True)
+    (out / REPLAY_JSON).write_text(json.dumps(result, indent=2) + "\n")
+    result["replay_json"] = str(out / REPLAY_JSON)
+    return result
