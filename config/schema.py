@@ -229,7 +229,7 @@ class WorldConfig:
 
 @dataclass(frozen=True)
 class WindConfig:
-    """A steady wind and its gusts, as the drone's drag feels them (sitl/wind.py); 0: still air.
+    """A steady wind and its gusts, as the drone's drag feels them (sitl/physics/wind.py); 0: still air.
 
     The air moves toward ``toward_deg`` (NED heading: 0 north, 90 east) at ``speed_m_s``; gusts add a
     horizontal first-order Gauss-Markov velocity with this standard deviation and correlation time

@@ -1,7 +1,7 @@
 """Pose induction: vantage poses of an unseen car from a template (sec. 5, eq. 2).
 
 The template model (``config/templates/car_template.yaml``, written by
-``python -m sitl.export_template``) holds the template car's 14 keypoints and
+``python -m sitl.cars.export_template``) holds the template car's 14 keypoints and
 hull in its frame Y (FRD-like: x to the headlights, y right, z down, origin on
 the ground under the car's centre), and per side a *desired view*: the
 keypoint pixels of the paper's desired image ``I*_s``, with the intrinsics.
@@ -172,7 +172,7 @@ def induce_vantage_poses(points_world: dict[str, np.ndarray], template: Template
     ``points_world`` maps keypoint names to triangulated world points (pass
     more as more of the car is seen). ``method``: "similarity" (the
     gravity-constrained RANSAC fit over all keypoints; the default, chosen by
-    ``python -m sitl.bench_induction``) or "axis" (the paper's protocol).
+    ``python -m sitl.cars.bench_induction``) or "axis" (the paper's protocol).
     ``views``: optionally the stereo views the points came from, as
     ``[(T_world_cam, {name: uv_px}), ...]`` in the drone's ``camera`` (default:
     the template's, undistorted); the similarity is then refined on their

@@ -4,7 +4,7 @@ reconstructed keypoints best.
 One uniformly scaled template cannot stand for every car: a tall flat-fronted van's headlights, mirrors
 and windshield corners admit no similarity placement of the sedan template that explains more than two
 of them, and the placement then follows whichever pair RANSAC drew. The library holds the mid-range car
-of each training style (config/templates/<style>.yaml, written by ``python -m sitl.export_template
+of each training style (config/templates/<style>.yaml, written by ``python -m sitl.cars.export_template
 --styles``; never an evaluation car), and the mission's ``induction.templates`` names which the fit
 tries. Each member is fitted as before (``control.pose_induction.induce_vantage_poses``); the one with the
 smallest robust cost over all the fitted keypoints wins, a Cauchy loss ``sum w log(1 + (e / T)^2)`` of

@@ -19,7 +19,7 @@ frame's capture (``available_at_s``). Noise is drawn from
 ``default_rng([seed, frame_index])``: the same frame gets the same noise
 whatever frames came before (lockstep runs stay reproducible when frames drop).
 
-This module never imports ``sitl``: providers live in ``sitl.truth_stream``
+This module never imports ``sitl``: providers live in ``sitl.render.truth_stream``
 (lockstep, in-process) and ``app.truth_client`` (the simulator's truth stream).
 """
 
@@ -77,7 +77,7 @@ class OraclePerception:
     (``instance_names`` and ``keypoint_instance_ids()``, as ``config.category.Category`` has)."""
 
     # It reads the simulator's truth for the frame, never its pixels (only the image's shape): a
-    # lockstep run need not render a frame the oracle alone looks at (sitl.world.CameraFrame).
+    # lockstep run need not render a frame the oracle alone looks at (sitl.physics.world.CameraFrame).
     reads_pixels = False
 
     def __init__(self, truth_provider: TruthProvider, category, noise: OracleNoise = OracleNoise()):

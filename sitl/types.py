@@ -121,7 +121,7 @@ class Telemetry:
     battery_remaining_pct: float
     battery_current_a: float
     home_position_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    range_down_m: float = math.nan  # downward rangefinder (sitl/rangefinder.py); NaN: none / out of range
+    range_down_m: float = math.nan  # downward rangefinder (sitl/physics/rangefinder.py); NaN: none / out of range
     range_limits_m: tuple[float, float] | None = None  # its (min, max); None: no rangefinder
     range_forward_m: float = math.nan  # forward ToF ranger's nearest hit in its cone; NaN: none / out of range
     range_forward_limits_m: tuple[float, float] | None = None  # its (min, max); None: no forward ranger

@@ -7,7 +7,7 @@ says how to fly the real one.
 
 Starting and stopping one ArduCopter (``ArduPilotSitl``: ``run`` from a scratch folder with the tests'
 ``extra_params`` appended to ``sitl.parm``, the wait for the ports, the guard of PX4's own) is
-sitl/ardupilot_build.py, shared with ``mavinspect autopilot start ardupilot``; this file adds the skip
+sitl/autopilot/ardupilot_build.py, shared with ``mavinspect autopilot start ardupilot``; this file adds the skip
 and one ArduPilot per test module (``ArduPilotSession``).
 """
 
@@ -17,8 +17,8 @@ from pathlib import Path
 
 import pytest
 
-from sitl.ardupilot_build import ArduPilotSitl
-from sitl.autopilot_builds import BUILDS, GCS_PORT, OFFBOARD_PORT, locate  # noqa: F401 (the ports: for the tests)
+from sitl.autopilot.ardupilot_build import ArduPilotSitl
+from sitl.autopilot.autopilot_builds import BUILDS, GCS_PORT, OFFBOARD_PORT, locate  # noqa: F401 (the ports: for the tests)
 
 ENV_VAR = BUILDS["ardupilot"].env_var
 SKIP_HINT = BUILDS["ardupilot"].skip_hint()

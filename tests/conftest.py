@@ -13,7 +13,7 @@ runner_flight, video_frames.
 
 Both autopilots use UDP 14540 and 14550: each fixture is module-scoped and stops its autopilot at its
 module's end, and both modules are in the one ``realtime`` xdist group (run in file order on one worker),
-so a PX4 module and an ArduPilot module never fly at once; sitl/ardupilot_build.py also waits for the ports and holds PX4's own while ArduPilot runs."""
+so a PX4 module and an ArduPilot module never fly at once; sitl/autopilot/ardupilot_build.py also waits for the ports and holds PX4's own while ArduPilot runs."""
 
 import os
 import signal
@@ -86,7 +86,7 @@ def _interrupt(signum, frame):
     raise KeyboardInterrupt(f"signal {signum}")
 
 
-# The tests' ArduCopter: the shared build's parameters plus these (sitl/ardupilot_build.py appends them).
+# The tests' ArduCopter: the shared build's parameters plus these (sitl/autopilot/ardupilot_build.py appends them).
 ARDUPILOT_TEST_PARAMS = (
     # A downward rangefinder (SITL's simulated one, 0.1-8 m, pitch 270), as the app's altitude floor reads.
     "RNGFND1_TYPE 100", "RNGFND1_ORIENT 25", "RNGFND1_MIN 0.1", "RNGFND1_MAX 8",

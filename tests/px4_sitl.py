@@ -5,7 +5,7 @@
 or without ``run`` in it, :func:`px4_or_skip` skips the test and says how to fly the real one.
 
 Starting and stopping one PX4 (``Px4Sitl``, the repair of a build copy's broken ``bin/px4-*`` stubs,
-the port checks) is sitl/px4_build.py, shared with ``mavinspect autopilot start px4-sih``; this file
+the port checks) is sitl/autopilot/px4_build.py, shared with ``mavinspect autopilot start px4-sih``; this file
 adds what only the tests need: the skip, one PX4 per test module (``Px4Session``) and a relay that
 cuts the offboard setpoints on the wire.
 
@@ -20,8 +20,8 @@ from pathlib import Path
 
 import pytest
 
-from sitl.autopilot_builds import BUILDS, GCS_PORT, OFFBOARD_PORT, locate  # noqa: F401 (GCS_PORT: for the tests)
-from sitl.px4_build import Px4Sitl
+from sitl.autopilot.autopilot_builds import BUILDS, GCS_PORT, OFFBOARD_PORT, locate  # noqa: F401 (GCS_PORT: for the tests)
+from sitl.autopilot.px4_build import Px4Sitl
 
 ENV_VAR = BUILDS["px4-sih"].env_var
 SKIP_HINT = BUILDS["px4-sih"].skip_hint()

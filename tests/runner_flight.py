@@ -31,9 +31,9 @@ from control.safety import SafetyConfig, SafetyFilter
 from mission.machine import Mission
 from mission.plan import load_mission
 from mission.wiring import controllers_from_control
-from sitl.mavlink_face import MavlinkFace
+from sitl.mavlink.mavlink_face import MavlinkFace
 from sitl.types import CommandReply, CommandResult, FlightMode, LandedState
-from sitl.world import SimWorld
+from sitl.physics.world import SimWorld
 
 from fake_autopilot import RealtimeLoop
 

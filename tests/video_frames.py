@@ -1,13 +1,13 @@
 """Video frames for the tests of the video sources and the MJPEG server (tests/integration/test_video.py,
 tests/integration/test_video_server.py): small red images, each with its number drawn as a counter
-(sitl/video_latency.py) so that a test can read back which frame it got and tell RGB from BGR."""
+(sitl/video/video_latency.py) so that a test can read back which frame it got and tell RGB from BGR."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from app.video.video import Frame
-from sitl.video_latency import draw_counter
+from sitl.video.video_latency import draw_counter
 
 W, H = 160, 120
 RED_RGB = (220, 30, 30)

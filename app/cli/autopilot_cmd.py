@@ -1,6 +1,6 @@
 """``mavinspect autopilot start px4-sih|ardupilot --dir DIR``: a real autopilot's SITL and its camera, in one command.
 
-It starts the SITL build named by configuration (sitl/autopilot_builds.py ``locate``: the folder
+It starts the SITL build named by configuration (sitl/autopilot/autopilot_builds.py ``locate``: the folder
 ``MAVINSPECT_PX4_SITL`` / ``MAVINSPECT_ARDUPILOT_SITL`` names, else ``../shared/autopilots/<folder>``
 beside the repository; a clear one-line error naming the path and the variable when it is not there),
 waits until it is ready, then starts ``mavinspect sim follow`` on its ground-station link (the car
@@ -14,7 +14,7 @@ parameters and flight logs), ``<name>-build/`` the scratch folder its ``run`` is
 Invariant: every process this command started is stopped before it returns, whatever ended it (a
 signal, a child's death, an error while starting): the follow child (its own session, so the
 terminal's Ctrl-C reaches only us) by SIGINT, then SIGTERM, then SIGKILL; the autopilot by its
-build's stop (sitl/px4_build.py, sitl/ardupilot_build.py: SIGTERM, then SIGKILL). Signals are ignored
+build's stop (sitl/autopilot/px4_build.py, sitl/autopilot/ardupilot_build.py: SIGTERM, then SIGKILL). Signals are ignored
 while they are being stopped, so a second Ctrl-C cannot leave one behind. Only a SIGKILL of this
 command itself can; the pid files say what to kill then.
 """
@@ -64,7 +64,7 @@ def _raise_interrupt(signum, frame):
 
 def fly_command(name: str, video_port: int) -> str:
     """The ``mavinspect fly`` to run against what this command started."""
-    from sitl.autopilot_builds import BUILDS, OFFBOARD_PORT, ROOT
+    from sitl.autopilot.autopilot_builds import BUILDS, OFFBOARD_PORT, ROOT
 
     config = ROOT / BUILDS[name].fly_config
     with contextlib.suppress(ValueError):
@@ -76,12 +76,12 @@ def fly_command(name: str, video_port: int) -> str:
 def _start_autopilot(name: str, folder: Path, workdir: Path, wait_s: int | None):
     """The build's starter, started (it refuses while the ports are taken); ``stop()`` it in any case."""
     if name == "px4-sih":
-        from sitl.px4_build import READY_WAIT_S, Px4Sitl
+        from sitl.autopilot.px4_build import READY_WAIT_S, Px4Sitl
 
         sitl = Px4Sitl(folder, workdir)
         wait = READY_WAIT_S if wait_s is None else wait_s
     else:
-        from sitl.ardupilot_build import READY_WAIT_S, ArduPilotSitl
+        from sitl.autopilot.ardupilot_build import READY_WAIT_S, ArduPilotSitl
 
         sitl = ArduPilotSitl(folder, workdir, port_wait_s=0.0)  # ports taken: refuse at once, do not wait
         wait = READY_WAIT_S if wait_s is None else wait_s
@@ -90,7 +90,7 @@ def _start_autopilot(name: str, folder: Path, workdir: Path, wait_s: int | None)
 
 def _follow_child(args, log_path: Path):
     """``mavinspect sim follow`` on the autopilot's ground-station link, as a child in its own session."""
-    from sitl.autopilot_builds import GCS_PORT
+    from sitl.autopilot.autopilot_builds import GCS_PORT
 
     from app.cli.mission_cmd import ChildProcess
 
@@ -104,7 +104,7 @@ def _follow_child(args, log_path: Path):
 
 
 def cmd_autopilot_start(args) -> int:
-    from sitl.autopilot_builds import BUILDS, locate, tcp_port_taken
+    from sitl.autopilot.autopilot_builds import BUILDS, locate, tcp_port_taken
 
     from app.cli.cli import parse_floats
 

@@ -28,7 +28,7 @@ def _sim_config(args):
 
 
 def cmd_sim_snapshot(args) -> int:
-    from sitl.snapshot import write_snapshot
+    from sitl.render.snapshot import write_snapshot
 
     pose = parse_floats(args.pose, 4, "--pose")
     out = write_snapshot(args.car, pose, Path(args.out), overlay=args.overlay, sim_cfg=_sim_config(args))
@@ -37,14 +37,14 @@ def cmd_sim_snapshot(args) -> int:
 
 
 def cmd_sim_serve(args) -> int:
-    from sitl.serve import serve
+    from sitl.mavlink.serve import serve
 
     start = parse_floats(args.start, 3, "--start")
     return serve(args.car, start, seed=args.seed, sim_cfg=_sim_config(args), args=args)
 
 
 def cmd_sim_follow(args) -> int:
-    from sitl.follow import follow_main
+    from sitl.follow.follow import follow_main
 
     car_at = parse_floats(args.car_at, 3, "--car-at")
     return follow_main(args.mavlink, args.car, car_at, sim_cfg=_sim_config(args), args=args)
@@ -52,7 +52,7 @@ def cmd_sim_follow(args) -> int:
 
 def cmd_sim_bench(args) -> int:
     from app.video.video import OpenCvVideoSource
-    from sitl.bench import bench_main
+    from sitl.physics.bench import bench_main
 
     return bench_main(args.car, seconds=args.seconds, seed=args.seed, sim_cfg=_sim_config(args),
                       video_source_factory=OpenCvVideoSource, video_seconds=args.video_seconds)
@@ -96,7 +96,7 @@ def cmd_replay(args) -> int:
 
 
 def cmd_dataset_synth(args) -> int:
-    from sitl.dataset import synth_main
+    from sitl.datagen.dataset import synth_main
 
     return synth_main(args)
 
@@ -164,7 +164,7 @@ def build_parser() -> argparse.ArgumentParser:
                           "(default: drawn from --seed)")
     sim.add_argument("--sim-faults", default=None, metavar="FILE.json",
                      help="faults for the simulator to inject into its video stream, read from FILE as it "
-                          "changes (the real-time fault matrix writes it; sitl/video_faults.py)")
+                          "changes (the real-time fault matrix writes it; sitl/video/video_faults.py)")
     _add_oracle_options(sim)
     _add_cnn_options(sim)
     simsub = sim.add_subparsers(dest="sim_command", metavar="SUBCOMMAND")
@@ -195,7 +195,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also serve ground-truth labels + keypoints per frame at http://HOST:PORT/truth "
                         "(default port 8555; 0 picks a free one)")
     p.add_argument("--faults", metavar="FILE.json", default=None,
-                   help="video faults to inject, read from FILE as it changes (sitl/video_faults.py)")
+                   help="video faults to inject, read from FILE as it changes (sitl/video/video_faults.py)")
     p.add_argument("--state-log", metavar="FILE.jsonl", default=None,
                    help="append the vehicle's true state (mode, armed, on the ground, clearance) at 10 Hz")
     _add_common(p)
@@ -284,7 +284,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--width", type=int, default=None, help="image width (default: camera config)")
     p.add_argument("--height", type=int, default=None)
     p.add_argument("--no-grid", action="store_true", help="random views only")
-    from sitl.dataset_closeups import add_closeup_arguments  # argparse only
+    from sitl.datagen.dataset_closeups import add_closeup_arguments  # argparse only
 
     add_closeup_arguments(p)
     _add_common(p)

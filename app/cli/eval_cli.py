@@ -22,11 +22,11 @@ def add_eval_arguments(p) -> None:
                         "flown with S only")
     p.add_argument("--random-cars", type=int, default=None, metavar="N",
                    help="for each --seed S, draw N procedural cars and fly each once, with seed S (the run's start "
-                        "and odometry noise come from S as for any car). Car i (0..N-1) of S is sitl.car.random_car "
+                        "and odometry noise come from S as for any car). Car i (0..N-1) of S is sitl.cars.car.random_car "
                         "on numpy default_rng([S, 100, i]), uniform over its style's whole range of proportions; the "
                         "styles are balanced (every 7 consecutive cars are one of each of sedan, hatchback, suv, van, "
                         "pickup, sports and city, in an order drawn from S), each style over its evaluation "
-                        "range (sitl/car_random.py EXTENDED_RANGES: wider than the training sets'). "
+                        "range (sitl/cars/car_random.py EXTENDED_RANGES: wider than the training sets'). "
                         "The same S gives the same cars, and car i the same for any N. Never an evaluation car, and "
                         "never a car of `dataset synth` (which the shipped networks were trained on: it draws from "
                         "default_rng([seed, 0-4, ...])), whatever the seed. Names random-S-ii-STYLE; each spec is "

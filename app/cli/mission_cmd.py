@@ -251,7 +251,7 @@ def _finish(run, summary: dict) -> int:
 def cmd_sim(args) -> int:
     """``mavinspect sim``: the whole inspection on the built-in simulator, in real time."""
     from config.category import car_category
-    from sitl.car import build_car, load_car
+    from sitl.cars.car import build_car, load_car
 
     from app.links.link_mavsdk import MavsdkLink
     from app.drivers.lockstep import default_safety

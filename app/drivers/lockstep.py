@@ -1,7 +1,7 @@
 """The lockstep runner: one simulated flight, deterministic, as fast as the CPU allows.
 
 ``run_lockstep(car, seed, sim_cfg) -> summary`` flies the inspection mission on the
-built-in simulator (``sitl.world.SimWorld``) with oracle perception on EVERY camera frame
+built-in simulator (``sitl.physics.world.SimWorld``) with oracle perception on EVERY camera frame
 in order (docs/design.md "Data flow": lockstep mode), or with the CNN on the frames its real-time
 worker would have taken (app/drivers/lockstep_perception.py). It drives the same pieces as the
 real-time runner (app/drivers/runner.py), on simulated time. Per control step (``world.control_dt_s``):
@@ -46,7 +46,7 @@ from mission.machine import Mission
 from mission.plan import load_mission
 from mission.wiring import controllers_from_control
 from perception.oracle import OracleNoise, OraclePerception
-from sitl.world import SimWorld
+from sitl.physics.world import SimWorld
 
 from app.evaluation.eval_variants import NOMINAL, Variant
 from app.drivers.flight_hooks import NO_FAULTS, FlightHooks
@@ -341,7 +341,7 @@ class _Flight:
 
 
 def _picture_key(f) -> np.ndarray:
-    """What decides a simulated frame's picture: its camera pose (sitl.world.CameraFrame: the image is a
+    """What decides a simulated frame's picture: its camera pose (sitl.physics.world.CameraFrame: the image is a
     function of the pose alone), so a repeat is found without rendering either frame; a frozen stream's
     frames (app/faults/fault_cases.py VideoFreeze) repeat the frozen frame's pose."""
     T = f.T_world_cam

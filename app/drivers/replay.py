@@ -147,7 +147,7 @@ class RecordedTruth:
     """``perception.oracle.TruthProvider`` re-rendering the car at the recorded true camera pose."""
 
     def __init__(self, world, truth: PoseTrack, camera_pose):
-        from sitl.truth_stream import render_truth  # app may import sitl; only the oracle needs it
+        from sitl.render.truth_stream import render_truth  # app may import sitl; only the oracle needs it
 
         self._render, self.world, self.truth_track, self.camera_pose = render_truth, world, truth, camera_pose
 
@@ -172,7 +172,7 @@ def make_perception(kind: str, run, cfg: dict, sim_cfg: SimConfig, noise: Oracle
     if truth is None:
         raise RunFolderError(run.path / "ticks.jsonl", "no recorded truth (truth_ned): --perception oracle "
                              "re-renders the truth at the true poses, which only a simulated run records")
-    from sitl.world import SimWorld
+    from sitl.physics.world import SimWorld
 
     car = run.run.get("car")
     if not car:

@@ -23,7 +23,7 @@ import numpy as np
 from control.pose_induction import induce_vantage_poses
 from control.template_library import DEFAULT_TEMPLATE, fit_library, load_template
 
-from sitl.car import build_car, load_car, shipped_car_names
+from sitl.cars.car import build_car, load_car, shipped_car_names
 
 from app.evaluation.eval_cars import random_cars
 

@@ -1,6 +1,6 @@
 """``mavinspect eval``: the paper's evaluation (tables 6-7) on the simulator, in lockstep.
 
-Runs every (car, seed) of the shipped non-template cars (``sitl.car.evaluation_car_names``),
+Runs every (car, seed) of the shipped non-template cars (``sitl.cars.car.evaluation_car_names``),
 or of the cars given (shipped names or car YAML files), plus ``random_cars`` procedural cars per
 seed (app/evaluation/eval_cars.py: drawn from the seed, written to ``DIR/cars/``, each flown with its seed)
 with :func:`app.drivers.lockstep.run_lockstep` in a process pool, one run folder each under

@@ -6,15 +6,15 @@ a YAML car goes by its file's stem in the table and the run folder names.
 ``--random-cars N`` draws, for each ``--seed S``, N procedural cars that no shipped network was
 trained on and that are none of the 12 evaluation cars:
 
-- car ``i`` (0..N-1) is ``sitl.car.random_car(np.random.default_rng([S, STREAM_EVAL_CARS, i]), style,
-  extended=True)``: the generator's evaluation ranges (``sitl.car_random.EXTENDED_RANGES``: each
+- car ``i`` (0..N-1) is ``sitl.cars.car.random_car(np.random.default_rng([S, STREAM_EVAL_CARS, i]), style,
+  extended=True)``: the generator's evaluation ranges (``sitl.cars.car_random.EXTENDED_RANGES``: each
   training style widened to its kind's extremes, plus a low sports car and a tiny city car), drawn
   uniformly;
-- its style is the ``i``-th of a sequence of seeded permutations of ``sitl.car.ALL_STYLES`` (rng
+- its style is the ``i``-th of a sequence of seeded permutations of ``sitl.cars.car.ALL_STYLES`` (rng
   ``default_rng([S, STREAM_EVAL_CARS])``): every 7 consecutive cars are one of each style, and a
   shorter run draws its styles evenly;
 - ``mavinspect dataset synth`` (every set the shipped weights were trained on) draws its cars from
-  ``default_rng([seed, 1, block])`` and ``[seed, 3, k]`` (sitl/dataset.py, sitl/dataset_sequences.py:
+  ``default_rng([seed, 1, block])`` and ``[seed, 3, k]`` (sitl/datagen/dataset.py, sitl/datagen/dataset_sequences.py:
   streams 0-4), so the eval's stream word ``STREAM_EVAL_CARS`` keeps the two disjoint for EVERY
   seed, the training seeds (0, 3, 5, 6, 40, 45) included;
 - a draw equal to an evaluation car or the template would be drawn again (``[S, STREAM_EVAL_CARS,
@@ -34,10 +34,10 @@ from pathlib import Path
 
 import numpy as np
 
-from sitl.car import (ALL_STYLES, CARS_DIR, TEMPLATE_CAR, CarSpec, car_yaml, evaluation_car_names, load_car,
-                      random_car)
+from sitl.cars.car import (ALL_STYLES, CARS_DIR, TEMPLATE_CAR, CarSpec, car_yaml, evaluation_car_names, load_car,
+                           random_car)
 
-# The random-car stream's second entropy word: sitl.dataset uses 0-2 (plan, car, view), the image
+# The random-car stream's second entropy word: sitl.datagen.dataset uses 0-2 (plan, car, view), the image
 # sequences 3-4 (sequence, path); tests/test_eval_random_cars.py checks the disjointness.
 STREAM_EVAL_CARS = 100
 MAX_RANDOM_CARS = 999
@@ -92,7 +92,7 @@ def _is_path(entry: str) -> bool:
 
 def resolve_car(entry: str) -> EvalCar:
     """A shipped name or a car YAML path; a bad one is a ValueError naming the file and key
-    (sitl.car.load_car's ConfigError). A YAML file that is a shipped car goes by its name."""
+    (sitl.cars.car.load_car's ConfigError). A YAML file that is a shipped car goes by its name."""
     entry = str(entry)
     try:
         spec = load_car(entry)
@@ -172,8 +172,8 @@ def write_random_cars(cars_dir: Path, n: int, seeds) -> list[EvalCar]:
     for seed, i, name, spec in drawn:
         path = (cars_dir / f"{name}.yaml").resolve()
         header = (f"Random evaluation car {name!r}: a {spec.style}, car {i} of `mavinspect eval --random-cars "
-                  f"--seed {seed}`\n(sitl.car.random_car on numpy default_rng([{seed}, {STREAM_EVAL_CARS}, {i}]), "
-                  f"app/evaluation/eval_cars.py). Keys: sitl/car.py CarSpec.\nRe-fly: mavinspect eval --cars {path} "
+                  f"--seed {seed}`\n(sitl.cars.car.random_car on numpy default_rng([{seed}, {STREAM_EVAL_CARS}, {i}]), "
+                  f"app/evaluation/eval_cars.py). Keys: sitl/cars/car.py CarSpec.\nRe-fly: mavinspect eval --cars {path} "
                   f"--seed {seed} --out DIR")
         path.write_text(car_yaml(spec, header))
         out.append(EvalCar(name, str(path), spec, seed=seed, drawn=(seed, i)))

@@ -76,7 +76,7 @@ CONDITIONS: dict[str, Condition] = {c.name: c for c in (
                                      "light_diffuse": 0.55, "light_ambient": 0.25, "light_headlight": 0.08,
                                      "light_shadows": True}}),
     Condition("wind", "a steady 3 m/s wind toward the north-east (45 deg) with horizontal gusts of 1 m/s "
-                      "standard deviation and a 3 s correlation time (sitl/wind.py): on every side the drone "
+                      "standard deviation and a 3 s correlation time (sitl/physics/wind.py): on every side the drone "
                       "inspects, part of the time the wind pushes it toward the car",
               lambda cfg: {"wind": {"speed_m_s": 3.0, "toward_deg": 45.0, "gust_std_m_s": 1.0,
                                     "gust_time_s": 3.0}}),

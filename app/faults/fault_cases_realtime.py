@@ -2,11 +2,11 @@
 real-time flight of the whole program meets, where it goes in, and the phases it is injected in
 (docs/faults.md says what each one is and what it found). Faults go in where a field flight meets them:
 
-- video: into the simulator's MJPEG stream (``--sim-faults``, sitl/video_faults.py): corrupt and truncated
+- video: into the simulator's MJPEG stream (``--sim-faults``, sitl/video/video_faults.py): corrupt and truncated
   JPEGs, a resolution change, a 1 s lag, the stream stopped, a stream that never starts;
 - the perception worker: SIGKILL (dies) or SIGSTOP (hangs) to its process (its pid: ``perception_ready``);
 - the operator: SIGINT / SIGTERM to the app (and a second SIGINT);
-- the app itself: SIGKILL mid-flight (the simulator's autopilot must land alone: sitl/autopilot.py).
+- the app itself: SIGKILL mid-flight (the simulator's autopilot must land alone: sitl/autopilot/autopilot.py).
 
 A case is one fault in one phase (``fault@PHASE``), flown by app/faults/faults_realtime.py and judged by
 app/faults/fault_verdict_realtime.py. ``seen_after_s``: how long after the injection the app can know of the
@@ -29,7 +29,7 @@ class RtFault:
     group: str
     phases: tuple[str, ...]
     doc: str
-    video: str | None = None  # sitl/video_faults.py kind
+    video: str | None = None  # sitl/video/video_faults.py kind
     for_s: float | None = None
     lag_s: float = 1.0
     signal: str | None = None  # to the app: "SIGINT", "SIGTERM", "SIGINT2" (twice), "SIGKILL"

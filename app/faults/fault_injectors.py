@@ -13,7 +13,7 @@ import numpy as np
 
 from control.types import PoseNed, VelocityBodyFrd
 from sitl.types import CommandReply, CommandResult, FlightMode
-from sitl.world import CameraFrame
+from sitl.physics.world import CameraFrame
 
 from app.links.links import LinkTimeout
 
@@ -370,7 +370,7 @@ class ArmingRefused(Fault):
 
 class WindGust(Fault):
     """A gust of ``speed_m_s`` air velocity toward the car's centre (horizontal, its direction fixed when it
-    begins) for ``duration_s``, on top of the configured wind (sitl/wind.py): the drag pushes the drone at
+    begins) for ``duration_s``, on top of the configured wind (sitl/physics/wind.py): the drag pushes the drone at
     the car until the autopilot's velocity loop takes it up. Nothing tells the app of it but its own
     odometry, so no command is judged by when it was seen; the case is safe when no collision follows."""
 

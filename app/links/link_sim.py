@@ -1,4 +1,4 @@
-"""``SimLink``: the in-process, lockstep ``VehicleLink`` on a ``sitl.world.SimWorld``.
+"""``SimLink``: the in-process, lockstep ``VehicleLink`` on a ``sitl.physics.world.SimWorld``.
 
 Commands go straight to the world's ``AutopilotPort`` (the same object the
 MAVLink face serves), stamped with simulation time. Nothing here reads the wall

@@ -1,8 +1,8 @@
 """The seam between the app and any drone: ``VehicleLink``, its errors, and its implementations.
 
 - ``MavsdkLink`` (``app/links/link_mavsdk.py``): MAVSDK 4.x asyncio, for a real PX4,
-  PX4 SITL and our simulator's MAVLink face (``sitl.mavlink_face``).
-- ``SimLink`` (``app/links/link_sim.py``): in-process lockstep on a ``sitl.world.SimWorld``;
+  PX4 SITL and our simulator's MAVLink face (``sitl.mavlink.mavlink_face``).
+- ``SimLink`` (``app/links/link_sim.py``): in-process lockstep on a ``sitl.physics.world.SimWorld``;
   time moves only in ``advance`` / ``wait_for`` (simulation seconds, no wall clock).
 
 Both follow one contract (``tests/integration/test_links.py``): commands answer when the

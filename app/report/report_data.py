@@ -200,7 +200,7 @@ def true_car_outline(run: RunData, to_odometry) -> np.ndarray | None:
     """The simulated car's footprint (n, e) in the odometry's frame, from its shipped model; None for a
     car the simulator does not know (or a real flight)."""
     try:
-        from sitl.car import build_car, load_car  # only for simulated runs
+        from sitl.cars.car import build_car, load_car  # only for simulated runs
         hull = build_car(load_car(str(run.run.get("car")))).hull_points_car_m
     except (ImportError, OSError, ValueError, KeyError):
         return None

@@ -4,7 +4,7 @@
   frame it sees (``poll_frames()`` passes the world's frames through), and
   renders that frame's labels and keypoints on demand at that pose.
 - ``StreamTruth(url)``: real time. Reads the simulator's truth stream
-  (``sitl.truth_stream``, ``mavinspect sim serve --truth``) in a thread and
+  (``sitl.render.truth_stream``, ``mavinspect sim serve --truth``) in a thread and
   answers by the video stream's frame index.
 """
 
@@ -16,7 +16,7 @@ import threading
 import urllib.parse
 
 from perception.oracle import GroundTruth
-from sitl.truth_stream import decode_truth, render_truth
+from sitl.render.truth_stream import decode_truth, render_truth
 
 KEEP_FRAMES = 64
 
@@ -30,7 +30,7 @@ class SimWorldTruth:
         self._keep = keep
 
     def observe(self, frames) -> None:
-        """Remember the true pose of each ``sitl.world.CameraFrame`` (the newest ``keep``)."""
+        """Remember the true pose of each ``sitl.physics.world.CameraFrame`` (the newest ``keep``)."""
         for f in frames:
             self._poses[f.index] = f.T_world_cam
             while len(self._poses) > self._keep:

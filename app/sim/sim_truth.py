@@ -4,7 +4,7 @@ A real flight knows only its odometry; a simulated one can also know where the d
 close it came to the car, whether it hit it and how well each capture truly framed its part. That truth
 never steers the flight: the runner joins it into the log and the scores only.
 
-- :class:`SimTruth`: ``mavinspect sim``'s, from the simulator child's truth stream (sitl/truth_stream.py,
+- :class:`SimTruth`: ``mavinspect sim``'s, from the simulator child's truth stream (sitl/render/truth_stream.py,
   read at ``MONITOR_RATE_HZ`` by ``app.sim.oracle_truth.StreamTruth``) and its events file;
 - :class:`FollowTruth`: ``mavinspect fly --truth``'s, through a real autopilot's SITL and ``sim follow
   --truth`` (the same stream, rendered in the autopilot's local frame).
@@ -33,7 +33,7 @@ class SimTruth:
 
     Poses: the true camera pose of a frame, back to the body through the mount (heading of the
     optical axis; the stabilised mount's lever arm rotated by it), in the odometry's local frame
-    (origin = the first true position, as ``sitl.odometry``). Clearance as ``SimWorld.clearance_m``.
+    (origin = the first true position, as ``sitl.physics.odometry``). Clearance as ``SimWorld.clearance_m``.
     """
 
     def __init__(self, stream, car_model, camera_cfg: CameraConfig, drone_radius_m: float,

@@ -1,7 +1,7 @@
 """Random start poses for simulated flights: on the ground, 5-9 m from the car, facing it.
 
 ``draw_start(car, seed, camera_cfg) -> (north_m, east_m, yaw_rad)`` in the local NED world
-with the car's centre at the origin facing north (``sitl.world.SimWorld``'s ``start``).
+with the car's centre at the origin facing north (``sitl.physics.world.SimWorld``'s ``start``).
 The bearing is uniform; the range from the car's centre is uniform in
 ``[min_range_m, max_range_m]``; the heading points at the car's centre plus a uniform error
 of at most ``heading_error_deg``. A draw is kept only when, from the take-off height,
@@ -16,7 +16,7 @@ import numpy as np
 
 from config import CameraConfig
 from control.geometry import PinholeCamera, Pose, T_world_cam, rot_z
-from sitl.car import CarModel, CarSpec, build_car, load_car
+from sitl.cars.car import CarModel, CarSpec, build_car, load_car
 
 MAX_DRAWS = 200
 

@@ -1,7 +1,7 @@
 """Reader of the synthetic training set written by ``mavinspect dataset synth``.
 
 The format is ``docs/dataset-format.md``. This is a small reimplementation of
-``sitl.dataset.read_info`` / ``read_samples`` (perception must not import sitl):
+``sitl.datagen.dataset.read_info`` / ``read_samples`` (perception must not import sitl):
 ``dataset.json`` says what the set is, ``samples.jsonl`` has one line per image
 (a last line without its newline is unfinished and ignored), ``images/`` holds
 RGB JPEGs and ``labels/`` one-channel instance-id PNGs.

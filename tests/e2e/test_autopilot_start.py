@@ -20,7 +20,7 @@ from pathlib import Path
 import pytest
 
 from px4_sitl import OFFBOARD_PORT, mavlink_frames, px4_or_skip
-from sitl.autopilot_builds import GCS_PORT, PX4_LOCAL_PORTS, process_alive, read_pid, tcp_port_taken, udp_port_taken
+from sitl.autopilot.autopilot_builds import GCS_PORT, PX4_LOCAL_PORTS, process_alive, read_pid, tcp_port_taken, udp_port_taken
 
 pytestmark = pytest.mark.px4
 

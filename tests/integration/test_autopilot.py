@@ -14,7 +14,7 @@ import pytest
 from config import load_sim_config, replace_from_dict
 from control.geometry import yaw_of
 from sitl.types import CommandResult, FlightMode, LandedState, OffboardSetpoint, SetpointFrame
-from sitl.vehicle import SimVehicle, standalone_vehicle
+from sitl.physics.vehicle import SimVehicle, standalone_vehicle
 
 CFG = load_sim_config()
 DT = CFG.world.control_dt_s

@@ -209,7 +209,7 @@ def test_bench_on_a_labelled_set_with_the_shipped_weights_runs_every_stage(tmp_p
     """The shipped lite weights see the car in rendered frames, so stage 2 and the keypoints are timed."""
     from perception.bench import bench_perception
     from perception.config import load_perception_config
-    from sitl.dataset import synthesize
+    from sitl.datagen.dataset import synthesize
 
     config = load_perception_config()
     if not (config.weights_path() / "keypoints" / "best.pt").is_file():

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from control.geometry import R_to_euler
-from sitl.viewpoints import (MIN_CLEARANCE_M, MIN_HEIGHT_M, CarExtent, ViewGrid, ViewJitter,
-                             ViewRequest, ViewSampler, footprint_distance_m, grid_subsample, plan_views,
-                             ray_distance_for_clearance)
+from sitl.datagen.viewpoints import (MIN_CLEARANCE_M, MIN_HEIGHT_M, CarExtent, ViewGrid, ViewJitter,
+                                     ViewRequest, ViewSampler, footprint_distance_m, grid_subsample, plan_views,
+                                     ray_distance_for_clearance)
 
 TILT_RAD = math.radians(10.0)
 FOV_RAD = (2 * math.atan(320 / 320), 2 * math.atan(240 / 320))  # the default 640x480, fx = fy = 320
@@ -147,9 +147,9 @@ import json  # noqa: E402
 import cv2  # noqa: E402
 
 from app.cli.cli import main as cli_main  # noqa: E402
-from sitl.car import build_car, evaluation_car_names, load_car  # noqa: E402
+from sitl.cars.car import build_car, evaluation_car_names, load_car  # noqa: E402
 from config.category import car_category  # noqa: E402
-from sitl.dataset import DatasetWriter, Progress, read_info, read_samples, synthesize  # noqa: E402
+from sitl.datagen.dataset import DatasetWriter, Progress, read_info, read_samples, synthesize  # noqa: E402
 
 SIZE = (160, 120)
 
@@ -317,7 +317,7 @@ def test_progress_bar_without_a_terminal_prints_every_tenth():
 
 
 def test_scene_randomisation_has_clutter_in_about_30_percent_and_varied_light():
-    from sitl.dataset_render import CLUTTER_FRACTION, random_setup
+    from sitl.datagen.dataset_render import CLUTTER_FRACTION, random_setup
 
     setups = [random_setup(np.random.default_rng([0, 1, b])) for b in range(400)]
     clutter = np.mean([s.clutter for s in setups])
@@ -328,8 +328,8 @@ def test_scene_randomisation_has_clutter_in_about_30_percent_and_varied_light():
 
 # --- part-focused sets (--closeup-fraction, --closeup-keypoints, --closeup-distance-m) ----------
 
-from sitl.dataset_closeups import CloseupOptions  # noqa: E402
-from sitl.viewpoints import RandomViewRanges, view_proportions  # noqa: E402
+from sitl.datagen.dataset_closeups import CloseupOptions  # noqa: E402
+from sitl.datagen.viewpoints import RandomViewRanges, view_proportions  # noqa: E402
 
 pytestmark = pytest.mark.slow
 

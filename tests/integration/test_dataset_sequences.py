@@ -11,10 +11,10 @@ import pytest
 
 from app.cli.cli import main as cli_main
 from control.geometry import PinholeCamera, Pose
-from sitl.car import build_car, load_car
-from sitl.dataset import read_info, read_samples
-from sitl.dataset_sequences import PathRanges, PathSampler, follow_heading, shake_offsets, synthesize_sequences
-from sitl.viewpoints import CarExtent, aim_in_image, clear_of_car
+from sitl.cars.car import build_car, load_car
+from sitl.datagen.dataset import read_info, read_samples
+from sitl.datagen.dataset_sequences import PathRanges, PathSampler, follow_heading, shake_offsets, synthesize_sequences
+from sitl.datagen.viewpoints import CarExtent, aim_in_image, clear_of_car
 
 pytestmark = pytest.mark.slow
 

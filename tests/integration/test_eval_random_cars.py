@@ -14,7 +14,7 @@ import yaml
 from app.cli.cli import main
 from app.evaluation.eval import format_table, run_eval
 from app.evaluation.eval_cars import random_cars
-from sitl.car import load_car
+from sitl.cars.car import load_car
 
 pytestmark = pytest.mark.slow
 

@@ -1,4 +1,4 @@
-"""Camera-follow (sitl/follow.py, its pose sitl/follow_pose.py) against a pymavlink "fake PX4".
+"""Camera-follow (sitl/follow/follow.py, its pose sitl/follow/follow_pose.py) against a pymavlink "fake PX4".
 
 The fake sends what PX4 SITL sends a ground station (HEARTBEAT, LOCAL_POSITION_NED,
 ATTITUDE_QUATERNION or ATTITUDE) at 50 Hz; the test checks the follower finds it,
@@ -21,8 +21,8 @@ import pytest
 from app.video.video_mjpeg import MjpegVideoSource
 from config import CameraConfig, VideoConfig
 from control.geometry import Pose, R_to_quat, euler_to_R
-from sitl.follow import open_mavlink, run_follow
-from sitl.follow_pose import PoseTracker
+from sitl.follow.follow import open_mavlink, run_follow
+from sitl.follow.follow_pose import PoseTracker
 
 CAMERA = CameraConfig(width_px=160, height_px=120, fx_px=100.0, fy_px=100.0, cx_px=80.0, cy_px=60.0,
                       rate_hz=20.0, tilt_deg=10.0)
@@ -35,7 +35,7 @@ ORIGIN = (47.397742, 8.545594, 488.0)  # PX4 SIH's home (lat_deg, lon_deg, alt_m
 
 
 def local_to_global(north_m: float, east_m: float, down_m: float) -> tuple[float, float, float]:
-    from sitl.follow_pose import EARTH_RADIUS_M
+    from sitl.follow.follow_pose import EARTH_RADIUS_M
 
     lat = ORIGIN[0] + math.degrees(north_m / EARTH_RADIUS_M)
     lon = ORIGIN[1] + math.degrees(east_m / (EARTH_RADIUS_M * math.cos(math.radians(ORIGIN[0]))))
@@ -139,8 +139,8 @@ def read_frames(url: str, n: int, timeout_s: float = 20.0):
 
 def expected_render(follower, position_ned, yaw_rad) -> np.ndarray:
     """What the camera should see from that pose, rendered here on a second GL context."""
-    from sitl.follow_pose import ReportedPose
-    from sitl.render import SceneRenderer
+    from sitl.follow.follow_pose import ReportedPose
+    from sitl.render.render import SceneRenderer
 
     pose = ReportedPose(0.0, Pose(euler_to_R(0.0, 0.0, yaw_rad), position_ned), 0.0)
     with SceneRenderer(follower.scene, follower.camera) as r:
@@ -194,7 +194,7 @@ def test_follow_serves_the_truth_of_its_frames_and_logs_them(follow_run, tmp_pat
     import json
 
     from app.sim.oracle_truth import StreamTruth
-    from sitl.follow_pose import ReportedPose
+    from sitl.follow.follow_pose import ReportedPose
 
     box, fake, _ = follow_run
     frames = read_frames(box.follower.video_url, 3)
@@ -236,7 +236,7 @@ def test_follow_renders_the_simulators_true_pose_when_the_autopilot_sends_it(fol
 
 
 def test_pose_tracker_prefers_the_truth_while_it_keeps_up():
-    from sitl.follow_pose import TRUTH_STALE_MESSAGES
+    from sitl.follow.follow_pose import TRUTH_STALE_MESSAGES
 
     t = PoseTracker()
     msg = lambda kind, **kw: SimpleNamespace(get_type=lambda: kind, **kw)  # noqa: E731
@@ -272,8 +272,8 @@ def test_follow_renders_the_scene_the_simulator_renders_for_the_same_seed():
     """`sim follow --seed S` and `sim serve --seed S` put the car on the same ground (issue 16: follow
     rendered a grey checker where the built-in simulator's ground is coloured by its seed)."""
     from config import load_sim_config
-    from sitl.follow import CameraFollower
-    from sitl.world import SimWorld
+    from sitl.follow.follow import CameraFollower
+    from sitl.physics.world import SimWorld
 
     sim_cfg = load_sim_config()
 
@@ -296,7 +296,7 @@ def test_follow_frames_show_the_newest_pose_when_rendering_is_slower_than_the_ca
     """A frame that takes longer than the camera period (a busy machine) must not stop the MAVLink reading
     (issue 16: follow read the socket only between frames, PX4's stream piled up, and its frames showed
     poses 15-40 s old): every frame shows a pose at most a few messages old, stamped with its time."""
-    from sitl.follow import CameraFollower
+    from sitl.follow.follow import CameraFollower
 
     box, fake, _ = follow_run
     publish = CameraFollower._publish

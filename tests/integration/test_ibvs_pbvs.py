@@ -202,10 +202,10 @@ def test_part_ibvs_converges_on_rendered_labels(car_name, part, depth_scale):
 
     os.environ.setdefault("MUJOCO_GL", "egl")
     from config import WorldConfig
-    from sitl.car import build_car, load_car
+    from sitl.cars.car import build_car, load_car
     from config.category import car_category
-    from sitl.render import SceneRenderer
-    from sitl.scene import build_scene
+    from sitl.render.render import SceneRenderer
+    from sitl.render.scene import build_scene
 
     car = build_car(load_car(car_name))
     scene = build_scene(car, (0.0, 0.0, 0.0), WorldConfig(), CAM, clutter=False)

@@ -26,8 +26,8 @@ from app.links.telemetry import VehicleTelemetry
 from config import load_sim_config
 from config.schema import MavlinkConfig
 from control.types import VelocityBodyFrd
-from sitl.mavlink_face import MavlinkFace
-from sitl.world import SimWorld
+from sitl.mavlink.mavlink_face import MavlinkFace
+from sitl.physics.world import SimWorld
 
 from fake_autopilot import RealtimeLoop
 

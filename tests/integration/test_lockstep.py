@@ -161,7 +161,7 @@ def test_hull_faces_move_to_their_keypoints_on_every_evaluation_car():
     from config.category import car_category
     from mission.controllers import face_corrected_hull_world
     from mission.plan import InductionConfig
-    from sitl.car import build_car, evaluation_car_names, load_car
+    from sitl.cars.car import build_car, evaluation_car_names, load_car
 
     template, rng = TemplateModel.load(), np.random.default_rng(0)
 

@@ -84,7 +84,7 @@ def test_cnn_options_are_refused_for_the_oracle(capsys, tmp_path):
 def test_the_oracle_reads_no_pixels_so_a_lockstep_oracle_run_renders_only_what_it_saves():
     from app.drivers.lockstep_perception import _pixels
     from perception.oracle import OraclePerception
-    from sitl.world import CameraFrame
+    from sitl.physics.world import CameraFrame
 
     f = CameraFrame(0, 0.0, None, None, render=lambda: 1 / 0, shape=(4, 6, 3))
     blank = _pixels(f, OraclePerception.__new__(OraclePerception))

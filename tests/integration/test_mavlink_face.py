@@ -19,8 +19,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from config.loader import ConfigError
 from config.schema import MavlinkConfig
-from sitl import mavlink_streams as streams
-from sitl.mavlink_face import MavlinkFace, PortInUseError
+from sitl.mavlink import mavlink_streams as streams
+from sitl.mavlink.mavlink_face import MavlinkFace, PortInUseError
 from sitl.types import FlightMode, SetpointFrame, SimEvent
 
 from fake_autopilot import FakeAutopilot, RealtimeLoop

@@ -25,9 +25,9 @@ from mavsdk.asyncio.plugins.offboard import OffboardAsync, OffboardError, Offboa
 from mavsdk.asyncio.plugins.telemetry import LandedState, TelemetryAsync
 
 from config.schema import MavlinkConfig
-from sitl.mavlink_face import MavlinkFace
+from sitl.mavlink.mavlink_face import MavlinkFace
 from sitl.types import SetpointFrame
-from sitl.vehicle import standalone_vehicle
+from sitl.physics.vehicle import standalone_vehicle
 
 from fake_autopilot import FakeAutopilot, RealtimeLoop, RecordingPort, lockstep_stepper
 

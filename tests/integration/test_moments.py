@@ -13,10 +13,10 @@ from config import WorldConfig  # noqa: E402
 from control.geometry import PinholeCamera, Pose, T_world_cam, rot_z, so3_exp  # noqa: E402
 from control.moments import (MomentFeatures, NormalisedMomentFeatures, area_pct, area_to_pct,  # noqa: E402
                              depth_from_area, pct_to_area, plane_from_depth)
-from sitl.car import build_car, load_car  # noqa: E402
+from sitl.cars.car import build_car, load_car  # noqa: E402
 from config.category import car_category  # noqa: E402
-from sitl.render import SceneRenderer  # noqa: E402
-from sitl.scene import build_scene  # noqa: E402
+from sitl.render.render import SceneRenderer  # noqa: E402
+from sitl.render.scene import build_scene  # noqa: E402
 
 CAM = PinholeCamera.from_intrinsics(320, 320, 320, 240, 640, 480)
 H_TRANS_M, H_ROT_RAD = 0.04, 0.015

@@ -40,7 +40,7 @@ def test_both_backends_give_the_same_logits_and_heatmaps():
 def test_the_shipped_weights_detect_the_same_under_both_backends(tmp_path):
     """Rendered frames at 640x480 through the whole perception: the same instance masks up to a few
     pixels and keypoints within 0.5 px (measured: identical masks, keypoints within 2e-4 px)."""
-    from sitl.dataset import synthesize
+    from sitl.datagen.dataset import synthesize
     from perception.datasets.synthetic import SyntheticSet
 
     config = load_perception_config()

@@ -15,9 +15,9 @@ from app.sim.oracle_truth import SimWorldTruth, StreamTruth
 from config import load_sim_config
 from perception.oracle import GroundTruth, OracleNoise, OraclePerception, car_box_px, morph
 from config.category import car_category
-from sitl.render import SceneRenderer, project_keypoints
-from sitl.truth_stream import TruthServer, render_truth
-from sitl.world import SimWorld
+from sitl.render.render import SceneRenderer, project_keypoints
+from sitl.render.truth_stream import TruthServer, render_truth
+from sitl.physics.world import SimWorld
 
 CAT = car_category()
 
@@ -174,7 +174,7 @@ def test_real_time_simulator_serves_truth_of_its_video_frames():
     from dataclasses import replace
 
     from control.geometry import Pose
-    from sitl.serve import RealTimeSim
+    from sitl.mavlink.serve import RealTimeSim
 
     cfg = load_sim_config()
     cfg = replace(cfg, video=replace(cfg.video, port=0),
@@ -203,7 +203,7 @@ def test_real_time_simulator_serves_truth_of_its_video_frames():
 
 
 def _views():
-    from sitl.car import evaluation_car_names
+    from sitl.cars.car import evaluation_car_names
 
     starts = [(-6.0, 1.0, 0.0), (0.5, -5.0, math.pi / 2), (6.0, 1.5, math.pi), (-1.0, 5.0, -math.pi / 2)]
     names = ["template", *evaluation_car_names()]

@@ -14,11 +14,11 @@ from config import ConfigError, config_path, load_sim_config  # noqa: E402
 from control.geometry import PinholeCamera, Pose, T_world_cam, rot_z  # noqa: E402
 from control.pose_induction import (SIDES, TEMPLATE_PATH, TemplateModel, induce_vantage_poses,  # noqa: E402
                                     template_vantage_poses)
-from sitl.bench_induction import observe, pose_errors, reconstruct, true_vantages  # noqa: E402
-from sitl.car import build_car, load_car  # noqa: E402
-from sitl.export_template import template_document  # noqa: E402
-from sitl.render import SceneRenderer  # noqa: E402
-from sitl.scene import build_scene  # noqa: E402
+from sitl.cars.bench_induction import observe, pose_errors, reconstruct, true_vantages  # noqa: E402
+from sitl.cars.car import build_car, load_car  # noqa: E402
+from sitl.cars.export_template import template_document  # noqa: E402
+from sitl.render.render import SceneRenderer  # noqa: E402
+from sitl.render.scene import build_scene  # noqa: E402
 
 CFG = load_sim_config()
 CAMERA = PinholeCamera.from_config(CFG.camera)
@@ -55,7 +55,7 @@ def test_shipped_template_matches_a_fresh_export():
 
 @pytest.mark.parametrize("style", ["van", "pickup"])
 def test_shipped_library_members_match_a_fresh_export(style):
-    from sitl.car_random import style_mid_car
+    from sitl.cars.car_random import style_mid_car
 
     fresh = template_document(spec=style_mid_car(style), source="")
     shipped = yaml.safe_load(config_path(f"templates/{style}.yaml").read_text())

@@ -10,8 +10,8 @@ import pytest
 
 from config import DroneConfig
 from control.geometry import R_to_euler, yaw_of
-from sitl.px4_control import G_M_S2, CascadeController, ControlTarget, thrust_direction
-from sitl.quadrotor import QuadrotorBody, collisions, minimal_world_mjcf
+from sitl.autopilot.px4_control import G_M_S2, CascadeController, ControlTarget, thrust_direction
+from sitl.physics.quadrotor import QuadrotorBody, collisions, minimal_world_mjcf
 
 CFG = DroneConfig()
 DT = 0.004  # control period; two physics steps of 0.002 s
@@ -201,7 +201,7 @@ def test_mixer_gives_up_yaw_before_roll_pitch():
     assert f.max() <= ctl.motor_max_n + 1e-9
 
 
-# --- wind (sitl/wind.py) -------------------------------------------------------------------
+# --- wind (sitl/physics/wind.py) -------------------------------------------------------------------
 
 
 def _wind_fly(body, ctl, wind, seconds, target):
@@ -218,7 +218,7 @@ def _wind_fly(body, ctl, wind, seconds, target):
 
 def test_a_steady_wind_pushes_the_drone_downwind_until_the_position_loop_takes_it_up():
     from config import WindConfig
-    from sitl.wind import Wind
+    from sitl.physics.wind import Wind
 
     _, _, body = make_body()
     body.set_pose(np.array([0, 0, -3.0]), 0.0)
@@ -235,7 +235,7 @@ def test_a_steady_wind_pushes_the_drone_downwind_until_the_position_loop_takes_i
 
 def test_gusts_are_stationary_seeded_and_still_air_draws_nothing():
     from config import WindConfig
-    from sitl.wind import Wind
+    from sitl.physics.wind import Wind
 
     cfg = WindConfig(gust_std_m_s=1.0, gust_time_s=3.0)
     a, b = (Wind(cfg, np.random.default_rng(5)) for _ in range(2))

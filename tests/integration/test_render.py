@@ -13,10 +13,10 @@ import pytest  # noqa: E402
 
 from config import SimConfig, WorldConfig  # noqa: E402
 from control.geometry import PinholeCamera, Pose, T_world_cam, rot_z  # noqa: E402
-from sitl.car import build_car, load_car  # noqa: E402
-from sitl.render import SceneRenderer, keypoints_in_camera, project_keypoints, raycast_pixels  # noqa: E402
-from sitl.scene import Lighting, build_scene, random_lighting  # noqa: E402
-from sitl.snapshot import write_snapshot  # noqa: E402
+from sitl.cars.car import build_car, load_car  # noqa: E402
+from sitl.render.render import SceneRenderer, keypoints_in_camera, project_keypoints, raycast_pixels  # noqa: E402
+from sitl.render.scene import Lighting, build_scene, random_lighting  # noqa: E402
+from sitl.render.snapshot import write_snapshot  # noqa: E402
 
 CAM = PinholeCamera.from_intrinsics(320, 320, 320, 240, 640, 480)
 # fx != fy and an off-centre principal point: MuJoCo's focalpixel/principalpixel must honour both

@@ -8,7 +8,7 @@ import pytest
 from app.sim.scoring import is_converged, not_captured, score_capture, score_labels, totals
 from config import load_sim_config, replace_from_dict
 from control.geometry import PinholeCamera, Pose, T_world_cam, rot_z
-from sitl.world import SimWorld
+from sitl.physics.world import SimWorld
 
 SMALL = {"width_px": 320, "height_px": 240, "fx_px": 160.0, "fy_px": 160.0, "cx_px": 160.0, "cy_px": 120.0}
 

@@ -28,7 +28,7 @@ TINY = {1: "40x30", 2: "32"}  # input sizes small enough for seconds-long runs
 @pytest.fixture(scope="module")
 def tiny_set(tmp_path_factory):
     """8 rendered images of 2 cars at 160x120; the first car's 4 views marked as one sequence."""
-    from sitl.dataset import synthesize
+    from sitl.datagen.dataset import synthesize
 
     out = tmp_path_factory.mktemp("tiny") / "set"
     synthesize(out, 8, seed=2, size=(160, 120), progress=False, views_per_car=4)

@@ -21,8 +21,8 @@ import pytest
 from app.video.recording import NoVideoRecorder, RecordedVideoSource, VideoRecorder, sidecar_path
 from app.video.video import ArrayVideoSource, Frame, OpenCvVideoSource, VideoSource, VideoSourceError
 from app.video.video_mjpeg import MjpegVideoSource
-from sitl.video_latency import read_counter
-from sitl.video_server import MjpegServer
+from sitl.video.video_latency import read_counter
+from sitl.video.video_server import MjpegServer
 from video_frames import H, W, frames_list
 
 
@@ -272,10 +272,10 @@ def test_native_source_reads_capture_stamps():
 
 @pytest.mark.parametrize("fault", ["corrupt", "truncated"])
 def test_native_source_drops_and_counts_a_broken_jpeg_and_reads_on(fault):
-    """A corrupt or cut JPEG from the camera (sitl/video_faults.py, as the real-time fault matrix injects
+    """A corrupt or cut JPEG from the camera (sitl/video/video_faults.py, as the real-time fault matrix injects
     them) is dropped and counted, never decoded half-grey and never the end of the stream (it was: one
     such frame ended the flight with a runner error)."""
-    from sitl.video_faults import FaultyStream, VideoFault
+    from sitl.video.video_faults import FaultyStream, VideoFault
 
     image = frames_list(1)[0].image
     with MjpegServer(port=0) as server:

@@ -1,4 +1,4 @@
-"""The MJPEG server (sitl/video_server.py) and the stream-latency tools (sitl/video_latency.py).
+"""The MJPEG server (sitl/video/video_server.py) and the stream-latency tools (sitl/video/video_latency.py).
 
 The server: binding and its URL, a port in use, the multipart wire format with the capture stamp,
 a slow client that drops frames without blocking the publisher or the other clients. The tools: the
@@ -18,8 +18,8 @@ import pytest
 
 from app.video.video import OpenCvVideoSource
 from app.video.video_mjpeg import MjpegVideoSource
-from sitl.video_latency import draw_counter, measure_stream_latency, read_counter
-from sitl.video_server import MjpegServer, PortInUseError
+from sitl.video.video_latency import draw_counter, measure_stream_latency, read_counter
+from sitl.video.video_server import MjpegServer, PortInUseError
 from video_frames import frames_list
 
 

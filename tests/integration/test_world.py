@@ -5,7 +5,7 @@ import pytest
 
 from config import load_sim_config, replace_from_dict
 from sitl.types import FlightMode, OffboardSetpoint, SetpointFrame
-from sitl.world import SimWorld
+from sitl.physics.world import SimWorld
 
 
 @pytest.fixture(scope="module")
@@ -41,7 +41,7 @@ def test_takeoff_hover_and_camera_frames_with_latency(cfg):
 
 
 def test_a_lazy_frame_renders_on_first_read_the_image_an_eager_one_had(cfg):
-    """Lockstep worlds render a frame's pixels only when something reads them (sitl.world.CameraFrame):
+    """Lockstep worlds render a frame's pixels only when something reads them (sitl.physics.world.CameraFrame):
     the same image, rendered later, since the camera sees nothing that moves but itself."""
     eager, lazy = (SimWorld(cfg, "sedan", (-7.0, 0.0, 0.0), seed=1, lazy_frames=lz) for lz in (False, True))
     for w in (eager, lazy):
@@ -138,7 +138,7 @@ def test_the_rangefinder_leaves_the_odometry_noise_as_it_was(cfg):
 def test_the_forward_ranger_sees_the_car_ahead_in_its_cone_and_not_behind(cfg):
     from dataclasses import replace as dc_replace
 
-    from sitl.rangefinder import FORWARD_BODY, Rangefinder, cone_directions
+    from sitl.physics.rangefinder import FORWARD_BODY, Rangefinder, cone_directions
 
     world = SimWorld(cfg, "sedan", (-7.0, 0.0, 0.0), seed=1)
     rf, state = world.vehicle.rangefinder_forward, world.vehicle.truth()

@@ -1,13 +1,13 @@
-"""Where the real autopilots' SITL builds are found (sitl/autopilot_builds.py), the repair of a PX4 copy that lost
-its symlinks (sitl/px4_build.py), and `mavinspect autopilot start`'s one-line error when the build is absent."""
+"""Where the real autopilots' SITL builds are found (sitl/autopilot/autopilot_builds.py), the repair of a PX4 copy that lost
+its symlinks (sitl/autopilot/px4_build.py), and `mavinspect autopilot start`'s one-line error when the build is absent."""
 
 import os
 
 import pytest
 
 from app.cli.autopilot_cmd import fly_command
-from sitl.autopilot_builds import BUILDS, ROOT, locate
-from sitl.px4_build import module_stubs_broken, runnable_folder
+from sitl.autopilot.autopilot_builds import BUILDS, ROOT, locate
+from sitl.autopilot.px4_build import module_stubs_broken, runnable_folder
 
 
 def fake_build(folder, executables=("run",)):

@@ -13,8 +13,8 @@ from hypothesis import strategies as st
 from scipy.spatial import ConvexHull, Delaunay
 
 from config import ConfigError
-from sitl.car import (STYLES, TEMPLATE_CAR, CarSpec, build_car, car_yaml, evaluation_car_names, load_car,
-                      random_car, shipped_car_names)
+from sitl.cars.car import (STYLES, TEMPLATE_CAR, CarSpec, build_car, car_yaml, evaluation_car_names, load_car,
+                           random_car, shipped_car_names)
 from config.category import car_category
 
 CLASSES = ["background", "body", "window", "wheel", "headlight", "taillight", "mirror_left", "mirror_right"]

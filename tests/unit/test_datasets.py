@@ -22,7 +22,7 @@ FLIP_ONLY = AugmentConfig(flip_p=1.0, scale_range=(1.0, 1.0), rotation_deg=0.0, 
 
 @pytest.fixture(scope="module")
 def synth_set(tmp_path_factory):
-    from sitl.dataset import synthesize
+    from sitl.datagen.dataset import synthesize
 
     out = tmp_path_factory.mktemp("synth") / "set"
     synthesize(out, 12, seed=5, size=(160, 120), progress=False, views_per_car=4)
@@ -33,7 +33,7 @@ def synth_set(tmp_path_factory):
 
 
 def test_reader_agrees_with_the_writer_side_reader(synth_set):
-    from sitl.dataset import read_samples as sitl_read_samples
+    from sitl.datagen.dataset import read_samples as sitl_read_samples
 
     ds = SyntheticSet(synth_set)
     assert ds.records == sitl_read_samples(synth_set)

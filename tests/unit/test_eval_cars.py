@@ -17,7 +17,7 @@ import yaml
 
 import app.evaluation.eval_cars as eval_cars
 from app.evaluation.eval_cars import STREAM_EVAL_CARS, random_cars, random_styles, resolve_car, write_random_cars
-from sitl.car import ALL_STYLES, STYLES, TEMPLATE_CAR, evaluation_car_names, load_car, shipped_car_names
+from sitl.cars.car import ALL_STYLES, STYLES, TEMPLATE_CAR, evaluation_car_names, load_car, shipped_car_names
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -45,10 +45,10 @@ def test_styles_are_balanced(seed, n):
 
 
 def test_the_draw_covers_each_styles_whole_range():
-    """Car i draws sitl.car.random_car uniformly over its style's EXTENDED_RANGES: over many seeds the
+    """Car i draws sitl.cars.car.random_car uniformly over its style's EXTENDED_RANGES: over many seeds the
     heights and lengths reach both ends of each style's range (a 1.1 m sports car, a 2.5 m city car,
     a 2.8 m tall van, a 2.8 m bed)."""
-    from sitl.car_random import EXTENDED_RANGES
+    from sitl.cars.car_random import EXTENDED_RANGES
 
     specs = [s for seed in range(80) for _, s in random_cars(14, seed)]
     for style, ranges in EXTENDED_RANGES.items():
@@ -71,7 +71,7 @@ def _training_sets() -> list[tuple[int, int]]:
 
 
 def test_random_cars_are_never_a_training_car_whatever_the_seed():
-    from sitl import dataset, dataset_sequences
+    from sitl.datagen import dataset, dataset_sequences
 
     dataset_streams = {dataset.STREAM_PLAN, dataset.STREAM_CAR, dataset.STREAM_VIEW,
                        dataset_sequences.STREAM_SEQUENCE, dataset_sequences.STREAM_PATH}

@@ -97,7 +97,7 @@ def test_the_focus_network_loads_from_its_folder_when_there_is_one(tmp_path):
     from perception.models.bundle import load_bundle
     from perception.train.config import TrainConfig
     from perception.train.loop import train
-    from sitl.dataset import synthesize
+    from sitl.datagen.dataset import synthesize
 
     data = tmp_path / "set"
     synthesize(data, 4, seed=2, size=(160, 120), progress=False, views_per_car=2)

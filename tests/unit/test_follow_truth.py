@@ -43,7 +43,7 @@ def test_follow_truth_pose_is_the_rendered_body_pose_in_the_autopilots_frame():
 def test_follow_truth_counts_the_followers_collisions_from_now_on(tmp_path):
     """`sim follow --events` appends its collision events; a flight's FollowTruth takes only those after it
     started (a follower serves several flights), so summary.json counts that flight's collisions."""
-    from sitl.follow import event_line
+    from sitl.follow.follow import event_line
     from sitl.types import SimEvent
 
     events = tmp_path / "follow_events.jsonl"
@@ -59,9 +59,9 @@ def test_follow_truth_counts_the_followers_collisions_from_now_on(tmp_path):
 
 
 def test_follow_pairing_report_separates_the_apps_pairing_from_the_autopilots_error():
-    """sitl/follow_pairing.py: per tick, pose_at_capture against the pose the frame was rendered from
+    """sitl/follow/follow_pairing.py: per tick, pose_at_capture against the pose the frame was rendered from
     (the truth) and against the autopilot's estimate then (the app's own pairing)."""
-    from sitl.follow_pairing import pairing_report
+    from sitl.follow.follow_pairing import pairing_report
 
     frames = [{"index": i, "source": "truth", "body_ned": [float(i), 0.0, -2.0], "yaw_rad": 0.1,
                "estimate_ned": [float(i) + 0.3, 0.0, -2.0], "estimate_yaw_rad": 0.0,

@@ -13,8 +13,8 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from control.geometry import R_to_euler, R_to_quat, euler_to_R
-from sitl import mavlink_streams as streams
-from sitl.mavlink_commands import CommandIn, DuplicateFilter, decode_setpoint, takeoff_height_m
+from sitl.mavlink import mavlink_streams as streams
+from sitl.mavlink.mavlink_commands import CommandIn, DuplicateFilter, decode_setpoint, takeoff_height_m
 from sitl.types import CommandReply, CommandResult, SetpointFrame
 
 from fake_autopilot import FakeAutopilot

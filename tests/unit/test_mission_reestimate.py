@@ -9,7 +9,7 @@ from control.geometry import PinholeCamera, Pose, R_body_cam, rot_z
 from control.pose_induction import TemplateModel, induce_vantage_poses
 from control.triangulation import triangulate, triangulate_views
 from mission.reestimate import KeypointTracks, parallax_weights, quality_of, refine_points
-from sitl.car import build_car, load_car
+from sitl.cars.car import build_car, load_car
 
 CAM = PinholeCamera.from_intrinsics(320, 320, 320, 240, 640, 480)
 TILT = np.radians(15.0)

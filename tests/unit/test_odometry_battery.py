@@ -9,8 +9,8 @@ import pytest
 
 from config import BatteryConfig, OdometryConfig
 from control.geometry import euler_to_R, yaw_of
-from sitl.battery import Battery, cell_open_circuit_v
-from sitl.odometry import Odometry
+from sitl.physics.battery import Battery, cell_open_circuit_v
+from sitl.physics.odometry import Odometry
 from sitl.types import VehicleState
 
 DRIFT_ONLY = OdometryConfig(position_noise_m=0.0, velocity_noise_m_s=0.0, yaw_noise_deg=0.0,
@@ -121,7 +121,7 @@ def test_voltage_falls_with_charge_between_empty_and_full():
 
 
 def test_battery_drains_in_flight():
-    from sitl.vehicle import standalone_vehicle
+    from sitl.physics.vehicle import standalone_vehicle
 
     v = standalone_vehicle(seed=3)
     assert v.arm(0.0).ok and v.takeoff(0.0).ok

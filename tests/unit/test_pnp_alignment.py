@@ -11,7 +11,7 @@ from control.alignment import (AxisRule, axis_protocol_frame, fit_similarity_yaw
                                longest_side_scale)
 from control.geometry import PinholeCamera, Pose, T_world_cam, euler_to_R, rot_z, so3_log
 from control.pnp import solve_pnp
-from sitl.car import build_car, load_car
+from sitl.cars.car import build_car, load_car
 
 CAM = PinholeCamera.from_intrinsics(320, 320, 320, 240, 640, 480)
 TEMPLATE_KP = build_car(load_car("template")).keypoints_car_m

@@ -37,7 +37,7 @@ def test_hull_distance_is_exact_inside_outside_and_at_corners():
 
 @pytest.mark.parametrize("car_name", ["template", "van_a", "pickup_b"])
 def test_hull_distance_agrees_with_the_simulators_car_hull(car_name):
-    from sitl.car import build_car, load_car  # test data only; control never imports sitl
+    from sitl.cars.car import build_car, load_car  # test data only; control never imports sitl
 
     car = build_car(load_car(car_name))
     hull = ConvexHullDistance(car.hull_points_car_m)
