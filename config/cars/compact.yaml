@@ -1,4 +1,4 @@
-# Evaluation car 'compact': a hatchback. Keys: sitl/car.py CarSpec (metres, heights above ground, RGB 0..1).
+# Evaluation car 'compact': a hatchback. Keys: sitl/cars/car.py CarSpec (metres, heights above ground, RGB 0..1).
 style: hatchback
 length_m: 3.55
 width_m: 1.765

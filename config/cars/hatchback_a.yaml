@@ -1,4 +1,4 @@
-# Evaluation car 'hatchback_a': a hatchback. Keys: sitl/car.py CarSpec (metres, heights above ground, RGB 0..1).
+# Evaluation car 'hatchback_a': a hatchback. Keys: sitl/cars/car.py CarSpec (metres, heights above ground, RGB 0..1).
 style: hatchback
 length_m: 4.031
 width_m: 1.736

@@ -1,4 +1,4 @@
-# Evaluation car 'pickup_b': a pickup. Keys: sitl/car.py CarSpec (metres, heights above ground, RGB 0..1).
+# Evaluation car 'pickup_b': a pickup. Keys: sitl/cars/car.py CarSpec (metres, heights above ground, RGB 0..1).
 style: pickup
 length_m: 5.05
 width_m: 1.881

@@ -1,4 +1,4 @@
-# Evaluation car 'sedan': a sedan. Keys: sitl/car.py CarSpec (metres, heights above ground, RGB 0..1).
+# Evaluation car 'sedan': a sedan. Keys: sitl/cars/car.py CarSpec (metres, heights above ground, RGB 0..1).
 style: sedan
 length_m: 4.303
 width_m: 1.81

@@ -1,4 +1,4 @@
-# Evaluation car 'suv_b': a compact crossover SUV (sloped rear). Keys: sitl/car.py CarSpec (metres, heights above ground, RGB 0..1).
+# Evaluation car 'suv_b': a compact crossover SUV (sloped rear). Keys: sitl/cars/car.py CarSpec (metres, heights above ground, RGB 0..1).
 style: suv
 length_m: 4.25
 width_m: 1.827

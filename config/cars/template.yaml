@@ -1,4 +1,4 @@
-# The template car: a mid-size sedan (the pose-induction reference). Keys: sitl/car.py CarSpec.
+# The template car: a mid-size sedan (the pose-induction reference). Keys: sitl/cars/car.py CarSpec.
 # Metres; heights above the ground; colours RGB 0..1.
 style: sedan
 length_m: 4.7

@@ -1,4 +1,4 @@
-# Evaluation car 'van_b': a van. Keys: sitl/car.py CarSpec (metres, heights above ground, RGB 0..1).
+# Evaluation car 'van_b': a van. Keys: sitl/cars/car.py CarSpec (metres, heights above ground, RGB 0..1).
 style: van
 length_m: 5.555
 width_m: 1.954

@@ -1,6 +1,6 @@
 # The "car" object category: semantic classes, per-pixel instance labels, keypoints.
 # Ids are list positions. l/r are the car's own left/right; lf = left front, rb = right back.
-# Loaded by sitl.car_parts.load_category(); the mission, datasets and CNNs read it.
+# Loaded by sitl.cars.car_parts.load_category(); the mission, datasets and CNNs read it.
 classes: [background, body, window, wheel, headlight, taillight, mirror_left, mirror_right]
 instances:
   - {name: background, class_name: background}

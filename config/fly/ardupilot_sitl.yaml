@@ -10,8 +10,8 @@
 #
 # Nothing here names the autopilot: MavsdkLink recognises ArduPilot from its heartbeat and flies MAVSDK's
 # offboard in GUIDED, holds in BRAKE, lands in LAND, returns in RTL, arms in GUIDED, sends the take-off
-# altitude in the take-off command and asks ArduPilot for the streams it reads (app/link_mavsdk.py).
-# A partial file would do (keys left out keep mavinspect fly's defaults, app/fly_config.py FlyConfig);
+# altitude in the take-off command and asks ArduPilot for the streams it reads (app/links/link_mavsdk.py).
+# A partial file would do (keys left out keep mavinspect fly's defaults, app/cli/fly_config.py FlyConfig);
 # every key that matters is spelled out. tests/unit/test_config.py loads every file in config/fly/,
 # tests/e2e/test_ardupilot_sitl.py flies this one.
 
@@ -40,7 +40,7 @@ camera:
 # last line.
 mission_file: null
 
-# The simulator's measured margins, as config/fly/px4_sitl.yaml (app/safety_margins.py, the lockstep's CNN
+# The simulator's measured margins, as config/fly/px4_sitl.yaml (app/sim/safety_margins.py, the lockstep's CNN
 # flights; also mavinspect fly's defaults): SafetyConfig's own defaults (min_clearance_m 1.0 from a drone of
 # radius 0) keep the drone's centre 1 m off the hull estimate, where no headlight or mirror reaches its target
 # area, and still let a 0.3 m drone touch a car whose hull the CNN estimated short.
@@ -57,7 +57,7 @@ safety:
   geofence_radius_m: 15.0   # around the car's estimated centre (ArduPilot's own fence, FENCE_RADIUS 150 m
                             # in the SITL's copter.parm, is off unless FENCE_ENABLE 1)
 
-# The real-time runner (app/runner_config.py RunnerConfig): setpoints at 25 Hz, zero velocity when the mission's
+# The real-time runner (app/drivers/runner_config.py RunnerConfig): setpoints at 25 Hz, zero velocity when the mission's
 # command is older than 0.3 s. ArduPilot has no offboard-loss failsafe like PX4's COM_OF_LOSS_T: GUIDED stops
 # the drone (zero velocity, still GUIDED) once setpoints stop for GUID_TIMEOUT (3 s), which MAVSDK's own
 # re-sending never lets happen while the app runs; this watchdog is what stops a stale command.

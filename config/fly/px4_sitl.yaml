@@ -7,7 +7,7 @@
 #       --config config/fly/px4_sitl.yaml                                 # Ctrl-C: hover, Hold, land
 #   kill "$(cat /tmp/px4/px4.pid)"
 #
-# A partial file would do (keys left out keep mavinspect fly's defaults, app/fly_config.py FlyConfig);
+# A partial file would do (keys left out keep mavinspect fly's defaults, app/cli/fly_config.py FlyConfig);
 # every key that matters here is spelled out. tests/unit/test_config.py loads every file in config/fly/,
 # tests/e2e/test_px4_sitl.py flies this one.
 
@@ -30,12 +30,12 @@ camera:
 # its low-battery abort (20 %) lies below the 50 % that SIH's simulated battery drains to and stays at.
 mission_file: null
 
-# The simulator's measured margins (app/safety_margins.py, the lockstep's CNN flights; also mavinspect fly's
+# The simulator's measured margins (app/sim/safety_margins.py, the lockstep's CNN flights; also mavinspect fly's
 # defaults, spelled out here). control/safety.py SafetyConfig's own defaults (min_clearance_m 1.0 from a drone
 # of radius 0) keep the drone's centre 1 m off the hull estimate, where no headlight or mirror reaches its
 # target area, and still let a 0.3 m drone touch a car whose hull the CNN estimated short (a PX4 SIH flight
 # with them: `sim follow` saw a collision 0.13 m deep). `mavinspect fly` refuses margins wider than the
-# mission's closest planned approach (app/fly_config.py: 0.57 m here, radius + clearance 0.55 m).
+# mission's closest planned approach (app/cli/fly_config.py: 0.57 m here, radius + clearance 0.55 m).
 safety:
   drone_radius_m: 0.3       # the collision sphere `sim follow` checks (config/sim.yaml drone.radius_m)
   min_clearance_m: 0.25     # sphere to the CNN-built hull estimate: it misses real mirrors by up to ~0.15 m
@@ -47,7 +47,7 @@ safety:
   max_yaw_rate_deg_s: 30.0
   geofence_radius_m: 15.0   # around the car's estimated centre
 
-# The real-time runner (app/runner_config.py RunnerConfig): setpoints at 25 Hz, zero velocity when the mission's
+# The real-time runner (app/drivers/runner_config.py RunnerConfig): setpoints at 25 Hz, zero velocity when the mission's
 # command is older than 0.3 s; follow's MJPEG frames arrive at the camera rate.
 runner:
   setpoint_hz: 25.0

@@ -3,14 +3,14 @@
 # `mavinspect fly` refuses to start while `must_set` lists a key, or while camera.calibration_file names a
 # file that does not exist, with one line naming this file and the key, e.g.
 #   mavinspect: error: my_drone.yaml: camera.calibration_file: still a placeholder (listed in must_set): ...
-# It also refuses margins the mission cannot meet (app/fly_config.py: drone_radius_m + min_clearance_m
+# It also refuses margins the mission cannot meet (app/cli/fly_config.py: drone_radius_m + min_clearance_m
 # beyond the deepest part depth floor's reach, 0.57 m with the shipped mission and camera).
 #
 #   mavinspect fly --connect serial:///dev/ttyUSB0:921600 --video rtsp://192.168.1.10:8554/cam \
 #       --config my_drone.yaml                      # or udpin://0.0.0.0:14540 over Wi-Fi; Ctrl-C: hover, hold, land
 #
-# Keys left out keep mavinspect fly's defaults (app/fly_config.py FlyConfig: the simulator's measured CNN
-# margins, app/safety_margins.py); every key that matters is spelled out here. Values below that are not in
+# Keys left out keep mavinspect fly's defaults (app/cli/fly_config.py FlyConfig: the simulator's measured CNN
+# margins, app/sim/safety_margins.py); every key that matters is spelled out here. Values below that are not in
 # must_set are the simulator's, which the lockstep evaluation measured (docs/results.md). Angles in degrees,
 # units in the names. tests/unit/test_config.py loads every file in config/fly/; tests/unit/test_fly_config.py
 # checks that this one is refused as shipped.
@@ -65,7 +65,7 @@ abort:
                             # BAT_CRIT_THR, COM_LOW_BAT_ACT; ArduPilot BATT_LOW_VOLT, BATT_FS_LOW_ACT, BATT_FS_CRT_ACT)
   link_lost_s: 1.0          # no telemetry this long: the mission aborts (hold, land)
 
-# The real-time runner (app/runner_config.py RunnerConfig), the link timeouts included.
+# The real-time runner (app/drivers/runner_config.py RunnerConfig), the link timeouts included.
 runner:
   setpoint_hz: 25.0         # body-velocity setpoints, >= 20 Hz: PX4 leaves offboard after COM_OF_LOSS_T without
                             # them (then COM_OBL_RC_ACT); ArduPilot's GUIDED stops after GUID_TIMEOUT (3 s)

@@ -1,6 +1,6 @@
 # A tall city car with a short hood (3.5 m long, 1.72 m tall, 0.45 m hood): config/cars/compact.yaml with
 # length_m, height_m, belt_height_m, hood_length_m, windshield_run_m, headlight_z_m, taillight_z_m and
-# ground_clearance_m changed; outside sitl/car.py's random ranges. docs/decisions.md (the depth floor's
+# ground_clearance_m changed; outside sitl/cars/car.py's random ranges. docs/decisions.md (the depth floor's
 # template keypoint): mavinspect eval --perception oracle --cars docs/cars/tall_city.yaml --seed 1 --jobs 1 --out DIR
 style: hatchback
 length_m: 3.5
