@@ -173,12 +173,16 @@ def _pose_list(pose: PoseNed | None):
 def tick_record(t_s: float, out: MissionOutput, pose: PoseNed, cmd: VelocityBodyFrd | None, reasons: list,
                 truth_ned: PoseNed | None = None, clearance_m: float | None = None,
                 obs: Observation | None = None, height_m: float | None = None,
-                range_ahead_m: float | None = None) -> dict:
+                range_ahead_m: float | None = None, tel: VehicleTelemetry | None = None,
+                dt_s: float | None = None) -> dict:
     """One ``ticks.jsonl`` line (the run-folder contract). With ``obs``, also what the mission was
     given (``frame_index``, ``frame_stamp_s`` on the runner's clock, ``pose_at_capture``,
     ``vehicle``), so that app/drivers/replay.py replays a real-time run exactly. ``height_m``: the
     rangefinder's height above home that the altitude floor used (``range_height_m``; null: none);
-    ``range_ahead_m``: the forward rangefinder's reading the filter was given (null: none)."""
+    ``range_ahead_m``: the forward rangefinder's reading the filter was given (null: none). With ``tel``,
+    also the rest of what the tick core read from the telemetry (``telemetry``: the odometry's velocity,
+    the fresh downward and forward ranges, landed) and ``dt_s``, so that a replay drives the same tick
+    core, safety filter included."""
     raw = out.command
     record = {"t_s": t_s, "state": out.state, "part": out.part, "pose_ned": _pose_list(pose),
               "truth_ned": _pose_list(truth_ned),
@@ -192,7 +196,18 @@ def tick_record(t_s: float, out: MissionOutput, pose: PoseNed, cmd: VelocityBody
         record.update(frame_index=None if d is None else int(d.frame_index),
                       frame_stamp_s=None if d is None else float(d.stamp_s),
                       pose_at_capture=_pose_list(obs.pose_at_capture), vehicle=dataclasses.asdict(obs.vehicle))
+    if tel is not None:
+        record["telemetry"] = {"velocity_ned": [_finite(v) for v in tel.velocity_ned_m_s],
+                               "range_down_m": _finite(tel.fresh_range_m),
+                               "range_forward_m": _finite(tel.fresh_range_forward_m), "landed": bool(tel.landed)}
+    if dt_s is not None:
+        record["dt_s"] = float(dt_s)
     return record
+
+
+def _finite(v) -> float | None:
+    """A logged number; None for NaN (JSON has no NaN)."""
+    return float(v) if v is not None and math.isfinite(v) else None
 
 
 @dataclass(frozen=True)

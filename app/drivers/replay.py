@@ -1,11 +1,14 @@
-"""Replay a recorded run offline: the same Mission fed the same Observations, compared tick by tick.
+"""Replay a recorded run offline: the same tick core (mission and safety filter) fed the same inputs,
+compared tick by tick.
 
 ``replay_run(run_dir, perception="oracle", out_dir=None) -> dict`` rebuilds the
 mission from the run's ``config.yaml``, reads the recorded frames
 (``video.avi`` + ``video.frames.jsonl`` through app/video/recording.RecordedVideoSource)
 and runs perception on every frame in order, as the lockstep runner does. Each
-recorded tick of ``ticks.jsonl`` becomes an :class:`mission.Observation`: the
-recorded odometry (``pose_ned``), the detections of the frame the runner gave
+recorded tick of ``ticks.jsonl`` becomes a :class:`TickInput` of the tick core every driver runs
+(app/drivers/tick_core.py), with the safety filter the run logged (``safety``, or ``fly.safety``): the
+telemetry the core read (``pose_ned``, and ``telemetry``: the odometry's velocity, the fresh ranges,
+landed), the detections of the frame the runner gave
 (``frame_index`` when the tick records it, with ``frame_stamp_s``, the
 detections' stamp on the runner's clock, when recorded; else the newest frame
 available by its stamp plus the camera and perception latency, which is what
@@ -15,7 +18,7 @@ interpolated between ticks: docs/design.md "Pitfalls"), and the vehicle status
 (``vehicle`` when recorded, else inferred: in air above 0.15 m of odometry
 altitude, offboard while the recorded state is flown in offboard, operator
 abort at a recorded "operator abort"). Replayed and recorded states, parts and
-commands (``cmd_raw``, the mission's own, before the safety filter) are
+commands (``cmd_raw``, the mission's own, and ``cmd``, after the safety filter) are
 compared (app/drivers/replay_compare.py), and ``replay.json`` says where they agree
 and where they diverge.
 
@@ -47,14 +50,17 @@ import yaml
 from config import from_dict
 from config.schema import SimConfig
 from control.geometry import PinholeCamera
+from control.safety import SafetyConfig, SafetyFilter
 from control.types import PoseNed
-from mission import Mission, Observation, VehicleStatus, load_mission
+from mission import Mission, VehicleStatus, load_mission
 from mission.states import build_state_table
 from mission.wiring import controllers_from_control, mount_pose_fn
 from perception.oracle import GroundTruth, OracleNoise, OraclePerception
 
 from app.video.recording import RecordedVideoSource, sidecar_path
 from app.drivers.replay_compare import compare, replay_notes
+from app.drivers.tick_core import TICK_HZ, TickCore, TickInput
+from app.links.telemetry import LinkFlightMode, VehicleTelemetry
 from app.report.report_data import (RunFolderError, load_run, logged_mission_config, logged_plan,
                                     truth_origin_ne)
 
@@ -103,6 +109,17 @@ def mission_of(cfg: dict, source: str):
     if isinstance(m, dict) and m.get("file"):
         return load_mission(m["file"])
     return load_mission()
+
+
+def safety_of(cfg: dict, source: str) -> SafetyConfig:
+    """The safety filter's config the run flew with: ``safety`` (lockstep, ``mavinspect sim``) or
+    ``fly.safety`` (``mavinspect fly``); the defaults when the run did not log one."""
+    safety = cfg.get("safety")
+    if not isinstance(safety, dict):
+        fly = cfg.get("fly")
+        safety = fly.get("safety") if isinstance(fly, dict) else None
+    key = "safety" if isinstance(cfg.get("safety"), dict) else "fly.safety"
+    return from_dict(SafetyConfig, safety or {}, source=source, key=key)
 
 
 def noise_of(cfg: dict, run: dict, source: str) -> OracleNoise:
@@ -228,8 +245,29 @@ async def _frames(video: Path):
         await source.close()
 
 
-async def _replay_ticks(run, mission, perception, latency_s: float, odometry: PoseTrack, table):
-    """Step the mission on every recorded tick; returns per-tick (recorded, replayed) pairs."""
+def _number(v) -> float:
+    return float("nan") if v is None else float(v)
+
+
+def telemetry_of(tick: dict, vehicle: VehicleStatus) -> VehicleTelemetry:
+    """The telemetry a recorded tick's core read: the odometry (``pose_ned``), the vehicle status, and
+    what ``telemetry`` logged (the odometry's velocity, the fresh ranges, landed; NaN / inferred where a
+    run did not log it: the filter then brakes on nothing and floors on odometry)."""
+    t_s, logged = float(tick["t_s"]), tick.get("telemetry") or {}
+    velocity = list(logged.get("velocity_ned") or [])[:3]
+    velocity += [None] * (3 - len(velocity))
+    return VehicleTelemetry(
+        stamp_s=t_s, pose=_pose(tick.get("pose_ned")), velocity_ned_m_s=tuple(_number(v) for v in velocity),
+        armed=vehicle.armed, in_air=vehicle.in_air, landed=bool(logged.get("landed", not vehicle.in_air)),
+        flight_mode=LinkFlightMode.OFFBOARD if vehicle.offboard_active else LinkFlightMode.OTHER,
+        battery_pct=vehicle.battery_pct, link_alive=vehicle.link_ok,
+        range_down_m=_number(logged.get("range_down_m")), range_stamp_s=t_s,
+        range_forward_m=_number(logged.get("range_forward_m")), range_forward_stamp_s=t_s)
+
+
+async def _replay_ticks(run, core: TickCore, perception, latency_s: float, odometry: PoseTrack, table):
+    """Drive the tick core (the mission, the safety filter) on every recorded tick; returns per-tick
+    (recorded tick, replayed ``TickResult``) pairs."""
     frames = _frames(run.path / "video.avi")
     pending = await anext(frames, None)
     det, rows, by_index = None, [], bool(run.ticks) and all("frame_index" in t for t in run.ticks)
@@ -239,7 +277,7 @@ async def _replay_ticks(run, mission, perception, latency_s: float, odometry: Po
             aborts.setdefault(e["reason"], float(e["t_s"]))
     runner_stamps = {int(t["frame_index"]): float(t["frame_stamp_s"]) for t in run.ticks
                      if isinstance(t.get("frame_index"), int) and isinstance(t.get("frame_stamp_s"), (int, float))}
-    previous_state = None
+    previous_state, previous_t = None, None
     for tick in run.ticks:
         t_s = float(tick["t_s"])
         want = tick.get("frame_index") if by_index else None
@@ -253,8 +291,12 @@ async def _replay_ticks(run, mission, perception, latency_s: float, odometry: Po
         if use is not None:
             at_capture = _pose(tick["pose_at_capture"]) if tick.get("pose_at_capture") else odometry.at(use.stamp_s)
         vehicle = infer_vehicle(tick, previous_state, table, aborts)
-        rows.append((tick, mission.step(Observation(t_s, _pose(tick.get("pose_ned")), use, at_capture, vehicle))))
-        previous_state = tick.get("state")
+        dt_s = tick.get("dt_s")
+        if not isinstance(dt_s, (int, float)):
+            dt_s = 1.0 / TICK_HZ if previous_t is None else t_s - previous_t
+        rows.append((tick, core.step(TickInput(t_s, telemetry_of(tick, vehicle), use, at_capture, float(dt_s),
+                                               operator_abort=vehicle.operator_abort))))
+        previous_state, previous_t = tick.get("state"), t_s
     await frames.aclose()
     return rows
 
@@ -299,10 +341,11 @@ def replay_run(run_dir: str | Path, perception: str = "oracle", out_dir: str | P
     camera = PinholeCamera.from_config(sim_cfg.camera)
     mission = Mission(plan, mcfg, camera, controllers_from_control(camera, sim_cfg.camera),
                       seed=int(run.run.get("seed", 0)))
+    core = TickCore(mission, SafetyFilter(safety_of(cfg, source)))
     latency_s = float(sim_cfg.camera.latency_s) + noise.latency_s
-    rows = asyncio.run(_replay_ticks(run, mission, percept, latency_s, odometry, build_state_table(mcfg)))
+    rows = asyncio.run(_replay_ticks(run, core, percept, latency_s, odometry, build_state_table(mcfg)))
     percept.close()
-    replayed_events = [e.as_dict() for _, out in rows for e in out.events]
+    replayed_events = [e.as_dict() for _, result in rows for e in result.out.events]
     result = {"run_dir": str(run.path), "perception": perception, "cut_short": run.cut_short,
               "noise_overrides": dict(noise_overrides or {}),
               "frame_source": "ticks.frame_index" if all("frame_index" in t for t in run.ticks) else "stamps",
@@ -311,7 +354,8 @@ def replay_run(run_dir: str | Path, perception: str = "oracle", out_dir: str | P
                                          else "interpolated"),
               **compare(rows),
               "recorded_captures": _captured(run.events), "replayed_captures": _captured(replayed_events),
-              "recorded_final_state": run.ticks[-1].get("state"), "replayed_final_state": rows[-1][1].state}
+              "telemetry_source": "ticks.telemetry" if all("telemetry" in t for t in run.ticks) else "inferred",
+              "recorded_final_state": run.ticks[-1].get("state"), "replayed_final_state": rows[-1][1].out.state}
     result["notes"] = replay_notes(run, result)
     out = Path(out_dir) if out_dir is not None else run.path
     out.mkdir(parents=True, exist_ok=True)

@@ -136,7 +136,8 @@ class TickCore:
                                    None if e.data.get("centroid_offset_pct") is None
                                    else e.data["centroid_offset_pct"] / 100.0)
                     for e in out.events if e.kind == "part_captured"]
-        record = tick_record(t.t_s, out, tel.pose, cmd, reasons, t.truth_ned, t.clearance_m, obs, height, ahead)
+        record = tick_record(t.t_s, out, tel.pose, cmd, reasons, t.truth_ned, t.clearance_m, obs, height, ahead,
+                             tel, t.dt_s)
         self.last = TickResult(obs, out, cmd, reasons, height, events, record, captures)
         return self.last
 

@@ -48,6 +48,10 @@ def test_replay_with_the_recorded_frame_pairing_reproduces_the_flight(recorded_f
     assert result["state_agreement"] >= 0.95
     assert result["replayed_captures"] == result["recorded_captures"] == ["headlight_l", "headlight_r"]
     assert json.loads((tmp_path / "replay.json").read_text())["ticks"] == result["ticks"]
+    # the same tick core, safety filter included: what went to the vehicle is reproduced as well
+    assert result["telemetry_source"] == "ticks.telemetry"
+    assert result["commands_agree"] == result["ticks_with_command"] > 300
+    assert result["filtered_commands_agree"] == result["filtered_ticks_with_command"] == result["ticks_with_command"]
 
 
 def test_replay_without_pairing_fields_infers_them_and_still_agrees(recorded_front, tmp_path):
