@@ -41,10 +41,10 @@ from __future__ import annotations
 import asyncio
 import dataclasses
 import json
+import math
 import tempfile
 from pathlib import Path
 
-import numpy as np
 import yaml
 
 from config import from_dict
@@ -59,6 +59,7 @@ from perception.oracle import GroundTruth, OracleNoise, OraclePerception
 
 from app.video.recording import RecordedVideoSource, sidecar_path
 from app.drivers.replay_compare import compare, replay_notes
+from app.drivers.pose_history import PoseHistory
 from app.drivers.tick_core import TICK_HZ, TickCore, TickInput
 from app.links.telemetry import LinkFlightMode, VehicleTelemetry
 from app.report.report_data import (RunFolderError, load_run, logged_mission_config, logged_plan,
@@ -138,32 +139,27 @@ def noise_of(cfg: dict, run: dict, source: str) -> OracleNoise:
 # --- recorded tracks -----------------------------------------------------------------------
 
 
-class PoseTrack:
-    """Poses [n, e, d, yaw] at recorded times, interpolated linearly (yaw unwrapped)."""
-
-    def __init__(self, times_s, poses):
-        self.t = np.asarray(times_s, float)
-        p = np.asarray(poses, float)
-        p[:, 3] = np.unwrap(p[:, 3])
-        self.p = p
-
-    def at(self, t_s: float) -> PoseNed:
-        v = [float(np.interp(t_s, self.t, self.p[:, i])) for i in range(4)]
-        return PoseNed(v[0], v[1], v[2], float(np.angle(np.exp(1j * v[3]))))
+def _poses(ticks: list[dict], key: str) -> list[tuple[float, list[float]]]:
+    """(t_s, [n, e, d, yaw]) of the ticks whose ``key`` is a whole pose."""
+    return [(float(t["t_s"]), [float(v) for v in t[key][:4]]) for t in ticks
+            if isinstance(t.get(key), list) and len(t[key]) >= 4 and all(isinstance(v, (int, float)) for v in t[key][:4])]
 
 
-def _track(ticks: list[dict], key: str) -> PoseTrack | None:
-    rows = [(t["t_s"], t[key]) for t in ticks if isinstance(t.get(key), list) and len(t[key]) >= 4
-            and all(isinstance(v, (int, float)) for v in t[key][:4])]
+def _track(rows: list[tuple[float, list[float]]], offset_m=(0.0, 0.0, 0.0)) -> PoseHistory | None:
+    """The recorded poses (shifted by ``offset_m``) as the drivers' own pose history (app/drivers/pose_history.py):
+    the whole run kept, interpolated between ticks, the nearest end outside them."""
     if len(rows) < 2:
         return None
-    return PoseTrack([r[0] for r in rows], [r[1][:4] for r in rows])
+    track = PoseHistory(keep_s=math.inf, max_extrapolate_s=math.inf)
+    for t_s, (n, e, d, yaw) in rows:
+        track.add(t_s, PoseNed(n + offset_m[0], e + offset_m[1], d + offset_m[2], yaw))
+    return track
 
 
 class RecordedTruth:
     """``perception.oracle.TruthProvider`` re-rendering the car at the recorded true camera pose."""
 
-    def __init__(self, world, truth: PoseTrack, camera_pose):
+    def __init__(self, world, truth: PoseHistory, camera_pose):
         from sitl.render.truth_stream import render_truth  # app may import sitl; only the oracle needs it
 
         self._render, self.world, self.truth_track, self.camera_pose = render_truth, world, truth, camera_pose
@@ -185,8 +181,8 @@ def make_perception(kind: str, run, cfg: dict, sim_cfg: SimConfig, noise: Oracle
             return cnn_perception(*cnn)
         except PerceptionUnavailable as exc:
             raise ValueError(str(exc)) from None
-    truth = _track(run.ticks, "truth_ned")
-    if truth is None:
+    rows = _poses(run.ticks, "truth_ned")
+    if len(rows) < 2:
         raise RunFolderError(run.path / "ticks.jsonl", "no recorded truth (truth_ned): --perception oracle "
                              "re-renders the truth at the true poses, which only a simulated run records")
     from sitl.physics.world import SimWorld
@@ -199,10 +195,11 @@ def make_perception(kind: str, run, cfg: dict, sim_cfg: SimConfig, noise: Oracle
     if origin_ne != (0.0, 0.0):  # truth relative to the drone's start: place the drone there
         start = tuple(float(v) for v in cfg["start_ned_yaw_rad"][:3])
     else:
-        start = tuple(truth.p[0, [0, 1, 3]])  # the drone's true start (its geoms are not rendered)
+        start = (rows[0][1][0], rows[0][1][1], rows[0][1][3])  # the drone's true start (its geoms are not rendered)
     world = SimWorld(sim_cfg, car, start=start, seed=int(run.run.get("seed", 0)), car_pose=car_pose)
-    if origin_ne != (0.0, 0.0):
-        truth.p[:, :3] += world.vehicle.truth().position_m  # the first true position, as subtracted
+    # truth relative to the drone's start: the first true position, as subtracted
+    offset = tuple(world.vehicle.truth().position_m) if origin_ne != (0.0, 0.0) else (0.0, 0.0, 0.0)
+    truth = _track(rows, offset)
     return OraclePerception(RecordedTruth(world, truth, mount_pose_fn(sim_cfg.camera)), category, noise)
 
 
@@ -265,7 +262,7 @@ def telemetry_of(tick: dict, vehicle: VehicleStatus) -> VehicleTelemetry:
         range_forward_m=_number(logged.get("range_forward_m")), range_forward_stamp_s=t_s)
 
 
-async def _replay_ticks(run, core: TickCore, perception, latency_s: float, odometry: PoseTrack, table):
+async def _replay_ticks(run, core: TickCore, perception, latency_s: float, odometry: PoseHistory, table):
     """Drive the tick core (the mission, the safety filter) on every recorded tick; returns per-tick
     (recorded tick, replayed ``TickResult``) pairs."""
     frames = _frames(run.path / "video.avi")
@@ -333,7 +330,7 @@ def replay_run(run_dir: str | Path, perception: str = "oracle", out_dir: str | P
     plan, mcfg = mission_of(cfg, source)
     noise = noise_of(cfg, run.run, source)
     noise = dataclasses.replace(noise, **noise_overrides) if noise_overrides else noise
-    odometry = _track(run.ticks, "pose_ned")
+    odometry = _track(_poses(run.ticks, "pose_ned"))
     if odometry is None:
         raise RunFolderError(run.path / "ticks.jsonl", "fewer than two ticks with pose_ned")
     percept = make_perception(perception, run, cfg, sim_cfg, noise, plan.category,
