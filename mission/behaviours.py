@@ -295,9 +295,9 @@ class Behaviours:
 
     def _part_tracker(self) -> PartTracker:
         """The tracker of the current part (a new one when the part changes; kept through PERCEPTION_LOST)."""
-        tracker = getattr(self, "_tracker", None)  # Behaviours is a mixin of Mission: no __init__ of its own
+        tracker = self.part_tracker
         if tracker is None or tracker.instance_name != self.part:
-            tracker = self._tracker = PartTracker(self.plan.category, self.part)
+            tracker = self.part_tracker = PartTracker(self.plan.category, self.part)
         return tracker
 
     def tick_part_ibvs(self, obs: Observation):

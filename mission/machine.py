@@ -66,6 +66,7 @@ class Mission(Behaviours):
         self.interrupted: str | None = None  # state PERCEPTION_LOST resumes
         self.stereo_views: tuple[dict, dict] | None = None  # (view a, view b) of STEREO_INIT
         self.last_part_measurement = None  # MaskMeasurement at PART_IBVS convergence
+        self.part_tracker = None  # the current part's PartTracker (mission/part_track.py), kept through PERCEPTION_LOST
         self.scratch_error: float | None = None
         self.timed_out: str | None = None  # state whose timeout TIMEOUT is handling
         self.link_lost_since: float | None = None
