@@ -92,22 +92,31 @@ def adaptive_gain(x: float, gain_at_zero: float, gain_at_infinity: float, slope_
 
 @dataclass(frozen=True)
 class Limits4:
-    """Saturation of a 4-DOF command; the whole vector is scaled so its direction is kept."""
+    """Saturation of a 4-DOF command (forward, right, down, yaw rate): the translational speed, the yaw
+    rate and, when given, the horizontal and vertical speeds; the whole vector is scaled by one factor
+    so its direction is kept (:func:`saturate`)."""
 
     max_speed_m_s: float = 1.0
     max_yaw_rate_rad_s: float = 0.5
+    max_xy_m_s: float | None = None
+    max_z_m_s: float | None = None
 
     def __post_init__(self):
-        if self.max_speed_m_s <= 0 or self.max_yaw_rate_rad_s <= 0:
-            raise ValueError(f"Limits4: limits must be > 0 (got {self.max_speed_m_s}, {self.max_yaw_rate_rad_s})")
+        limits = [self.max_speed_m_s, self.max_yaw_rate_rad_s] + [v for v in (self.max_xy_m_s, self.max_z_m_s)
+                                                                  if v is not None]
+        if any(not v > 0 for v in limits):
+            raise ValueError(f"Limits4: limits must be > 0 (got {self})")
 
 
 def saturate(v4: np.ndarray, limits: Limits4) -> np.ndarray:
-    """Scale ``(forward, right, down, yaw_rate)`` by one factor so both limits hold."""
+    """Scale ``(forward, right, down, yaw_rate)`` by one factor so every limit holds: the one saturation
+    of every command (the control laws, the mission's speed limits, the safety filter)."""
     v = np.asarray(v4, dtype=float)
-    speed, yaw = float(np.linalg.norm(v[:3])), abs(float(v[3]))
-    k = min(1.0, limits.max_speed_m_s / speed if speed > 0 else 1.0,
-            limits.max_yaw_rate_rad_s / yaw if yaw > 0 else 1.0)
+    k = 1.0
+    for value, limit in ((float(np.linalg.norm(v[:3])), limits.max_speed_m_s), (abs(float(v[3])), limits.max_yaw_rate_rad_s),
+                         (float(np.hypot(v[0], v[1])), limits.max_xy_m_s), (abs(float(v[2])), limits.max_z_m_s)):
+        if limit is not None and value > limit:
+            k = min(k, limit / value)
     return v * k
 
 

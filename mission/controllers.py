@@ -10,12 +10,15 @@ is tested before the control laws land.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any, Callable, Protocol
 
 import numpy as np
 
 from control.geometry import PinholeCamera, Pose, rot_z, wrap_angle
+from control.ibvs import Limits4
+from control.ibvs import saturate as ibvs_saturate
 from control.types import PoseNed, VelocityBodyFrd
 
 from .plan import MaskTarget, SpeedConfig
@@ -86,15 +89,10 @@ def ellipse_corner_waypoints(induction: Any, side_from: str, side_to: str, T_fro
 
 
 def saturate(cmd: VelocityBodyFrd, speeds: SpeedConfig) -> VelocityBodyFrd:
-    """Clip horizontal speed (keeping direction), vertical speed and yaw rate."""
-    v = cmd.as_array()
-    xy = float(np.hypot(v[0], v[1]))
-    if xy > speeds.max_xy_m_s:
-        v[:2] *= speeds.max_xy_m_s / xy
-    v[2] = np.clip(v[2], -speeds.max_z_m_s, speeds.max_z_m_s)
-    w = np.radians(speeds.max_yaw_rate_deg_s)
-    v[3] = np.clip(v[3], -w, w)
-    return VelocityBodyFrd.from_array(v)
+    """The mission's speed limits (horizontal, vertical, yaw rate) on a command, its direction kept
+    (control/ibvs.py ``saturate``, the one saturation every command passes)."""
+    limits = Limits4(math.inf, math.radians(speeds.max_yaw_rate_deg_s), speeds.max_xy_m_s, speeds.max_z_m_s)
+    return VelocityBodyFrd.from_array(ibvs_saturate(cmd.as_array(), limits))
 
 
 @dataclass(frozen=True)
