@@ -14,10 +14,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable
 
-from app.faults.fault_injectors import (NO_NEW_RESULT_SEEN_S, ArmingRefused, Battery, CommandBreach, Fault,  # noqa: F401
-                                        KeypointsNan, KeypointsOutside, LinkLost, ModeSwitched, NoCar, OdometryReset,
-                                        StateRaises, StepHangs, TelemetryFault, VideoFreeze, VideoStop, WindGust,
+from app.faults.fault_injectors import (NO_NEW_RESULT_SEEN_S, CommandBreach, Fault, KeypointsNan,  # noqa: F401
+                                        KeypointsOutside, NoCar, StateRaises, StepHangs, VideoFreeze, VideoStop,
                                         WrongPart)
+from app.faults.vehicle_faults import (ArmingRefused, Battery, LinkLost, ModeSwitched, OdometryReset, TelemetryFault,
+                                       WindGust)
 
 PHASES = ("TAKEOFF", "STEREO_INIT", "SIDE_PBVS", "PART_IBVS", "REVERSE_PBVS")
 VISION = PHASES[1:]  # where the mission uses what the camera sees
