@@ -24,10 +24,12 @@ class PoseHistory:
     def __init__(self, keep_s: float = KEEP_POSES_S, max_extrapolate_s: float = 0.2):
         self.keep_s, self.max_extrapolate_s = keep_s, max_extrapolate_s
         self._items: collections.deque[tuple[float, PoseNed]] = collections.deque()
+        self._times: np.ndarray | None = None  # the items' times, built by ``at`` after a change
 
     def add(self, t_s: float, pose: PoseNed) -> None:
         if self._items and t_s <= self._items[-1][0]:
             return
+        self._times = None
         self._items.append((float(t_s), pose))
         while self._items and self._items[0][0] < t_s - self.keep_s:
             self._items.popleft()
@@ -44,8 +46,9 @@ class PoseHistory:
             return items[0][1] if items[0][0] - t_s <= self.max_extrapolate_s else None
         if t_s >= items[-1][0]:
             return items[-1][1] if t_s - items[-1][0] <= self.max_extrapolate_s else None
-        times = [t for t, _ in items]
-        i = int(np.searchsorted(times, t_s))
+        if self._times is None:
+            self._times = np.fromiter((t for t, _ in items), float, len(items))
+        i = int(np.searchsorted(self._times, t_s))
         (t0, a), (t1, b) = items[i - 1], items[i]
         w = (t_s - t0) / (t1 - t0)
         p = (1 - w) * a.position_m + w * b.position_m

@@ -115,11 +115,10 @@ def mission_of(cfg: dict, source: str):
 def safety_of(cfg: dict, source: str) -> SafetyConfig:
     """The safety filter's config the run flew with: ``safety`` (lockstep, ``mavinspect sim``) or
     ``fly.safety`` (``mavinspect fly``); the defaults when the run did not log one."""
-    safety = cfg.get("safety")
+    key, safety = "safety", cfg.get("safety")
     if not isinstance(safety, dict):
         fly = cfg.get("fly")
-        safety = fly.get("safety") if isinstance(fly, dict) else None
-    key = "safety" if isinstance(cfg.get("safety"), dict) else "fly.safety"
+        key, safety = "fly.safety", fly.get("safety") if isinstance(fly, dict) else None
     return from_dict(SafetyConfig, safety or {}, source=source, key=key)
 
 
