@@ -94,25 +94,33 @@ class LiteDilatedNet(nn.Module):
     instead of 1/4: a headlight or a mirror is often only 2-3 cells wide at 1/4 of the
     crop, so the coarse head cannot draw it (measured: IoU ~0.4 for lights, ~0.2 for
     mirrors after two epochs, against ~0.85 for body and windows).
+
+    ``width`` (channels at 1/8; 1/4 has half) and ``stem_channels`` (the 1/2 stem and the fine
+    head) size it; :func:`perception.models.grow.widen_lite` copies a narrower net into a wider one
+    with the same function, so a wider net starts from a trained narrow one.
     """
 
     def __init__(self, num_classes: int, width: int = 64, dilations: tuple[int, ...] = (1, 2, 4, 8, 1),
-                 fine_skip: bool = False):
+                 fine_skip: bool = False, stem_channels: int = 16):
         super().__init__()
-        w4 = width // 2
+        if width < 8 or width % 2 or stem_channels < 4:
+            raise ValueError(f"LiteDilatedNet: width must be an even number >= 8 and stem_channels >= 4, "
+                             f"got width {width}, stem_channels {stem_channels}")
+        w4, s = width // 2, stem_channels
+        self.width, self.stem_channels = width, stem_channels
         self.to_quarter = nn.Sequential(  # [0:3] is the 1/2-resolution stem (the fine skip's input)
-            nn.Conv2d(3, 16, 3, stride=2, padding=1, bias=False), nn.BatchNorm2d(16), nn.ReLU(inplace=True),
-            SeparableConv(16, w4, stride=2), SeparableConv(w4, w4))
+            nn.Conv2d(3, s, 3, stride=2, padding=1, bias=False), nn.BatchNorm2d(s), nn.ReLU(inplace=True),
+            SeparableConv(s, w4, stride=2), SeparableConv(w4, w4))
         self.to_eighth = SeparableConv(w4, width, stride=2)
         self.context = nn.Sequential(*(SeparableConv(width, width, dilation=d) for d in dilations))
         self.skip = nn.Sequential(nn.Conv2d(w4, w4, 1, bias=False), nn.BatchNorm2d(w4), nn.ReLU(inplace=True))
         self.fuse = SeparableConv(width + w4, w4)
         self.fine = None
         if fine_skip:
-            self.fine = nn.ModuleDict({"skip": nn.Sequential(nn.Conv2d(16, 16, 1, bias=False), nn.BatchNorm2d(16),
+            self.fine = nn.ModuleDict({"skip": nn.Sequential(nn.Conv2d(s, s, 1, bias=False), nn.BatchNorm2d(s),
                                                              nn.ReLU(inplace=True)),
-                                       "fuse": SeparableConv(w4 + 16, 16)})
-        self.classifier = nn.Conv2d(16 if fine_skip else w4, num_classes, 1)
+                                       "fuse": SeparableConv(w4 + s, s)})
+        self.classifier = nn.Conv2d(s if fine_skip else w4, num_classes, 1)
         self.num_classes = num_classes
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

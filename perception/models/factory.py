@@ -49,19 +49,22 @@ def build_keypoint_net(arch: str, num_keypoints: int) -> nn.Module:
     return StackedHourglass(num_keypoints, **KEYPOINT_ARCHS[arch])
 
 
-def build_segmenter(arch: str, num_classes: int, fine_skip: bool = False) -> nn.Module:
+def build_segmenter(arch: str, num_classes: int, fine_skip: bool = False, width: int | None = None,
+                    stem_channels: int | None = None) -> nn.Module:
     """The dilated segmenter of size ``arch``; forward -> (N, num_classes, H, W) logits.
 
-    ``fine_skip`` (lite only): classify at 1/2 resolution with a skip from the stem
-    (``LiteDilatedNet``); checkpoints record it in ``meta["net_options"]``."""
+    ``fine_skip``, ``width`` and ``stem_channels`` (lite only; None: the default 64 and 16): see
+    ``LiteDilatedNet``; checkpoints record them in ``meta["net_options"]``."""
     _check_arch(arch)
     if num_classes < 2:
         raise ValueError(f"build_segmenter: num_classes must be >= 2, got {num_classes}")
     if arch == "paper":
-        if fine_skip:
-            raise ValueError("build_segmenter: fine_skip is an option of the lite segmenter only")
+        if fine_skip or width is not None or stem_channels is not None:
+            raise ValueError("build_segmenter: fine_skip, width and stem_channels are options of the lite "
+                             "segmenter only")
         return DilatedVGG16(num_classes)
-    return LiteDilatedNet(num_classes, fine_skip=fine_skip)
+    sizes = {k: v for k, v in (("width", width), ("stem_channels", stem_channels)) if v is not None}
+    return LiteDilatedNet(num_classes, fine_skip=fine_skip, **sizes)
 
 
 def default_input_size(kind: str, arch: str, stage: int = 2) -> tuple[int, int]:

@@ -42,6 +42,11 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
                    help="keypoint loss: a heatmap cell weighs 1 + FG_WEIGHT x its target (0: plain MSE)")
     p.add_argument("--fine-skip", action="store_true",
                    help="lite segmenter: classify at 1/2 resolution with a skip from the stem (small parts)")
+    p.add_argument("--width", type=int, default=None, metavar="C",
+                   help="lite segmenter: channels at 1/8 resolution (default 64); with --init of a narrower "
+                        "net, that net is widened (perception/models/grow.py)")
+    p.add_argument("--stem-channels", type=int, default=None, metavar="C",
+                   help="lite segmenter: channels of the 1/2-resolution stem and fine head (default 16)")
     p.add_argument("--focus-fraction", type=float, default=0.0, metavar="F",
                    help="stage 2: share of samples cut as inference's focus windows around small parts' "
                         "keypoints when the car is large (perception/focus.py; default 0)")
@@ -66,6 +71,7 @@ def config_from_args(args):
                        input_size=parse_size(args.size) if args.size else None, augment=not args.no_augment,
                        class_weighting=args.class_weighting, stage1_classes=args.stage1_classes,
                        sigma_cells=args.sigma_cells, fg_weight=args.fg_weight, fine_skip=args.fine_skip,
+                       width=args.width, stem_channels=args.stem_channels,
                        focus_fraction=args.focus_fraction, focus_side_frac=args.focus_side_frac,
                        **({"focus_keypoints": tuple(args.focus_keypoints)} if args.focus_keypoints else {}),
                        max_steps_per_epoch=args.steps_per_epoch, progress=not args.quiet, device=args.device,

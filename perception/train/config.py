@@ -45,6 +45,8 @@ class TrainConfig:
                                         "taillight_r")
     focus_side_frac: float = 0.3
     fine_skip: bool = False  # segmentation (lite): classify at 1/2 resolution (LiteDilatedNet.fine_skip)
+    width: int | None = None  # segmentation (lite): channels at 1/8 (None: LiteDilatedNet's 64)
+    stem_channels: int | None = None  # segmentation (lite): the 1/2 stem and fine head (None: 16)
     max_steps_per_epoch: int | None = None  # smoke runs: stop each epoch after this many steps
     progress: bool = True
     command: str = ""  # the command line, recorded in the checkpoints and the log
@@ -85,6 +87,15 @@ class TrainConfig:
             bad("--fg-weight", f"must be in [0, 1000], got {self.fg_weight!r}")
         if self.fine_skip and (self.kind != "segmentation" or self.arch != "lite"):
             bad("--fine-skip", "is an option of the lite segmenters only")
+        for option, value, lo in (("--width", self.width, 8), ("--stem-channels", self.stem_channels, 4)):
+            if value is None:
+                continue
+            if self.kind != "segmentation" or self.arch != "lite":
+                bad(option, "is an option of the lite segmenters only")
+            if isinstance(value, bool) or not isinstance(value, int) or value < lo or value > 1024:
+                bad(option, f"must be an integer in [{lo}, 1024], got {value!r}")
+        if self.width is not None and self.width % 2:
+            bad("--width", f"must be even (1/4 resolution has half the channels), got {self.width}")
         if self.focus_fraction and (self.kind != "segmentation" or self.stage != 2):
             bad("--focus-fraction", "focus windows are stage 2's (segmentation --stage 2)")
         if not 0 <= self.focus_fraction <= 1:
@@ -114,7 +125,10 @@ class TrainConfig:
     @property
     def net_options(self) -> dict:
         """Keyword options of the network builder, recorded in the checkpoints (meta.net_options)."""
-        return {"fine_skip": True} if self.fine_skip else {}
+        options = {"fine_skip": True} if self.fine_skip else {}
+        options.update({k: v for k, v in (("width", self.width), ("stem_channels", self.stem_channels))
+                        if v is not None})
+        return options
 
     @property
     def crops(self) -> bool:

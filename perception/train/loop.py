@@ -33,8 +33,9 @@ from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader, DistributedSampler
 
 from perception.metrics import mean_iou, per_class_iou, pixel_accuracy
-from perception.models.checkpoint import load_checkpoint, save_checkpoint
+from perception.models.checkpoint import load_checkpoint, model_from_checkpoint, save_checkpoint
 from perception.models.factory import build_keypoint_net, build_segmenter
+from perception.models.grow import widen_lite
 from perception.models.hourglass import decode_heatmaps
 
 from . import dist
@@ -313,12 +314,27 @@ def init_weights(cfg: TrainConfig, model, names) -> dict:
               "net_options": dict(meta.get("net_options") or {}), "names": list(ckpt["names"])}
     ours = {"arch": cfg.arch, "kind": cfg.kind, "stage": cfg.stage if cfg.kind == "segmentation" else 2,
             "net_options": cfg.net_options, "names": list(names)}
-    wrong = [f"{k} {theirs[k]!r} (this run: {ours[k]!r})" for k in ours if theirs[k] != ours[k]]
+    sizes = ("width", "stem_channels")
+    widen = (theirs["net_options"] != ours["net_options"]
+             and _without(theirs["net_options"], sizes) == _without(ours["net_options"], sizes))
+    wrong = [f"{k} {theirs[k]!r} (this run: {ours[k]!r})" for k in ours
+             if theirs[k] != ours[k] and not (k == "net_options" and widen)]
     if wrong:
         raise ValueError(f"--init {path}: not the network this run trains: {'; '.join(wrong)}")
-    try:
-        model.load_state_dict({k.removeprefix("module."): v for k, v in ckpt["state_dict"].items()})
-    except RuntimeError as exc:
-        raise ValueError(f"--init {path}: weights do not fit: {str(exc).splitlines()[0]}") from None
+    if widen:  # a narrower lite segmenter: the wider net starts computing what it computed
+        try:
+            widen_lite(model_from_checkpoint(ckpt, str(path)), model)
+        except ValueError as exc:
+            raise ValueError(f"--init {path}: cannot widen it to {ours['net_options']}: {exc}") from None
+    else:
+        try:
+            model.load_state_dict({k.removeprefix("module."): v for k, v in ckpt["state_dict"].items()})
+        except RuntimeError as exc:
+            raise ValueError(f"--init {path}: weights do not fit: {str(exc).splitlines()[0]}") from None
     return {"path": str(path), "epoch": meta.get("epoch"), "input_size": ckpt["input_size"],
-            "command": meta.get("command"), "data": meta.get("data"), "init": meta.get("init")}
+            "command": meta.get("command"), "data": meta.get("data"), "init": meta.get("init"),
+            **({"widened_from": theirs["net_options"]} if widen else {})}
+
+
+def _without(options: dict, keys) -> dict:
+    return {k: v for k, v in options.items() if k not in keys}

@@ -237,6 +237,24 @@ def test_init_fine_tunes_from_a_checkpoint_with_a_fresh_optimiser(tiny_set, tmp_
     assert load_checkpoint(ft / "latest.pt")["meta"]["init"]["path"] == str(base / "latest.pt")
 
 
+def test_init_of_a_narrower_segmenter_widens_it_to_the_same_outputs(tiny_set, tmp_path):
+    base = tmp_path / "base"
+    train(_cfg(tiny_set, base, fine_skip=True, epochs=1, max_steps_per_epoch=2, lr=5e-3))
+    wide = tmp_path / "wide"
+    train(_cfg(tiny_set, wide, fine_skip=True, width=96, stem_channels=24, init=base / "latest.pt", lr=1e-9,
+               max_steps_per_epoch=1))
+    narrow, widened = (load_checkpoint(d / "latest.pt") for d in (base, wide))
+    assert widened["meta"]["net_options"] == {"fine_skip": True, "width": 96, "stem_channels": 24}
+    assert widened["meta"]["init"]["widened_from"] == {"fine_skip": True}
+    a, b = model_from_checkpoint(narrow), model_from_checkpoint(widened)  # eval mode: running statistics
+    x = torch.randn(1, 3, 32, 32)
+    with torch.no_grad():  # a step at lr 1e-9 moves the BN statistics only: same arg-max almost everywhere
+        assert (a(x).argmax(1) == b(x).argmax(1)).float().mean() > 0.95
+    with pytest.raises(ValueError, match=r"cannot widen it .*can only grow"):
+        train(_cfg(tiny_set, tmp_path / "narrower", fine_skip=True, width=32, init=wide / "latest.pt",
+                   max_steps_per_epoch=1))
+
+
 def test_init_refuses_a_checkpoint_of_another_network_naming_the_file(tiny_set, tmp_path, capsys):
     base = tmp_path / "base"
     train(_cfg(tiny_set, base, max_steps_per_epoch=1))  # lite stage 2, no fine skip
