@@ -16,7 +16,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from config.category import Category, InstanceSpec, KeypointSpec
+from config.category import Category, InstanceSpec, KeypointSpec, car_category
 
 FORMAT_VERSION = 1
 
@@ -67,11 +67,24 @@ def read_samples(folder: str | Path) -> list[dict]:
 
 
 def category_of(info: dict) -> Category:
-    """The object category a set was labelled with (``dataset.json`` ``category``)."""
+    """The object category a set was labelled with (``dataset.json`` ``category``).
+
+    Sets written before ``faces`` and ``small_parts`` were recorded (2026-12-20 to 12-21) lack them; a
+    set labelled with the shipped car category's classes, instances and keypoints then takes them from
+    it: without ``small_parts`` inference opens no focus window (perception/focus.py), and
+    ``eval-perception`` on such a set scored a perception the flights do not fly."""
     cat = info["category"]
-    return Category(classes=tuple(cat["classes"]),
-                    instances=tuple(InstanceSpec(i["name"], i["class_name"]) for i in cat["instances"]),
-                    keypoints=tuple(KeypointSpec(k["name"], k["instance"]) for k in cat["keypoints"]))
+    labelled = Category(classes=tuple(cat["classes"]),
+                        instances=tuple(InstanceSpec(i["name"], i["class_name"]) for i in cat["instances"]),
+                        keypoints=tuple(KeypointSpec(k["name"], k["instance"]) for k in cat["keypoints"]),
+                        faces={k: tuple(v) for k, v in (cat.get("faces") or {}).items()},
+                        small_parts=tuple(cat.get("small_parts") or ()))
+    if "small_parts" in cat or "faces" in cat:
+        return labelled
+    shipped = car_category()
+    same = (labelled.classes, labelled.instances, labelled.keypoints) == (shipped.classes, shipped.instances,
+                                                                         shipped.keypoints)
+    return shipped if same else labelled
 
 
 class SyntheticSet:

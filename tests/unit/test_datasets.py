@@ -48,6 +48,20 @@ def test_reader_agrees_with_the_writer_side_reader(synth_set):
     assert ds.category.keypoint_names == car_category().keypoint_names
 
 
+def test_a_set_carries_the_whole_category_small_parts_and_faces_included(synth_set):
+    """Inference opens focus windows only on the category's small parts: a set read without them scored,
+    in eval-perception, a perception without windows (every set written 2026-12-20 to 12-21)."""
+    from perception.datasets import category_of
+
+    shipped = car_category()
+    assert SyntheticSet(synth_set).category == shipped and shipped.small_parts and shipped.faces
+    info = json.loads((synth_set / "dataset.json").read_text())
+    old = {**info, "category": {k: v for k, v in info["category"].items() if k not in ("faces", "small_parts")}}
+    assert category_of(old).small_parts == shipped.small_parts and category_of(old).faces == shipped.faces
+    other = {**old, "category": {**old["category"], "keypoints": old["category"]["keypoints"][:-1]}}
+    assert category_of(other).small_parts == ()  # another category: nothing borrowed from the car's
+
+
 def test_a_last_line_cut_by_a_crash_is_ignored_and_bad_folders_are_named(tmp_path, synth_set):
     text = (synth_set / "samples.jsonl").read_text()
     (tmp_path / "samples.jsonl").write_text(text + '{"index": 12, "ima')
