@@ -70,6 +70,9 @@ def init_lines(folder: Path, init: dict | None, depth: int = 0, seen: frozenset 
         return []
     lines = [f"- {'fine-tuned from' if depth == 0 else 'which was fine-tuned from'} `{init.get('path')}` (epoch "
              f"{init.get('epoch')}), itself trained by `{init.get('command', '?')}`"]
+    if init.get("widened_from") is not None:
+        lines.append(f"- widened from that net's options {init['widened_from']} with the same outputs "
+                     f"(perception/models/grow.py), then trained")
     log = folder / ("log_init.jsonl" if depth == 0 else f"log_init{depth + 1}.jsonl")
     if log.is_file():
         epochs = [r for r in read_log(log) if r.get("event") == "epoch"]
