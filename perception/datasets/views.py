@@ -49,14 +49,22 @@ class FocusSampling:
     seen such a window. Measured in a lockstep CNN flight: over a mirror covering 3,000-14,000 px
     of the 640x480 frame, such a net gives 0-30 % of them the mirror class. With probability
     ``fraction``, a sample whose car square is at least ``min_downscale`` windows wide becomes a
-    window of ``side_frac`` x the image width centred on one of its visible ``keypoint_ids`` (drawn
+    window of ``side_frac`` x the image width around one of its visible ``keypoint_ids`` (drawn
     uniformly), then jittered as any crop.
+
+    Inference centres a window on the keypoint network's estimate, not on the true keypoint (on 600
+    close-ups of the evaluation cars: median error 10 px, 20 % over 30 px at 640x480), and a net
+    trained on windows centred on the truth learns that the part is in the middle: the same network
+    on windows 0, 15, 30 and 50 px off the true mirror keypoint gave mirror IoU 0.80, 0.77, 0.65, 0.45.
+    So the window's centre is moved off the keypoint by a normal offset of ``centre_jitter_frac`` x its
+    side per axis (clipped at 2.5 sigma); 0 centres it on the keypoint.
     """
 
     fraction: float = 0.0
     keypoint_ids: tuple[int, ...] = ()
     side_frac: float = 0.3  # focus.window_px / camera width: 192 / 640
     min_downscale: float = 2.0  # focus.min_downscale (the window is stage 2's input size)
+    centre_jitter_frac: float = 0.0
 
     def __post_init__(self):
         if not 0 <= self.fraction <= 1:
@@ -65,6 +73,8 @@ class FocusSampling:
             raise ValueError(f"--focus-side-frac: must be in (0, 1], got {self.side_frac!r}")
         if self.fraction > 0 and not self.keypoint_ids:
             raise ValueError("--focus-keypoints: give at least one keypoint for focus windows")
+        if not 0 <= self.centre_jitter_frac <= 0.2:
+            raise ValueError(f"--focus-jitter: must be in [0, 0.2], got {self.centre_jitter_frac!r}")
 
     def window(self, rng: np.random.Generator, sample, car_box: CropBox) -> CropBox | None:
         """A window around one of the sample's visible focus keypoints, or None (cut the car crop)."""
@@ -80,6 +90,10 @@ class FocusSampling:
         if not ids:
             return None
         u, v = uv[ids[int(rng.integers(len(ids)))]]
+        if self.centre_jitter_frac > 0:
+            sigma = self.centre_jitter_frac * side
+            du, dv = np.clip(rng.normal(0.0, sigma, 2), -2.5 * sigma, 2.5 * sigma)
+            u, v = u + du, v + dv
         return CropBox(float(u) - side / 2, float(v) - side / 2, side)
 
 

@@ -54,6 +54,9 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
                    help="keypoints the focus windows centre on (default: mirrors, headlights, taillights)")
     p.add_argument("--focus-side-frac", type=float, default=0.3, metavar="F",
                    help="focus window side over the image width (default 0.3: 192 px of 640)")
+    p.add_argument("--focus-jitter", type=float, default=0.12, metavar="F",
+                   help="focus windows' centre off the keypoint by a normal offset of F x the window side "
+                        "per axis, as inference's keypoint estimates put it (default 0.12; 0: on the keypoint)")
     p.add_argument("--no-augment", action="store_true", help="train without augmentation")
     p.add_argument("--steps-per-epoch", type=int, default=None, help="stop each epoch after N steps (smoke runs)")
     p.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto",
@@ -73,6 +76,7 @@ def config_from_args(args):
                        sigma_cells=args.sigma_cells, fg_weight=args.fg_weight, fine_skip=args.fine_skip,
                        width=args.width, stem_channels=args.stem_channels,
                        focus_fraction=args.focus_fraction, focus_side_frac=args.focus_side_frac,
+                       focus_jitter=args.focus_jitter,
                        **({"focus_keypoints": tuple(args.focus_keypoints)} if args.focus_keypoints else {}),
                        max_steps_per_epoch=args.steps_per_epoch, progress=not args.quiet, device=args.device,
                        command=" ".join(["mavinspect", *map(shlex.quote, sys.argv[1:])]))

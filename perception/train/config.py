@@ -44,6 +44,10 @@ class TrainConfig:
     focus_keypoints: tuple[str, ...] = ("mirror_l", "mirror_r", "headlight_l", "headlight_r", "taillight_l",
                                         "taillight_r")
     focus_side_frac: float = 0.3
+    # Focus windows' centre moved off the keypoint by N(0, (jitter x side)^2) per axis, as inference's
+    # keypoint estimates move it (perception.datasets.views.FocusSampling); 0: on the keypoint (every
+    # focus network trained before 2026-12-21).
+    focus_jitter: float = 0.12
     fine_skip: bool = False  # segmentation (lite): classify at 1/2 resolution (LiteDilatedNet.fine_skip)
     width: int | None = None  # segmentation (lite): channels at 1/8 (None: LiteDilatedNet's 64)
     stem_channels: int | None = None  # segmentation (lite): the 1/2 stem and fine head (None: 16)
@@ -102,6 +106,8 @@ class TrainConfig:
             bad("--focus-fraction", f"must be in [0, 1], got {self.focus_fraction!r}")
         if not 0 < self.focus_side_frac <= 1:
             bad("--focus-side-frac", f"must be in (0, 1], got {self.focus_side_frac!r}")
+        if not 0 <= self.focus_jitter <= 0.2:
+            bad("--focus-jitter", f"must be in [0, 0.2], got {self.focus_jitter!r}")
         object.__setattr__(self, "focus_keypoints", tuple(self.focus_keypoints))
         if self.focus_fraction and not self.focus_keypoints:
             bad("--focus-keypoints", "give at least one keypoint name")

@@ -64,7 +64,7 @@ def focus_sampling(cfg: TrainConfig, category) -> FocusSampling:
     if cfg.focus_fraction and unknown:
         raise ValueError(f"--focus-keypoints: unknown keypoint(s) {unknown} (the category's: {list(names)})")
     ids = tuple(names.index(k) for k in cfg.focus_keypoints if k in names)
-    return FocusSampling(cfg.focus_fraction, ids, cfg.focus_side_frac)
+    return FocusSampling(cfg.focus_fraction, ids, cfg.focus_side_frac, centre_jitter_frac=cfg.focus_jitter)
 
 
 def _open_checked(cfg: TrainConfig, folder: Path):

@@ -14,6 +14,7 @@ from perception.datasets import (NO_AUGMENT, AugmentConfig, KeypointView, Sample
 from perception.datasets.augment import photometric
 from perception.datasets.views import FocusSampling
 from perception.datasets.pascal import Pascal3DSet, PascalPartSet, load_mapping
+from perception.models.common import CropBox
 from perception.models.hourglass import decode_heatmaps
 
 FLIP_ONLY = AugmentConfig(flip_p=1.0, scale_range=(1.0, 1.0), rotation_deg=0.0, shift_frac=0.0, brightness=0.0,
@@ -161,6 +162,26 @@ def test_focus_windows_centre_on_a_visible_small_part_of_a_large_car_else_the_ca
         FocusSampling(0.5, ())
     with pytest.raises(ValueError, match="--focus-fraction"):
         FocusSampling(1.5, (i_ml,))
+
+
+def test_focus_windows_move_off_the_keypoint_as_inference_estimates_it():
+    """A window trained only centred on the true keypoint teaches the net that the part is in the middle."""
+    src, cat = _OneCar(), car_category()
+    i_ml = cat.keypoint_id("mirror_l")
+    sample = src[0]
+    car = CropBox(0.0, 0.0, 64.0)
+    u, v = sample.keypoints_px[i_ml]
+    rng = np.random.default_rng(0)
+    centred = FocusSampling(1.0, (i_ml,), 0.2).window(rng, sample, car)
+    assert (centred.x0_px + centred.side_px / 2, centred.y0_px + centred.side_px / 2) == pytest.approx((u, v))
+    jittered = FocusSampling(1.0, (i_ml,), 0.2, centre_jitter_frac=0.12)
+    offsets = np.array([[b.x0_px + b.side_px / 2 - u, b.y0_px + b.side_px / 2 - v]
+                        for b in (jittered.window(rng, sample, car) for _ in range(400))])
+    sigma = 0.12 * 0.2 * sample.image_rgb.shape[1]
+    assert np.std(offsets, axis=0) == pytest.approx([sigma, sigma], rel=0.2)
+    assert np.abs(offsets).max() <= 2.5 * sigma + 1e-9
+    with pytest.raises(ValueError, match="--focus-jitter"):
+        FocusSampling(1.0, (i_ml,), centre_jitter_frac=0.5)
 
 
 def test_focus_training_options_are_checked_and_name_the_option(tmp_path):
