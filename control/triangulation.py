@@ -226,10 +226,28 @@ def _gauss_newton(T_ca: Pose, T_cb: Pose, xa, xb, X) -> np.ndarray:
             J_all.append(d @ T.R)
         J, r = np.concatenate(J_all, axis=1), np.concatenate(r_all, axis=1)  # (N, 4, 3), (N, 4)
         JtJ = np.einsum("nki,nkj->nij", J, J) + 1e-12 * np.eye(3)
-        step = np.linalg.solve(JtJ, np.einsum("nki,nk->ni", J, r)[..., None])[..., 0]
+        step = _solve_each(JtJ, np.einsum("nki,nk->ni", J, r))
         good = np.isfinite(step).all(axis=1)
         X[good] -= step[good]
     return X
+
+
+def _solve_each(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(N, 3) solutions of the N systems ``A[i] x = b[i]``; NaN for a singular one.
+
+    One batched solve fails as a whole when any system is singular (a CNN flight's mission died of
+    it, LinAlgError, in a Part-IBVS 119 s in: one degenerate point among the sightings); then each is
+    solved alone, so the others keep exactly the values the batch gives."""
+    try:
+        return np.linalg.solve(A, b[..., None])[..., 0]
+    except np.linalg.LinAlgError:
+        out = np.full(b.shape, np.nan)
+        for i, (a_i, b_i) in enumerate(zip(A, b)):
+            try:
+                out[i] = np.linalg.solve(a_i, b_i)
+            except np.linalg.LinAlgError:
+                pass
+        return out
 
 
 def _reprojection_px(camera: PinholeCamera, T_cam_world: Pose, X: np.ndarray, uv: np.ndarray) -> np.ndarray:

@@ -154,3 +154,21 @@ def test_many_views_drop_a_wrong_view_and_reject_too_little_parallax():
     assert triangulate_views(CAM, views, uv).used[1] == False  # noqa: E712
     with pytest.raises(ValueError, match="one row per view"):
         triangulate_views(CAM, views, uv[:2])
+
+
+def test_one_singular_system_does_not_fail_the_others():
+    """A batched solve raised LinAlgError for every point when one point's normal equations were singular
+    (it ended a CNN flight's mission in Part-IBVS); now that point gets no step and the others theirs."""
+    from control.triangulation import _solve_each
+
+    rng = np.random.default_rng(0)
+    good = rng.normal(size=(4, 3, 3)) + 3 * np.eye(3)
+    b = rng.normal(size=(5, 3))
+    A = np.concatenate([good[:2], np.ones((1, 3, 3)), good[2:]])  # the middle one is singular
+    with pytest.raises(np.linalg.LinAlgError):
+        np.linalg.solve(A, b[..., None])
+    x = _solve_each(A, b)
+    assert np.isnan(x[2]).all()
+    keep = [0, 1, 3, 4]
+    assert np.array_equal(x[keep], np.linalg.solve(A[keep], b[keep][..., None])[..., 0])
+    assert np.array_equal(_solve_each(good, b[:4]), np.linalg.solve(good, b[:4][..., None])[..., 0])
