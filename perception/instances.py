@@ -20,7 +20,13 @@ instance. For every class:
   (a wheel cut in two by the fender) joins the nearest candidate when its keypoint is
   within the size (square root of the area) of the component that candidate already has.
 
-What cannot be resolved (noise, no confident keypoint near it) becomes the
+When no instance of the class has a confident keypoint, its likeliest keypoints (any confidence
+above 0, their doubt in the cost and in ``instance_conf``) stand in: on close-ups of the evaluation
+cars 23 % of the headlight pixels were in frames whose headlight keypoints were all under
+``min_keypoint_conf``. And when exactly one instance of the class has no candidate and exactly one
+component is left unclaimed after the others were matched, that component is that instance.
+
+What cannot be resolved (noise, no keypoint near it) becomes the
 ``fallback`` instance (``body`` when the category has one): pixels of the object whose
 part is unknown. ``instance_conf`` is the mean class probability over the instance's
 pixels, times its keypoint's confidence for keypoint-resolved instances.
@@ -94,6 +100,10 @@ class InstanceResolver:
         cands = [(i, uv[ks[kconf[ks] >= self.config.min_keypoint_conf]], kconf[ks].max(initial=0.0))
                  for i in members if len(ks := self.keypoints_of_instance[i])]
         cands = [(i, pts, kc) for i, pts, kc in cands if len(pts) and np.isfinite(pts).all()]
+        if not cands:  # no confident keypoint of the class: its most likely ones, their doubt in their cost
+            cands = [(i, uv[ks[kconf[ks] > 0]], kconf[ks].max(initial=0.0))
+                     for i in members if len(ks := self.keypoints_of_instance[i])]
+            cands = [(i, pts, kc) for i, pts, kc in cands if len(pts) and np.isfinite(pts).all()]
         comps = _components(mask, self.config.min_component_px, 2 * len(members))
         small = mask.copy()
         for comp in comps:
@@ -105,6 +115,15 @@ class InstanceResolver:
         gate = self.config.max_match_dist_frac * diag
         penalty = [(1.0 - kc) * self.config.conf_cost_frac * diag for _, _, kc in cands]
         owner = _assign(comps, [pts for _, pts, _ in cands], gate, penalty)
+        free = [i for i in members if i not in {c[0] for c in cands}]
+        left = [r for r, k in enumerate(owner) if k < 0]
+        if cands and any(k >= 0 for k in owner) and len(free) == 1 and len(left) == 1:
+            # the class's one instance without a confident keypoint takes its one unclaimed component
+            # (a close-up sees both headlights, the far one's keypoint unsure); without a claimed
+            # sibling there is nothing to tell its side by
+            owner[left[0]] = len(cands)
+            kc_free = float(kconf[self.keypoints_of_instance[free[0]]].max(initial=0.0))
+            cands = cands + [(free[0], None, kc_free)]
         for comp, k in zip(comps, owner):
             if k < 0:
                 labels[comp.pixels] = self.fallback

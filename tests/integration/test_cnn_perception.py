@@ -137,13 +137,35 @@ def test_a_split_wheel_stays_one_instance_and_noise_or_unmatched_parts_read_as_b
     cls, uv, conf, _ = wheel_scene()
     cls[75:100, 40] = CAT.class_id("body")  # cut wheel_lf in two
     cls[5:8, 5:8] = CAT.class_id("wheel")  # 9 px of noise, far from any keypoint
-    conf[CAT.keypoint_id("wheel_rb")] = 0.1  # not confident: its disc cannot be resolved
+    conf[CAT.keypoint_id("wheel_rb")] = 0.1  # not confident,
+    conf[CAT.keypoint_id("wheel_lb")] = 0.1  # and neither is its sibling: neither disc can be resolved
     res = InstanceResolver(CAT, InstanceConfig(min_component_px=12)).resolve(cls, uv, conf)
     lf = CAT.instance_id("wheel_lf")
     assert res.labels[85, 36] == lf and res.labels[85, 44] == lf
     assert res.labels[6, 6] == CAT.instance_id("body")  # noise: car pixels of no known part
-    assert res.labels[88, 125] == CAT.instance_id("body")
+    assert res.labels[88, 125] == CAT.instance_id("body") and res.labels[88, 75] == CAT.instance_id("body")
     assert "wheel_rb" not in res.conf and res.unresolved_px > 9
+    # one wheel without a confident keypoint and one disc left: the disc is that wheel, its doubt kept
+    conf[CAT.keypoint_id("wheel_lb")] = 0.9
+    res = InstanceResolver(CAT, InstanceConfig(min_component_px=12)).resolve(cls, uv, conf)
+    assert res.labels[88, 125] == CAT.instance_id("wheel_rb") and res.conf["wheel_rb"] == pytest.approx(0.1)
+
+
+def test_a_class_with_no_confident_keypoint_uses_its_likeliest_ones():
+    """A close-up of a car's front: both headlights segmented, the keypoint network unsure of both
+    (17 of 131 such close-up frames): each takes the component its keypoint lies on, with its doubt."""
+    cls = np.zeros((120, 200), np.uint8)
+    cls[20:110, 10:190] = CAT.class_id("body")
+    cls[50:70, 30:80] = cls[50:70, 120:170] = CAT.class_id("headlight")
+    uv, conf = np.full((14, 2), np.nan), np.zeros(14)
+    for name, c, k in (("headlight_l", (145, 60), 0.2), ("headlight_r", (55, 60), 0.15)):
+        uv[CAT.keypoint_id(name)], conf[CAT.keypoint_id(name)] = c, k
+    res = InstanceResolver(CAT).resolve(cls, uv, conf)
+    assert res.labels[60, 145] == CAT.instance_id("headlight_l") and res.labels[60, 55] == CAT.instance_id("headlight_r")
+    assert res.conf["headlight_l"] == pytest.approx(0.2) and res.conf["headlight_r"] == pytest.approx(0.15)
+    conf[:] = 0.0  # no keypoint at all: nothing tells the sides apart
+    res = InstanceResolver(CAT).resolve(cls, uv, conf)
+    assert (res.labels[50:70, 30:80] == CAT.instance_id("body")).all()
 
 
 def test_a_far_keypoint_does_not_claim_a_component():
