@@ -97,13 +97,9 @@ class InstanceResolver:
         return Instances(labels, conf, unresolved)
 
     def _split(self, mask, members, uv, kconf, prob, diag, labels, conf) -> int:
-        cands = [(i, uv[ks[kconf[ks] >= self.config.min_keypoint_conf]], kconf[ks].max(initial=0.0))
-                 for i in members if len(ks := self.keypoints_of_instance[i])]
-        cands = [(i, pts, kc) for i, pts, kc in cands if len(pts) and np.isfinite(pts).all()]
-        if not cands:  # no confident keypoint of the class: its most likely ones, their doubt in their cost
-            cands = [(i, uv[ks[kconf[ks] > 0]], kconf[ks].max(initial=0.0))
-                     for i in members if len(ks := self.keypoints_of_instance[i])]
-            cands = [(i, pts, kc) for i, pts, kc in cands if len(pts) and np.isfinite(pts).all()]
+        # no confident keypoint of the class: its likeliest ones stand in, their doubt in their cost
+        cands = (self._candidates(members, uv, kconf, kconf >= self.config.min_keypoint_conf)
+                 or self._candidates(members, uv, kconf, kconf > 0))
         comps = _components(mask, self.config.min_component_px, 2 * len(members))
         small = mask.copy()
         for comp in comps:
@@ -115,7 +111,8 @@ class InstanceResolver:
         gate = self.config.max_match_dist_frac * diag
         penalty = [(1.0 - kc) * self.config.conf_cost_frac * diag for _, _, kc in cands]
         owner = _assign(comps, [pts for _, pts, _ in cands], gate, penalty)
-        free = [i for i in members if i not in {c[0] for c in cands}]
+        claimed = {i for i, _, _ in cands}
+        free = [i for i in members if i not in claimed]
         left = [r for r, k in enumerate(owner) if k < 0]
         if cands and any(k >= 0 for k in owner) and len(free) == 1 and len(left) == 1:
             # the class's one instance without a confident keypoint takes its one unclaimed component
@@ -135,6 +132,18 @@ class InstanceResolver:
             if here.any():
                 conf[self.category.instances[i].name] = float(prob[here].mean() * kc)
         return unresolved
+
+
+    def _candidates(self, members, uv, kconf, usable) -> list[tuple[int, np.ndarray, float]]:
+        """(instance, its usable keypoints' positions, its best keypoint confidence) of each member with
+        at least one usable, finite keypoint."""
+        out = []
+        for i in members:
+            ks = self.keypoints_of_instance[i]
+            pts = uv[ks[usable[ks]]]
+            if len(ks) and len(pts) and np.isfinite(pts).all():
+                out.append((i, pts, float(kconf[ks].max(initial=0.0))))
+        return out
 
 
 def sibling_doubt(resolver: "InstanceResolver", labels: np.ndarray, uv: np.ndarray, conf: np.ndarray,
