@@ -98,26 +98,23 @@ def widen_lite(old: LiteDilatedNet, new: LiteDilatedNet) -> LiteDilatedNet:
     _check(old, new)
     old_sp, new_sp = _spaces(old), _spaces(new)
     index = {k: _index(old_sp[k], new_sp[k]) for k in new_sp}
-    new_state = new.state_dict()
-    for prefix, (c_out, c_in) in _layout(new).items():
-        for name, old_t in old.state_dict().items():
-            if not name.startswith(prefix + ".") or "." in name[len(prefix) + 1:]:
-                continue
-            t = new_state[name]
-            if t.ndim == 0:  # BN's num_batches_tracked
-                t.copy_(old_t)
-                continue
-            rows = index[c_out]
-            if t.ndim == 4 and c_in:  # a full conv: zero what reads new channels, then the old block
-                cols = index[c_in]
-                t[rows] = 0.0
-                t[rows[:, None], cols[None, :]] = old_t
-            else:  # depthwise conv, BN vectors, a bias: one value (or kernel) per output channel
-                t[rows] = old_t
-    missing = set(old.state_dict()) - {n for p in _layout(new) for n in old.state_dict()
-                                       if n.startswith(p + ".") and "." not in n[len(p) + 1:]}
+    layout, new_state = _layout(new), new.state_dict()
+    missing = [name for name in old.state_dict() if name.rsplit(".", 1)[0] not in layout]
     if missing:
         raise ValueError(f"widen_lite: no place for {sorted(missing)}")
+    for name, old_t in old.state_dict().items():
+        c_out, c_in = layout[name.rsplit(".", 1)[0]]
+        t = new_state[name]
+        if t.ndim == 0:  # BN's num_batches_tracked
+            t.copy_(old_t)
+            continue
+        rows = index[c_out]
+        if t.ndim == 4 and c_in:  # a full conv: zero what reads new channels, then the old block
+            cols = index[c_in]
+            t[rows] = 0.0
+            t[rows[:, None], cols[None, :]] = old_t
+        else:  # depthwise conv, BN vectors, a bias: one value (or kernel) per output channel
+            t[rows] = old_t
     new.load_state_dict(new_state)
     return new
 
