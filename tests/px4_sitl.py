@@ -16,12 +16,15 @@ behaviour (directions, modes, landed, disarmed) with generous timeouts, never sp
 from __future__ import annotations
 
 import socket
+import time
 from pathlib import Path
 
 import pytest
 
 from sitl.autopilot.autopilot_builds import BUILDS, GCS_PORT, OFFBOARD_PORT, locate  # noqa: F401 (GCS_PORT: for the tests)
 from sitl.autopilot.px4_build import Px4Sitl
+
+PX4_PARAM_PORT = 18570  # PX4 instance 0 answers whoever writes to it (shared/autopilots/px4-sih/README.md)
 
 ENV_VAR = BUILDS["px4-sih"].env_var
 SKIP_HINT = BUILDS["px4-sih"].skip_hint()
@@ -76,6 +79,31 @@ class Px4Session:
         px4, self.current = self.current, None
         if px4 is not None:
             px4.stop()
+
+
+def read_px4_params(names, timeout_s: float = 15.0, port: int = PX4_PARAM_PORT) -> dict[str, float]:
+    """The running PX4's values of ``names`` (PARAM_REQUEST_READ on its local port, pymavlink), each
+    asked again every second until answered; a name PX4 never answers is missing from the result."""
+    from pymavlink import mavutil
+
+    mav = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=251)
+    values: dict[str, float] = {}
+    deadline, next_ask = time.monotonic() + timeout_s, 0.0
+    try:
+        while time.monotonic() < deadline and len(values) < len(names):
+            if time.monotonic() >= next_ask:
+                for name in names:
+                    if name not in values:
+                        mav.mav.param_request_read_send(1, 1, name.encode(), -1)
+                next_ask = time.monotonic() + 1.0
+            msg = mav.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.2)
+            if msg is not None:
+                name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else msg.param_id.decode().rstrip("\x00")
+                if name in names:
+                    values[name] = float(msg.param_value)
+    finally:
+        mav.close()
+    return values
 
 
 # --- a UDP relay that can cut the offboard setpoints ---------------------------------------------

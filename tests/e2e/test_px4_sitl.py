@@ -3,8 +3,9 @@
 Runs when ``MAVINSPECT_PX4_SITL`` names a PX4 SIH build (a folder with its ``run`` script; CI sets it
 to ``../shared/autopilots/px4-sih`` when that exists), else every test here skips saying so.
 
-One PX4 serves the first five tests, in file order (``px4.shared()``; each test connects its own
-link and copes with the state the one before left: landed, holding or returning): connect, arm
+One PX4 serves the first six tests, in file order (``px4.shared()``; each test connects its own
+link and copes with the state the one before left: landed, holding or returning): it runs with the
+SITL's estimator parameters (EKF2 tuned to SIH's IMU noise); connect, arm
 and take off to PX4's MIS_TAKEOFF_ALT; offboard body velocities move the drone the commanded way;
 the app's setpoint streamer zeroes a stale command and the drone stops (still in offboard);
 setpoints cut on the wire make PX4 leave offboard after COM_OF_LOSS_T and the link reports the
@@ -38,7 +39,8 @@ from control.types import VelocityBodyFrd
 
 from autopilot_flights import (ModeLog, _events, _spawn, _stop, _wait_until, body_velocity, describe, horizontal_speed,
                                mean_body_velocity)
-from px4_sitl import GCS_PORT, OFFBOARD_PORT, SetpointCutRelay
+from px4_sitl import GCS_PORT, OFFBOARD_PORT, SetpointCutRelay, read_px4_params
+from sitl.autopilot.px4_build import SIH_ESTIMATOR_PARAMS
 
 pytestmark = pytest.mark.px4
 
@@ -104,6 +106,16 @@ async def leave_offboard(link) -> None:
 
 
 # --- one PX4 for these, in this order ----------------------------------------------------------
+
+
+def test_the_sitl_starts_with_ekf2_tuned_to_sih_imu_noise(px4):
+    """Px4Sitl hands PX4 the SITL-only estimator parameters (PX4_PARAM_<name> at boot): with EKF2's
+    defaults SIH's drone wanders at ~0.3 m/s while PX4 believes it hovers (sitl/autopilot/px4_build.py)."""
+    px4.shared()
+    values = read_px4_params(sorted(SIH_ESTIMATOR_PARAMS))
+    assert set(values) == set(SIH_ESTIMATOR_PARAMS), f"PX4 did not answer for {set(SIH_ESTIMATOR_PARAMS) - set(values)}"
+    for name, wanted in SIH_ESTIMATOR_PARAMS.items():
+        assert values[name] == pytest.approx(wanted, rel=1e-6), (name, values[name])
 
 
 def test_connect_arm_and_take_off_to_the_takeoff_altitude(px4):

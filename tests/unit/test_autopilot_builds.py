@@ -83,3 +83,27 @@ def test_autopilot_start_serves_follows_ground_truth_for_a_scored_dry_run(tmp_pa
     cmd = _follow_child(args, tmp_path / "follow.log").cmd
     assert cmd[cmd.index("--truth") + 1] == "8601" and cmd[cmd.index("--seed") + 1] == "3"
     assert cmd[cmd.index("--events") + 1] == str(tmp_path / "follow_events.jsonl")  # for fly --truth-events
+
+
+def test_px4_gets_the_sitl_estimator_parameters_and_the_callers_own_win(tmp_path):
+    from sitl.autopilot.px4_build import SIH_ESTIMATOR_PARAMS, Px4Sitl
+
+    env = Px4Sitl(tmp_path, tmp_path / "wd").environment({"PATH": "/bin"})
+    assert env["PATH"] == "/bin"
+    assert {k: float(v) for k, v in env.items() if k.startswith("PX4_PARAM_")} == \
+        {f"PX4_PARAM_{k}": v for k, v in SIH_ESTIMATOR_PARAMS.items()}
+    mine = Px4Sitl(tmp_path, tmp_path / "wd").environment({"PX4_PARAM_EKF2_GYR_NOISE": "0.02"})
+    assert mine["PX4_PARAM_EKF2_GYR_NOISE"] == "0.02"  # a user's own setting is kept
+    assert not any(k.startswith("PX4_PARAM_") for k in Px4Sitl(tmp_path, tmp_path / "wd", {}).environment({}))
+
+
+def test_the_hover_probe_averages_each_second_and_refuses_a_bad_param():
+    from sitl.autopilot.px4_hover_probe import hold_figures, parse_params
+
+    rows = [(t / 10, 0.3 if t < 10 else -0.3, 0.0, 0.0, 0.1) for t in range(20)]  # 1 s at +0.3, 1 s at -0.3
+    fig = hold_figures(rows, 0.0, 2.0)
+    assert fig["truth_n"] == pytest.approx(0.3) and fig["truth_e"] == 0.0 and fig["estimate_e"] == pytest.approx(0.1)
+    assert fig["error_e"] == pytest.approx(0.1) and fig["seconds"] == 2.0
+    assert parse_params(["EKF2_GYR_NOISE=0.2"]) == {"EKF2_GYR_NOISE": 0.2}
+    with pytest.raises(SystemExit, match="EKF2_GYR_NOISE"):
+        parse_params(["EKF2_GYR_NOISE"])
