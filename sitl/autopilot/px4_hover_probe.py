@@ -1,13 +1,16 @@
-"""How well PX4 SIH holds a zero velocity: the figure behind :data:`sitl.autopilot.px4_build.SIH_ESTIMATOR_PARAMS`.
+"""How well PX4 SIH holds and follows a velocity: the figures behind ``sitl.autopilot.px4_build``'s SITL parameters.
 
 ``python -m sitl.autopilot.px4_hover_probe [--hover-s 30] [--px4-defaults] [--param NAME=VALUE ...]``
 starts PX4 SIH alone (no camera, no car), takes off through the app's ``MavsdkLink``, holds a zero
-body-velocity setpoint in offboard for ``--hover-s`` seconds, lands, and prints, over the hold
+body-velocity setpoint in offboard for ``--hover-s`` seconds, flies a forward step (``--step-m-s``
+for ``--step-s``), lands, and prints, over the hold
 (its first 5 s left out), the rms of 1 s averages of: the TRUE horizontal velocity (SIH's ground
 truth, HIL_STATE_QUATERNION on the ground-station port), PX4's own estimate (LOCAL_POSITION_NED) and
 their difference. A drone that holds its setpoint has all three near 0; with PX4's EKF2 defaults SIH's
 drone wanders at ~0.3 m/s while the estimate reads < 0.1. ``--px4-defaults`` starts PX4 without the
-project's SITL parameters; ``--param`` sets others (``PX4_PARAM_<name>``, applied at boot).
+project's SITL parameters; ``--param`` sets others (``PX4_PARAM_<name>``, applied at boot). For the
+step: how long the TRUE speed along the heading takes to reach 90 % of the command, and its mean over
+the step's second half.
 Needs the build (``MAVINSPECT_PX4_SITL`` or ``../shared/autopilots/px4-sih``) and the ports free.
 """
 
@@ -93,7 +96,19 @@ def hold_figures(rows, start_s: float, end_s: float) -> dict[str, float]:
             "error_e": rms(means[:, 1] - means[:, 3]), "seconds": float(len(means) * AVERAGE_S)}
 
 
-async def fly_hold(hover_s: float, reader: TruthReader) -> tuple[float, float]:
+def step_figures(rows, start_s: float, end_s: float, yaw_rad: float, speed_m_s: float) -> dict[str, float]:
+    """The true velocity along the heading ``yaw_rad`` during a forward step to ``speed_m_s`` from
+    ``start_s``: seconds to 90 % of it (inf: never), and its mean over the step's second half."""
+    data = np.array([r for r in rows if start_s <= r[0] < end_s], dtype=float).reshape(-1, 5)
+    along = data[:, 1] * math.cos(yaw_rad) + data[:, 2] * math.sin(yaw_rad)
+    reached = np.flatnonzero(along >= 0.9 * speed_m_s)
+    half = data[:, 0] >= (start_s + end_s) / 2
+    return {"rise_90_s": float(data[reached[0], 0] - start_s) if len(reached) else math.inf,
+            "second_half_mean": float(along[half].mean()) if half.any() else math.nan}
+
+
+async def fly_hold(hover_s: float, reader: TruthReader, step_m_s: float = 0.0,
+                   step_s: float = 0.0) -> tuple[float, float, float, float, float]:
     from app.links.link_mavsdk import MavsdkLink
     from app.links.links import LinkFlightMode
     from control.types import VelocityBodyFrd
@@ -116,10 +131,16 @@ async def fly_hold(hover_s: float, reader: TruthReader) -> tuple[float, float]:
             await link.send_velocity_body(VelocityBodyFrd.zero())
             await asyncio.sleep(0.05)
         end = time.monotonic()
+        yaw = link.telemetry().pose.yaw_rad
+        while time.monotonic() - end < step_s:
+            await link.send_velocity_body(VelocityBodyFrd(step_m_s, 0.0, 0.0, 0.0))
+            await asyncio.sleep(0.05)
+        step_end = time.monotonic()
+        await link.send_velocity_body(VelocityBodyFrd.zero())
         await link.stop_offboard()
         await link.land()
         await link.wait_for(lambda t: not t.armed, 60)
-        return start + SETTLE_S, end
+        return start + SETTLE_S, end, end, step_end, yaw
     finally:
         await link.close()
 
@@ -145,6 +166,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--hover-s", type=float, default=30.0, help="zero-velocity hold in offboard (default 30)")
     parser.add_argument("--px4-defaults", action="store_true", help="without the project's SITL parameters")
     parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", help="another PX4 parameter")
+    parser.add_argument("--step-m-s", type=float, default=0.3, help="then a forward step at this speed (default 0.3)")
+    parser.add_argument("--step-s", type=float, default=8.0, help="for this long (default 8; 0: no step)")
     parser.add_argument("--dir", help="PX4's workdir (default: a temporary folder)")
     args = parser.parse_args(argv)
     if args.hover_s <= SETTLE_S + 2 * AVERAGE_S:
@@ -161,8 +184,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         px4.start()
         reader = TruthReader(f"udpin:0.0.0.0:{GCS_PORT}").start()
-        start, end = asyncio.run(fly_hold(args.hover_s, reader))
+        start, end, step_start, step_end, yaw = asyncio.run(fly_hold(args.hover_s, reader, args.step_m_s, args.step_s))
         fig = hold_figures(reader.rows, start, end)
+        step = step_figures(reader.rows, step_start, step_end, yaw, args.step_m_s) if args.step_s > 0 else None
     finally:
         if reader is not None:
             reader.close()
@@ -172,6 +196,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  true velocity      {fig['truth_n']:.3f} / {fig['truth_e']:.3f}")
     print(f"  PX4's estimate     {fig['estimate_n']:.3f} / {fig['estimate_e']:.3f}")
     print(f"  truth - estimate   {fig['error_n']:.3f} / {fig['error_e']:.3f}   (PX4 log: {workdir / 'log'})")
+    if step is not None:
+        print(f"forward step to {args.step_m_s:g} m/s for {args.step_s:g} s: true speed along the heading reaches 90 % "
+              f"in {step['rise_90_s']:.2f} s, {step['second_half_mean']:.3f} m/s over its second half")
     return 0 if all(math.isfinite(v) for v in fig.values()) else 1
 
 

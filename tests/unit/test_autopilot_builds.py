@@ -107,3 +107,15 @@ def test_the_hover_probe_averages_each_second_and_refuses_a_bad_param():
     assert parse_params(["EKF2_GYR_NOISE=0.2"]) == {"EKF2_GYR_NOISE": 0.2}
     with pytest.raises(SystemExit, match="EKF2_GYR_NOISE"):
         parse_params(["EKF2_GYR_NOISE"])
+
+
+def test_the_probe_times_a_step_along_the_heading():
+    import math
+
+    from sitl.autopilot.px4_hover_probe import step_figures
+
+    # heading east (yaw 90 deg): the east velocity ramps 0 -> 0.3 over 2 s, then holds
+    rows = [(t / 10, 0.0, min(0.3, 0.015 * t), 0.0, 0.0) for t in range(80)]
+    fig = step_figures(rows, 0.0, 8.0, math.pi / 2, 0.3)
+    assert fig["rise_90_s"] == pytest.approx(1.8) and fig["second_half_mean"] == pytest.approx(0.3)
+    assert step_figures(rows, 0.0, 8.0, 0.0, 0.3)["rise_90_s"] == math.inf  # nothing along north
