@@ -41,6 +41,7 @@ from .config import PerceptionConfig
 from .focus import FocusPlanner
 from .fusion import log_softmax, make_fusion
 from .instances import InstanceResolver, sibling_doubt
+from .mask_shape import cut_thin_parts
 from .metrics import side_free_name
 from .models.bundle import Network, NetworkBundle, load_bundle
 from .models.common import (CropBox, crop_image, crop_to_frame_px, fold_batchnorm, frame_to_crop_px, preprocess,
@@ -77,6 +78,12 @@ class CnnPerception:
         self.body_class = classes.index("body") if "body" in classes else 1
         self.stage1_has_parts = tuple(weights.car.names) == tuple(classes)
         self.area_ratio = class_area_ratios(config.area_ratio, classes)
+        names = self.category.instance_names
+        unknown = [n for n in config.instances.thin_parts if n not in names]
+        if unknown:
+            raise ValueError(f"instances.thin_parts: {unknown} are not instances of {self.category.name} "
+                             f"({list(names)})")
+        self.thin_part_ids = [names.index(n) for n in config.instances.thin_parts]
 
     def _check_names(self) -> None:
         cat, nets = self.category, self.nets
@@ -113,6 +120,7 @@ class CnnPerception:
         timer.add(self.fusion.timings_ms)
         uv_grid = _to_grid(uv, (w, h), grid)
         inst = self.resolver.resolve(fused.argmax(0).astype(np.uint8), uv_grid, conf, np.exp(fused.max(0)))
+        cut_thin_parts(inst.labels, self.thin_part_ids, self.config.instances.thin_part_frac, self.resolver.fallback)
         labels = cv2.resize(inst.labels, (w, h), interpolation=cv2.INTER_NEAREST)
         if self.config.instances.doubt_sibling_keypoints:
             conf = sibling_doubt(self.resolver, inst.labels, uv_grid, conf)

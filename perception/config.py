@@ -46,6 +46,11 @@ class InstanceConfig:
     # A keypoint lying on another instance of its part (a hidden wheel's keypoint on the near wheel)
     # gets confidence 0, so the mission does not triangulate it (perception.instances.sibling_doubt).
     doubt_sibling_keypoints: bool = True
+    # The masks of ``thin_parts`` (instance names) opened by a disc of ``thin_part_frac`` of their
+    # largest inscribed radius: bands thinner than the part, leaked along the edge it sits on, become
+    # body (perception/mask_shape.py). 0 or no parts: off.
+    thin_part_frac: float = bounded(0.0, lo=0.0, hi=1.0)
+    thin_parts: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
