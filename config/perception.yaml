@@ -21,6 +21,15 @@ instances:
   max_match_dist_frac: 0.25
   conf_cost_frac: 0.25   # of two keypoints on one component the surer wins (perception/config.py)
   doubt_sibling_keypoints: true   # a keypoint on another instance of its part (a hidden wheel) -> conf 0
+  # Mirror masks opened by a disc of 0.4 x their largest inscribed radius (perception/mask_shape.py): the
+  # segmenters leak a band along the car's shoulder line beside a mirror, and the drone stopped on that
+  # mask too far out (24 random cars: 13 mirror_l captures at 0.53-0.72 % true area for 1 %). Measured
+  # (lockstep CNN, left side only, 10 random cars of `--random-cars 24 --seed 2000`, 8 of them its
+  # mirror_l misses): mirror_l 4/10 -> 7/10, every capture's true area closer to the target (+0.02 to
+  # +0.16 %); close-ups of the 12 cars: mirror IoU 0.535 -> 0.534, median mask/true area 1.15 -> 1.05.
+  # Not for headlights: their thin ends go (close-up IoU 0.705 -> 0.691 with them at 0.4).
+  thin_part_frac: 0.4
+  thin_parts: [mirror_l, mirror_r]
 # Stage 2 again on full-resolution windows around small parts' keypoints (the category's
 # small_parts, or focus.keypoints) when the car crop shrinks
 # the frame at least 2x (perception/focus.py); a window only adds its own part. 1.2 m from a coupe's

@@ -81,7 +81,7 @@ class CnnPerception:
         names = self.category.instance_names
         unknown = [n for n in config.instances.thin_parts if n not in names]
         if unknown:
-            raise ValueError(f"instances.thin_parts: {unknown} are not instances of {self.category.name} "
+            raise ValueError(f"instances.thin_parts: {unknown} are not instances of the category "
                              f"({list(names)})")
         self.thin_part_ids = [names.index(n) for n in config.instances.thin_parts]
 

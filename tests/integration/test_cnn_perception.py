@@ -256,3 +256,13 @@ def test_a_keypoint_on_a_sibling_instance_loses_its_confidence():
     assert out[CAT.keypoint_id("wheel_rf")] == 0.0  # on wheel_lf's pixels: a hidden wheel
     for name in ("wheel_lf", "wheel_lb", "mirror_l"):  # on their own part, or a part without siblings
         assert out[CAT.keypoint_id(name)] == conf[CAT.keypoint_id(name)]
+
+
+def test_thin_parts_are_named_instances_and_the_shipped_config_opens_the_mirrors(tmp_path):
+    from perception.config import load_perception_config
+
+    shipped = load_perception_config()
+    assert shipped.instances.thin_parts == ("mirror_l", "mirror_r") and shipped.instances.thin_part_frac > 0
+    bad = dataclasses.replace(PerceptionConfig(), instances=InstanceConfig(thin_part_frac=0.4, thin_parts=("mirror_x",)))
+    with pytest.raises(ValueError, match="instances.thin_parts.*mirror_x"):
+        CnnPerception(bad, random_bundle("lite", CAT.keypoint_names, CAT.classes, seed=1), category=CAT)
