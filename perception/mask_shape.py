@@ -31,15 +31,25 @@ def open_thin(mask: np.ndarray, frac: float) -> np.ndarray:
 
 
 def cut_thin_parts(labels: np.ndarray, instance_ids, frac: float, fallback: int) -> int:
-    """Open each of ``instance_ids`` in ``labels`` (in place); returns how many pixels became ``fallback``."""
+    """Open each of ``instance_ids`` in ``labels`` (in place); returns how many pixels became ``fallback``.
+
+    Each part is opened within its bounding box padded by more than the disc can reach (per frame, on
+    the perception worker: a mirror is ~1 % of the grid); a ring of background then surrounds it
+    wherever the frame does not cut it, so the inscribed radius and the opening are those of the
+    whole frame."""
     if frac <= 0:
         return 0
     moved = 0
+    h, w = labels.shape
     for i in instance_ids:
         mask = labels == i
         if not mask.any():
             continue
-        cut = mask & ~open_thin(mask, frac)
-        labels[cut] = fallback
+        x, y, bw, bh = cv2.boundingRect(mask.astype(np.uint8))
+        pad = int(np.ceil(frac * min(bw, bh) / 2.0)) + 2  # > the disc's radius: frac x (inscribed radius <= half the box)
+        y0, y1, x0, x1 = max(0, y - pad), min(h, y + bh + pad), max(0, x - pad), min(w, x + bw + pad)
+        window = mask[y0:y1, x0:x1]
+        cut = window & ~open_thin(window, frac)
+        labels[y0:y1, x0:x1][cut] = fallback
         moved += int(cut.sum())
     return moved
