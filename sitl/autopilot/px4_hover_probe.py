@@ -82,9 +82,14 @@ class TruthReader:
         self.mav.close()
 
 
+def _window(rows, start_s: float, end_s: float) -> np.ndarray:
+    """The (N, 5) rows received in [start_s, end_s)."""
+    return np.array([r for r in rows if start_s <= r[0] < end_s], dtype=float).reshape(-1, 5)
+
+
 def hold_figures(rows, start_s: float, end_s: float) -> dict[str, float]:
     """rms over [start_s, end_s) of 1 s averages: truth N/E, estimate N/E, truth minus estimate N/E (m/s)."""
-    data = np.array([r for r in rows if start_s <= r[0] < end_s], dtype=float).reshape(-1, 5)
+    data = _window(rows, start_s, end_s)
     edges = np.arange(start_s, end_s - AVERAGE_S + 1e-9, AVERAGE_S)
     means = [data[(data[:, 0] >= a) & (data[:, 0] < a + AVERAGE_S), 1:].mean(0) for a in edges]
     means = np.array([m for m in means if np.all(np.isfinite(m))]).reshape(-1, 4)
@@ -99,7 +104,7 @@ def hold_figures(rows, start_s: float, end_s: float) -> dict[str, float]:
 def step_figures(rows, start_s: float, end_s: float, yaw_rad: float, speed_m_s: float) -> dict[str, float]:
     """The true velocity along the heading ``yaw_rad`` during a forward step to ``speed_m_s`` from
     ``start_s``: seconds to 90 % of it (inf: never), and its mean over the step's second half."""
-    data = np.array([r for r in rows if start_s <= r[0] < end_s], dtype=float).reshape(-1, 5)
+    data = _window(rows, start_s, end_s)
     along = data[:, 1] * math.cos(yaw_rad) + data[:, 2] * math.sin(yaw_rad)
     reached = np.flatnonzero(along >= 0.9 * speed_m_s)
     half = data[:, 0] >= (start_s + end_s) / 2
@@ -107,8 +112,9 @@ def step_figures(rows, start_s: float, end_s: float, yaw_rad: float, speed_m_s: 
             "second_half_mean": float(along[half].mean()) if half.any() else math.nan}
 
 
-async def fly_hold(hover_s: float, reader: TruthReader, step_m_s: float = 0.0,
-                   step_s: float = 0.0) -> tuple[float, float, float, float, float]:
+async def fly_hold(hover_s: float, step_m_s: float = 0.0, step_s: float = 0.0) -> tuple[float, float, float, float]:
+    """Take off, hold zero velocity, fly the step, land: (the hold's scored start, its end = the step's
+    start, the step's end, the heading at the step's start), on time.monotonic()."""
     from app.links.link_mavsdk import MavsdkLink
     from app.links.links import LinkFlightMode
     from control.types import VelocityBodyFrd
@@ -140,7 +146,7 @@ async def fly_hold(hover_s: float, reader: TruthReader, step_m_s: float = 0.0,
         await link.stop_offboard()
         await link.land()
         await link.wait_for(lambda t: not t.armed, 60)
-        return start + SETTLE_S, end, end, step_end, yaw
+        return start + SETTLE_S, end, step_end, yaw
     finally:
         await link.close()
 
@@ -184,9 +190,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         px4.start()
         reader = TruthReader(f"udpin:0.0.0.0:{GCS_PORT}").start()
-        start, end, step_start, step_end, yaw = asyncio.run(fly_hold(args.hover_s, reader, args.step_m_s, args.step_s))
+        start, end, step_end, yaw = asyncio.run(fly_hold(args.hover_s, args.step_m_s, args.step_s))
         fig = hold_figures(reader.rows, start, end)
-        step = step_figures(reader.rows, step_start, step_end, yaw, args.step_m_s) if args.step_s > 0 else None
+        step = step_figures(reader.rows, end, step_end, yaw, args.step_m_s) if args.step_s > 0 else None
     finally:
         if reader is not None:
             reader.close()
