@@ -133,7 +133,6 @@ class InstanceResolver:
                 conf[self.category.instances[i].name] = float(prob[here].mean() * kc)
         return unresolved
 
-
     def _candidates(self, members, uv, kconf, usable) -> list[tuple[int, np.ndarray, float]]:
         """(instance, its usable keypoints' positions, its best keypoint confidence) of each member with
         at least one usable, finite keypoint."""
@@ -141,7 +140,7 @@ class InstanceResolver:
         for i in members:
             ks = self.keypoints_of_instance[i]
             pts = uv[ks[usable[ks]]]
-            if len(ks) and len(pts) and np.isfinite(pts).all():
+            if len(pts) and np.isfinite(pts).all():
                 out.append((i, pts, float(kconf[ks].max(initial=0.0))))
         return out
 
