@@ -35,6 +35,7 @@ class Behaviours:
     """State behaviours; attributes (plan, cfg, ctl, car, progress, scratch, ...) belong to Mission."""
 
     scratch_error: float | None = None
+    scratch_servo: dict | None = None  # an image servo's measurement on its newest frame (ticks.jsonl "servo")
 
     # --- helpers ---------------------------------------------------------------------------
 
@@ -242,15 +243,21 @@ class Behaviours:
                 if not s.get("keypoint_veto"):
                     s["keypoint_veto"] = True
                     self._emit("capture_vetoed", part=self.part, reason="mask centroid far from the part's keypoint")
-            if self._count(near, c.converged_frames):
-                self.scratch_error = s["error"]
+            converged = self._count(near, c.converged_frames)
+            s["servo"] = {"frame_index": int(d.frame_index), "area_pct": float(m.area_pct),
+                          "target_area_pct": float(target.area_pct), "area_error_pct_of_target": float(area_err),
+                          "area_tol_pct": float(area_tol), "offset_pct": float(offset),
+                          "centroid_tol_pct": float(c.centroid_tol_pct), "guided": bool(guided), "near": bool(near),
+                          "count": int(s["count"])}
+            if converged:
+                self.scratch_error, self.scratch_servo = s["error"], s["servo"]
                 return HOVER, "success"
         elif d is not None:
             s["visible"] = False
             self._count(False, c.converged_frames)
             if s.get("integral") is not None:
                 s["integral"].reset()
-        self.scratch_error = s.get("error")
+        self.scratch_error, self.scratch_servo = s.get("error"), s.get("servo")
         if obs.time_s - s["last_seen_s"] >= self.cfg.perception_lost.lost_after_s:
             return HOVER, "failure"
         # Between frames keep the last command while the target is in view; else hover.

@@ -68,6 +68,7 @@ class Mission(Behaviours):
         self.last_part_measurement = None  # MaskMeasurement at PART_IBVS convergence
         self.part_tracker = None  # the current part's PartTracker (mission/part_track.py), kept through PERCEPTION_LOST
         self.scratch_error: float | None = None
+        self.scratch_servo: dict | None = None
         self.timed_out: str | None = None  # state whose timeout TIMEOUT is handling
         self.link_lost_since: float | None = None
         self.abort_reason: str | None = None
@@ -101,7 +102,7 @@ class Mission(Behaviours):
         self._events, self._action, self.now_s = [], Action.NONE, obs.time_s
         self.ticks += 1
         self.car.take_due(self.ticks, obs.time_s)  # the re-estimation started JOB_DELAY_TICKS steps ago
-        self.scratch_error = None
+        self.scratch_error = self.scratch_servo = None
         d = obs.detections
         if d is not None and (self.newest_frame is None or d.frame_index != self.newest_frame[0]):
             self.newest_frame = (d.frame_index, obs.time_s)
@@ -130,7 +131,7 @@ class Mission(Behaviours):
         finished = self.state in TERMINAL and not obs.vehicle.in_air
         hull = self.car.hull_world()
         return MissionOutput(command, self._action, self._events, self.state, self.part,
-                             self.scratch_error, hull, finished, obs.time_s)
+                             self.scratch_error, hull, finished, obs.time_s, self.scratch_servo)
 
     # --- transitions -----------------------------------------------------------------------
 

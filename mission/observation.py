@@ -87,6 +87,9 @@ class MissionOutput:
     hull_world_m: np.ndarray | None = None
     finished: bool = False  # in a terminal state and on the ground
     time_s: float = 0.0  # the observation's time
+    # An image servo's (Side-/Part-IBVS) measurement on its newest frame: area and centroid against their
+    # bands, whether it counted toward convergence (mission/behaviours.py ``_servo_mask``); else None.
+    servo: dict | None = None
 
 
 # --- mask measurements (for convergence tests; the control laws have their own features) -----

@@ -188,7 +188,7 @@ def tick_record(t_s: float, out: MissionOutput, pose: PoseNed, cmd: VelocityBody
               "truth_ned": _pose_list(truth_ned),
               "cmd": None if cmd is None else cmd.as_array().tolist(),
               "cmd_raw": None if raw is None else raw.as_array().tolist(),
-              "feature_error": out.feature_error, "clearance_m": clearance_m, "safety": [str(r) for r in reasons],
+              "feature_error": out.feature_error, "servo": out.servo, "clearance_m": clearance_m, "safety": [str(r) for r in reasons],
               "range_height_m": height_m,
               "range_ahead_m": range_ahead_m if range_ahead_m is not None and math.isfinite(range_ahead_m) else None}
     if obs is not None:

@@ -135,7 +135,7 @@ def test_the_same_inputs_give_the_same_commands_in_both_drivers(lockstep_flight,
     ls_ticks = read_jsonl(out / "ticks.jsonl")
     assert len(rt_ticks) == len(ls_ticks) == len(results)
     for ls, rt, r, cmd in zip(ls_ticks, rt_ticks, results, rt_commands):
-        for key in ("t_s", "state", "part", "pose_ned", "cmd", "cmd_raw", "feature_error", "safety",
+        for key in ("t_s", "state", "part", "pose_ned", "cmd", "cmd_raw", "feature_error", "servo", "safety",
                     "range_height_m", "range_ahead_m", "frame_index", "pose_at_capture", "vehicle"):
             assert rt[key] == ls[key], (ls["t_s"], key, ls[key], rt[key])
         expected = None if r.command is None else r.command.as_array().tolist()

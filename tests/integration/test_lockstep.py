@@ -20,7 +20,7 @@ from control.types import VelocityBodyFrd
 
 pytestmark = pytest.mark.slow
 
-TICK_KEYS = {"t_s", "state", "part", "pose_ned", "truth_ned", "cmd", "cmd_raw", "feature_error",
+TICK_KEYS = {"t_s", "state", "part", "pose_ned", "truth_ned", "cmd", "cmd_raw", "feature_error", "servo",
              "clearance_m", "safety", "range_height_m"}
 
 

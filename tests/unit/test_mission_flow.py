@@ -56,6 +56,24 @@ def test_captures_report_the_area_and_offset_that_converged(happy):
         assert e.data["centroid_offset_pct"] < happy.cfg.part_ibvs.centroid_tol_pct
 
 
+def test_the_image_servo_states_output_their_measurement_against_the_bands(happy):
+    """What ticks.jsonl's "servo" holds: per Part-IBVS frame the area and centroid against their bands; the
+    frame that converged is the last of converged_frames near ones in a row; no servo outside IBVS states."""
+    c = happy.cfg.part_ibvs
+    part = [o for o in happy.outputs if o.state == "PART_IBVS"]
+    assert part and sum(o.servo is not None for o in part) >= 0.5 * len(part)  # none before a part's first frame
+    for o in (o for o in part if o.servo is not None):
+        s = o.servo
+        assert s["near"] == (not s["guided"] and s["offset_pct"] < s["centroid_tol_pct"]
+                             and s["area_error_pct_of_target"] < s["area_tol_pct"])
+        assert s["area_error_pct_of_target"] == pytest.approx(
+            100 * abs(s["area_pct"] - s["target_area_pct"]) / s["target_area_pct"])
+    last = [o.servo for i, o in enumerate(happy.outputs) if o.state == "CAPTURE"  # the tick that converged
+            and happy.outputs[i - 1].state == "PART_IBVS"]
+    assert last and all(s["near"] and s["count"] >= c.converged_frames for s in last)
+    assert all(o.servo is None for o in happy.outputs if o.state in ("TAKEOFF", "SIDE_PBVS", "REVERSE_PBVS"))
+
+
 def test_side_changes_fly_through_one_corner_waypoint(happy):
     # front -> left -> back -> right: three side changes, one corner each
     assert len(happy.events("waypoint_reached")) == 3
