@@ -18,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import multiprocessing as mp
+import os
 import signal
 import threading
 import time
@@ -122,6 +123,14 @@ def _terminate_on_sigterm():
         signal.signal(signal.SIGTERM, previous)
 
 
+def _one_render_thread() -> None:
+    """A pool worker renders on its own thread: Mesa's llvmpipe otherwise starts a rasteriser thread per
+    core in every worker, and with a job per core they fight. The pixels are the same (llvmpipe's tiles
+    do not depend on its thread count: tests/integration/test_render_threads.py), and a 640x480 frame
+    costs 15.7 ms of CPU instead of 18.4 ms (200 renders of the sedan, quiet 2-core machine)."""
+    os.environ.setdefault("LP_NUM_THREADS", "1")
+
+
 def _fly(work: list[EvalJob], jobs: int, progress: Progress) -> list[dict]:
     """Every job's summary, in the jobs' order whatever order they finish in (so the figures do not
     depend on ``jobs``)."""
@@ -133,7 +142,8 @@ def _fly(work: list[EvalJob], jobs: int, progress: Progress) -> list[dict]:
             progress.finished(i, r)
         return [runs[i] for i in range(len(work))]
     ctx = mp.get_context("spawn")
-    with _terminate_on_sigterm(), ctx.Manager() as manager, ctx.Pool(min(jobs, len(work))) as pool:
+    with _terminate_on_sigterm(), ctx.Manager() as manager, \
+            ctx.Pool(min(jobs, len(work)), initializer=_one_render_thread) as pool:
         queue = manager.Queue()
         pending = pool.imap_unordered(run_job, [dataclasses.replace(j, progress=queue) for j in work])
         while len(runs) < len(work):

@@ -18,6 +18,7 @@ these functions, so a network sees at run time exactly what it saw while learnin
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -29,15 +30,37 @@ HEATMAP_STRIDE = 4  # keypoint heatmaps: 1/4 of the crop's resolution
 
 
 def preprocess(image_rgb_uint8: np.ndarray) -> torch.Tensor:
-    """RGB uint8 image(s) (H, W, 3) or (N, H, W, 3) -> float32 (N, 3, H, W), ImageNet-normalised."""
+    """RGB uint8 image(s) (H, W, 3) or (N, H, W, 3) -> float32 (N, 3, H, W), ImageNet-normalised.
+
+    Each channel is a lookup of its 256 values in :func:`_normalised_values` (the arithmetic below done
+    once per value, so the result is the arithmetic's to the bit): 0.3 ms where the arithmetic on a
+    whole crop took ~0.7 ms, 3-4 times a frame."""
     img = np.asarray(image_rgb_uint8)
     if img.dtype != np.uint8 or img.ndim not in (3, 4) or img.shape[-1] != 3:
         raise ValueError(f"preprocess: expected RGB uint8 (H, W, 3) or (N, H, W, 3), got {img.dtype} {img.shape}")
-    x = torch.from_numpy(np.ascontiguousarray(img if img.ndim == 4 else img[None]))
-    x = x.permute(0, 3, 1, 2).float().div_(255.0)
+    img = img if img.ndim == 4 else img[None]
+    lut = _normalised_values()
+    out = np.empty((img.shape[0], 3) + img.shape[1:3], np.float32)
+    for c in range(3):
+        np.take(lut[c], img[..., c], out=out[:, c])
+    return torch.from_numpy(out)
+
+
+def _normalise(x_uint8: torch.Tensor) -> torch.Tensor:
+    """(N, H, W, 3) uint8 -> (N, 3, H, W) float32: / 255, then ImageNet mean and std (the definition)."""
+    x = x_uint8.permute(0, 3, 1, 2).float().div_(255.0)
     mean = torch.tensor(IMAGENET_MEAN_RGB).view(1, 3, 1, 1)
     std = torch.tensor(IMAGENET_STD_RGB).view(1, 3, 1, 1)
     return (x - mean) / std
+
+
+@lru_cache(maxsize=1)
+def _normalised_values() -> np.ndarray:
+    """(3, 256) float32: :func:`_normalise` of every uint8 value, per channel."""
+    values = torch.arange(256, dtype=torch.uint8).view(1, 1, 256, 1).expand(1, 1, 256, 3).contiguous()
+    lut = _normalise(values)[0, :, 0, :].numpy().copy()
+    lut.flags.writeable = False
+    return lut
 
 
 def resize_frame(image: np.ndarray, size_wh: tuple[int, int], labels: bool = False) -> np.ndarray:

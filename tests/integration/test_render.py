@@ -278,3 +278,33 @@ def test_snapshot_writes_png_and_rejects_bad_poses(tmp_path):
         write_snapshot("sedan", (0.5, 0.0, -0.6, 0.0), tmp_path / "c.png", sim_cfg=cfg)
     with pytest.raises(ValueError, match="below the ground"):
         write_snapshot("sedan", (-6.0, 0.0, 0.2, 0.0), tmp_path / "d.png", sim_cfg=cfg)
+
+
+_RENDER_HASH = """
+import hashlib, sys
+from config import load_sim_config
+from sitl.physics.world import SimWorld
+w = SimWorld(load_sim_config(), "sedan", start=(8.0, 0.5, 3.0), seed=1)
+h = hashlib.sha256()
+for _ in range(6):
+    for _ in range(40):
+        w.step()
+    h.update(w.render(("rgb",)).rgb.tobytes())
+print(h.hexdigest())
+"""
+
+
+def test_llvmpipe_renders_the_same_pixels_on_one_thread():
+    """`mavinspect eval` workers render with LP_NUM_THREADS=1 (app/evaluation/eval.py): the figures must not
+    depend on it, so the pixels must not (a software GL renderer other than llvmpipe ignores the variable)."""
+    import subprocess
+    import sys
+
+    def digest(env_extra):
+        env = {k: v for k, v in os.environ.items() if k != "LP_NUM_THREADS"}
+        env.update(MUJOCO_GL="egl", **env_extra)
+        out = subprocess.run([sys.executable, "-c", _RENDER_HASH], env=env, capture_output=True, text=True,
+                             timeout=120, check=True)
+        return out.stdout.strip().splitlines()[-1]
+
+    assert digest({"LP_NUM_THREADS": "1"}) == digest({})
