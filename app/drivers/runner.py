@@ -23,7 +23,7 @@ nothing is armed and the outcome is ``not flown: ...`` (app/drivers/takeoff_gate
 
 Failures the mission handles itself (state ABORT, then land): vehicle left offboard, low
 battery, a short link drop. Failures the runner handles (:meth:`RealtimeRunner.emergency`:
-hover, stop offboard (PX4: Hold), land, wait for the ground): operator abort (SIGINT, SIGTERM; a
+hover, stop offboard (PX4: Hold), land, wait for the ground; app/drivers/runner_emergency.py): operator abort (SIGINT, SIGTERM; a
 second SIGINT lands at once), link lost for ``link_end_s``, offboard refused, a mission stalled for
 ``stall_s`` or raising, the perception worker dead or busy on one frame for ``perception_hang_s``,
 the time limit. ``summary.json`` carries ``setpoint_gap_p99_ms``.
@@ -32,7 +32,6 @@ the time limit. ``summary.json`` carries ``setpoint_gap_p99_ms``.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import dataclasses
 import logging
 import time
@@ -45,12 +44,13 @@ from control.safety import SafetyFilter
 from control.types import PoseNed
 from mission.observation import Action
 
-from app.drivers.mission_tick import capture_meta, perform_action, planned_parts
+from app.drivers.mission_tick import capture_meta, planned_parts
 from app.drivers.perception_worker import PerceptionUnavailable, PerceptionWorker
 from app.drivers.frame_guard import RepeatedFrames
 from app.drivers.gc_pauses import GcPauses
 from app.drivers.pose_history import PoseHistory
 from app.drivers.runner_config import RunnerConfig
+from app.drivers.runner_emergency import RunnerEmergency
 from app.drivers.runner_parts import (ClockMap, DelayLine, FrameRecorderThread, MissionThread, SignalAborts, TelemetryWatch,
                                       TruthMonitor)
 from app.drivers.runner_summary import realtime_summary
@@ -58,13 +58,12 @@ from app.drivers.setpoints import SetpointStreamer
 from app.drivers.status import StatusLine, status_text
 from app.drivers.stream_guards import StreamGuards
 from app.drivers.takeoff_gate import TakeoffGate
-from app.links.telemetry import LinkFlightMode
 from app.drivers.tick_core import TickCore, TickInput
 
 log = logging.getLogger(__name__)
 
 
-class RealtimeRunner:
+class RealtimeRunner(RunnerEmergency):
     def __init__(self, link, video, perception_factory, mission, camera: PinholeCamera, safety: SafetyFilter,
                  run, cfg: RunnerConfig = RunnerConfig(), truth: TruthMonitor | None = None,
                  status: StatusLine | None = None, clock: Callable[[], float] = time.monotonic):
@@ -150,75 +149,6 @@ class RealtimeRunner:
             if self.recorder is not None:
                 await asyncio.to_thread(self.recorder.close)
         return realtime_summary(self)  # app/drivers/runner_summary.py
-
-    def request_abort(self, reason: str = "operator abort") -> None:
-        """Operator abort (SIGINT does this): hover, stop offboard, land, end."""
-        self.emergency(reason)
-
-    def land_now(self, reason: str = "operator: land now") -> None:
-        """The operator insists (a second SIGINT): land at once, skipping the emergency's hover and Hold."""
-        self.event({"t_s": self.now(), "kind": "land_now", "reason": reason})
-        if self.emergency_reason is None:
-            self.emergency(reason)
-        self._land_now.set()
-        if not self.done.is_set():
-            asyncio.get_running_loop().create_task(self._act(Action.LAND, by_emergency=True))
-
-    def emergency(self, reason: str) -> None:
-        if self.emergency_reason is None and not self.done.is_set():
-            self.emergency_reason = reason
-            self._emergency_task = asyncio.get_running_loop().create_task(self._emergency_now(reason))
-
-    async def _emergency_now(self, reason: str) -> None:
-        """Hover, leave offboard (Hold), land, and wait for the ground (unless the link is dead)."""
-        self.emergency_reason = self.emergency_reason or reason
-        self.event({"t_s": self.now(), "kind": "emergency", "reason": reason})
-        self.outcome = f"aborted: {reason}"
-        if self.streamer.streaming:
-            self.streamer.hover()
-        async with self._act_lock:  # an action in flight (a take-off) ends first; the mission's later ones drop
-            tel = self.link.telemetry()
-        # Armed (or an arm sent: the flag can lag its ack) counts as flying: 1 s into a take-off the link may
-        # not say in the air yet (a SIGTERM there left the drone climbing); LAND on the ground only disarms.
-        if tel.link_alive and (tel.in_air or tel.armed or self._arm_sent):
-            if tel.flight_mode == LinkFlightMode.OFFBOARD:  # hover on the zero setpoints first
-                with contextlib.suppress(TimeoutError):
-                    await asyncio.wait_for(self._land_now.wait(), self.cfg.hover_s)
-            if not self._land_now.is_set():
-                await self._act(Action.HOLD, by_emergency=True)
-            self.streamer.set(None, self.now())
-            await self._act(Action.LAND, by_emergency=True)
-            # Down means landed AND disarmed (the autopilot disarms on the ground): just after take-off the
-            # link's landed state can still say 'on the ground' from before it (a SIGINT at take-off ended
-            # the run there with the drone descending in LAND and its simulator stopped with the app)
-            await self.link.wait_for(lambda t: (t.landed and not t.armed) or not t.link_alive,
-                                     self.cfg.land_timeout_s)
-        self.streamer.set(None, self.now())
-        self.mission_end_s = self.now()
-        self.done.set()
-
-    async def _act(self, action: Action, by_emergency: bool = False) -> None:
-        """One link action, after any still in flight; once an emergency began, only its own."""
-        def wanted() -> bool:
-            return by_emergency or self.emergency_reason is None
-
-        async with self._act_lock:
-            if not wanted():
-                events = [{"t_s": self.now(), "kind": "action_dropped", "action": action.value,
-                           "reason": f"emergency: {self.emergency_reason}"}]
-            else:
-                self._arm_sent = self._arm_sent or action is Action.TAKEOFF
-                try:
-                    events = await asyncio.wait_for(perform_action(self.link, action, self.now(),
-                                                                   self.mission.cfg.takeoff.altitude_m, wanted),
-                                                    self.cfg.command_timeout_s)
-                except TimeoutError:
-                    events = [{"t_s": self.now(), "kind": "action_failed", "action": action.value,
-                               "error": "timed out"}]
-        for e in events:
-            self.event(e)
-        if events and events[0]["kind"] == "offboard_rejected":
-            self.emergency(f"offboard rejected: {events[0]['error']}")
 
     # --- tasks --------------------------------------------------------------------------------
 
