@@ -49,6 +49,8 @@ def episodes(run_dir: str | Path, state: str = "PART_IBVS") -> list[Episode]:
             if prev is None or prev.get("state") != state or prev.get("part") != t.get("part"):
                 groups.append([])
             groups[-1].append(t)
+        elif prev is not None and prev.get("state") == state and t.get("servo"):
+            groups[-1].append(t)  # the tick that converged: its line already says the next state
         prev = t
     return [_episode(g, captured_at) for g in groups]
 
