@@ -20,7 +20,7 @@ import numpy as np
 
 from control.alignment import RANSAC_THRESHOLD_M
 from control.geometry import Pose
-from control.template_library import fit_library
+from control.template_library import fit_library, load_template
 
 from .controllers import face_corrected_hull_world
 from .induction_guard import JumpGuard, hidden_keypoints
@@ -48,6 +48,11 @@ class CarEstimate:
         self.jump_guard: JumpGuard | None = None
         self._hidden_names: tuple = ()
         self._hull_key, self._hull = None, None
+        if len(cfg.induction.templates) > 1 and cfg.induction.method == "similarity":
+            # Read the library now, before the flight: its six YAMLs took ~0.55 s to parse (pure-Python yaml) in
+            # the mission step that induced, which overran the 0.3 s command watchdog (ArduCopter SITL, CPU hog)
+            for name in cfg.induction.templates:
+                load_template(name)
 
     # --- what the behaviours ask ---------------------------------------------------------------
 

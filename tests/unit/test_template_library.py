@@ -3,6 +3,8 @@ keypoints best, by a robust cost over all of them; the mission's ``induction.tem
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -61,3 +63,21 @@ def test_the_mission_names_its_templates_and_an_unknown_one_is_refused_naming_th
         InductionConfig(templates=("car_template", "bus"))
     with pytest.raises(ValueError, match="at least one"):
         InductionConfig(templates=())
+
+
+def test_the_mission_reads_its_library_when_built_not_in_the_step_that_induces():
+    """Parsing the six member YAMLs took ~0.55 s inside the inducing step (a watchdog trip on ArduCopter SITL
+    with a CPU hog); a built mission's car estimate already holds them."""
+    from mission.car_estimate import CarEstimate
+    from mission.plan import load_mission
+
+    plan, cfg = load_mission()
+    templates = cfg.induction.templates
+    assert len(templates) > 1 and cfg.induction.method == "similarity"  # the shipped mission fits a library
+    load_template.cache_clear()
+    CarEstimate(plan, cfg, None, None, np.random.default_rng(0), lambda *a, **k: None, None)
+    assert load_template.cache_info().currsize == len(templates)
+    one = dataclasses.replace(cfg, induction=dataclasses.replace(cfg.induction, templates=("car_template",)))
+    load_template.cache_clear()
+    CarEstimate(plan, one, None, None, np.random.default_rng(0), lambda *a, **k: None, None)
+    assert load_template.cache_info().currsize == 0  # one template: the controllers' own, nothing to read
