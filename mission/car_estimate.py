@@ -48,7 +48,7 @@ class CarEstimate:
         self.jump_guard: JumpGuard | None = None
         self._hidden_names: tuple = ()
         self._hull_key, self._hull = None, None
-        if len(cfg.induction.templates) > 1 and cfg.induction.method == "similarity":
+        if fits_library(cfg.induction):
             # Read the library now, before the flight: its six YAMLs took ~0.55 s to parse (pure-Python yaml) in
             # the mission step that induced, which overran the 0.3 s command watchdog (ArduCopter SITL, CPU hog)
             for name in cfg.induction.templates:
@@ -260,6 +260,11 @@ def fit_record(induction, points: dict) -> dict:
 # --- the pure halves (the job runs these off the tick) ---------------------------------------
 
 
+def fits_library(c) -> bool:
+    """Whether induction config ``c`` fits the template library (several members, similarity) or one template."""
+    return len(c.templates) > 1 and c.method == "similarity"
+
+
 def fit_template(induce, points: dict, quality: dict[str, float], c, rng: np.random.Generator):
     """(induction, None), or (None, (event kind, data)) when it fails or fits worse than ``c.max_residual_m``.
 
@@ -270,7 +275,7 @@ def fit_template(induce, points: dict, quality: dict[str, float], c, rng: np.ran
     weights = parallax_weights(points, quality, c.weight_parallax_deg)
     extra = {} if weights is None else {"weights": weights}
     try:
-        if len(c.templates) > 1 and c.method == "similarity":
+        if fits_library(c):
             induction = fit_library(induce, points, c.templates, method=c.method, rng=rng, **extra)
         else:
             induction = induce(points, method=c.method, rng=rng, **extra)
