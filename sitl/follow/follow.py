@@ -272,15 +272,10 @@ class CameraFollower:
                                 self.min_clearance_m)
 
     def _publish(self, renderer, data, pose: ReportedPose) -> None:
-        """Render the frame of ``pose``, publish it, and its truth and log line when asked for."""
+        """Render the frame of ``pose``, publish it, and its log line and truth when asked for."""
         T = self.T_world_cam(pose)
         rgb = renderer.render(data, T, what=("rgb",)).rgb
         encoded = self.server.publish(rgb, pose.time_s)
-        if self.truth is not None and self.truth.wants(pose.time_s):
-            from sitl.render.truth_stream import render_truth
-
-            world = SimpleNamespace(renderer=renderer, data=data, scene=self.scene)
-            self.truth.publish(encoded.index, pose.time_s, *render_truth(world, T), T)
         if self._frames_log is not None:
             b = pose.T_world_body
             roll, pitch = math.atan2(b.R[2, 1], b.R[2, 2]), -math.asin(max(-1.0, min(1.0, b.R[2, 0])))
@@ -292,6 +287,12 @@ class CameraFollower:
                 "roll_rad": round(roll, 5), "pitch_rad": round(pitch, 5),
                 "pose_received_s": round(pose.received_s, 6), "published_s": round(time.monotonic(), 6),
                 "cam_ned": [round(float(v), 4) for v in T.t]}) + "\n")
+        # the truth last: its render takes longer than the log line, which then follows its frame closely
+        if self.truth is not None and self.truth.wants(pose.time_s):
+            from sitl.render.truth_stream import render_truth
+
+            world = SimpleNamespace(renderer=renderer, data=data, scene=self.scene)
+            self.truth.publish(encoded.index, pose.time_s, *render_truth(world, T), T)
 
     def close(self) -> None:
         if getattr(self, "server", None) is not None:

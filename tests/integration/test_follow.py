@@ -209,8 +209,12 @@ def test_follow_serves_the_truth_of_its_frames_and_logs_them(follow_run, tmp_pat
     assert gt.instance_labels.shape == (CAMERA.height_px, CAMERA.width_px)
     assert (gt.instance_labels > 0).mean() > 0.01  # the car, seen from the start
     assert np.count_nonzero(gt.keypoint_visible) >= 3
-    lines = [json.loads(line) for line in (tmp_path / "frames.jsonl").read_text().splitlines()]
-    logged = next(d for d in lines if d["index"] == index)
+    logged, deadline = None, time.monotonic() + 5.0  # the line follows its frame: written just after publishing
+    while logged is None and time.monotonic() < deadline:
+        lines = [json.loads(line) for line in (tmp_path / "frames.jsonl").read_text().splitlines()]
+        logged = next((d for d in lines if d["index"] == index), None)
+        time.sleep(0.02)
+    assert logged is not None, f"frame {index} never logged"
     assert np.allclose(logged["body_ned"], START_NED, atol=1e-3) and logged["stamp_s"] == frames[-1].stamp_s
     assert logged["published_s"] >= logged["pose_received_s"]
 
