@@ -204,8 +204,8 @@ class Behaviours:
         ``guide(detections, depth_m)``, when given, stands in for a missing mask (the keypoint
         guide, mission/keypoint_guide.py); a guided frame never counts toward convergence.
         ``floor_depth_m(T)`` (default ``depth_m``) is the depth the ``min_depth_m`` floor checks.
-        ``disagrees(detections, mask)``, when given, vetoes convergence on that frame (a mask its part's
-        keypoint contradicts; ``KeypointGuide.keypoint_disagrees``)."""
+        ``disagrees(detections, mask, T_world_cam)``, when given, vetoes convergence on that frame (a mask
+        its part's keypoint contradicts; ``KeypointGuide.keypoint_disagrees``)."""
         s = self.scratch
         s.setdefault("last_seen_s", self.entered_s)
         d = self._fresh(obs)
@@ -238,7 +238,8 @@ class Behaviours:
             relaxed = c.relax_after_s is not None and obs.time_s - self.entered_s >= c.relax_after_s
             area_tol = max(c.area_tol_pct, c.relaxed_area_tol_pct) if relaxed else c.area_tol_pct
             near = not guided and offset < c.centroid_tol_pct and area_err < area_tol
-            if near and disagrees is not None and disagrees(d, mask):
+            vetoed = near and disagrees is not None and disagrees(d, mask, T)
+            if vetoed:
                 near = False
                 if not s.get("keypoint_veto"):
                     s["keypoint_veto"] = True
@@ -248,7 +249,7 @@ class Behaviours:
                           "target_area_pct": float(target.area_pct), "area_error_pct_of_target": float(area_err),
                           "area_tol_pct": float(area_tol), "offset_pct": float(offset),
                           "centroid_tol_pct": float(c.centroid_tol_pct), "guided": bool(guided), "near": bool(near),
-                          "count": int(s["count"])}
+                          "vetoed": bool(vetoed), "count": int(s["count"])}
             if converged:
                 self.scratch_error, self.scratch_servo = s["error"], s["servo"]
                 return HOVER, "success"
@@ -315,11 +316,17 @@ class Behaviours:
                                         lambda T: self.car.part_depth_m(part, T),
                                         guide=lambda d, z_m: guide.mask(d, z_m, target.area_pct),
                                         floor_depth_m=lambda T: self.car.part_nearest_depth_m(part, T),
-                                        disagrees=guide.keypoint_disagrees)
+                                        disagrees=lambda d, mask, T: guide.keypoint_disagrees(
+                                            d, mask, self._projected(self.car.part_point_world(part), T)))
         self.car.reestimate(obs, self.ticks)
         if outcome == "success":
             self.last_part_measurement = self.scratch.get("measurement")
         return cmd, outcome
+
+    def _projected(self, point_world, T_world_cam) -> np.ndarray | None:
+        """The pixel of a world point in the camera at ``T_world_cam`` (None behind it)."""
+        uv, in_front = self.camera.project(T_world_cam.inverse().apply(np.asarray(point_world, float)))
+        return uv[0] if in_front[0] else None
 
     def enter_capture(self, obs: Observation) -> None:
         m = self.last_part_measurement

@@ -64,16 +64,21 @@ class CarEstimate:
         """Depth along the optical axis to a world point (at least 0.3 m)."""
         return max(0.3, float(T_world_cam.R[:, 2] @ (np.asarray(point_world) - T_world_cam.t)))
 
-    def part_depth_m(self, part: str, T_world_cam: Pose) -> float:
-        """Depth of the part from the reconstruction: its triangulated keypoint, else the placed
-        template's, else the car centre (docs/design.md "Pitfalls": the depth comes from the reconstruction)."""
+    def part_point_world(self, part: str) -> np.ndarray:
+        """Where the reconstruction puts the part: its triangulated keypoint, else the placed
+        template's, else the car centre."""
         kp = self.plan.category.keypoint_of_instance(part)
         point = self.points_world.get(kp)
         if point is None and kp is not None:
             point = self.ctl.keypoint_world(self.induction, kp)
         if point is None:
             point = self.induction.T_world_template.t
-        return self.depth_to(point, T_world_cam)
+        return np.asarray(point, dtype=float)
+
+    def part_depth_m(self, part: str, T_world_cam: Pose) -> float:
+        """Depth of the part from the reconstruction (``part_point_world``; docs/design.md "Pitfalls":
+        the depth comes from the reconstruction)."""
+        return self.depth_to(self.part_point_world(part), T_world_cam)
 
     def part_nearest_depth_m(self, part: str, T_world_cam: Pose) -> float:
         """The depth floor's depth: the nearer of the part's triangulated and placed-template keypoint

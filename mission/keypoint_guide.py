@@ -42,9 +42,17 @@ class KeypointGuide:
         name = category.keypoint_of_instance(instance_name)
         self.keypoint = None if name is None else category.keypoint_id(name)
 
-    def keypoint_disagrees(self, detections, mask: np.ndarray) -> bool:
+    def keypoint_disagrees(self, detections, mask: np.ndarray, expected_uv=None) -> bool:
         """Whether the part's confident keypoint lies farther than ``max_keypoint_offset`` equivalent
-        radii from the centroid of ``mask`` (False without the check, a keypoint, or a mask)."""
+        radii from the centroid of ``mask`` (False without the check, a keypoint, or a mask).
+
+        ``expected_uv``: where the mission's 3D estimate of the part (its triangulated keypoint, else
+        the placed template's) projects in this frame. When given, the keypoint overrules the mask
+        only if it lies nearer that projection than the mask's centroid does: the estimate, made from
+        many frames, is the witness between the two. Close to a car the keypoint network does err by
+        more than a part: a random SUV's right mirror, centred at the target area for 34 s, its mask
+        on the mirror, was vetoed on every frame while the network put mirror_r 115 px above it on the
+        A-pillar (confidence 0.65) and wheel_rf on the mirror (0.62)."""
         c = self.config
         if c.max_keypoint_offset <= 0 or self.keypoint is None or mask is None:
             return False
@@ -55,7 +63,13 @@ class KeypointGuide:
         if not (np.isfinite(u) and np.isfinite(v)) or len(xs) == 0:
             return False
         radius = np.sqrt(len(xs) / np.pi)
-        return bool(np.hypot(u - xs.mean(), v - ys.mean()) > c.max_keypoint_offset * radius)
+        cu, cv = float(xs.mean()), float(ys.mean())
+        if np.hypot(u - cu, v - cv) <= c.max_keypoint_offset * radius:
+            return False
+        if expected_uv is None or not np.all(np.isfinite(expected_uv)):
+            return True
+        eu, ev = (float(x) for x in expected_uv)
+        return bool(np.hypot(u - eu, v - ev) < np.hypot(cu - eu, cv - ev))
 
     def mask(self, detections, depth_m: float, area_pct: float) -> np.ndarray | None:
         """The disc for these detections at the part's depth ``depth_m``, or None (no confident

@@ -35,6 +35,7 @@ class Episode:
     near_frac: float
     longest_near_run: int  # consecutive frames in both bands (the mission's converged_frames captures)
     speed_p50_m_s: float
+    vetoed_frac: float = 0.0  # frames in both bands that the keypoint check vetoed
 
 
 def episodes(run_dir: str | Path, state: str = "PART_IBVS") -> list[Episode]:
@@ -69,13 +70,14 @@ def _episode(ticks: list[dict], captured_at) -> Episode:
     area_in = area_err < np.array([x["area_tol_pct"] for x in s])
     centred = offset < np.array([x["centroid_tol_pct"] for x in s])
     near = np.array([x["near"] for x in s])
+    vetoed = np.array([bool(x.get("vetoed", False)) for x in s])  # absent in runs from before it was logged
     run = longest = 0
     for n in near:
         run = run + 1 if n else 0
         longest = max(longest, run)
     return Episode(part, t1 - t0, captured, len(s), float(np.mean([x["guided"] for x in s])), float(area_in.mean()),
                    float(np.median(area_err)), float(centred.mean()), float(np.median(offset)), float(near.mean()),
-                   longest, float(np.median(speeds)) if speeds else float("nan"))
+                   longest, float(np.median(speeds)) if speeds else float("nan"), float(vetoed.mean()))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -94,7 +96,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{e.part or '-':12s} {e.duration_s:5.1f} s  {'captured' if e.captured else 'missed  '}  {e.frames:4d} frames"
               f"  area in band {e.area_in_band_frac:4.2f} (p50 {e.area_error_p50_pct:5.1f} % of A*)"
               f"  centroid in band {e.centroid_in_band_frac:4.2f} (p50 {e.offset_p50_pct:5.1f} %)"
-              f"  both {e.near_frac:4.2f}, longest run {e.longest_near_run}  guided {e.guided_frac:4.2f}"
+              f"  both {e.near_frac:4.2f}, longest run {e.longest_near_run}, vetoed {e.vetoed_frac:4.2f}"
+              f"  guided {e.guided_frac:4.2f}"
               f"  speed p50 {e.speed_p50_m_s:.2f} m/s")
     return 0
 

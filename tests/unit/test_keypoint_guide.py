@@ -66,16 +66,43 @@ def test_a_mask_far_from_its_confident_keypoint_disagrees():
     assert not KeypointGuide(CAT, "mirror_l", ON).keypoint_disagrees(detections(uv=(105.0, 59.5)), mask)  # off
 
 
+def test_the_reconstruction_decides_between_a_far_keypoint_and_the_mask():
+    """A keypoint beside the mask overrules it only when the part's projected 3D estimate sides with
+    the keypoint (a fragment of the part), not when it sides with the mask (the network erring)."""
+    g = KeypointGuide(CAT, "mirror_l", dataclasses.replace(ON, max_keypoint_offset=1.0))
+    mask = np.zeros((120, 160), bool)
+    mask[50:70, 70:90] = True  # centroid (79.5, 59.5), equivalent radius 11.3 px
+    far = detections(uv=(105.0, 59.5))
+    assert g.keypoint_disagrees(far, mask, expected_uv=(100.0, 60.0))  # the estimate at the keypoint: a fragment
+    assert not g.keypoint_disagrees(far, mask, expected_uv=(82.0, 58.0))  # the estimate on the mask: the network errs
+    assert g.keypoint_disagrees(far, mask, expected_uv=(np.nan, np.nan))  # no estimate: the keypoint alone
+    assert not g.keypoint_disagrees(detections(uv=(82.0, 62.0)), mask, expected_uv=(150.0, 10.0))  # agree: no veto
+
+
 def test_part_ibvs_does_not_capture_on_a_mask_its_keypoint_contradicts():
     b = Bench(part_guide=dict(enabled=True, max_keypoint_offset=1.0))
     b.run_to_state("PART_IBVS")
     part = b.mission.part
-    b.keypoint_uv = (5.0, 5.0)  # far from the centred mask of the part
+    b.keypoint_uv = (5.0, 5.0)  # far from the centred mask of the part, where the reconstruction puts it
+    b.mission.car.part_point_world = lambda part: b.mission.ctl.camera_pose(b.pose).apply(
+        CAMERA.backproject((5.0, 5.0), 1.0)[0])
     for _ in range(int(3.0 / b.dt_s)):
         assert b.tick().state == "PART_IBVS"
     assert [e.part for e in b.events("capture_vetoed")] == [part]
     b.keypoint_uv = (CAMERA.width_px / 2, CAMERA.height_px / 2)  # the keypoint on the mask: it captures
     assert b.run_to_state("CAPTURE", max_s=5.0).part == part
+
+
+def test_part_ibvs_captures_a_mask_the_reconstruction_backs_against_its_keypoint():
+    b = Bench(part_guide=dict(enabled=True, max_keypoint_offset=1.0))
+    b.run_to_state("PART_IBVS")
+    part = b.mission.part
+    b.keypoint_uv = (5.0, 5.0)  # the network's keypoint far from the centred mask ...
+    centre = (CAMERA.width_px / 2, CAMERA.height_px / 2)  # ... which is where the reconstruction puts the part
+    b.mission.car.part_point_world = lambda part: b.mission.ctl.camera_pose(b.pose).apply(
+        CAMERA.backproject(centre, 1.0)[0])
+    assert b.run_to_state("CAPTURE", max_s=5.0).part == part
+    assert b.events("capture_vetoed") == []
 
 
 class Approaching(Doubles):
