@@ -39,6 +39,7 @@ class CarEstimate:
     def __init__(self, plan, cfg, ctl, camera, rng: np.random.Generator, emit: Callable[..., None], jobs: Jobs):
         self.plan, self.cfg, self.ctl, self.camera, self.rng, self._emit = plan, cfg, ctl, camera, rng, emit
         self.jobs = jobs
+        self.last_taken_tick: int | None = None  # the mission tick the last job was taken at
         self._job: tuple[int, object] | None = None  # (tick started, handle) of the re-estimation in flight
         self.induction = None
         self.points_world: dict[str, np.ndarray] = {}
@@ -175,10 +176,19 @@ class CarEstimate:
             self.camera, self.ctl.triangulate_views, c)))
         self.take_due(tick, obs.time_s)  # at once when JOB_DELAY_TICKS is 0
 
-    def take_due(self, tick: int, time_s: float) -> None:
-        """Apply the job in flight if it was started ``JOB_DELAY_TICKS`` ticks ago (waiting for it if need be)."""
+    def take_due(self, tick: int, time_s: float) -> bool:
+        """Apply the job in flight if it was started ``JOB_DELAY_TICKS`` ticks ago or more and the jobs
+        say it is ready (a waiting worker: always; real time: once it is done). Whether one was taken."""
         if self._job is None or tick - self._job[0] < JOB_DELAY_TICKS:
-            return
+            return False
+        ready = getattr(self.jobs, "ready", None)
+        if ready is not None and not ready(self._job[1], tick):
+            return False
+        self._take(time_s)
+        self.last_taken_tick = tick
+        return True
+
+    def _take(self, time_s: float) -> None:
         r, self._job = self._job[1].result(), None
         if self.tracks is not None:
             for name, (version, solution) in r.solved.items():

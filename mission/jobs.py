@@ -12,6 +12,14 @@ the tick ``JOB_DELAY_TICKS`` later *takes* its result. Invariants:
   that has not finished by then is waited for (``late`` counts those waits), never skipped;
 - so the choice of :class:`ThreadJobs` (a worker thread, the default) or :class:`InlineJobs`
   (computed when taken) changes only where the CPU time is spent, never the mission's commands.
+
+Except in real time: there a tick must not wait, or the command stream stops behind the worker and
+the runner's 0.3 s watchdog zeroes it (PX4 SIH flights on this 2-core machine, PX4, ``sim follow`` and
+the app sharing it: 22 jobs late in one sedan flight, the waiting ticks 0.3-0.74 s apart, 5 watchdog
+trips). ``ThreadJobs(wait_late=False)`` (``mavinspect sim`` and ``fly``) takes a job at the first tick
+at or after its due tick at which it is done (``deferred`` counts the ticks it was put off); the
+mission then logs the tick it took each job at (``ticks.jsonl`` ``job_taken``), and a replay takes
+them at those ticks (:class:`RecordedTakes`), so a real-time run still replays exactly.
 """
 
 from __future__ import annotations
@@ -26,9 +34,13 @@ JOB_DELAY_TICKS = 10  # 0.5 s at the 20 Hz tick (app/drivers/tick_core.py TICK_H
 class JobHandle(Protocol):
     def result(self) -> Any: ...
 
+    def done(self) -> bool: ...
+
 
 class Jobs(Protocol):
-    """Where a started job is computed: ``start(fn)`` returns a handle whose ``result()`` is ``fn()``."""
+    """Where a started job is computed: ``start(fn)`` returns a handle whose ``result()`` is ``fn()``;
+    ``ready(handle, tick)``: whether the mission takes it at ``tick`` (its due tick or later), else at
+    a later tick (a Jobs without ``ready`` is always ready: the due tick waits)."""
 
     def start(self, fn: Callable[[], Any]) -> JobHandle: ...
 
@@ -42,6 +54,9 @@ class _Lazy:
             self._value, self._done, self._fn = self._fn(), True, None
         return self._value
 
+    def done(self) -> bool:
+        return True  # computed when taken: never makes a tick wait for another thread
+
 
 class InlineJobs:
     """Computes a job on the thread that takes it, when it is taken."""
@@ -51,13 +66,25 @@ class InlineJobs:
 
 
 class ThreadJobs:
-    """Computes jobs in order on one worker thread, from the moment they are started."""
+    """Computes jobs in order on one worker thread, from the moment they are started.
 
-    def __init__(self):
+    ``wait_late``: a job not done at its due tick is waited for (True: lockstep, the same commands
+    whatever the thread's speed), or taken at the first later tick at which it is done (False: real
+    time, where a tick must not wait)."""
+
+    def __init__(self, wait_late: bool = True):
         self._pool: ThreadPoolExecutor | None = None
         self._lock = threading.Lock()
+        self.wait_late = wait_late
         self.started = 0
         self.late = 0  # jobs still running when taken (the taking tick waited for them)
+        self.deferred = 0  # ticks at which a due job was not done and was left for a later tick
+
+    def ready(self, handle: JobHandle, tick: int) -> bool:
+        if self.wait_late or handle.done():
+            return True
+        self.deferred += 1
+        return False
 
     def start(self, fn: Callable[[], Any]) -> JobHandle:
         with self._lock:
@@ -75,6 +102,28 @@ class _Counted:
         if not self._future.done():
             self._jobs.late += 1
         return self._future.result()
+
+    def done(self) -> bool:
+        return self._future.done()
+
+
+class RecordedTakes:
+    """A replay's jobs: computed when taken, and taken at the mission ticks a recording logged
+    (``ticks.jsonl`` ``job_taken``: a real-time run takes a job when it is done); a recording that
+    logged none (one from before, or a lockstep run) takes each at its due tick."""
+
+    def __init__(self, take_ticks):
+        self.take_ticks = frozenset(int(t) for t in take_ticks)
+        self._inline = InlineJobs()
+        self.started = 0
+        self.late = 0
+
+    def start(self, fn: Callable[[], Any]) -> JobHandle:
+        self.started += 1
+        return self._inline.start(fn)
+
+    def ready(self, handle: JobHandle, tick: int) -> bool:
+        return not self.take_ticks or tick in self.take_ticks
 
 
 _SHARED: ThreadJobs | None = None

@@ -131,7 +131,8 @@ class Mission(Behaviours):
         finished = self.state in TERMINAL and not obs.vehicle.in_air
         hull = self.car.hull_world()
         return MissionOutput(command, self._action, self._events, self.state, self.part,
-                             self.scratch_error, hull, finished, obs.time_s, self.scratch_servo)
+                             self.scratch_error, hull, finished, obs.time_s, self.scratch_servo,
+                             self.car.last_taken_tick == self.ticks)
 
     # --- transitions -----------------------------------------------------------------------
 

@@ -90,6 +90,8 @@ class MissionOutput:
     # An image servo's (Side-/Part-IBVS) measurement on its newest frame: area and centroid against their
     # bands, whether it counted toward convergence (mission/behaviours.py ``_servo_mask``); else None.
     servo: dict | None = None
+    # Whether this step took a re-estimation job (mission/jobs.py; logged so that a replay takes it there).
+    job_taken: bool = False
 
 
 # --- mask measurements (for convergence tests; the control laws have their own features) -----

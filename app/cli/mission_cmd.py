@@ -181,8 +181,12 @@ def _build_mission(plan, cfg, camera_cfg: CameraConfig, seed: int):
     from mission.machine import Mission
     from mission.wiring import controllers_from_control
 
+    from mission.jobs import ThreadJobs
+
     camera = PinholeCamera.from_config(camera_cfg)
-    return Mission(plan, cfg, camera, controllers_from_control(camera, camera_cfg), seed=seed), camera
+    # real time: a re-estimation not done at its due tick is taken when it is, never waited for (mission/jobs.py)
+    return Mission(plan, cfg, camera, controllers_from_control(camera, camera_cfg), seed=seed,
+                   jobs=ThreadJobs(wait_late=False)), camera
 
 
 def _config_record(args, **parts) -> dict:

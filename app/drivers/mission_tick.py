@@ -191,6 +191,8 @@ def tick_record(t_s: float, out: MissionOutput, pose: PoseNed, cmd: VelocityBody
               "feature_error": out.feature_error, "servo": out.servo, "clearance_m": clearance_m, "safety": [str(r) for r in reasons],
               "range_height_m": height_m,
               "range_ahead_m": range_ahead_m if range_ahead_m is not None and math.isfinite(range_ahead_m) else None}
+    if out.job_taken:  # sparse: the ticks a re-estimation was taken at (mission/jobs.py; replay takes them there)
+        record["job_taken"] = True
     if obs is not None:
         d = obs.detections
         record.update(frame_index=None if d is None else int(d.frame_index),

@@ -53,6 +53,7 @@ from control.geometry import PinholeCamera
 from control.safety import SafetyConfig, SafetyFilter
 from control.types import PoseNed
 from mission import Mission, VehicleStatus, load_mission
+from mission.jobs import RecordedTakes
 from mission.states import build_state_table
 from mission.wiring import controllers_from_control, mount_pose_fn
 from perception.oracle import GroundTruth, OracleNoise, OraclePerception
@@ -335,8 +336,10 @@ def replay_run(run_dir: str | Path, perception: str = "oracle", out_dir: str | P
     percept = make_perception(perception, run, cfg, sim_cfg, noise, plan.category,
                               cnn=(None if fusion is None else fusion == "on", perception_config))
     camera = PinholeCamera.from_config(sim_cfg.camera)
+    # the re-estimations taken at the ticks the run took them (a real-time run takes one when it is done)
+    takes = [i + 1 for i, t in enumerate(run.ticks) if t.get("job_taken")]
     mission = Mission(plan, mcfg, camera, controllers_from_control(camera, sim_cfg.camera),
-                      seed=int(run.run.get("seed", 0)))
+                      seed=int(run.run.get("seed", 0)), jobs=RecordedTakes(takes))
     core = TickCore(mission, SafetyFilter(safety_of(cfg, source)))
     latency_s = float(sim_cfg.camera.latency_s) + noise.latency_s
     rows = asyncio.run(_replay_ticks(run, core, percept, latency_s, odometry, build_state_table(mcfg)))

@@ -40,6 +40,8 @@ def realtime_summary(runner: RealtimeRunner) -> dict:
         # re-estimation jobs started, and those a tick had to wait for (not done JOB_DELAY_TICKS later)
         "mission_jobs_started": getattr(jobs, "started", None),
         "mission_jobs_late": getattr(jobs, "late", None),
+        # ticks at which a due job was not done and was taken later (real time never waits: mission/jobs.py)
+        "mission_jobs_deferred": getattr(jobs, "deferred", None),
         "time_per_state_s": dict(runner.core.time_per_state_s),
         "mission_time_s": mission_time,
         "frames_seen": runner.frames_seen,

@@ -94,3 +94,51 @@ def test_the_thread_worker_solves_off_the_ticking_thread_and_changes_nothing():
 def _with_views(ctl, triangulate_views):
     import dataclasses
     return dataclasses.replace(ctl, triangulate_views=triangulate_views)
+
+
+class SlowJobs(ThreadJobs):
+    """A real-time worker whose every job is done only ``slow_ticks`` mission ticks after it is due."""
+
+    def __init__(self, mission_of, slow_ticks: int):
+        super().__init__(wait_late=False)
+        self.mission_of, self.slow_ticks, self.started_at, self.taken_at = mission_of, slow_ticks, [], []
+
+    def start(self, fn):
+        jobs, due = self, self.mission_of().ticks + JOB_DELAY_TICKS + self.slow_ticks
+
+        class Slow:
+            def done(self):
+                return jobs.mission_of().ticks >= due
+
+            def result(self):
+                jobs.taken_at.append(jobs.mission_of().ticks)
+                return fn()
+        self.started_at.append(self.mission_of().ticks)
+        return Slow()
+
+
+def test_in_real_time_a_late_job_is_taken_when_done_and_the_replay_takes_it_there():
+    """``ThreadJobs(wait_late=False)``: a job not done at its due tick is left for the first tick it is
+    done at (the tick never waits: the watchdog), the output says which ticks took one, and
+    ``RecordedTakes`` on those ticks gives the same mission again, step for step."""
+    from mission.jobs import RecordedTakes
+
+    b, _ = refine_bench(lambda bench: SlowJobs(lambda: bench.mission, slow_ticks=7))
+    slow = b.mission.car.jobs
+    b.run_to_state("PART_IBVS", max_s=120.0)
+    b.run_until(lambda o: b.time_s > 30.0, max_s=60.0)
+    assert len(slow.taken_at) >= 2 and slow.deferred >= 7 * len(slow.taken_at) - 7
+    assert all(t - s == JOB_DELAY_TICKS + 7 for s, t in zip(slow.started_at, slow.taken_at))
+    took = [i + 1 for i, o in enumerate(b.outputs) if o.job_taken]
+    assert took == slow.taken_at
+    again, _ = refine_bench(lambda bench: RecordedTakes(took))
+    while len(again.outputs) < len(b.outputs):
+        again.tick()
+    assert [o.state for o in again.outputs] == [o.state for o in b.outputs]
+    assert [o.job_taken for o in again.outputs] == [o.job_taken for o in b.outputs]
+    assert all((x.command is None and y.command is None) or np.array_equal(x.command.as_array(), y.command.as_array())
+               for x, y in zip(again.outputs, b.outputs))
+    waited, _ = refine_bench(lambda bench: InlineJobs())  # taken at the due tick: another mission
+    while len(waited.outputs) < len(b.outputs):
+        waited.tick()
+    assert [i + 1 for i, o in enumerate(waited.outputs) if o.job_taken] != took
