@@ -9,7 +9,6 @@ fresh frames; each frame (``frame_index``) is used once.
 
 from __future__ import annotations
 
-import collections
 import math
 
 import numpy as np
@@ -239,31 +238,24 @@ class Behaviours:
             relaxed = c.relax_after_s is not None and obs.time_s - self.entered_s >= c.relax_after_s
             area_tol = max(c.area_tol_pct, c.relaxed_area_tol_pct) if relaxed else c.area_tol_pct
             near = not guided and offset < c.centroid_tol_pct and area_err < area_tol
-            windowed = False
-            if c.window_frames > 0:  # the window's medians (guided frames break it)
-                window = s.setdefault("window", collections.deque(maxlen=c.window_frames))
-                window.append(None if guided else (area_err, offset))
-                windowed = not guided and windowed_near(window, area_tol, c.centroid_tol_pct)
-            vetoed = (near or windowed) and disagrees is not None and disagrees(d, mask, T)
+            vetoed = near and disagrees is not None and disagrees(d, mask, T)
             if vetoed:
-                near = windowed = False
+                near = False
                 if not s.get("keypoint_veto"):
                     s["keypoint_veto"] = True
                     self._emit("capture_vetoed", part=self.part, reason="mask centroid far from the part's keypoint")
-            converged = self._count(near, c.converged_frames) or windowed
+            converged = self._count(near, c.converged_frames)
             s["servo"] = {"frame_index": int(d.frame_index), "area_pct": float(m.area_pct),
                           "target_area_pct": float(target.area_pct), "area_error_pct_of_target": float(area_err),
                           "area_tol_pct": float(area_tol), "offset_pct": float(offset),
                           "centroid_tol_pct": float(c.centroid_tol_pct), "guided": bool(guided), "near": bool(near),
-                          "vetoed": bool(vetoed), "windowed": bool(windowed), "count": int(s["count"])}
+                          "vetoed": bool(vetoed), "count": int(s["count"])}
             if converged:
                 self.scratch_error, self.scratch_servo = s["error"], s["servo"]
                 return HOVER, "success"
         elif d is not None:
             s["visible"] = False
             self._count(False, c.converged_frames)
-            if s.get("window") is not None:
-                s["window"].clear()
             if s.get("integral") is not None:
                 s["integral"].reset()
         self.scratch_error, self.scratch_servo = s.get("error"), s.get("servo")
@@ -395,12 +387,3 @@ class Behaviours:
 
     def tick_return(self, obs: Observation):
         return None, None
-
-
-def windowed_near(window, area_tol_pct: float, centroid_tol_pct: float) -> bool:
-    """Whether a full window of (area error % of A*, centroid offset %) frames has both medians inside
-    their bands (a guided frame in it, None: no)."""
-    if len(window) < window.maxlen or any(w is None for w in window):
-        return False
-    area_err, offset = np.median(np.asarray(window, dtype=float), axis=0)
-    return bool(area_err < area_tol_pct and offset < centroid_tol_pct)

@@ -217,12 +217,6 @@ class ImageServoConfig:
     # law leaves as a standing image error.
     integral_gain_per_s: float = bounded(0.0, lo=0.0, hi=10.0)
     integral_max_m_s: float = bounded(0.2, lo=0.0, hi=5.0)
-    # Also converged when, over the last ``window_frames`` frames (0: off), the medians of the area
-    # error and of the centroid offset are inside their bands and the newest frame is not guided or
-    # vetoed: a drone that wanders around the goal (PX4 SIH's velocity loop: the centroid in its 5 %
-    # band on 1-10 % of the frames, never 5 in a row) is there on average. Frames, not seconds: a
-    # window of N frames is what a run of N near frames is.
-    window_frames: int = bounded(0, lo=0, hi=1000)
 
 
 @dataclass(frozen=True)

@@ -228,38 +228,3 @@ def test_takeoff_counts_the_height_from_where_the_drone_rests_not_from_the_odome
     low.vehicle = dataclasses.replace(low.vehicle, armed=True, in_air=True)
     low.pose = dataclasses.replace(low.pose, down_m=rest_down - 1.0)  # 1 m up: not there yet
     assert all(low.tick().state == "TAKEOFF" for _ in range(5))
-
-
-def test_windowed_near_needs_a_full_unguided_window_with_both_medians_in_band():
-    import collections
-
-    from mission.behaviours import windowed_near
-
-    w = collections.deque(maxlen=5)
-    for e in [(1.0, 2.0), (20.0, 1.0), (2.0, 9.0), (1.5, 1.0)]:
-        w.append(e)
-    assert not windowed_near(w, 3.0, 5.0)  # not full yet
-    w.append((25.0, 1.0))
-    assert windowed_near(w, 3.0, 5.0)  # medians 2.0 % and 1.0 %: three of five frames in each band
-    w.append(None)
-    assert not windowed_near(w, 3.0, 5.0)  # a guided frame in it
-    for e in [(1.0, 8.0)] * 5:
-        w.append(e)
-    assert not windowed_near(w, 3.0, 5.0)  # the centroid's median out of its band
-
-
-def test_part_ibvs_captures_on_the_window_a_mask_that_never_holds_five_frames():
-    """A part whose area flickers in and out of its band frame by frame never gives 5 near frames in a
-    row; with ``window_frames`` its medians do."""
-    def flicker(b):
-        target = next(p.area_pct for p in b.plan.side(b.mission.side).parts if p.name == b.mission.part)
-        b.part_area_pct = target * (1.0 if b.frame % 2 else 1.3)
-
-    for window, captured in ((0, False), (5, True)):
-        b = Bench(part_ibvs=dict(window_frames=window, relax_after_s=None))
-        b.run_to_state("PART_IBVS")
-        part, start = b.mission.part, b.time_s
-        while b.time_s < start + 10.0 and b.mission.state == "PART_IBVS":
-            flicker(b)
-            b.tick()
-        assert (b.mission.state == "CAPTURE" and b.mission.part == part) is captured, window
