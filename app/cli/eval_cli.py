@@ -31,9 +31,8 @@ def add_eval_arguments(p) -> None:
                         "never a car of `dataset synth` (which the shipped networks were trained on: it draws from "
                         "default_rng([seed, 0-4, ...])), whatever the seed. Names random-S-ii-STYLE; each spec is "
                         "written to OUT/cars/NAME.yaml and flown from that file: re-fly one with --cars "
-                        "OUT/cars/NAME.yaml --seed S (a YAML car's start and noise hash its absolute path, "
-                        "app/drivers/lockstep.py run_seed, so the file where the evaluation wrote it flies the same "
-                        "flight). With --cars too, those cars are flown as well, with every seed")
+                        "OUT/cars/NAME.yaml --seed S (a YAML car's start and noise hash its name, the file's stem, "
+                        "app/drivers/lockstep.py run_seed: the same flight from any folder). With --cars too, those cars are flown as well, with every seed")
     p.add_argument("--jobs", type=int, default=2, help="parallel runs (default 2)")
     p.add_argument("--sides", default=None, metavar="SIDE,...", help="inspect only these sides' parts")
     p.add_argument("--camera-size", choices=("default", "small"), default="default",

@@ -119,8 +119,14 @@ def _perceiver(kind: str, noise: OracleNoise, cnn: CnnOptions | None, seed: int,
 
 
 def run_seed(car: str, seed: int) -> int:
-    """The simulator's seed for (car, seed): different cars get different noise and starts."""
-    return int(seed) * 1_000_003 + zlib.crc32(car.encode()) % 1_000_003
+    """The simulator's seed for (car, seed): different cars get different noise and starts.
+
+    A car YAML goes by its name, the file's stem, wherever the file is: `mavinspect eval --random-cars N
+    --seed S --out DIR` flies the same flights into any DIR (it used to hash the absolute path, so a
+    random-car figure depended on where the evaluation wrote its cars)."""
+    text = str(car)
+    key = Path(text).stem if ("/" in text or text.endswith((".yaml", ".yml"))) else text
+    return int(seed) * 1_000_003 + zlib.crc32(key.encode()) % 1_000_003
 
 
 def run_lockstep(car: str, seed: int, sim_cfg: SimConfig | None = None, mission_file=None,

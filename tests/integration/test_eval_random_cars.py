@@ -1,6 +1,6 @@
 """``mavinspect eval --random-cars N`` and ``--cars PATH.yaml`` end to end in one process: a random
 car is flown in lockstep and scored like the shipped ones, re-flown from its YAML it starts where it
-did, and a bad car file is one error naming the file and the key (nothing written). The draw itself:
+did (from any folder), and a bad car file is one error naming the file and the key (nothing written). The draw itself:
 tests/unit/test_eval_cars.py."""
 
 from __future__ import annotations
@@ -96,6 +96,28 @@ def test_a_random_car_re_flown_from_its_yaml_starts_where_it_did(random_eval, tm
     again = run_eval(tmp_path / "again", cars=[str(path)], seeds=[1000], jobs=1, sides=("front",), camera=TINY,
                      max_time_s=2.0, echo=lambda s: None)
     assert again["runs"][0]["car"] == "random-1000-00-suv" and again["random_cars"] is None
+
+    def start(run_dir):
+        return yaml.safe_load((Path(run_dir) / "config.yaml").read_text())["runner"]["start_ned"]
+
+    assert start(again["runs"][0]["run_dir"]) == start(summary["runs"][0]["run_dir"])
+
+
+def test_a_yaml_car_starts_where_it_did_from_another_folder(random_eval, tmp_path):
+    """The run's seed hashes the car's name, not where its file is: `--random-cars N --seed S --out DIR`
+    flies the same flights into any DIR."""
+    import shutil
+
+    from app.drivers.lockstep import run_seed
+
+    out, summary = random_eval
+    moved = tmp_path / "elsewhere" / "random-1000-00-suv.yaml"
+    moved.parent.mkdir()
+    shutil.copy(out / "cars" / "random-1000-00-suv.yaml", moved)
+    assert run_seed(str(moved), 1000) == run_seed(str(out / "cars" / "random-1000-00-suv.yaml"), 1000)
+    assert run_seed(str(moved), 1000) != run_seed(str(moved), 1001)
+    again = run_eval(tmp_path / "again", cars=[str(moved)], seeds=[1000], jobs=1, sides=("front",), camera=TINY,
+                     max_time_s=2.0, echo=lambda s: None)
 
     def start(run_dir):
         return yaml.safe_load((Path(run_dir) / "config.yaml").read_text())["runner"]["start_ned"]
