@@ -176,19 +176,15 @@ class CarEstimate:
             self.camera, self.ctl.triangulate_views, c)))
         self.take_due(tick, obs.time_s)  # at once when JOB_DELAY_TICKS is 0
 
-    def take_due(self, tick: int, time_s: float) -> bool:
+    def take_due(self, tick: int, time_s: float) -> None:
         """Apply the job in flight if it was started ``JOB_DELAY_TICKS`` ticks ago or more and the jobs
-        say it is ready (a waiting worker: always; real time: once it is done). Whether one was taken."""
+        say it is ready (a waiting worker: always; real time: once it is done); ``last_taken_tick``."""
         if self._job is None or tick - self._job[0] < JOB_DELAY_TICKS:
-            return False
+            return
         ready = getattr(self.jobs, "ready", None)
         if ready is not None and not ready(self._job[1], tick):
-            return False
-        self._take(time_s)
+            return
         self.last_taken_tick = tick
-        return True
-
-    def _take(self, time_s: float) -> None:
         r, self._job = self._job[1].result(), None
         if self.tracks is not None:
             for name, (version, solution) in r.solved.items():

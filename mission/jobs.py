@@ -34,8 +34,6 @@ JOB_DELAY_TICKS = 10  # 0.5 s at the 20 Hz tick (app/drivers/tick_core.py TICK_H
 class JobHandle(Protocol):
     def result(self) -> Any: ...
 
-    def done(self) -> bool: ...
-
 
 class Jobs(Protocol):
     """Where a started job is computed: ``start(fn)`` returns a handle whose ``result()`` is ``fn()``;
@@ -53,9 +51,6 @@ class _Lazy:
         if not self._done:
             self._value, self._done, self._fn = self._fn(), True, None
         return self._value
-
-    def done(self) -> bool:
-        return True  # computed when taken: never makes a tick wait for another thread
 
 
 class InlineJobs:
@@ -80,7 +75,7 @@ class ThreadJobs:
         self.late = 0  # jobs still running when taken (the taking tick waited for them)
         self.deferred = 0  # ticks at which a due job was not done and was left for a later tick
 
-    def ready(self, handle: JobHandle, tick: int) -> bool:
+    def ready(self, handle: "_Counted", tick: int) -> bool:
         if self.wait_late or handle.done():
             return True
         self.deferred += 1
@@ -107,20 +102,13 @@ class _Counted:
         return self._future.done()
 
 
-class RecordedTakes:
+class RecordedTakes(InlineJobs):
     """A replay's jobs: computed when taken, and taken at the mission ticks a recording logged
     (``ticks.jsonl`` ``job_taken``: a real-time run takes a job when it is done); a recording that
     logged none (one from before, or a lockstep run) takes each at its due tick."""
 
     def __init__(self, take_ticks):
         self.take_ticks = frozenset(int(t) for t in take_ticks)
-        self._inline = InlineJobs()
-        self.started = 0
-        self.late = 0
-
-    def start(self, fn: Callable[[], Any]) -> JobHandle:
-        self.started += 1
-        return self._inline.start(fn)
 
     def ready(self, handle: JobHandle, tick: int) -> bool:
         return not self.take_ticks or tick in self.take_ticks

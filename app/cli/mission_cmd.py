@@ -178,10 +178,9 @@ def _mission(camera_cfg: CameraConfig, seed: int, mission_file=None):
 
 
 def _build_mission(plan, cfg, camera_cfg: CameraConfig, seed: int):
+    from mission.jobs import ThreadJobs
     from mission.machine import Mission
     from mission.wiring import controllers_from_control
-
-    from mission.jobs import ThreadJobs
 
     camera = PinholeCamera.from_config(camera_cfg)
     # real time: a re-estimation not done at its due tick is taken when it is, never waited for (mission/jobs.py)

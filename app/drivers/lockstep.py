@@ -46,6 +46,7 @@ from mission.machine import Mission
 from mission.plan import load_mission
 from mission.wiring import controllers_from_control
 from perception.oracle import OracleNoise, OraclePerception
+from sitl.cars.car import is_car_path
 from sitl.physics.world import SimWorld
 
 from app.evaluation.eval_variants import NOMINAL, Variant
@@ -124,8 +125,7 @@ def run_seed(car: str, seed: int) -> int:
     A car YAML goes by its name, the file's stem, wherever the file is: `mavinspect eval --random-cars N
     --seed S --out DIR` flies the same flights into any DIR (it used to hash the absolute path, so a
     random-car figure depended on where the evaluation wrote its cars)."""
-    text = str(car)
-    key = Path(text).stem if ("/" in text or text.endswith((".yaml", ".yml"))) else text
+    key = Path(str(car)).stem if is_car_path(car) else str(car)
     return int(seed) * 1_000_003 + zlib.crc32(key.encode()) % 1_000_003
 
 

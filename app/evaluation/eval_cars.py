@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from sitl.cars.car import (ALL_STYLES, CARS_DIR, TEMPLATE_CAR, CarSpec, car_yaml, evaluation_car_names, load_car,
-                           random_car)
+                           is_car_path, random_car)
 
 # The random-car stream's second entropy word: sitl.datagen.dataset uses 0-2 (plan, car, view), the image
 # sequences 3-4 (sequence, path); tests/test_eval_random_cars.py checks the disjointness.
@@ -86,10 +86,6 @@ def proportions(spec: CarSpec) -> dict:
 # --- --cars ---------------------------------------------------------------------------------
 
 
-def _is_path(entry: str) -> bool:
-    return "/" in entry or entry.endswith((".yaml", ".yml"))
-
-
 def resolve_car(entry: str) -> EvalCar:
     """A shipped name or a car YAML path; a bad one is a ValueError naming the file and key
     (sitl.cars.car.load_car's ConfigError). A YAML file that is a shipped car goes by its name."""
@@ -98,7 +94,7 @@ def resolve_car(entry: str) -> EvalCar:
         spec = load_car(entry)
     except ValueError as exc:
         raise ValueError(f"--cars: {exc}") from None
-    if not _is_path(entry):
+    if not is_car_path(entry):
         return EvalCar(entry, entry, spec)
     path = Path(entry)
     if not path.exists():  # load_car found a shipped file by its bare file name

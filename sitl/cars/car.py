@@ -175,14 +175,19 @@ def evaluation_car_names() -> list[str]:
     return [n for n in shipped_car_names() if n != TEMPLATE_CAR]
 
 
+def is_car_path(name_or_path: str | Path) -> bool:
+    """Whether a car argument names a YAML file (a path) rather than a shipped car."""
+    text = str(name_or_path)
+    return isinstance(name_or_path, Path) or "/" in text or text.endswith((".yaml", ".yml"))
+
+
 def load_car(name_or_path: str | Path) -> CarSpec:
     """A shipped car by name (``config/cars/NAME.yaml``) or a YAML file by path.
 
     A path that does not exist but names a shipped file (``sedan.yaml``) loads that.
     """
     text = str(name_or_path)
-    looks_like_path = isinstance(name_or_path, Path) or "/" in text or text.endswith((".yaml", ".yml"))
-    if looks_like_path:
+    if is_car_path(name_or_path):
         path = Path(text)
         if not path.exists() and (CARS_DIR / path.name).is_file() and path.parent == Path("."):
             path = CARS_DIR / path.name
