@@ -295,7 +295,20 @@ def fit_template(induce, points: dict, quality: dict[str, float], c, rng: np.ran
     if induction is None or float(induction.residual_m) > c.max_residual_m:
         residual = None if induction is None else float(induction.residual_m)
         return None, ("induction_failed", {"reason": "residual too large", "residual_m": residual})
+    span = inlier_span_m(points, induction.inliers)
+    if induction.inliers and span < c.min_span_m:  # (an induction naming no inliers is not checked)
+        return None, ("induction_failed", {"reason": f"inliers span {span:.2f} m < min_span_m {c.min_span_m:g} m: "
+                                                     "the yaw is not pinned", "span_m": span,
+                                           "inliers": sorted(n for n, ok in induction.inliers.items() if ok)})
     return induction, None
+
+
+def inlier_span_m(points: dict, inliers: dict[str, bool]) -> float:
+    """The largest horizontal (north-east) distance between two of the fit's inlier points, m."""
+    xy = np.array([np.asarray(points[n], float)[:2] for n, ok in inliers.items() if ok and n in points]).reshape(-1, 2)
+    if len(xy) < 2:
+        return 0.0
+    return float(np.max(np.linalg.norm(xy[:, None, :] - xy[None, :, :], axis=-1)))
 
 
 @dataclass(frozen=True, eq=False)

@@ -129,6 +129,12 @@ class InductionConfig:
     min_points: int = bounded(3, lo=2)
     max_reprojection_px: float = bounded(4.0, lo=0.0, lo_open=True)
     max_residual_m: float = bounded(0.3, lo=0.0, lo_open=True)
+    # A fit's inliers must lie this far apart horizontally (0: no check). The car's yaw is pinned by the
+    # horizontal vectors between them, and an inlier may sit RANSAC's 0.3 m threshold off: 1 m keeps the
+    # yaw within ~17 deg where 0.35 m allows 40. Measured: of 2302 (re-)inductions in CNN evaluations,
+    # one car's (a random sports car's mirror_r and wheel_rf, 0.35 m apart) were the only ones under
+    # 1.3 m; that first induction turned the car 156 deg and lost its whole right side.
+    min_span_m: float = bounded(1.0, lo=0.0)
     # Re-induce as more keypoints are triangulated in flight (optional, sec. 5.3's partial model).
     reestimate: bool = False
     reestimate_min_baseline_m: float = bounded(0.5, lo=0.01)

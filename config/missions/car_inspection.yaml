@@ -37,20 +37,23 @@ sides:
 config:
   takeoff: {altitude_m: 2.5, altitude_tol_m: 0.3, timeout_s: 40.0}
   offboard: {timeout_s: 5.0}
-  # Sec. 5.3: sideways by the first baseline; a failed initialisation retries with the next.
+  # Sec. 5.3: sideways by the first baseline; a failed initialisation retries with the next (six tries:
+  # a low sports car 7 m away gave 1, 0, then 3 common keypoints, and an induction must also pass
+  # min_span_m below).
   # min_keypoints 3: from straight abeam only the two wheels and the mirror of that side are seen.
   # view_b_wait_s: the CNN's left/right labelling of a side-on car flickers; wait for a frame that
   # agrees with view a (mission/plan.py StereoConfig).
-  stereo: {baselines_m: [0.6, 1.0, 0.4], speed_m_s: 0.3, baseline_tol_m: 0.05, settle_s: 0.8,
+  stereo: {baselines_m: [0.6, 1.0, 0.4, 0.8, 1.2, 0.6], speed_m_s: 0.3, baseline_tol_m: 0.05, settle_s: 0.8,
            min_conf: 0.5, min_keypoints: 3, view_b_wait_s: 2.0, timeout_s: 30.0}
   # refine_every_s: each keypoint re-triangulated from all its sightings once a second
   # (mission/reestimate.py): the first short-baseline stereo depth can be off by a metre.
   # hide_far_side / max_yaw_jump_deg / max_shift_m / jump_confirm_s: a CNN's far-side keypoint
   # seen from the near side turned the car 85-178 deg in re-induction (mission/induction_guard.py).
+  # min_span_m: a fit's inliers must be 1 m apart horizontally, or the yaw is not pinned (mission/plan.py).
   # templates: the template library, each induction keeps the member that explains the keypoints best
   # (control/template_library.py); the sedan template alone left 6 of 384 parts of 48 random cars
   # uninspected (tall flat fronts), the library none (docs/decisions.md).
-  induction: {method: similarity, min_points: 3, max_reprojection_px: 4.0, max_residual_m: 0.3,
+  induction: {method: similarity, min_points: 3, max_reprojection_px: 4.0, max_residual_m: 0.3, min_span_m: 1.0,
               reestimate: true, reestimate_min_baseline_m: 0.5, reestimate_min_parallax_deg: 6.0,
               refine_every_s: 1.0, refine_min_views: 3, refine_spacing_m: 0.15, refine_max_views: 60,
               refine_gain: 1.2, weight_parallax_deg: 0.0,
