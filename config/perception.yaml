@@ -32,14 +32,17 @@ instances:
   thin_parts: [mirror_l, mirror_r]
 # Stage 2 again on full-resolution windows around small parts' keypoints (the category's
 # small_parts, or focus.keypoints) when the car crop shrinks
-# the frame at least 2x (perception/focus.py); a window only adds its own part. 1.2 m from a coupe's
+# the frame at least 2x (perception/focus.py); a window decides only its own part. 1.2 m from a coupe's
 # mirror_l, a CNN flight's frame has 0 mirror pixels without windows, 32 with 192 px windows.
+# own_part: the window also removes the part where the car crop put it and the window does not (on 87
+# captured mirror frames, mask area within 25 % of the truth 72 -> 90 %; perception/focus.py).
 focus:
   enabled: true
   min_conf: 0.5
   min_downscale: 2.0
   window_px: 192
   max_windows: 2
+  own_part: true
 fusion:
   enabled: true
   size_px: [320, 240]

@@ -215,10 +215,13 @@ class CnnPerception:
         region = log_probs[:, ri[0]:ri[-1] + 1, ci[0]:ci[-1] + 1]
         if fold_keypoint is None:
             region[:] = part
-        else:  # a focus window only adds its own part
+        else:  # a focus window decides only its own part (perception/focus.py)
             part, keep = self.focus.fold_twins(part, fold_keypoint, float(np.log(_FLOOR_P)))
-            found = part.argmax(0) == keep
-            region[:, found] = part[:, found]
+            mine = part.argmax(0) == keep
+            if self.focus.config.own_part:
+                crop = region.argmax(0)
+                mine |= (crop == keep) | (crop == int(self.focus.twin[keep]))
+            region[:, mine] = part[:, mine]
 
     def _keypoints(self, image_rgb: np.ndarray, box: CropBox) -> tuple[np.ndarray, np.ndarray]:
         size = self.nets.keypoints.input_size[0]

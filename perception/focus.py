@@ -16,6 +16,14 @@ pasting a whole window cuts a wheel it overlaps and flips the wheel's instance).
 car to tell a left part from a right one, so the mass of a class and its mirror twin (e.g.
 mirror_left / mirror_right) goes to the side of the keypoint that placed the window - the
 keypoint network saw the whole car.
+
+A window decides its part both ways (``own_part``): where it finds the part, and where the car crop
+put the part (or its twin) but the window does not. A window that only adds makes every mask the
+union of the low-resolution crop's and its own, and the crop spills a body-coloured mirror into the
+door. Measured on 87 mirror and 69 headlight frames that lockstep CNN flights captured (random-24 cars
+of `--seed 2000`, the 12 evaluation cars, 10 of those random cars under another sun), each re-run alone
+(fusion reset): mask area within 25 % of the truth for 72 -> 90 % of the mirrors (within 10 %: 46 ->
+69 %, median mask/true 1.07 -> 0.97) and 93 -> 96 % of the headlights (70 -> 81 %).
 """
 
 from __future__ import annotations
@@ -40,6 +48,10 @@ class FocusConfig:
     min_downscale: float = bounded(2.0, lo=1.0, hi=100.0)
     window_px: int = bounded(192, lo=16, hi=4096)  # frame pixels per window side
     max_windows: int = bounded(2, lo=0, hi=16)
+    # A window also decides where its part is NOT: the cells the car crop gave to the part's class (or its
+    # twin) and the window does not are the window's too (False: a window only adds its part; the car crop,
+    # at a quarter of the resolution, then widens every mask it over-covers). See the module docstring.
+    own_part: bool = True
 
 
 class FocusPlanner:

@@ -93,6 +93,42 @@ def test_a_focus_network_runs_the_windows_and_stage_2_keeps_the_car_crop():
     assert scores["stage 2 only"] < 0.1 and scores["focus net"] > 0.6, scores
 
 
+class Spilling(nn.Module):
+    """A stage 2 that over-covers the mirror: its mirror_left logit spread 4 crop pixels every way (a
+    low-resolution crop spilling a body-coloured mirror into the door)."""
+
+    def __init__(self, inner: nn.Module):
+        super().__init__()
+        self.inner, self.k = inner, CAT.class_id("mirror_left")
+
+    def forward(self, x):
+        out = self.inner(x).clone()
+        out[:, self.k] = torch.nn.functional.max_pool2d(out[:, self.k:self.k + 1], 9, 1, 4)[:, 0]
+        return out
+
+
+@pytest.mark.parametrize("own", [True, False])
+def test_a_window_also_takes_back_the_part_the_car_crop_spilled(own):
+    """``focus.own_part``: where the car crop says mirror and the window does not, the window decides;
+    without it the mask is the union of the two and keeps the crop's spill."""
+    import dataclasses
+
+    img, truth = close_car()
+    img[190:214, 290:320] = CLASS_RGB["mirror_left"]  # a 30 x 24 px mirror: the car crop sees it
+    truth[190:214, 290:320] = CAT.instance_id("mirror_l")
+    mirror = truth == CAT.instance_id("mirror_l")
+    colours = [GREY] + [CLASS_RGB.get(c, (255, 0, 255)) for c in CAT.classes[1:]]
+    b = dataclasses.replace(bundle(), parts=Network(Spilling(ColourSegmenter(colours)), CAT.classes, (160, 160), 0.1),
+                            focus=Network(ColourSegmenter(colours), CAT.classes, (96, 96), 0.1))
+    cfg = PerceptionConfig(focus=FocusConfig(enabled=True, window_px=160, own_part=own))
+    d = CnnPerception(cfg, b, CAT, fusion=False).process(img, 0.0, 0)
+    found = d.instance_labels == CAT.instance_id("mirror_l")
+    if own:
+        assert iou(found, mirror) > 0.8, iou(found, mirror)
+    else:
+        assert found.sum() > 1.5 * mirror.sum() and iou(found, mirror) < 0.7  # the crop's spill stays
+
+
 def test_the_focus_network_loads_from_its_folder_when_there_is_one(tmp_path):
     from perception.models.bundle import load_bundle
     from perception.train.config import TrainConfig
