@@ -28,7 +28,12 @@ instances:
   # mirror_l misses): mirror_l 4/10 -> 7/10, every capture's true area closer to the target (+0.02 to
   # +0.16 %); close-ups of the 12 cars: mirror IoU 0.535 -> 0.534, median mask/true area 1.15 -> 1.05.
   # Not for headlights: their thin ends go (close-up IoU 0.705 -> 0.691 with them at 0.4).
-  thin_part_frac: 0.4
+  # Off (0.0) since focus windows take back what the car crop spilled (focus.own_part): the band was the
+  # crop's, and opening the window's own mask then cuts the mirror itself. With own_part, on 87 captured
+  # mirror frames re-run alone: mask area within 25 % of the truth 90 % at 0.4 -> 93 % at 0.0 (right
+  # mirrors median mask/true 0.95 -> 0.99); held-out close-ups (dataset synth --count 300 --seed 47,
+  # 640x480, mirrors at 0.35-1.2 m): mirror IoU 0.564 -> 0.582, median mask/true 0.92 -> 1.00.
+  thin_part_frac: 0.0
   thin_parts: [mirror_l, mirror_r]
 # Stage 2 again on full-resolution windows around small parts' keypoints (the category's
 # small_parts, or focus.keypoints) when the car crop shrinks

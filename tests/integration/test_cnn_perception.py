@@ -258,11 +258,14 @@ def test_a_keypoint_on_a_sibling_instance_loses_its_confidence():
         assert out[CAT.keypoint_id(name)] == conf[CAT.keypoint_id(name)]
 
 
-def test_thin_parts_are_named_instances_and_the_shipped_config_opens_the_mirrors(tmp_path):
+def test_thin_parts_are_named_instances_and_the_shipped_config_lets_focus_windows_decide_mirrors(tmp_path):
+    """The shipped config names the mirrors as thin parts but opens none: its focus windows take back
+    what the car crop spilled (focus.own_part), the band the opening removed."""
     from perception.config import load_perception_config
 
     shipped = load_perception_config()
-    assert shipped.instances.thin_parts == ("mirror_l", "mirror_r") and shipped.instances.thin_part_frac > 0
+    assert shipped.instances.thin_parts == ("mirror_l", "mirror_r") and shipped.instances.thin_part_frac == 0.0
+    assert shipped.focus.enabled and shipped.focus.own_part
     bad = dataclasses.replace(PerceptionConfig(), instances=InstanceConfig(thin_part_frac=0.4, thin_parts=("mirror_x",)))
     with pytest.raises(ValueError, match="instances.thin_parts.*mirror_x"):
         CnnPerception(bad, random_bundle("lite", CAT.keypoint_names, CAT.classes, seed=1), category=CAT)
