@@ -265,7 +265,7 @@ def fit_record(induction, points: dict) -> dict:
     return {"template": None if template is None else template.name,
             "placement": {"yaw_deg": round(float(np.degrees(T.yaw)), 3), "t_m": [round(float(v), 4) for v in T.t]},
             "points_world_m": {k: [round(float(v), 4) for v in p] for k, p in sorted(points.items())},
-            "inliers": sorted(k for k, v in induction.inliers.items() if v)}
+            "inliers": inlier_names(induction)}
 
 
 # --- the pure halves (the job runs these off the tick) ---------------------------------------
@@ -296,11 +296,16 @@ def fit_template(induce, points: dict, quality: dict[str, float], c, rng: np.ran
         residual = None if induction is None else float(induction.residual_m)
         return None, ("induction_failed", {"reason": "residual too large", "residual_m": residual})
     span = inlier_span_m(points, induction.inliers)
-    if induction.inliers and span < c.min_span_m:  # (an induction naming no inliers is not checked)
+    if span < c.min_span_m:
         return None, ("induction_failed", {"reason": f"inliers span {span:.2f} m < min_span_m {c.min_span_m:g} m: "
                                                      "the yaw is not pinned", "span_m": span,
-                                           "inliers": sorted(n for n, ok in induction.inliers.items() if ok)})
+                                           "inliers": inlier_names(induction)})
     return induction, None
+
+
+def inlier_names(induction) -> list[str]:
+    """The keypoints the fit explains, sorted."""
+    return sorted(n for n, ok in induction.inliers.items() if ok)
 
 
 def inlier_span_m(points: dict, inliers: dict[str, bool]) -> float:

@@ -124,6 +124,10 @@ class Bench:
         # (control/template_library.py) is tested on the real fit (tests/unit/test_template_library.py).
         if "templates" not in cfg_overrides.get("induction", {}):
             cfg = dataclasses.replace(cfg, induction=dataclasses.replace(cfg.induction, templates=("car_template",)))
+        # ... and its fit names no inliers among made-up points: the yaw-pinning span (induction.min_span_m)
+        # is tested on real fits (tests/unit/test_induction_span.py).
+        if "min_span_m" not in cfg_overrides.get("induction", {}):
+            cfg = dataclasses.replace(cfg, induction=dataclasses.replace(cfg.induction, min_span_m=0.0))
         self.cfg = cfg
         self.doubles = doubles or Doubles()
         self.mission = Mission(self.plan, cfg, CAMERA, self.doubles.controllers(), seed=seed, jobs=jobs)
